@@ -1,0 +1,184 @@
+//! `teleop-robot`: the robot controller's command line.
+
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use teleop_common::config;
+use teleop_robot::control::Gains;
+use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
+use teleop_robot::plant::{RigConfig, Scenario, scenario::BUILTIN};
+use teleop_robot::sim::{self, PlantKind, Row, SimConfig, ValveInput};
+
+/// The robot controller of the ITER welding/machining teleoperation system: hydraulic servo
+/// model, emulated rig, and (later) the 1 kHz loop, tuner and switch.
+#[derive(Debug, Parser)]
+#[command(name = "teleop-robot", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a scenario offline, faster than real time, and write one CSV row per 1 ms tick.
+    ///
+    /// Columns: t_s,ref_m,x_m,v_mps,p1_pa,p2_pa,us_v,u_v,friction_n,fext_n. Row k holds the true
+    /// state at t = k ms and the valve command applied from there to the next row. A one-line
+    /// summary (ISE, max |e|, final x) goes to stderr.
+    Simulate(SimulateArgs),
+    /// List the built-in scenarios.
+    Scenarios,
+}
+
+#[derive(Debug, Args)]
+struct SimulateArgs {
+    /// Built-in scenario name (see `teleop-robot scenarios`) or path to a scenario TOML file.
+    #[arg(long, default_value = "sine")]
+    scenario: String,
+    /// Controller gains K1,K2,K3 [V/m, V/(m s), V s/m]; default: the paper's row A.
+    #[arg(long, default_value = "33,0.3,0.03", value_parser = parse_gains)]
+    gains: Gains,
+    /// Run length [s]; default: the scenario's.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Plant: `nominal` (nominal parameters, perfect sensors) or `emulated` (true parameters
+    /// offset from nominal, sensor noise).
+    #[arg(long, default_value = "nominal")]
+    plant: PlantKind,
+    /// Seed for sensor noise, random loads and random valve input.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output CSV path, `-` for stdout; no CSV when absent.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Open loop: drive the valve directly instead of the controller.
+    /// Forms: step:to=V,at=S[,from=V] | sine:amp=V,freq=HZ[,offset=V] | random:amp=V,hold=S.
+    #[arg(long)]
+    valve_input: Option<ValveInput>,
+    /// RK4 substeps per 1 ms tick (overrides the parameter file).
+    #[arg(long)]
+    substeps: Option<u32>,
+    /// Turn LuGre friction off (validation runs).
+    #[arg(long)]
+    no_friction: bool,
+    /// Turn leakage off (validation runs).
+    #[arg(long)]
+    no_leakage: bool,
+    /// Plant parameter file (TOML); default: the paper's values (deploy/config/plant.toml).
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Emulated-rig file (TOML: offsets, sensors, force_sensor); default: built-in.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+}
+
+fn parse_gains(s: &str) -> Result<Gains, String> {
+    s.parse::<Gains>().map_err(|e| e.to_string())
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Scenarios => {
+            let mut out = std::io::stdout().lock();
+            for (name, _) in BUILTIN {
+                let s = Scenario::load(name)?;
+                writeln!(out, "{name:<14} {:>6.1} s  {}", s.duration_s, s.description)?;
+            }
+            Ok(())
+        }
+        Command::Simulate(args) => simulate(args),
+    }
+}
+
+fn simulate(a: SimulateArgs) -> Result<()> {
+    let mut params: HydraulicParams = match &a.params {
+        Some(p) => config::load_toml(p)?,
+        None => HydraulicParams::default(),
+    };
+    if let Some(n) = a.substeps {
+        if n == 0 || n > 10_000 {
+            bail!("--substeps must be in 1..=10000, got {n}");
+        }
+        params.integrator.substeps = n;
+    }
+    let rig: RigConfig = match &a.rig {
+        Some(p) => config::load_toml(p)?,
+        None => RigConfig::default(),
+    };
+    let scenario = Scenario::load(&a.scenario)?;
+    scenario.check_stroke(params.cylinder.stroke_m)?;
+    let duration_s = a.duration_s.unwrap_or(scenario.duration_s);
+    if !duration_s.is_finite() || duration_s <= 0.0 || duration_s > 86_400.0 {
+        bail!("--duration-s must be in (0, 86400], got {duration_s}");
+    }
+    let cfg = SimConfig {
+        duration_s,
+        params,
+        rig,
+        plant: a.plant,
+        gains: a.gains,
+        valve_input: a.valve_input,
+        options: ModelOptions {
+            friction: !a.no_friction,
+            leakage: !a.no_leakage,
+        },
+        seed: a.seed,
+        ..SimConfig::new(scenario)
+    };
+
+    let mut out: Option<Box<dyn Write>> = match &a.csv {
+        None => None,
+        Some(p) if p.as_os_str() == "-" => Some(Box::new(BufWriter::new(std::io::stdout().lock()))),
+        Some(p) => Some(Box::new(BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        ))),
+    };
+    if let Some(w) = out.as_mut() {
+        writeln!(w, "{}", Row::CSV_HEADER)?;
+    }
+    let t0 = Instant::now();
+    let summary = sim::run(&cfg, |row| match out.as_mut() {
+        Some(w) => sim::write_csv_row(w, row),
+        None => Ok(()),
+    })?;
+    if let Some(mut w) = out {
+        w.flush().context("flushing CSV")?;
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    eprintln!(
+        "scenario={} plant={:?} gains={} ise_m2s={:.6e} max_abs_e_m={:.6} final_x_m={:.6} rows={} wall_s={:.3} speed={:.0}x",
+        cfg.scenario.name,
+        cfg.plant,
+        cfg.gains,
+        summary.ise_m2s,
+        summary.max_abs_e_m,
+        summary.final_x_m,
+        summary.rows,
+        wall_s,
+        cfg.duration_s / wall_s.max(1e-9),
+    );
+    if let Some(f) = summary.fault {
+        bail!("plant fault at row {}: {f}", summary.rows);
+    }
+    Ok(())
+}

@@ -1,0 +1,1 @@
+//! `teleop-tests`: end-to-end tests that start the binaries (see `tests/`).
