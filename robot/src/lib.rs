@@ -4,8 +4,11 @@
 //! - [`plant`]: the [`plant::Plant`] trait, the emulated rig, contact, sensors, scenarios.
 //! - [`control`]: the linear controller (pure).
 //! - [`sim`]: offline simulation in simulated time (`teleop-robot simulate`).
+//! - [`tuning`]: BF-PSO, PSO, BFO, cost and filtration, shadow simulator, intelligent switch.
 
 pub mod control;
 pub mod hydraulics;
 pub mod plant;
+pub mod runtime;
 pub mod sim;
+pub mod tuning;

@@ -31,6 +31,101 @@ enum Command {
     Simulate(SimulateArgs),
     /// List the built-in scenarios.
     Scenarios,
+    /// Run the whole intelligent scheme offline in simulated time: the emulated rig as the real
+    /// system; state observer, shadow simulator, optimiser, filtration and intelligent switch as
+    /// in operation. Prints a Table-3-like list of switches and per-window figures.
+    Tune(TuneArgs),
+    /// Read gain triples `K1,K2,K3` from stdin, one per line, and print the shadow cost of each
+    /// on one scenario window, one per line, in order: the ISE [m²·s], or `inf` when the
+    /// filtration rejects it (add `--explain` for the reason). Bad lines print
+    /// `error: line N: ...` in their place and make the exit status non-zero.
+    Evaluate(EvaluateArgs),
+    /// Run one optimiser on one scenario window with at most N evaluations and print the best
+    /// gains (last line: `best k1=… k2=… k3=… ise=… evals=…`).
+    Optimize(OptimizeArgs),
+}
+
+/// Where the scenario, parameters and tuner settings come from.
+#[derive(Debug, Args)]
+struct TunerCommon {
+    /// Built-in scenario name (see `teleop-robot scenarios`) or path to a scenario TOML file.
+    #[arg(long, default_value = "pressure-drop")]
+    scenario: String,
+    /// Seed of the rig (sensor noise, random loads) and of the searches.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Plant parameter file (TOML); default: the paper's values.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Emulated-rig file (TOML); default: built-in offsets and sensors.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Tuner file (TOML: [bfpso], [pso], [bfo], [bounds], [filtration], [switch]); default:
+    /// deploy/config/tuner.toml's values.
+    #[arg(long)]
+    tuner: Option<PathBuf>,
+    /// Threads for the shadow's batch evaluation (default: one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+struct TuneArgs {
+    #[command(flatten)]
+    common: TunerCommon,
+    /// Optimiser: bfpso | pso | bfo | none (`none` keeps the linear gains throughout).
+    #[arg(long, default_value = "bfpso")]
+    algo: String,
+    /// Window length T [s] (ISE reset after each window).
+    #[arg(long, default_value_t = 2.0)]
+    window_s: f64,
+    /// Most evaluations per window's search.
+    #[arg(long, default_value_t = 5000)]
+    budget: usize,
+    /// Run length [s]; default: the scenario's.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Write the switch ledger here (JSON lines, one decision per line).
+    #[arg(long)]
+    ledger: Option<PathBuf>,
+    /// Write per-window figures here (CSV: window,t_s,k1,k2,k3,real_ise,shadow_ise,switched).
+    #[arg(long)]
+    csv: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct WindowArgs {
+    /// Start of the window [s] (the linear gains run the rig up to it).
+    #[arg(long, default_value_t = 4.0)]
+    window_start_s: f64,
+    /// Window length [s].
+    #[arg(long, default_value_t = 2.0)]
+    window_s: f64,
+}
+
+#[derive(Debug, Args)]
+struct EvaluateArgs {
+    #[command(flatten)]
+    common: TunerCommon,
+    #[command(flatten)]
+    window: WindowArgs,
+    /// Add the filtration's reason after each cost: `ISE,accepted` or `inf,overshoot`.
+    #[arg(long)]
+    explain: bool,
+}
+
+#[derive(Debug, Args)]
+struct OptimizeArgs {
+    #[command(flatten)]
+    common: TunerCommon,
+    #[command(flatten)]
+    window: WindowArgs,
+    /// Optimiser: bfpso | pso | bfo.
+    #[arg(long, default_value = "bfpso")]
+    algo: String,
+    /// Most evaluations.
+    #[arg(long, default_value_t = 1000)]
+    budget: usize,
 }
 
 #[derive(Debug, Args)]
@@ -75,6 +170,8 @@ struct SimulateArgs {
     rig: Option<PathBuf>,
 }
 
+mod tune;
+
 fn parse_gains(s: &str) -> Result<Gains, String> {
     s.parse::<Gains>().map_err(|e| e.to_string())
 }
@@ -107,6 +204,9 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Simulate(args) => simulate(args),
+        Command::Tune(args) => tune::tune(args),
+        Command::Evaluate(args) => tune::evaluate(args),
+        Command::Optimize(args) => tune::optimize(args),
     }
 }
 

@@ -343,8 +343,9 @@ impl HydraulicModel {
         let fr = self.friction.eval(v, z);
         let f_ext = env.force_n(x, v);
         let f_stop = self.end_stop_n(x, v);
-        let mass = self.params.cylinder.mass_kg + inp.load_mass_kg;
-        let v_dot = (p1 * self.a1 - p2 * self.a2 - fr.force_n - f_ext - f_stop) / mass;
+        // 1/m depends on the inputs only: off the state's dependency chain.
+        let inv_mass = 1.0 / (self.params.cylinder.mass_kg + inp.load_mass_kg);
+        let v_dot = (p1 * self.a1 - p2 * self.a2 - fr.force_n - f_ext - f_stop) * inv_mass;
 
         SVector::<f64, 7>::from([us_dot, us_ddot, v, v_dot, p1_dot, p2_dot, fr.z_rate_mps])
     }
@@ -376,11 +377,22 @@ impl HydraulicModel {
         h_s: f64,
     ) {
         let y = s.0;
+        let half = 0.5 * h_s;
         let k1 = self.derivative(&y, inp, env);
-        let k2 = self.derivative(&(y + k1 * (0.5 * h_s)), inp, env);
-        let k3 = self.derivative(&(y + k2 * (0.5 * h_s)), inp, env);
-        let k4 = self.derivative(&(y + k3 * h_s), inp, env);
-        let mut next = y + (k1 + (k2 + k3) * 2.0 + k4) * (h_s / 6.0);
+        let mut t = y;
+        t.zip_apply(&k1, |a, k| *a += half * k);
+        let k2 = self.derivative(&t, inp, env);
+        t = y;
+        t.zip_apply(&k2, |a, k| *a += half * k);
+        let k3 = self.derivative(&t, inp, env);
+        t = y;
+        t.zip_apply(&k3, |a, k| *a += h_s * k);
+        let k4 = self.derivative(&t, inp, env);
+        let sixth = h_s / 6.0;
+        let mut next = y;
+        for i in 0..7 {
+            next[i] += sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        }
         next[ix::P1] = next[ix::P1].clamp(0.0, self.p_relief);
         next[ix::P2] = next[ix::P2].clamp(0.0, self.p_relief);
         s.0 = next;

@@ -1,0 +1,304 @@
+//! `tune`, `evaluate` and `optimize`: the intelligent scheme offline.
+
+use std::io::{BufRead, BufWriter, Write};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use teleop_common::config;
+use teleop_robot::control::Gains;
+use teleop_robot::hydraulics::HydraulicParams;
+use teleop_robot::plant::{RigConfig, Scenario};
+use teleop_robot::runtime::ThreadedRunner;
+use teleop_robot::tuning::config::TunerConfig;
+use teleop_robot::tuning::cost::ShadowCost;
+use teleop_robot::tuning::filtration::Filtration;
+use teleop_robot::tuning::offline::{self, TuneConfig};
+use teleop_robot::tuning::optim::{Algo, Bounds};
+use teleop_robot::tuning::shadow::{FiltrationConfig, Shadow};
+use teleop_robot::tuning::switch::Outcome;
+
+use crate::{EvaluateArgs, OptimizeArgs, TuneArgs, TunerCommon};
+
+fn base_config(c: &TunerCommon) -> Result<(TuneConfig, TunerConfig, ThreadedRunner)> {
+    let params: HydraulicParams = match &c.params {
+        Some(p) => config::load_toml(p)?,
+        None => HydraulicParams::default(),
+    };
+    let rig: RigConfig = match &c.rig {
+        Some(p) => config::load_toml(p)?,
+        None => RigConfig::default(),
+    };
+    let tuner: TunerConfig = match &c.tuner {
+        Some(p) => config::load_toml(p)?,
+        None => TunerConfig::default(),
+    };
+    let scenario = Scenario::load(&c.scenario)?;
+    scenario.check_stroke(params.cylinder.stroke_m)?;
+    let runner = match c.threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => ThreadedRunner::new(n),
+        None => ThreadedRunner::per_core(),
+    };
+    let cfg = TuneConfig {
+        params,
+        rig,
+        bounds: tuner.bounds,
+        filtration: tuner.filtration,
+        switch: tuner.switch,
+        seed: c.seed,
+        ..TuneConfig::new(scenario)
+    };
+    Ok((cfg, tuner, runner))
+}
+
+fn parse_algo(s: &str) -> Result<Algo> {
+    s.parse::<Algo>()
+        .map_err(|e| anyhow::anyhow!("--algo: {e}"))
+}
+
+pub fn tune(a: TuneArgs) -> Result<()> {
+    let (mut cfg, tuner, runner) = base_config(&a.common)?;
+    cfg.algo = match a.algo.as_str() {
+        "none" => None,
+        other => Some(tuner.algo_params(parse_algo(other)?)),
+    };
+    if let Some(d) = a.duration_s {
+        if !d.is_finite() || d <= 0.0 || d > 86_400.0 {
+            bail!("--duration-s must be in (0, 86400], got {d}");
+        }
+        cfg.duration_s = d;
+    }
+    if !a.window_s.is_finite() || a.window_s < 0.002 || a.window_s > cfg.duration_s {
+        bail!(
+            "--window-s must be in [0.002, duration], got {}",
+            a.window_s
+        );
+    }
+    if a.budget == 0 {
+        bail!("--budget must be at least 1");
+    }
+    cfg.window_s = a.window_s;
+    cfg.budget_evals = a.budget;
+
+    let t0 = Instant::now();
+    let report = offline::run(&cfg, &runner)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "scenario {} | algo {} | window {} s | {} windows | seed {} | {} thread(s) | {:.1} s wall",
+        cfg.scenario.name,
+        a.algo,
+        cfg.window_s,
+        report.windows.len(),
+        cfg.seed,
+        runner.threads(),
+        wall_s
+    )?;
+    writeln!(out, "switches (Table 3):")?;
+    writeln!(
+        out,
+        "  {:>7} {:>9} {:>8} {:>8}  {:>12} {:>12}  outcome",
+        "t_s", "K1", "K2", "K3", "real_ise", "shadow_ise"
+    )?;
+    let lin = cfg.switch.linear;
+    writeln!(
+        out,
+        "  {:>7.3} {:>9.3} {:>8.3} {:>8.4}  {:>12} {:>12}  start (linear)",
+        0.0, lin.k1, lin.k2, lin.k3, "-", "-"
+    )?;
+    for e in report
+        .ledger
+        .iter()
+        .filter(|e| matches!(e.outcome, Outcome::Switched | Outcome::RolledBack))
+    {
+        writeln!(
+            out,
+            "  {:>7.3} {:>9.3} {:>8.3} {:>8.4}  {:>12.5e} {:>12}  {:?}",
+            e.t_s,
+            e.to.k1,
+            e.to.k2,
+            e.to.k3,
+            e.real_ise_m2s,
+            e.shadow_ise_m2s.map_or("-".into(), |v| format!("{v:.5e}")),
+            e.outcome
+        )?;
+    }
+    writeln!(out, "windows:")?;
+    writeln!(
+        out,
+        "  {:>3} {:>7} {:>9} {:>8} {:>8}  {:>12} {:>12} {:>12} {:>6}  outcome",
+        "w", "t_s", "K1", "K2", "K3", "real_ise", "shadow_ise", "linear_est", "evals"
+    )?;
+    for w in &report.windows {
+        writeln!(
+            out,
+            "  {:>3} {:>7.3} {:>9.3} {:>8.3} {:>8.4}  {:>12.5e} {:>12} {:>12.5e} {:>6}  {:?}",
+            w.window,
+            w.t_s,
+            w.gains.k1,
+            w.gains.k2,
+            w.gains.k3,
+            w.real_ise_m2s,
+            w.shadow_ise_m2s.map_or("-".into(), |v| format!("{v:.5e}")),
+            w.linear_ise_est_m2s,
+            w.evaluations,
+            w.outcome
+        )?;
+    }
+    let half = cfg.duration_s / 2.0;
+    let t = &report.totals;
+    writeln!(
+        out,
+        "real ISE: first half {:.5e}, second half {:.5e} m2s | rejected: diverged {} saturated {} overshoot {} out-of-stroke {} | cut short {} | improvements {}",
+        report.real_ise_after(0.0) - report.real_ise_after(half),
+        report.real_ise_after(half),
+        t.diverged,
+        t.saturated,
+        t.overshoot,
+        t.out_of_stroke,
+        t.cut_short,
+        t.improvements
+    )?;
+    if let Some(f) = report.fault {
+        writeln!(out, "plant fault: {f}")?;
+    }
+
+    if let Some(p) = &a.ledger {
+        let mut w = BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        );
+        for e in &report.ledger {
+            serde_json::to_writer(&mut w, e)?;
+            writeln!(w)?;
+        }
+        w.flush()
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &a.csv {
+        let mut w = BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        );
+        writeln!(w, "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched")?;
+        for r in &report.windows {
+            writeln!(
+                w,
+                "{},{},{},{},{},{},{},{}",
+                r.window,
+                r.t_s,
+                r.gains.k1,
+                r.gains.k2,
+                r.gains.k3,
+                r.real_ise_m2s,
+                r.shadow_ise_m2s.map_or(String::new(), |v| v.to_string()),
+                u8::from(r.outcome == Outcome::Switched)
+            )?;
+        }
+        w.flush()
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+fn window_and_shadow(
+    c: &TunerCommon,
+    w: &crate::WindowArgs,
+) -> Result<(
+    TuneConfig,
+    TunerConfig,
+    ThreadedRunner,
+    teleop_robot::tuning::shadow::WindowData,
+    Shadow,
+)> {
+    let (cfg, tuner, runner) = base_config(c)?;
+    if w.window_start_s + w.window_s > cfg.scenario.duration_s + 1e-9 {
+        bail!(
+            "window [{}, {}] s lies past the scenario's {} s",
+            w.window_start_s,
+            w.window_start_s + w.window_s,
+            cfg.scenario.duration_s
+        );
+    }
+    let window = offline::record_window(&cfg, w.window_start_s, w.window_s)?;
+    let nominal = teleop_robot::hydraulics::HydraulicModel::new(cfg.params.clone());
+    let filtration: FiltrationConfig = cfg.filtration;
+    Ok((cfg, tuner, runner, window, Shadow::new(nominal, filtration)))
+}
+
+pub fn evaluate(a: EvaluateArgs) -> Result<()> {
+    let (_, _, _, window, shadow) = window_and_shadow(&a.common, &a.window)?;
+    let stdin = std::io::stdin().lock();
+    let mut out = BufWriter::new(std::io::stdout().lock());
+    let mut bad = 0usize;
+    for (i, line) in stdin.lines().enumerate() {
+        let line = line.context("reading stdin")?;
+        let text = line.trim();
+        if text.is_empty() || text.starts_with('#') {
+            continue;
+        }
+        match text.parse::<Gains>() {
+            Ok(g) => {
+                let e = shadow.evaluate(&window, g, f64::INFINITY);
+                let cost = e.cost();
+                if a.explain {
+                    let why = e.rejection.map_or("accepted", |r| r.name());
+                    writeln!(out, "{cost:e},{why}")?;
+                } else {
+                    writeln!(out, "{cost:e}")?;
+                }
+            }
+            Err(err) => {
+                bad += 1;
+                writeln!(out, "error: line {}: {err}", i + 1)?;
+            }
+        }
+    }
+    out.flush()?;
+    if bad > 0 {
+        bail!("{bad} bad line(s)");
+    }
+    Ok(())
+}
+
+pub fn optimize(a: OptimizeArgs) -> Result<()> {
+    let (cfg, tuner, runner, window, shadow) = window_and_shadow(&a.common, &a.window)?;
+    if a.budget == 0 {
+        bail!("--budget must be at least 1");
+    }
+    let algo = parse_algo(&a.algo)?;
+    let bounds = Bounds::new(cfg.bounds.lo.to_vec(), cfg.bounds.hi.to_vec())?;
+    let mut cost = ShadowCost::new(&shadow, &window, &runner, Filtration::new());
+    let mut opt = tuner.algo_params(algo).build()?;
+    let t0 = Instant::now();
+    let r = opt.run(&mut cost, &bounds, a.budget, a.common.seed)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    let mut out = std::io::stdout().lock();
+    let c = cost.filtration().counts();
+    writeln!(
+        out,
+        "algo {} | scenario {} | window [{}, {}] s | {:.2} s wall | cache hits {} | rejected {} (diverged {} saturated {} overshoot {} out-of-stroke {}) | cut short {}",
+        algo,
+        cfg.scenario.name,
+        a.window.window_start_s,
+        a.window.window_start_s + a.window.window_s,
+        wall_s,
+        r.cache_hits,
+        c.rejected(),
+        c.diverged,
+        c.saturated,
+        c.overshoot,
+        c.out_of_stroke,
+        c.cut_short
+    )?;
+    for (evals, best) in cost.filtration().improvements() {
+        writeln!(out, "improvement at eval {evals}: ise={best:e}")?;
+    }
+    let [k1, k2, k3] = [0, 1, 2].map(|i| r.best_x.get(i).copied().unwrap_or(f64::NAN));
+    writeln!(
+        out,
+        "best k1={k1} k2={k2} k3={k3} ise={:e} evals={}",
+        r.best_cost, r.evaluations
+    )?;
+    Ok(())
+}

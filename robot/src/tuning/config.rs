@@ -1,0 +1,88 @@
+//! The tuner's configuration file (`deploy/config/tuner.toml`): optimiser parameters, gain
+//! bounds, filtration and switch. Every key optional, unknown keys refused.
+
+use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate};
+
+use super::cost::GainBounds;
+use super::optim::{Algo, AlgoParams, BfPsoParams, BfoParams, PsoParams};
+use super::shadow::FiltrationConfig;
+use super::switch::SwitchConfig;
+
+/// The tuner file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TunerConfig {
+    /// BF-PSO parameters.
+    pub bfpso: BfPsoParams,
+    /// Plain PSO parameters (baseline).
+    pub pso: PsoParams,
+    /// Plain BFO parameters (baseline).
+    pub bfo: BfoParams,
+    /// Search bounds on K1, K2, K3.
+    pub bounds: GainBounds,
+    /// Filtration bounds.
+    pub filtration: FiltrationConfig,
+    /// Intelligent switch.
+    pub switch: SwitchConfig,
+}
+
+impl TunerConfig {
+    /// The parameters of `algo` from this file.
+    pub fn algo_params(&self, algo: Algo) -> AlgoParams {
+        match algo {
+            Algo::BfPso => AlgoParams::BfPso(self.bfpso.clone()),
+            Algo::Pso => AlgoParams::Pso(self.pso.clone()),
+            Algo::Bfo => AlgoParams::Bfo(self.bfo.clone()),
+        }
+    }
+}
+
+impl Validate for TunerConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        for algo in Algo::ALL {
+            if let Err(e) = self.algo_params(algo).validate() {
+                return Err(Invalid::new(algo.name(), e.to_string()));
+            }
+        }
+        self.bounds.validate().map_err(|e| e.prefixed("bounds"))?;
+        self.filtration
+            .validate()
+            .map_err(|e| e.prefixed("filtration"))?;
+        self.switch.validate().map_err(|e| e.prefixed("switch"))
+    }
+}
+
+/// The shipped tuner file, which lists every default.
+pub const DEFAULT_TUNER_TOML: &str = include_str!("../../../deploy/config/tuner.toml");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_common::config::parse_toml;
+
+    #[test]
+    fn shipped_file_lists_exactly_the_defaults() {
+        let c: TunerConfig = parse_toml(DEFAULT_TUNER_TOML, "tuner.toml").unwrap();
+        assert_eq!(c, TunerConfig::default());
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let e = parse_toml::<TunerConfig>("[bfpso]\ns = 3\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bfpso"), "{e}");
+        let e = parse_toml::<TunerConfig>(
+            "[bounds]\nlo = [1.0, 0.0, 0.0]\nhi = [0.5, 1.0, 1.0]\n",
+            "t",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("bounds.hi[0]"), "{e}");
+        let e = parse_toml::<TunerConfig>("[switch]\nblend = 1.0\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("blend"), "{e}");
+    }
+}

@@ -1,0 +1,186 @@
+//! The cost: ISE over a window with reset (the paper's forgetting factor), and the
+//! adapter that lets an optimiser search gains on the shadow simulator.
+
+use super::filtration::Filtration;
+use super::optim::Cost;
+use super::shadow::{BatchRunner, Evaluation, Shadow, WindowData};
+use crate::control::Gains;
+
+/// ISE `J = ∫ e² dt` over windows of fixed length; reset to zero after each window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WindowedIse {
+    window_ticks: usize,
+    dt_s: f64,
+    ticks: usize,
+    acc_m2s: f64,
+}
+
+impl WindowedIse {
+    /// Windows of `window_ticks` ticks of `dt_s` each (`window_ticks ≥ 1`).
+    pub fn new(window_ticks: usize, dt_s: f64) -> Self {
+        Self {
+            window_ticks: window_ticks.max(1),
+            dt_s,
+            ticks: 0,
+            acc_m2s: 0.0,
+        }
+    }
+
+    /// Adds one tick's error; at the end of a window returns its ISE and starts the next.
+    pub fn push(&mut self, e_m: f64) -> Option<f64> {
+        self.acc_m2s += e_m * e_m * self.dt_s;
+        self.ticks += 1;
+        if self.ticks == self.window_ticks {
+            let j = self.acc_m2s;
+            self.acc_m2s = 0.0;
+            self.ticks = 0;
+            Some(j)
+        } else {
+            None
+        }
+    }
+
+    /// The running ISE of the current window [m²·s].
+    pub fn partial_m2s(&self) -> f64 {
+        self.acc_m2s
+    }
+}
+
+/// Gain bounds of the search: `[K1, K2, K3]` low and high.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GainBounds {
+    /// Lowest K1, K2, K3.
+    pub lo: [f64; 3],
+    /// Highest K1, K2, K3.
+    pub hi: [f64; 3],
+}
+
+impl Default for GainBounds {
+    fn default() -> Self {
+        Self {
+            lo: [5.0, 0.0, 0.0],
+            hi: [200.0, 2.0, 0.5],
+        }
+    }
+}
+
+impl teleop_common::config::Validate for GainBounds {
+    fn validate(&self) -> Result<(), teleop_common::config::Invalid> {
+        for i in 0..3 {
+            teleop_common::config::non_negative(&format!("lo[{i}]"), self.lo[i])?;
+            teleop_common::config::finite(&format!("hi[{i}]"), self.hi[i])?;
+            if self.hi[i] <= self.lo[i] {
+                return Err(teleop_common::config::Invalid::new(
+                    format!("hi[{i}]"),
+                    "must be above lo",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The optimiser's view of the shadow: a [`Cost`] over `[K1, K2, K3]` on one window.
+/// Every evaluation passes through the [`Filtration`].
+pub struct ShadowCost<'a> {
+    shadow: &'a Shadow,
+    window: &'a WindowData,
+    runner: &'a dyn BatchRunner,
+    filtration: Filtration,
+}
+
+impl std::fmt::Debug for ShadowCost<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ShadowCost")
+            .field("window", &self.window.index)
+            .field("filtration", &self.filtration)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<'a> ShadowCost<'a> {
+    /// A cost on `window`, evaluated by `shadow` through `runner`.
+    pub fn new(
+        shadow: &'a Shadow,
+        window: &'a WindowData,
+        runner: &'a dyn BatchRunner,
+        filtration: Filtration,
+    ) -> Self {
+        Self {
+            shadow,
+            window,
+            runner,
+            filtration,
+        }
+    }
+
+    /// The filtration's record.
+    pub fn filtration(&self) -> &Filtration {
+        &self.filtration
+    }
+
+    /// Gives the filtration's record back.
+    pub fn into_filtration(self) -> Filtration {
+        self.filtration
+    }
+}
+
+impl Cost for ShadowCost<'_> {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn evaluate_batch(&mut self, xs: &[Vec<f64>], bounds: &[f64], out: &mut [f64]) {
+        let gains: Vec<Gains> = xs
+            .iter()
+            .map(|x| Gains {
+                k1: x.first().copied().unwrap_or(f64::NAN),
+                k2: x.get(1).copied().unwrap_or(f64::NAN),
+                k3: x.get(2).copied().unwrap_or(f64::NAN),
+            })
+            .collect();
+        let mut evals = vec![
+            Evaluation {
+                ise_m2s: f64::INFINITY,
+                cut_short: false,
+                rejection: None,
+            };
+            gains.len()
+        ];
+        let (shadow, window) = (self.shadow, self.window);
+        self.runner.run(&mut evals, &|i| {
+            let cutoff = bounds.get(i).copied().unwrap_or(f64::INFINITY);
+            shadow.evaluate(
+                window,
+                gains[i],
+                if cutoff.is_nan() {
+                    f64::INFINITY
+                } else {
+                    cutoff
+                },
+            )
+        });
+        for ((g, e), o) in gains.iter().zip(&evals).zip(out.iter_mut()) {
+            self.filtration.observe(*g, e);
+            *o = e.cost();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windowed_ise_resets_after_each_window() {
+        let mut j = WindowedIse::new(3, 0.5);
+        assert_eq!(j.push(1.0), None);
+        assert_eq!(j.push(1.0), None);
+        assert_eq!(j.push(2.0), Some(0.5 + 0.5 + 2.0));
+        assert_eq!(j.partial_m2s(), 0.0, "forgetting factor: reset");
+        assert_eq!(j.push(0.0), None);
+        assert_eq!(j.push(0.0), None);
+        assert_eq!(j.push(0.0), Some(0.0));
+    }
+}

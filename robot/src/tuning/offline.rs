@@ -1,0 +1,535 @@
+//! The whole scheme offline, in simulated time (`teleop-robot tune`): the emulated rig as the
+//! real system; the state observer, shadow simulator, optimiser, filtration and intelligent
+//! switch as in operation.
+//!
+//! Timing: the tuner searches on each finished window and the switch decides at its end; in
+//! simulated time the search takes no time, so its gains can act from the next window on.
+//! (Live, a default BF-PSO search takes about one window of wall time: see the benchmark.)
+
+use serde::Serialize;
+
+use super::cost::{GainBounds, ShadowCost, WindowedIse};
+use super::filtration::{Filtration, FiltrationCounts, Vetted};
+use super::optim::{AlgoParams, Bounds, OptimError};
+use super::shadow::{BatchRunner, FiltrationConfig, Shadow, StateObserver, TICK_S, WindowData};
+use super::switch::{IntelligentSwitch, LedgerEntry, Outcome, SwitchConfig, WindowReport};
+use crate::control::{Gains, Pid, PidConfig};
+use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
+use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
+
+/// Everything an offline tuning run needs.
+#[derive(Debug, Clone)]
+pub struct TuneConfig {
+    /// The scenario (reference, disturbances, duration).
+    pub scenario: Scenario,
+    /// Run length [s].
+    pub duration_s: f64,
+    /// Nominal parameters (the shadow's model; the rig applies its offsets to them).
+    pub params: HydraulicParams,
+    /// The emulated rig's offsets and sensors.
+    pub rig: RigConfig,
+    /// Controller settings.
+    pub pid: PidConfig,
+    /// The optimiser and its parameters; `None` keeps the linear gains throughout.
+    pub algo: Option<AlgoParams>,
+    /// Window length T [s].
+    pub window_s: f64,
+    /// Most evaluations per window's search.
+    pub budget_evals: usize,
+    /// Search bounds.
+    pub bounds: GainBounds,
+    /// Filtration bounds.
+    pub filtration: FiltrationConfig,
+    /// Switch settings (its `linear` gains are the starting gains).
+    pub switch: SwitchConfig,
+    /// Seed of the rig (noise, loads) and of the searches.
+    pub seed: u64,
+    /// Remember every rejected gain set (audit; costs memory).
+    pub record_rejections: bool,
+}
+
+impl TuneConfig {
+    /// Defaults: BF-PSO, 2 s windows, the paper's gains A as the linear controller.
+    pub fn new(scenario: Scenario) -> Self {
+        Self {
+            duration_s: scenario.duration_s,
+            scenario,
+            params: HydraulicParams::default(),
+            rig: RigConfig::default(),
+            pid: PidConfig::default(),
+            algo: Some(AlgoParams::BfPso(Default::default())),
+            window_s: 2.0,
+            budget_evals: 5000,
+            bounds: GainBounds::default(),
+            filtration: FiltrationConfig::default(),
+            switch: SwitchConfig::default(),
+            seed: 1,
+            record_rejections: false,
+        }
+    }
+}
+
+/// One window of the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct WindowRecord {
+    /// Window index.
+    pub window: u64,
+    /// End of the window [s].
+    pub t_s: f64,
+    /// The gains in the real loop at the window's end (after any blend in it).
+    pub gains: Gains,
+    /// The real loop's ISE over the window [m²·s].
+    pub real_ise_m2s: f64,
+    /// The best vetted candidate's shadow ISE on the window, if the search found one [m²·s].
+    pub shadow_ise_m2s: Option<f64>,
+    /// Shadow ISE of the linear gains on the window [m²·s].
+    pub linear_ise_est_m2s: f64,
+    /// The switch's decision at the window's end.
+    pub outcome: Outcome,
+    /// Real evaluations the search spent.
+    pub evaluations: usize,
+    /// The filtration's counts for this window's search.
+    pub counts: FiltrationCounts,
+}
+
+/// What a run produced.
+#[derive(Debug, Clone, Default)]
+pub struct TuneReport {
+    /// Every window, in order.
+    pub windows: Vec<WindowRecord>,
+    /// Every switch decision.
+    pub ledger: Vec<LedgerEntry>,
+    /// Filtration counts over the whole run.
+    pub totals: FiltrationCounts,
+    /// Every gain set the switch sent to the real loop (blend targets), in order.
+    pub reached_loop: Vec<Gains>,
+    /// Every rejected candidate, when recording.
+    pub rejected: Vec<Gains>,
+    /// Best-ISE-versus-evaluations of each window's search (convergence).
+    pub convergence: Vec<Vec<(usize, f64)>>,
+    /// A plant fault that ended the run early.
+    pub fault: Option<PlantFault>,
+}
+
+impl TuneReport {
+    /// Sum of the real ISE over windows whose end lies after `from_s` [m²·s].
+    pub fn real_ise_after(&self, from_s: f64) -> f64 {
+        self.windows
+            .iter()
+            .filter(|w| w.t_s - 0.5 * TICK_S > from_s)
+            .map(|w| w.real_ise_m2s)
+            .sum()
+    }
+}
+
+/// Why a run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum TuneError {
+    /// Bad optimiser parameters or bounds.
+    #[error(transparent)]
+    Optim(#[from] OptimError),
+    /// Bad window.
+    #[error("window_s must be at least 2 ticks and at most the run, got {0} s")]
+    Window(f64),
+}
+
+/// A hook that may replace the switch's decision at a window's end (tests: forced proposals).
+pub type ForceHook<'a> = dyn FnMut(u64, &mut IntelligentSwitch, f64) -> Option<LedgerEntry> + 'a;
+
+/// Runs the scheme; `runner` evaluates the shadow's batches.
+pub fn run(cfg: &TuneConfig, runner: &dyn BatchRunner) -> Result<TuneReport, TuneError> {
+    run_with_hook(cfg, runner, &mut |_, _, _| None)
+}
+
+/// As [`run`], with a hook called at each window's end before the switch decides.
+pub fn run_with_hook(
+    cfg: &TuneConfig,
+    runner: &dyn BatchRunner,
+    hook: &mut ForceHook<'_>,
+) -> Result<TuneReport, TuneError> {
+    let window_ticks = (cfg.window_s / TICK_S).round() as usize;
+    let total_ticks = (cfg.duration_s / TICK_S).round() as usize;
+    if window_ticks < 2 || window_ticks > total_ticks.max(2) || !cfg.window_s.is_finite() {
+        return Err(TuneError::Window(cfg.window_s));
+    }
+    let bounds = Bounds::new(cfg.bounds.lo.to_vec(), cfg.bounds.hi.to_vec())?;
+    if let Some(a) = &cfg.algo {
+        a.validate()?;
+    }
+    let nominal = HydraulicModel::with_options(cfg.params.clone(), ModelOptions::default());
+    let shadow = Shadow::new(nominal.clone(), cfg.filtration);
+    let mut rig = EmulatedRig::new(
+        &cfg.params,
+        cfg.rig,
+        ModelOptions::default(),
+        &cfg.scenario,
+        cfg.seed,
+    );
+    let mut observer = StateObserver::new(nominal);
+    let mut pid = Pid::new(cfg.pid);
+    let mut switch = IntelligentSwitch::new(cfg.switch);
+    let linear = cfg.switch.linear;
+    let mut ise = WindowedIse::new(window_ticks, TICK_S);
+    let mut report = TuneReport::default();
+
+    let mut window_index = 0u64;
+    let mut w_start: Option<(f64, crate::hydraulics::HydraulicState, Pid)> = None;
+    let (mut refs, mut ps, mut fext) = (
+        Vec::with_capacity(window_ticks),
+        Vec::with_capacity(window_ticks),
+        Vec::with_capacity(window_ticks),
+    );
+
+    for k in 0..total_ticks {
+        let t_s = k as f64 * TICK_S;
+        let meas = rig.measure();
+        if w_start.is_none() {
+            w_start = Some((t_s, observer.estimate(&meas), pid.clone()));
+        }
+        let r = cfg.scenario.reference.at(t_s);
+        let gains = switch.gains_at(t_s);
+        let e = r - meas.x_m;
+        let u = pid.update(&gains, e, TICK_S).u_v;
+        refs.push(r);
+        ps.push(meas.ps_pa);
+        fext.push(meas.force_n);
+        observer.update(&meas, u);
+        if let Err(f) = rig.step(u, TICK_S) {
+            report.fault = Some(f);
+            break;
+        }
+        let Some(real_ise) = ise.push(e) else {
+            continue;
+        };
+        // A window has ended at t_end.
+        let t_end = (k + 1) as f64 * TICK_S;
+        let Some((t0_s, initial, pid0)) = w_start.take() else {
+            continue;
+        };
+        let window = WindowData {
+            index: window_index,
+            t0_s,
+            initial,
+            pid: pid0,
+            reference_m: std::mem::take(&mut refs),
+            ps_pa: std::mem::take(&mut ps),
+            fext_n: std::mem::take(&mut fext),
+        };
+        let (best, evaluations, counts, curve, rejected) =
+            search(cfg, &shadow, &window, runner, &bounds, window_index)?;
+        report.totals.add(&counts);
+        report.rejected.extend(rejected);
+        report.convergence.push(curve);
+        let linear_est = shadow.evaluate(&window, linear, f64::INFINITY);
+        let linear_ise_est_m2s = if linear_est.rejection.is_some() {
+            f64::INFINITY
+        } else {
+            linear_est.ise_m2s
+        };
+        let current = switch.target();
+        let current_shadow_ise_m2s = if current == linear {
+            Some(linear_ise_est_m2s)
+        } else {
+            let e = shadow.evaluate(&window, current, f64::INFINITY);
+            Some(if e.rejection.is_some() {
+                f64::INFINITY
+            } else {
+                e.ise_m2s
+            })
+        };
+        let wr = WindowReport {
+            window: window_index,
+            t_end_s: t_end,
+            real_ise_m2s: real_ise,
+            linear_ise_est_m2s,
+            best,
+            current_shadow_ise_m2s,
+        };
+        let target_before = switch.target();
+        let entry = match hook(window_index, &mut switch, t_end) {
+            Some(forced) => forced,
+            None => switch.decide(t_end, &wr),
+        };
+        if switch.target() != target_before {
+            report.reached_loop.push(switch.target());
+        }
+        report.windows.push(WindowRecord {
+            window: window_index,
+            t_s: t_end,
+            gains,
+            real_ise_m2s: real_ise,
+            shadow_ise_m2s: best.map(|b| b.shadow_ise_m2s()),
+            linear_ise_est_m2s,
+            outcome: entry.outcome,
+            evaluations,
+            counts,
+        });
+        report.ledger.push(entry);
+        window_index += 1;
+        refs.reserve(window_ticks);
+        ps.reserve(window_ticks);
+        fext.reserve(window_ticks);
+    }
+    Ok(report)
+}
+
+type SearchOutcome = (
+    Option<Vetted>,
+    usize,
+    FiltrationCounts,
+    Vec<(usize, f64)>,
+    Vec<Gains>,
+);
+
+fn search(
+    cfg: &TuneConfig,
+    shadow: &Shadow,
+    window: &WindowData,
+    runner: &dyn BatchRunner,
+    bounds: &Bounds,
+    window_index: u64,
+) -> Result<SearchOutcome, TuneError> {
+    let Some(algo) = &cfg.algo else {
+        return Ok((None, 0, FiltrationCounts::default(), Vec::new(), Vec::new()));
+    };
+    let filtration = if cfg.record_rejections {
+        Filtration::recording_rejections()
+    } else {
+        Filtration::new()
+    };
+    let mut cost = ShadowCost::new(shadow, window, runner, filtration);
+    let mut opt = algo.clone().build()?;
+    let seed = cfg
+        .seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(window_index);
+    let result = opt.run(&mut cost, bounds, cfg.budget_evals, seed)?;
+    let f = cost.into_filtration();
+    let rejected = f.rejected().map(<[Gains]>::to_vec).unwrap_or_default();
+    Ok((
+        f.best(),
+        result.evaluations,
+        *f.counts(),
+        result.history,
+        rejected,
+    ))
+}
+
+/// The window `[start_s, start_s + window_s)` of `cfg.scenario` as the tuner would see it with
+/// the linear gains in the loop from t = 0: the fixed cost of `teleop-robot evaluate` and
+/// `optimize`, so that any optimiser can be compared on exactly the same window.
+pub fn record_window(
+    cfg: &TuneConfig,
+    start_s: f64,
+    window_s: f64,
+) -> Result<WindowData, TuneError> {
+    let start_tick = (start_s / TICK_S).round() as usize;
+    let window_ticks = (window_s / TICK_S).round() as usize;
+    if !start_s.is_finite() || start_s < 0.0 || !window_s.is_finite() || window_ticks < 2 {
+        return Err(TuneError::Window(window_s));
+    }
+    let nominal = HydraulicModel::with_options(cfg.params.clone(), ModelOptions::default());
+    let mut rig = EmulatedRig::new(
+        &cfg.params,
+        cfg.rig,
+        ModelOptions::default(),
+        &cfg.scenario,
+        cfg.seed,
+    );
+    let mut observer = StateObserver::new(nominal);
+    let mut pid = Pid::new(cfg.pid);
+    let linear = cfg.switch.linear;
+    let mut window = WindowData {
+        index: 0,
+        t0_s: start_tick as f64 * TICK_S,
+        initial: rig.state().to_owned(),
+        pid: pid.clone(),
+        reference_m: Vec::with_capacity(window_ticks),
+        ps_pa: Vec::with_capacity(window_ticks),
+        fext_n: Vec::with_capacity(window_ticks),
+    };
+    for k in 0..start_tick + window_ticks {
+        let t_s = k as f64 * TICK_S;
+        let meas = rig.measure();
+        if k == start_tick {
+            window.initial = observer.estimate(&meas);
+            window.pid = pid.clone();
+        }
+        let r = cfg.scenario.reference.at(t_s);
+        let u = pid.update(&linear, r - meas.x_m, TICK_S).u_v;
+        if k >= start_tick {
+            window.reference_m.push(r);
+            window.ps_pa.push(meas.ps_pa);
+            window.fext_n.push(meas.force_n);
+        }
+        observer.update(&meas, u);
+        if rig.step(u, TICK_S).is_err() {
+            break;
+        }
+    }
+    Ok(window)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::ThreadedRunner;
+
+    fn cfg(name: &str) -> TuneConfig {
+        TuneConfig::new(Scenario::load(name).unwrap())
+    }
+
+    /// The paper's headline (Table 3: 0.0208 → 0.0088, 2.4×): starting from gains A, the
+    /// real rig's ISE over the second half of the run is at least 2× lower than with gains A
+    /// throughout, on the same windows.
+    fn halves_the_second_half_ise(name: &str) {
+        let runner = ThreadedRunner::new(2);
+        let tuned_cfg = cfg(name);
+        let tuned = run(&tuned_cfg, &runner).unwrap();
+        let linear = run(
+            &TuneConfig {
+                algo: None,
+                ..tuned_cfg.clone()
+            },
+            &runner,
+        )
+        .unwrap();
+        assert!(tuned.fault.is_none() && linear.fault.is_none());
+        let half = tuned_cfg.duration_s / 2.0;
+        let (j_tuned, j_linear) = (tuned.real_ise_after(half), linear.real_ise_after(half));
+        let switches: Vec<String> = tuned
+            .ledger
+            .iter()
+            .filter(|e| e.outcome == Outcome::Switched)
+            .map(|e| format!("{:.0}s→{}", e.t_s, e.to))
+            .collect();
+        eprintln!(
+            "{name}: second-half real ISE tuned {j_tuned:.4e} vs gains A {j_linear:.4e}: {:.1}× lower; switches {switches:?}",
+            j_linear / j_tuned
+        );
+        assert!(
+            j_linear >= 2.0 * j_tuned,
+            "{name}: {j_tuned:e} vs {j_linear:e}"
+        );
+    }
+
+    #[test]
+    fn tuning_halves_ise_sine() {
+        halves_the_second_half_ise("sine");
+    }
+
+    #[test]
+    fn tuning_halves_ise_pulse() {
+        halves_the_second_half_ise("pulse");
+    }
+
+    #[test]
+    fn tuning_halves_ise_pressure_drop() {
+        halves_the_second_half_ise("pressure-drop");
+    }
+
+    #[test]
+    fn tuning_halves_ise_mass() {
+        halves_the_second_half_ise("mass");
+    }
+
+    #[test]
+    fn tuning_halves_ise_contact() {
+        halves_the_second_half_ise("contact-slow");
+    }
+
+    /// With bounds wide enough that the search meets unstable, saturating and overshooting
+    /// gains, not one rejected gain set reaches the real loop.
+    #[test]
+    fn no_rejected_candidate_reaches_the_real_loop() {
+        let mut c = cfg("pulse");
+        c.duration_s = 10.0;
+        c.bounds = GainBounds {
+            lo: [0.0, 0.0, 0.0],
+            hi: [3000.0, 50.0, 20.0],
+        };
+        c.budget_evals = 400;
+        c.record_rejections = true;
+        let r = run(&c, &ThreadedRunner::new(2)).unwrap();
+        eprintln!(
+            "rejected {} (diverged {}, saturated {}, overshoot {}, out-of-stroke {}); {} gain sets reached the loop",
+            r.rejected.len(),
+            r.totals.diverged,
+            r.totals.saturated,
+            r.totals.overshoot,
+            r.totals.out_of_stroke,
+            r.reached_loop.len()
+        );
+        assert!(
+            r.rejected.len() > 50,
+            "the test needs rejections to mean anything"
+        );
+        assert!(!r.reached_loop.is_empty());
+        assert_eq!(r.rejected.len() as u64, r.totals.rejected());
+        for g in &r.reached_loop {
+            assert!(
+                !r.rejected.contains(g),
+                "{g} was rejected yet reached the loop"
+            );
+        }
+    }
+
+    /// A forced bad proposal (sluggish gains) is rolled back at the end of the next window.
+    #[test]
+    fn forced_bad_proposal_rolls_back_within_one_window() {
+        let mut c = cfg("sine");
+        c.duration_s = 10.0;
+        c.algo = None;
+        let bad = Gains {
+            k1: 6.0,
+            k2: 0.0,
+            k3: 0.0,
+        };
+        let mut hook = |w: u64, sw: &mut IntelligentSwitch, t: f64| {
+            (w == 1).then(|| sw.force(t, Vetted::new(bad, 0.0), "test: forced bad proposal"))
+        };
+        let r = run_with_hook(&c, &super::super::shadow::SerialRunner, &mut hook).unwrap();
+        let outcomes: Vec<Outcome> = r.ledger.iter().map(|e| e.outcome).collect();
+        eprintln!(
+            "forced bad proposal: {outcomes:?}; real ISE per window {:?}",
+            r.windows.iter().map(|w| w.real_ise_m2s).collect::<Vec<_>>()
+        );
+        assert_eq!(r.ledger[1].to, bad);
+        assert_eq!(
+            r.ledger[2].outcome,
+            Outcome::RolledBack,
+            "{:?}",
+            r.ledger[2]
+        );
+        assert_eq!(r.ledger[2].to, c.switch.linear);
+        assert!(r.windows[2].real_ise_m2s > r.windows[2].linear_ise_est_m2s);
+    }
+
+    #[test]
+    fn a_seed_repeats_a_run_exactly() {
+        let mut c = cfg("pulse");
+        c.duration_s = 4.0;
+        c.budget_evals = 200;
+        let a = run(&c, &ThreadedRunner::new(2)).unwrap();
+        let b = run(&c, &super::super::shadow::SerialRunner).unwrap();
+        assert_eq!(a.ledger, b.ledger, "threads must not change the result");
+        let w: Vec<f64> = a.windows.iter().map(|w| w.real_ise_m2s).collect();
+        let v: Vec<f64> = b.windows.iter().map(|w| w.real_ise_m2s).collect();
+        assert_eq!(w, v);
+    }
+
+    #[test]
+    fn bad_windows_are_refused() {
+        let mut c = cfg("sine");
+        c.window_s = 0.0;
+        assert!(matches!(
+            run(&c, &super::super::shadow::SerialRunner),
+            Err(TuneError::Window(_))
+        ));
+        c.window_s = 1e6;
+        assert!(matches!(
+            run(&c, &super::super::shadow::SerialRunner),
+            Err(TuneError::Window(_))
+        ));
+    }
+}

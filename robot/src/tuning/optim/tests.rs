@@ -1,0 +1,770 @@
+//! Tests of the optimiser module (deterministic: fixed seeds, no clocks).
+
+use std::collections::HashMap;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::cache::{Evaluator, Exhausted};
+use super::forage::{Bacterium, disperse};
+use super::space::Space;
+use super::*;
+
+// ---------------------------------------------------------------- test functions
+
+fn sphere(x: &[f64]) -> f64 {
+    x.iter().map(|v| v * v).sum()
+}
+
+fn rosenbrock(x: &[f64]) -> f64 {
+    x.windows(2)
+        .map(|w| 100.0 * (w[1] - w[0] * w[0]).powi(2) + (1.0 - w[0]).powi(2))
+        .sum()
+}
+
+fn rastrigin(x: &[f64]) -> f64 {
+    10.0 * x.len() as f64
+        + x.iter()
+            .map(|v| v * v - 10.0 * (std::f64::consts::TAU * v).cos())
+            .sum::<f64>()
+}
+
+type TestFn = fn(&[f64]) -> f64;
+
+fn sphere_box() -> Bounds {
+    Bounds::cube(3, -5.12, 5.12).expect("valid bounds")
+}
+
+fn rosenbrock_box() -> Bounds {
+    Bounds::cube(3, -2.0, 2.0).expect("valid bounds")
+}
+
+/// BF-PSO with a longer run (Ned = 4, ~2.6k evaluations) and the step shrinking to 0.005.
+fn bfpso_long() -> AlgoParams {
+    AlgoParams::BfPso(BfPsoParams {
+        ned: 4,
+        step_size_end: 0.005,
+        ..BfPsoParams::default()
+    })
+}
+
+const SEEDS: std::ops::Range<u64> = 0..8;
+
+/// Runs `params` on `f` for every seed in `SEEDS`; returns (best costs, best of initial batch).
+fn run_seeds(params: &AlgoParams, f: TestFn, bounds: &Bounds, budget: usize) -> Vec<(f64, f64)> {
+    SEEDS
+        .map(|seed| {
+            let mut opt = params.clone().build().expect("valid params");
+            let mut cost = FnCost::new(3, f);
+            let r = opt.run(&mut cost, bounds, budget, seed).expect("run");
+            assert!(r.evaluations <= budget);
+            (r.best_cost, r.history[0].1)
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Every seed below `max_all`, median below `max_median`.
+fn assert_converges(
+    params: AlgoParams,
+    f: TestFn,
+    bounds: Bounds,
+    budget: usize,
+    max_all: f64,
+    max_median: f64,
+) {
+    let runs = run_seeds(&params, f, &bounds, budget);
+    let bests: Vec<f64> = runs.iter().map(|r| r.0).collect();
+    for (seed, &b) in SEEDS.zip(&bests) {
+        assert!(
+            b < max_all,
+            "{:?} seed {seed}: best {b} >= {max_all}",
+            params.algo()
+        );
+    }
+    let m = median(bests);
+    assert!(
+        m < max_median,
+        "{:?}: median {m} >= {max_median}",
+        params.algo()
+    );
+}
+
+/// Every seed ends below `max_ratio` times the best cost of its initial population.
+fn assert_improves(params: AlgoParams, f: TestFn, bounds: Bounds, budget: usize, max_ratio: f64) {
+    for (seed, (best, initial)) in SEEDS.zip(run_seeds(&params, f, &bounds, budget)) {
+        assert!(
+            best < max_ratio * initial,
+            "{:?} seed {seed}: best {best} vs initial {initial}",
+            params.algo()
+        );
+    }
+}
+
+// Thresholds: the comments give what was observed, over seeds 0..40 and over the tests' seeds
+// 0..8; every assert sits above the 40-seed maximum (and median).
+
+#[test]
+fn bfpso_sphere() {
+    // 40 seeds: max 1.4e-4, median 1.9e-5; seeds 0..8: max 7.0e-5
+    assert_converges(bfpso_long(), sphere, sphere_box(), 10_000, 1e-3, 1e-4);
+}
+
+#[test]
+fn bfpso_default_sphere() {
+    // default parameters, natural run (~1.1-1.2k evals): 40 seeds max 3.3e-3, median 3.9e-4;
+    // seeds 0..8 max 1.4e-3
+    let p = Algo::BfPso.default_params();
+    assert_converges(p, sphere, sphere_box(), 10_000, 1e-2, 2e-3);
+}
+
+#[test]
+fn bfpso_rosenbrock() {
+    // 40 seeds: max 0.27, median 0.024; seeds 0..8: max 0.040
+    assert_converges(bfpso_long(), rosenbrock, rosenbrock_box(), 10_000, 1.0, 0.2);
+}
+
+#[test]
+fn bfpso_rastrigin() {
+    // 40 seeds: max 1.99, median 0.018; seeds 0..8: max 1.01, median 0.997 (4 of 8 end in the
+    // basin next to the optimum, cost ~0.995)
+    assert_converges(bfpso_long(), rastrigin, sphere_box(), 10_000, 3.0, 1.5);
+}
+
+#[test]
+fn pso_sphere() {
+    // budget 2000: 40 seeds max 1.2e-17
+    assert_converges(
+        Algo::Pso.default_params(),
+        sphere,
+        sphere_box(),
+        2000,
+        1e-10,
+        1e-12,
+    );
+}
+
+#[test]
+fn pso_rosenbrock() {
+    // budget 2000: 40 seeds max 3.57 (one slow seed), median 0.093; seeds 0..8: max 0.30
+    assert_converges(
+        Algo::Pso.default_params(),
+        rosenbrock,
+        rosenbrock_box(),
+        2000,
+        5.0,
+        0.5,
+    );
+}
+
+#[test]
+fn pso_rastrigin() {
+    // budget 2000: 40 seeds max 2.98, median 1.3e-6; seeds 0..8: max 1.99
+    assert_converges(
+        Algo::Pso.default_params(),
+        rastrigin,
+        sphere_box(),
+        2000,
+        4.0,
+        1.0,
+    );
+}
+
+#[test]
+fn bfo_sphere() {
+    // default parameters, natural run: 40 seeds max 0.041, median 0.011, best/initial-best
+    // at most 9.2e-3; seeds 0..8: max 0.033
+    let p = Algo::Bfo.default_params();
+    assert_converges(p.clone(), sphere, sphere_box(), 10_000, 0.1, 0.03);
+    assert_improves(p, sphere, sphere_box(), 10_000, 0.03);
+}
+
+#[test]
+fn bfo_rosenbrock() {
+    // 40 seeds: max 1.32, median 0.35, best/initial-best at most 0.13; seeds 0..8: max 1.06
+    let p = Algo::Bfo.default_params();
+    assert_converges(p.clone(), rosenbrock, rosenbrock_box(), 10_000, 3.0, 1.0);
+    assert_improves(p, rosenbrock, rosenbrock_box(), 10_000, 0.3);
+}
+
+#[test]
+fn bfo_rastrigin() {
+    // 40 seeds: max 8.1, median 4.2, best/initial-best at most 0.54; seeds 0..8: max 7.1
+    let p = Algo::Bfo.default_params();
+    assert_converges(p.clone(), rastrigin, sphere_box(), 10_000, 12.0, 7.0);
+    assert_improves(p, rastrigin, sphere_box(), 10_000, 0.75);
+}
+
+// ---------------------------------------------------------------- determinism
+
+fn run_once(algo: Algo, seed: u64, budget: usize) -> OptimResult {
+    let mut opt = algo.build_default().expect("defaults are valid");
+    let mut cost = FnCost::new(3, rastrigin);
+    opt.run(&mut cost, &sphere_box(), budget, seed)
+        .expect("run")
+}
+
+fn bits(r: &OptimResult) -> (Vec<u64>, Vec<(usize, u64)>) {
+    (
+        r.best_x.iter().map(|x| x.to_bits()).collect(),
+        r.history.iter().map(|&(n, c)| (n, c.to_bits())).collect(),
+    )
+}
+
+#[test]
+fn same_seed_repeats_exactly() {
+    for algo in Algo::ALL {
+        for seed in [0, 7, u64::MAX] {
+            let a = run_once(algo, seed, 1500);
+            let b = run_once(algo, seed, 1500);
+            assert_eq!(bits(&a), bits(&b), "{algo} seed {seed}");
+            assert_eq!(a.best_cost.to_bits(), b.best_cost.to_bits());
+            assert_eq!((a.evaluations, a.cache_hits), (b.evaluations, b.cache_hits));
+        }
+    }
+}
+
+#[test]
+fn different_seeds_differ() {
+    for algo in Algo::ALL {
+        let a = run_once(algo, 1, 1500);
+        let b = run_once(algo, 2, 1500);
+        assert_ne!(bits(&a).0, bits(&b).0, "{algo}");
+        assert_ne!(bits(&a).1, bits(&b).1, "{algo}");
+    }
+}
+
+// ---------------------------------------------------------------- budget and cache
+
+/// Records every position sent, with its cut-off and the returned value, batch by batch.
+/// With `cut`, it returns `bound + 1` for a candidate whose true cost is above a finite bound.
+struct Recorder {
+    f: TestFn,
+    cut: bool,
+    batches: Vec<Vec<(Vec<f64>, f64, f64)>>,
+}
+
+impl Recorder {
+    fn new(f: TestFn, cut: bool) -> Self {
+        Self {
+            f,
+            cut,
+            batches: Vec::new(),
+        }
+    }
+
+    fn calls(&self) -> usize {
+        self.batches.iter().map(Vec::len).sum()
+    }
+
+    fn all_positions(&self) -> impl Iterator<Item = &Vec<f64>> {
+        self.batches.iter().flatten().map(|(x, _, _)| x)
+    }
+}
+
+impl Cost for Recorder {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn evaluate_batch(&mut self, xs: &[Vec<f64>], bounds: &[f64], out: &mut [f64]) {
+        assert_eq!(xs.len(), bounds.len());
+        assert_eq!(xs.len(), out.len());
+        assert!(!xs.is_empty(), "empty batch sent");
+        let mut batch = Vec::new();
+        for ((x, &b), o) in xs.iter().zip(bounds).zip(out.iter_mut()) {
+            let v = (self.f)(x);
+            *o = if self.cut && b.is_finite() && v > b {
+                b + 1.0
+            } else {
+                v
+            };
+            batch.push((x.clone(), b, *o));
+        }
+        self.batches.push(batch);
+    }
+}
+
+fn key(x: &[f64]) -> Vec<u64> {
+    x.iter().map(|v| v.to_bits()).collect()
+}
+
+#[test]
+fn budget_is_never_exceeded() {
+    for algo in Algo::ALL {
+        for budget in [1, 2, 7, 10, 11, 57, 333, 1000, 5000] {
+            for seed in 0..3 {
+                let mut opt = algo.build_default().expect("defaults are valid");
+                let mut rec = Recorder::new(sphere, true);
+                let r = opt.run(&mut rec, &sphere_box(), budget, seed).expect("run");
+                assert_eq!(rec.calls(), r.evaluations, "{algo} budget {budget}");
+                assert!(r.evaluations <= budget, "{algo} budget {budget}");
+                if r.stop_reason == StopReason::BudgetExhausted {
+                    assert_eq!(r.evaluations, budget, "{algo}: stopped early");
+                }
+                assert!(r.best_cost.is_finite());
+                assert_eq!(r.history.last().map(|h| h.0), Some(r.evaluations));
+            }
+        }
+    }
+}
+
+#[test]
+fn natural_runs_end_by_themselves() {
+    // Default BF-PSO: S + Ned·Nre·Nc·S·(1 + Ns) + S (one dispersal) = 3220 at most.
+    for algo in [Algo::BfPso, Algo::Bfo] {
+        for seed in 0..4 {
+            let r = run_once(algo, seed, 1_000_000);
+            assert_eq!(r.stop_reason, StopReason::Completed);
+            assert!(r.evaluations <= 3220, "{algo}: {}", r.evaluations);
+        }
+    }
+    let r = run_once(Algo::BfPso, 0, 1_000_000);
+    assert!(r.cache_hits > 0, "reproduced twins should hit the cache");
+}
+
+/// No position is evaluated twice in a batch, none is sent again after an exact evaluation, and
+/// a cut-short one is sent again only with a cut-off that its lower bound does not answer.
+fn check_no_repeats(rec: &Recorder) -> usize {
+    // key -> (exact known, lower bound)
+    let mut seen: HashMap<Vec<u64>, (bool, f64)> = HashMap::new();
+    let mut re_evaluations = 0;
+    for batch in &rec.batches {
+        let mut in_batch = std::collections::HashSet::new();
+        for (x, bound, value) in batch {
+            let k = key(x);
+            assert!(
+                in_batch.insert(k.clone()),
+                "position {x:?} twice in one batch"
+            );
+            if let Some(&(exact, lb)) = seen.get(&k) {
+                assert!(
+                    !exact,
+                    "position {x:?} re-evaluated after an exact evaluation"
+                );
+                assert!(
+                    lb <= *bound,
+                    "lower bound {lb} above cut-off {bound} not used"
+                );
+                re_evaluations += 1;
+            }
+            let exact = !bound.is_finite() || value <= bound;
+            seen.insert(k, (exact, *value));
+        }
+    }
+    re_evaluations
+}
+
+#[test]
+fn cache_never_repeats_an_exact_evaluation() {
+    for algo in Algo::ALL {
+        for cut in [false, true] {
+            for seed in 0..3 {
+                let mut opt = algo.build_default().expect("defaults are valid");
+                let mut rec = Recorder::new(rastrigin, cut);
+                let r = opt.run(&mut rec, &sphere_box(), 3000, seed).expect("run");
+                check_no_repeats(&rec);
+                assert_eq!(rec.calls(), r.evaluations);
+            }
+        }
+    }
+}
+
+#[test]
+fn evaluator_memoises_and_dedups() {
+    let b = Bounds::cube(3, -1.0, 1.0).expect("valid");
+    let mut rec = Recorder::new(sphere, false);
+    {
+        let mut ev = Evaluator::new(&mut rec, &b, 100);
+        let p = vec![0.5, 0.0, -0.25];
+        // Same point three times, one clamping to it, one with -0.0: a single evaluation.
+        let batch = vec![
+            p.clone(),
+            p.clone(),
+            vec![0.5, -0.0, -0.25],
+            vec![0.5, 0.0, -0.25],
+        ];
+        let c = ev.eval_exact(&batch).expect("budget");
+        assert_eq!(c, vec![0.3125; 4]);
+        let c = ev
+            .eval_exact(&[vec![7.0, 0.0, -0.25], p.clone()])
+            .expect("budget");
+        assert_eq!(c, vec![1.0625, 0.3125]);
+        let r = ev.finish(StopReason::Completed);
+        assert_eq!(r.evaluations, 2);
+        assert_eq!(r.cache_hits, 4);
+        assert_eq!(r.best_x, p);
+        assert_eq!(r.history, vec![(1, 0.3125), (2, 0.3125)]);
+    }
+    // the clamped point was sent as [1, 0, -0.25]
+    assert_eq!(rec.batches[1][0].0, vec![1.0, 0.0, -0.25]);
+}
+
+#[test]
+fn evaluator_caches_cut_values_as_lower_bounds() {
+    let b = Bounds::cube(3, -10.0, 10.0).expect("valid");
+    let mut rec = Recorder::new(sphere, true);
+    let x = vec![vec![2.0, 1.0, 0.0]]; // true cost 5
+    {
+        let mut ev = Evaluator::new(&mut rec, &b, 100);
+        assert_eq!(ev.eval(&x, &[1.0]), Ok(vec![2.0])); // cut: lower bound 2
+        assert_eq!(ev.eval(&x, &[1.5]), Ok(vec![2.0])); // answered by the bound, no call
+        assert_eq!(ev.eval(&x, &[3.0]), Ok(vec![4.0])); // bound 2 <= 3: re-evaluated, cut
+        assert_eq!(ev.eval(&x, &[f64::INFINITY]), Ok(vec![5.0])); // exact needed
+        assert_eq!(ev.eval(&x, &[1.0]), Ok(vec![5.0])); // exact now known
+        let r = ev.finish(StopReason::Completed);
+        assert_eq!((r.evaluations, r.cache_hits), (3, 2));
+        assert_eq!(r.best_cost, 5.0); // cut values never count as best
+    }
+    // Within one batch, duplicates are sent once with the largest cut-off.
+    let mut rec = Recorder::new(sphere, true);
+    {
+        let mut ev = Evaluator::new(&mut rec, &b, 100);
+        let two = vec![x[0].clone(), x[0].clone()];
+        assert_eq!(ev.eval(&two, &[1.0, f64::INFINITY]), Ok(vec![5.0, 5.0]));
+    }
+    assert_eq!(rec.batches.len(), 1);
+    assert_eq!(rec.batches[0][0].1, f64::INFINITY);
+}
+
+#[test]
+fn evaluator_partial_batch_at_budget() {
+    let b = Bounds::cube(3, -10.0, 10.0).expect("valid");
+    let mut rec = Recorder::new(sphere, false);
+    let xs: Vec<Vec<f64>> = (0..5).map(|i| vec![5.0 - i as f64, 0.0, 0.0]).collect();
+    {
+        let mut ev = Evaluator::new(&mut rec, &b, 3);
+        assert_eq!(ev.eval_exact(&xs), Err(Exhausted));
+        let r = ev.finish(StopReason::BudgetExhausted);
+        assert_eq!(r.evaluations, 3);
+        assert_eq!(r.best_cost, 9.0); // the best of the three evaluated
+    }
+    assert_eq!(rec.calls(), 3);
+}
+
+#[test]
+fn rejected_candidates_are_handled() {
+    // NaN for half of the box, INFINITY elsewhere far out: runs, best finite.
+    let f: TestFn = |x| {
+        if x[0] < 0.0 {
+            f64::NAN
+        } else if x[1] > 4.0 {
+            f64::INFINITY
+        } else {
+            sphere(x)
+        }
+    };
+    for algo in Algo::ALL {
+        let mut opt = algo.build_default().expect("valid");
+        let r = opt
+            .run(&mut FnCost::new(3, f), &sphere_box(), 2000, 3)
+            .expect("run");
+        assert!(r.best_cost.is_finite() && r.best_x[0] >= 0.0, "{algo}");
+        // Everything rejected: no panic, infinite best inside the box.
+        let mut all_bad = FnCost::new(3, |_: &[f64]| f64::NAN);
+        let r = opt.run(&mut all_bad, &sphere_box(), 500, 3).expect("run");
+        assert_eq!(r.best_cost, f64::INFINITY);
+        assert!(r.best_x.iter().all(|x| (-5.12..=5.12).contains(x)));
+    }
+}
+
+#[test]
+fn history_is_monotone() {
+    for algo in Algo::ALL {
+        let r = run_once(algo, 5, 2000);
+        for w in r.history.windows(2) {
+            assert!(w[1].0 > w[0].0, "{algo}: evaluations must increase");
+            assert!(w[1].1 <= w[0].1, "{algo}: best must not get worse");
+        }
+        assert_eq!(r.history.last().map(|h| h.1), Some(r.best_cost));
+    }
+}
+
+// ---------------------------------------------------------------- bounds and dispersal
+
+#[test]
+fn positions_stay_in_bounds_and_dispersal_is_uniform() {
+    // Minimum at the lower corner (10, 10, 10): a reset-to-zero dispersal would show as 0.
+    let b = Bounds::cube(3, 10.0, 20.0).expect("valid");
+    let corner: TestFn = |x| x.iter().map(|v| (v - 10.0).powi(2)).sum();
+    let bfpso = AlgoParams::BfPso(BfPsoParams {
+        ped: 1.0,
+        ned: 4,
+        ..BfPsoParams::default()
+    });
+    let bfo = AlgoParams::Bfo(BfoParams {
+        ped: 1.0,
+        ned: 4,
+        ..BfoParams::default()
+    });
+    for params in [bfpso, bfo, Algo::Pso.default_params()] {
+        for seed in 0..3 {
+            let mut opt = params.clone().build().expect("valid");
+            let mut rec = Recorder::new(corner, false);
+            opt.run(&mut rec, &b, 5000, seed).expect("run");
+            for x in rec.all_positions() {
+                assert!(
+                    x.iter().all(|v| (10.0..=20.0).contains(v)),
+                    "{x:?} out of box"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn disperse_redraws_uniformly_inside_the_box() {
+    let b = Bounds::cube(3, 10.0, 20.0).expect("valid");
+    let space = Space::new(&b);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut rec = Recorder::new(sphere, false);
+    let mut ev = Evaluator::new(&mut rec, &b, 10_000);
+    let at_corner = Bacterium {
+        z: vec![0.0; 3],
+        v: vec![0.0; 3],
+        cost: 0.0,
+        health: 0.0,
+        pbest_z: vec![0.0; 3],
+        pbest_cost: 0.0,
+    };
+    let mut colony = vec![at_corner; 400];
+    disperse(&mut colony, 1.0, Some(0.2), &space, &mut rng, &mut ev).expect("budget");
+    let mut mean = [0.0; 3];
+    for bact in &colony {
+        let x = space.to_real(&bact.z);
+        assert!(x.iter().all(|v| (10.0..=20.0).contains(v)));
+        assert!(bact.v.iter().all(|v| v.abs() <= 0.2) && bact.v.iter().any(|v| *v != 0.0));
+        assert_eq!(bact.pbest_z, bact.z);
+        for (m, v) in mean.iter_mut().zip(&x) {
+            *m += v / 400.0;
+        }
+    }
+    // uniform on [10, 20]: mean 15, standard error ~0.14
+    assert!(mean.iter().all(|m| (m - 15.0).abs() < 0.6), "{mean:?}");
+    // ped = 0 moves nobody and evaluates nothing
+    let before: Vec<Vec<f64>> = colony.iter().map(|b| b.z.clone()).collect();
+    disperse(&mut colony, 0.0, Some(0.2), &space, &mut rng, &mut ev).expect("budget");
+    assert!(colony.iter().zip(&before).all(|(b, z)| &b.z == z));
+    assert_eq!(ev.finish(StopReason::Completed).evaluations, 400);
+}
+
+// ---------------------------------------------------------------- validation and API
+
+fn param_error_name(r: Result<(), OptimError>) -> &'static str {
+    match r {
+        Err(OptimError::InvalidParam { name, .. }) => name,
+        other => panic!("expected InvalidParam, got {other:?}"),
+    }
+}
+
+#[test]
+fn params_validation() {
+    let d = BfPsoParams::default;
+    assert_eq!(d().validate(), Ok(()));
+    let cases: Vec<(BfPsoParams, &str)> = vec![
+        (BfPsoParams { s: 0, ..d() }, "s"),
+        (BfPsoParams { s: 7, ..d() }, "s"),
+        (BfPsoParams { nc: 0, ..d() }, "nc"),
+        (BfPsoParams { nre: 0, ..d() }, "nre"),
+        (BfPsoParams { ned: 0, ..d() }, "ned"),
+        (BfPsoParams { ped: 1.5, ..d() }, "ped"),
+        (BfPsoParams { ped: -0.1, ..d() }, "ped"),
+        (
+            BfPsoParams {
+                p_mut: f64::NAN,
+                ..d()
+            },
+            "p_mut",
+        ),
+        (BfPsoParams { c1: -1.0, ..d() }, "c1"),
+        (
+            BfPsoParams {
+                c2: f64::INFINITY,
+                ..d()
+            },
+            "c2",
+        ),
+        (
+            BfPsoParams {
+                inertia_w: 1.5,
+                ..d()
+            },
+            "inertia_w",
+        ),
+        (
+            BfPsoParams {
+                inertia_w_end: -0.1,
+                ..d()
+            },
+            "inertia_w_end",
+        ),
+        (
+            BfPsoParams {
+                step_size: 0.0,
+                ..d()
+            },
+            "step_size",
+        ),
+        (
+            BfPsoParams {
+                step_size_end: 2.0,
+                ..d()
+            },
+            "step_size_end",
+        ),
+        (
+            BfPsoParams {
+                v_max_frac: 0.0,
+                ..d()
+            },
+            "v_max_frac",
+        ),
+    ];
+    for (p, name) in cases {
+        assert_eq!(param_error_name(p.validate()), name);
+        assert!(BfPso::new(p.clone()).is_err());
+        assert!(AlgoParams::BfPso(p).build().is_err());
+    }
+    assert_eq!(BfPsoParams { ns: 0, ..d() }.validate(), Ok(()));
+
+    let p = PsoParams::default;
+    assert_eq!(p().validate(), Ok(()));
+    assert_eq!(
+        param_error_name(
+            PsoParams {
+                n_particles: 0,
+                ..p()
+            }
+            .validate()
+        ),
+        "n_particles"
+    );
+    assert_eq!(
+        param_error_name(
+            PsoParams {
+                max_iterations: 0,
+                ..p()
+            }
+            .validate()
+        ),
+        "max_iterations"
+    );
+    assert_eq!(
+        param_error_name(PsoParams { p_mut: 2.0, ..p() }.validate()),
+        "p_mut"
+    );
+    assert_eq!(
+        param_error_name(
+            PsoParams {
+                v_max_frac: 1.5,
+                ..p()
+            }
+            .validate()
+        ),
+        "v_max_frac"
+    );
+
+    let f = BfoParams::default;
+    assert_eq!(f().validate(), Ok(()));
+    assert_eq!(param_error_name(BfoParams { s: 3, ..f() }.validate()), "s");
+    assert_eq!(
+        param_error_name(
+            BfoParams {
+                ped: f64::NAN,
+                ..f()
+            }
+            .validate()
+        ),
+        "ped"
+    );
+    assert_eq!(
+        param_error_name(
+            BfoParams {
+                step_size: -0.1,
+                ..f()
+            }
+            .validate()
+        ),
+        "step_size"
+    );
+}
+
+#[test]
+fn run_input_validation() {
+    let mut opt = Algo::BfPso.build_default().expect("valid");
+    let mut cost = FnCost::new(3, sphere);
+    let bad = |lo: Vec<f64>, hi: Vec<f64>| Bounds { lo, hi };
+    let mut run = |b: &Bounds, budget| opt.run(&mut cost, b, budget, 0).map(|_| ());
+    assert_eq!(run(&sphere_box(), 0), Err(OptimError::ZeroBudget));
+    assert_eq!(run(&bad(vec![], vec![]), 10), Err(OptimError::EmptyBounds));
+    assert_eq!(
+        run(&bad(vec![0.0; 3], vec![1.0; 2]), 10),
+        Err(OptimError::BoundsLengthMismatch {
+            lo_len: 3,
+            hi_len: 2
+        })
+    );
+    assert_eq!(
+        run(&bad(vec![0.0; 2], vec![1.0; 2]), 10),
+        Err(OptimError::DimensionMismatch {
+            cost_dim: 3,
+            bounds_dim: 2
+        })
+    );
+    for (lo, hi) in [
+        (1.0, 1.0),
+        (2.0, 1.0),
+        (f64::NAN, 1.0),
+        (0.0, f64::INFINITY),
+        (-f64::MAX, f64::MAX),
+    ] {
+        let r = run(&bad(vec![0.0, lo, 0.0], vec![1.0, hi, 1.0]), 10);
+        assert!(
+            matches!(r, Err(OptimError::InvalidBound { index: 1, .. })),
+            "{lo} {hi}"
+        );
+    }
+    assert!(Bounds::cube(3, 1.0, 0.0).is_err());
+    assert!(Bounds::new(vec![0.0], vec![1.0]).is_ok());
+}
+
+#[test]
+fn algo_names_and_builders() {
+    for algo in Algo::ALL {
+        assert_eq!(algo.name().parse::<Algo>(), Ok(algo));
+        assert_eq!(algo.to_string(), algo.name());
+        assert_eq!(algo.default_params().algo(), algo);
+        assert_eq!(algo.build_default().map(|o| o.algo()).ok(), Some(algo));
+    }
+    assert_eq!(" BFPSO ".parse::<Algo>(), Ok(Algo::BfPso));
+    assert_eq!(
+        "ga".parse::<Algo>(),
+        Err(OptimError::UnknownAlgo("ga".into()))
+    );
+}
+
+#[test]
+fn params_deserialize_with_defaults_and_deny_unknown_fields() {
+    use serde::Deserialize;
+    use serde::de::value::{Error, MapDeserializer};
+    let partial = MapDeserializer::<_, Error>::new([("s", 4u64), ("nc", 3)].into_iter());
+    let p = BfPsoParams::deserialize(partial).expect("known fields");
+    assert_eq!(
+        p,
+        BfPsoParams {
+            s: 4,
+            nc: 3,
+            ..BfPsoParams::default()
+        }
+    );
+    let unknown = MapDeserializer::<_, Error>::new([("swarm_size", 4u64)].into_iter());
+    assert!(BfPsoParams::deserialize(unknown).is_err());
+    let unknown = MapDeserializer::<_, Error>::new([("bogus", 1u64)].into_iter());
+    assert!(PsoParams::deserialize(unknown).is_err());
+    let unknown = MapDeserializer::<_, Error>::new([("bogus", 1u64)].into_iter());
+    assert!(BfoParams::deserialize(unknown).is_err());
+}
