@@ -1,8 +1,15 @@
-//! `teleop-common`: what both stations share.
+//! `teleop-common`: the contract between the two stations and the pure logic they share.
 //!
-//! Today: configuration loading ([`config`]) and time as an input ([`clock`]).
-//! The wire contract (messages, codec, key expressions) and the Zenoh link
-//! join this crate with the link issue.
+//! - [`msg`], [`codec`]: the wire types and the only encode/decode entry points (wire
+//!   version, size limit, validation).
+//! - [`keys`]: key expressions of a rig.
+//! - [`link`]: the link monitor (pure), the latest-value slot, and the Zenoh session (the only
+//!   module that imports zenoh; feature `zenoh`).
+//! - [`clock`], [`config`]: time as an input; TOML configuration with checked values.
 
 pub mod clock;
+pub mod codec;
 pub mod config;
+pub mod keys;
+pub mod link;
+pub mod msg;

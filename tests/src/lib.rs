@@ -1,1 +1,3 @@
 //! `teleop-tests`: end-to-end tests that start the binaries (see `tests/`).
+
+pub mod impair;

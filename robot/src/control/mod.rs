@@ -4,3 +4,4 @@
 pub mod pid;
 
 pub use pid::{Gains, Pid, PidConfig, PidOutput};
+pub mod safety;

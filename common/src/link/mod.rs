@@ -1,0 +1,7 @@
+//! The link between the stations: the pure monitor, the latest-value slot, and (feature
+//! `zenoh`) the Zenoh session, the only code that imports zenoh.
+
+pub mod monitor;
+#[cfg(feature = "zenoh")]
+pub mod session;
+pub mod slot;

@@ -1,0 +1,556 @@
+//! Wire messages between the operator station and the robot controller.
+//!
+//! Units are SI and part of every field name (`pos_m`, `vel_mps`, `force_n`,
+//! `p1_pa`, `u_v`). Timestamps are `_ns`: `u64` monotonic nanoseconds of the
+//! **sender's** clock; the two stations' clocks are never compared directly
+//! (RTT comes from the echoed `echo_sent_ns`, see [`RobotState`]).
+//!
+//! These types are only put on the wire through [`crate::codec`], which checks
+//! [`Message::validate`] on both encode and decode: a message that crosses the
+//! link has finite floats and values within the sane ranges below.
+
+use serde::{Deserialize, Serialize};
+
+use crate::codec::DecodeError;
+
+/// Version of the wire format (frame header and message layout). Bump it on
+/// any change to these types; a peer with another version is refused with
+/// [`DecodeError::Version`].
+pub const WIRE_VERSION: u16 = 1;
+
+/// Largest accepted |position| (m), for every `*_pos_m` field.
+pub const MAX_ABS_POS_M: f64 = 10.0;
+/// Largest accepted |velocity| (m/s), for every `*_vel_mps` field.
+pub const MAX_ABS_VEL_MPS: f64 = 10.0;
+/// Largest accepted |force| (N).
+pub const MAX_ABS_FORCE_N: f64 = 1.0e5;
+/// Largest accepted chamber pressure (Pa); pressures are absolute, `0..=MAX_PRESSURE_PA`.
+pub const MAX_PRESSURE_PA: f64 = 1.0e8;
+/// Largest accepted |valve command| (V).
+pub const MAX_ABS_U_V: f64 = 100.0;
+/// Largest accepted [`EventKind::Note`] text, in bytes (UTF-8).
+pub const MAX_NOTE_BYTES: usize = 256;
+
+/// Which station sent a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Station {
+    /// The operator station (haptic device).
+    Operator,
+    /// The robot controller (hydraulic axis).
+    Robot,
+}
+
+/// Health of the link as judged by the reporting station's monitor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum LinkState {
+    /// RTT, jitter, loss and staleness within thresholds.
+    Healthy,
+    /// Past a threshold: the robot limits speed, the operator is shown it.
+    Degraded,
+    /// No fresh traffic (or liveliness lost): controlled stop / force fade.
+    Lost,
+}
+
+/// State of the robot's safety supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SafetyState {
+    /// Not armed: the axis does not follow commands.
+    Disarmed,
+    /// Armed and following the operator's setpoint.
+    Armed,
+    /// Armed, following with a speed limit (degraded link).
+    SpeedLimited,
+    /// Controlled stop in progress (stop category 2: velocity ramps to zero).
+    Stopping,
+    /// Stopped and holding position, latched until re-armed.
+    Holding,
+    /// Fault: valve to centre (stop category 0), latched.
+    Faulted,
+}
+
+/// Why the safety supervisor is in (or moved to) its state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SafetyReason {
+    /// No particular reason (normal operation).
+    None,
+    /// No fresh command within `stale_ms`.
+    StaleCommand,
+    /// The peer's liveliness token disappeared.
+    LivelinessLost,
+    /// The link monitor reports [`LinkState::Lost`].
+    LinkLost,
+    /// The link monitor reports [`LinkState::Degraded`].
+    LinkDegraded,
+    /// A sensor reading was implausible.
+    SensorFault,
+    /// A non-finite value appeared in the control path.
+    NonFinite,
+    /// The axis failed to hold position.
+    HoldFailure,
+    /// The operator asked for a stop.
+    OperatorStop,
+    /// A command arrived while not armed.
+    NotArmed,
+}
+
+/// Result of one gain-switch decision of the online tuner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SwitchOutcome {
+    /// The candidate gains were switched in.
+    Switched,
+    /// The current gains were kept.
+    Kept,
+    /// A switch was undone (the new gains did worse on the rig).
+    RolledBack,
+    /// The candidate was rejected before trying it (e.g. by the shadow model).
+    Rejected,
+}
+
+/// Operator → robot setpoint, published at 1 kHz.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Operator session; only the session holding authority moves the robot.
+    pub session_id: u64,
+    /// Sequence number, increasing by one per command within a session.
+    pub seq: u64,
+    /// Send time, operator clock (ns). Echoed back in [`RobotState::echo_sent_ns`].
+    pub sent_ns: u64,
+    /// Position setpoint (m), |x| <= [`MAX_ABS_POS_M`].
+    pub setpoint_pos_m: f64,
+    /// Velocity setpoint (m/s), |v| <= [`MAX_ABS_VEL_MPS`].
+    pub setpoint_vel_mps: f64,
+    /// Deadman switch pressed.
+    pub deadman: bool,
+    /// The operator requests a stop.
+    pub stop_request: bool,
+    /// Sequence of the newest robot state the operator had received when sending (0: none):
+    /// with [`Command::echo_t_ns`] and [`Command::echo_hold_ns`] the robot measures the RTT too.
+    pub echo_seq: u64,
+    /// [`RobotState::t_ns`] of that state, robot clock (ns).
+    pub echo_t_ns: u64,
+    /// Time between receiving that state and sending this command, operator clock (ns).
+    pub echo_hold_ns: u64,
+}
+
+/// Robot → operator state, published at 1 kHz.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotState {
+    /// Sequence number of this state.
+    pub seq: u64,
+    /// Sample time, robot clock (ns).
+    pub t_ns: u64,
+    /// `seq` of the newest command received.
+    pub echo_seq: u64,
+    /// `sent_ns` of that command (operator clock, ns).
+    pub echo_sent_ns: u64,
+    /// Time from receiving the echoed command to sending this state, robot clock (ns).
+    /// RTT = operator receive time − `echo_sent_ns` − `hold_ns`.
+    pub hold_ns: u64,
+    /// `session_id` of the echoed command.
+    pub echo_session_id: u64,
+    /// Measured position (m).
+    pub pos_m: f64,
+    /// Measured velocity (m/s).
+    pub vel_mps: f64,
+    /// Position setpoint actually applied (m), after safety limiting.
+    pub setpoint_pos_m: f64,
+    /// Measured contact force (N).
+    pub force_n: f64,
+    /// The force sensor is at its range limit.
+    pub force_saturated: bool,
+    /// Chamber 1 pressure (Pa, absolute).
+    pub p1_pa: f64,
+    /// Chamber 2 pressure (Pa, absolute).
+    pub p2_pa: f64,
+    /// Valve command (V).
+    pub u_v: f64,
+    /// Controller gains in use `[kp, ki, kd]`, each finite and >= 0.
+    pub gains: [f64; 3],
+    /// Safety supervisor state.
+    pub safety: SafetyState,
+    /// Reason for the safety state.
+    pub safety_reason: SafetyReason,
+    /// Session holding command authority; 0 = none.
+    pub authority_session_id: u64,
+}
+
+/// Link statistics of one station, published at 10 Hz by both.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinkReport {
+    /// The reporting station.
+    pub station: Station,
+    /// Report time, reporting station's clock (ns).
+    pub t_ns: u64,
+    /// Link state per the station's monitor.
+    pub state: LinkState,
+    /// RTT median (µs), >= 0 (0 when no sample yet).
+    pub rtt_p50_us: f64,
+    /// RTT 99th percentile (µs), >= 0.
+    pub rtt_p99_us: f64,
+    /// RTT 99.9th percentile (µs), >= 0.
+    pub rtt_p999_us: f64,
+    /// Latest RTT (µs), >= 0.
+    pub rtt_last_us: f64,
+    /// Inter-arrival jitter (µs), >= 0.
+    pub jitter_us: f64,
+    /// Fraction of messages lost, in `[0, 1]`.
+    pub loss_frac: f64,
+    /// Age of the newest received message (ms), >= 0.
+    pub stale_ms: f64,
+    /// Messages received.
+    pub received: u64,
+    /// Messages lost (sequence gaps).
+    pub lost: u64,
+    /// Payloads refused by the codec.
+    pub decode_errors: u64,
+    /// Control-loop periods that overran.
+    pub loop_overruns: u64,
+    /// Control-loop wake-up jitter, 99th percentile (µs), >= 0.
+    pub loop_jitter_p99_us: f64,
+    /// Control-loop wake-up jitter, maximum (µs), >= 0.
+    pub loop_jitter_max_us: f64,
+}
+
+/// Online tuner report, one per evaluation window (robot → operator).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TuningReport {
+    /// Evaluation window index.
+    pub window: u64,
+    /// Window end time (s, robot clock), >= 0.
+    pub t_s: f64,
+    /// Gains in use `[kp, ki, kd]`, each finite and >= 0.
+    pub gains: [f64; 3],
+    /// Candidate gains under evaluation, if any; each finite and >= 0.
+    pub candidate: Option<[f64; 3]>,
+    /// Integral of squared error on the rig over the window (m²·s), >= 0.
+    pub real_ise_m2s: f64,
+    /// Same on the shadow model with the candidate (m²·s), >= 0, if evaluated.
+    pub shadow_ise_m2s: Option<f64>,
+    /// Linear-model estimate of the ISE (m²·s), >= 0.
+    pub linear_ise_est_m2s: f64,
+    /// What the switch logic decided.
+    pub outcome: SwitchOutcome,
+    /// Cost evaluations so far.
+    pub evaluations: u64,
+    /// Candidates rejected so far.
+    pub rejected: u64,
+}
+
+/// What happened, in an [`Event`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum EventKind {
+    /// The safety supervisor changed state.
+    SafetyTransition {
+        /// Previous state.
+        from: SafetyState,
+        /// New state.
+        to: SafetyState,
+        /// Why.
+        reason: SafetyReason,
+    },
+    /// Commands from a session without authority were ignored.
+    AuthorityRefused {
+        /// The refused session.
+        session_id: u64,
+    },
+    /// A session was granted command authority.
+    AuthorityGranted {
+        /// The granted session.
+        session_id: u64,
+    },
+    /// A peer's frame carried another wire version.
+    PeerVersionMismatch {
+        /// The version received.
+        got: u16,
+    },
+    /// Free text, at most [`MAX_NOTE_BYTES`] bytes.
+    Note {
+        /// The text.
+        text: String,
+    },
+}
+
+/// A discrete event, published by either station when it happens.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    /// The reporting station.
+    pub station: Station,
+    /// Event time, reporting station's clock (ns).
+    pub t_ns: u64,
+    /// What happened.
+    pub kind: EventKind,
+}
+
+/// Everything that goes on the wire; the unit of [`crate::codec`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// Operator → robot setpoint.
+    Command(Command),
+    /// Robot → operator state.
+    State(RobotState),
+    /// Link statistics.
+    Link(LinkReport),
+    /// Tuner report.
+    Tuning(TuningReport),
+    /// Discrete event.
+    Event(Event),
+}
+
+// ---- validation -----------------------------------------------------------
+
+fn finite(field: &'static str, x: f64) -> Result<f64, DecodeError> {
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(DecodeError::NonFinite { field })
+    }
+}
+
+/// Finite and within `lo..=hi`.
+fn in_range(field: &'static str, x: f64, lo: f64, hi: f64) -> Result<(), DecodeError> {
+    let x = finite(field, x)?;
+    if (lo..=hi).contains(&x) {
+        Ok(())
+    } else {
+        Err(DecodeError::OutOfRange { field })
+    }
+}
+
+fn non_negative(field: &'static str, x: f64) -> Result<(), DecodeError> {
+    in_range(field, x, 0.0, f64::MAX)
+}
+
+fn gains_ok(field: &'static str, g: &[f64; 3]) -> Result<(), DecodeError> {
+    g.iter().try_for_each(|&k| non_negative(field, k))
+}
+
+impl Command {
+    /// Checks every float is finite and |pos| <= [`MAX_ABS_POS_M`], |vel| <= [`MAX_ABS_VEL_MPS`].
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        in_range(
+            "command.setpoint_pos_m",
+            self.setpoint_pos_m,
+            -MAX_ABS_POS_M,
+            MAX_ABS_POS_M,
+        )?;
+        in_range(
+            "command.setpoint_vel_mps",
+            self.setpoint_vel_mps,
+            -MAX_ABS_VEL_MPS,
+            MAX_ABS_VEL_MPS,
+        )
+    }
+}
+
+impl RobotState {
+    /// Checks every float is finite and within the `MAX_*` ranges of this module;
+    /// gains >= 0.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        in_range("state.pos_m", self.pos_m, -MAX_ABS_POS_M, MAX_ABS_POS_M)?;
+        in_range(
+            "state.vel_mps",
+            self.vel_mps,
+            -MAX_ABS_VEL_MPS,
+            MAX_ABS_VEL_MPS,
+        )?;
+        in_range(
+            "state.setpoint_pos_m",
+            self.setpoint_pos_m,
+            -MAX_ABS_POS_M,
+            MAX_ABS_POS_M,
+        )?;
+        in_range(
+            "state.force_n",
+            self.force_n,
+            -MAX_ABS_FORCE_N,
+            MAX_ABS_FORCE_N,
+        )?;
+        in_range("state.p1_pa", self.p1_pa, 0.0, MAX_PRESSURE_PA)?;
+        in_range("state.p2_pa", self.p2_pa, 0.0, MAX_PRESSURE_PA)?;
+        in_range("state.u_v", self.u_v, -MAX_ABS_U_V, MAX_ABS_U_V)?;
+        gains_ok("state.gains", &self.gains)
+    }
+}
+
+impl LinkReport {
+    /// Checks every float is finite and >= 0, and `loss_frac` in `[0, 1]`.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("link.rtt_p50_us", self.rtt_p50_us)?;
+        non_negative("link.rtt_p99_us", self.rtt_p99_us)?;
+        non_negative("link.rtt_p999_us", self.rtt_p999_us)?;
+        non_negative("link.rtt_last_us", self.rtt_last_us)?;
+        non_negative("link.jitter_us", self.jitter_us)?;
+        in_range("link.loss_frac", self.loss_frac, 0.0, 1.0)?;
+        non_negative("link.stale_ms", self.stale_ms)?;
+        non_negative("link.loop_jitter_p99_us", self.loop_jitter_p99_us)?;
+        non_negative("link.loop_jitter_max_us", self.loop_jitter_max_us)
+    }
+}
+
+impl TuningReport {
+    /// Checks every float (including optional ones) is finite and >= 0.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("tuning.t_s", self.t_s)?;
+        gains_ok("tuning.gains", &self.gains)?;
+        if let Some(c) = &self.candidate {
+            gains_ok("tuning.candidate", c)?;
+        }
+        non_negative("tuning.real_ise_m2s", self.real_ise_m2s)?;
+        if let Some(s) = self.shadow_ise_m2s {
+            non_negative("tuning.shadow_ise_m2s", s)?;
+        }
+        non_negative("tuning.linear_ise_est_m2s", self.linear_ise_est_m2s)
+    }
+}
+
+impl Event {
+    /// Checks a [`EventKind::Note`] text is at most [`MAX_NOTE_BYTES`] bytes.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        match &self.kind {
+            EventKind::Note { text } if text.len() > MAX_NOTE_BYTES => {
+                Err(DecodeError::OutOfRange {
+                    field: "event.note.text",
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Message {
+    /// Validates the contained message (see each type's `validate`).
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        match self {
+            Message::Command(m) => m.validate(),
+            Message::State(m) => m.validate(),
+            Message::Link(m) => m.validate(),
+            Message::Tuning(m) => m.validate(),
+            Message::Event(m) => m.validate(),
+        }
+    }
+
+    /// Short name of the variant, for logs and counters.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Message::Command(_) => "command",
+            Message::State(_) => "state",
+            Message::Link(_) => "link",
+            Message::Tuning(_) => "tuning",
+            Message::Event(_) => "event",
+        }
+    }
+}
+
+impl From<Command> for Message {
+    fn from(m: Command) -> Self {
+        Message::Command(m)
+    }
+}
+impl From<RobotState> for Message {
+    fn from(m: RobotState) -> Self {
+        Message::State(m)
+    }
+}
+impl From<LinkReport> for Message {
+    fn from(m: LinkReport) -> Self {
+        Message::Link(m)
+    }
+}
+impl From<TuningReport> for Message {
+    fn from(m: TuningReport) -> Self {
+        Message::Tuning(m)
+    }
+}
+impl From<Event> for Message {
+    fn from(m: Event) -> Self {
+        Message::Event(m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmd() -> Command {
+        Command {
+            session_id: 1,
+            seq: 2,
+            sent_ns: 3,
+            setpoint_pos_m: 0.1,
+            setpoint_vel_mps: -0.2,
+            deadman: true,
+            stop_request: false,
+            echo_seq: 4,
+            echo_t_ns: 5,
+            echo_hold_ns: 6,
+        }
+    }
+
+    #[test]
+    fn command_ranges() {
+        assert_eq!(cmd().validate(), Ok(()));
+        let mut c = cmd();
+        c.setpoint_pos_m = MAX_ABS_POS_M;
+        assert_eq!(c.validate(), Ok(()));
+        c.setpoint_pos_m = -10.000_001;
+        assert_eq!(
+            c.validate(),
+            Err(DecodeError::OutOfRange {
+                field: "command.setpoint_pos_m"
+            })
+        );
+        let mut c = cmd();
+        c.setpoint_vel_mps = f64::NEG_INFINITY;
+        assert_eq!(
+            c.validate(),
+            Err(DecodeError::NonFinite {
+                field: "command.setpoint_vel_mps"
+            })
+        );
+    }
+
+    #[test]
+    fn note_length_limit() {
+        let ev = |n: usize| Event {
+            station: Station::Robot,
+            t_ns: 0,
+            kind: EventKind::Note {
+                text: "é".repeat(n / 2),
+            },
+        };
+        assert_eq!(ev(MAX_NOTE_BYTES).validate(), Ok(()));
+        assert!(ev(MAX_NOTE_BYTES + 2).validate().is_err());
+    }
+
+    #[test]
+    fn tuning_optional_fields_checked() {
+        let mut t = TuningReport {
+            window: 0,
+            t_s: 0.0,
+            gains: [1.0, 0.0, 0.5],
+            candidate: Some([1.0, -1.0, 0.0]),
+            real_ise_m2s: 0.0,
+            shadow_ise_m2s: None,
+            linear_ise_est_m2s: 0.0,
+            outcome: SwitchOutcome::Kept,
+            evaluations: 0,
+            rejected: 0,
+        };
+        assert_eq!(
+            t.validate(),
+            Err(DecodeError::OutOfRange {
+                field: "tuning.candidate"
+            })
+        );
+        t.candidate = None;
+        t.shadow_ise_m2s = Some(f64::NAN);
+        assert_eq!(
+            t.validate(),
+            Err(DecodeError::NonFinite {
+                field: "tuning.shadow_ise_m2s"
+            })
+        );
+        t.shadow_ise_m2s = Some(1.0);
+        assert_eq!(t.validate(), Ok(()));
+    }
+}

@@ -1,0 +1,133 @@
+//! Tuner figures (prints them; not criterion: these are whole-run measurements).
+//!
+//! 1. Shadow candidate evaluations per second on a 2 s window at 10 substeps, 1 and 2 threads.
+//! 2. Wall time of one full default BF-PSO run on that window, against the window length.
+//! 3. BF-PSO vs PSO vs BFO: median best ISE over 20 seeds at equal budgets.
+//!
+//! `cargo bench -p teleop-robot --bench tuner` (add `-- --quick` for 5 seeds and budgets
+//! 300/1000 only).
+
+#![allow(clippy::expect_used)] // a bench stops loudly on a broken built-in scenario
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use teleop_robot::control::Gains;
+use teleop_robot::hydraulics::HydraulicModel;
+use teleop_robot::plant::Scenario;
+use teleop_robot::runtime::ThreadedRunner;
+use teleop_robot::tuning::cost::ShadowCost;
+use teleop_robot::tuning::filtration::Filtration;
+use teleop_robot::tuning::offline::{TuneConfig, record_window};
+use teleop_robot::tuning::optim::{Algo, AlgoParams, Bounds};
+use teleop_robot::tuning::shadow::{BatchRunner, Evaluation, Shadow};
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let cfg = TuneConfig::new(Scenario::load("pressure-drop").expect("built-in"));
+    let window = record_window(&cfg, 4.0, 2.0).expect("window");
+    let shadow = Shadow::new(HydraulicModel::new(cfg.params.clone()), cfg.filtration);
+    let bounds = Bounds::new(cfg.bounds.lo.to_vec(), cfg.bounds.hi.to_vec()).expect("bounds");
+    println!(
+        "window: pressure-drop [4, 6] s, {} ticks, 10 substeps",
+        window.len()
+    );
+
+    // 1. Evaluations per second.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let n = 96;
+    let candidates: Vec<Gains> = (0..n)
+        .map(|_| Gains {
+            k1: rng.random_range(cfg.bounds.lo[0]..cfg.bounds.hi[0]),
+            k2: rng.random_range(cfg.bounds.lo[1]..cfg.bounds.hi[1]),
+            k3: rng.random_range(cfg.bounds.lo[2]..cfg.bounds.hi[2]),
+        })
+        .collect();
+    let mut rates = Vec::new();
+    for threads in [1usize, 2] {
+        let runner = ThreadedRunner::new(threads);
+        let mut out = vec![
+            Evaluation {
+                ise_m2s: 0.0,
+                cut_short: false,
+                rejection: None
+            };
+            n
+        ];
+        let mut samples = Vec::new();
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            runner.run(&mut out, &|i| {
+                shadow.evaluate(&window, candidates[i], f64::INFINITY)
+            });
+            samples.push(n as f64 / t0.elapsed().as_secs_f64());
+        }
+        let r = median(&mut samples);
+        println!(
+            "evaluations/s, {threads} thread(s): {r:.0} (median of 5 batches of {n}); {:.2} ms per evaluation per thread",
+            1e3 * threads as f64 / r
+        );
+        rates.push(r);
+    }
+    println!("2-thread speed-up: {:.2}x", rates[1] / rates[0]);
+
+    // 2. A full default BF-PSO run.
+    for threads in [1usize, 2] {
+        let runner = ThreadedRunner::new(threads);
+        let mut walls = Vec::new();
+        let mut evals = 0;
+        for seed in 0..3 {
+            let mut cost = ShadowCost::new(&shadow, &window, &runner, Filtration::new());
+            let mut opt = Algo::BfPso.build_default().expect("default params");
+            let t0 = Instant::now();
+            let r = opt.run(&mut cost, &bounds, 100_000, seed).expect("run");
+            walls.push(t0.elapsed().as_secs_f64());
+            evals = r.evaluations;
+        }
+        println!(
+            "full default BF-PSO run, {threads} thread(s): median {:.2} s wall for a 2.0 s window ({:.2}x the window), ~{evals} evaluations",
+            median(&mut walls.clone()),
+            median(&mut walls) / 2.0
+        );
+    }
+
+    // 3. Algorithms at equal budgets.
+    let runner = ThreadedRunner::new(2);
+    let seeds: u64 = if quick { 5 } else { 20 };
+    let budgets: &[usize] = if quick {
+        &[300, 1000]
+    } else {
+        &[300, 1000, 3000]
+    };
+    println!("median best ISE over {seeds} seeds [m2s] (evaluations used, median):");
+    for &budget in budgets {
+        let mut line = format!("  budget {budget:>5}:");
+        for algo in Algo::ALL {
+            let mut best = Vec::new();
+            let mut used = Vec::new();
+            for seed in 0..seeds {
+                let mut cost = ShadowCost::new(&shadow, &window, &runner, Filtration::new());
+                let mut opt = AlgoParams::build(algo.default_params()).expect("params");
+                let r = opt.run(&mut cost, &bounds, budget, seed).expect("run");
+                best.push(r.best_cost);
+                used.push(r.evaluations as f64);
+            }
+            line += &format!(
+                "  {algo} {:.4e} ({:.0})",
+                median(&mut best),
+                median(&mut used)
+            );
+        }
+        println!("{line}");
+    }
+}

@@ -1,0 +1,1012 @@
+//! The robot's safe-stop supervisor (IEC 60204-1 stop categories 0 and 2).
+//!
+//! Pure: one [`SafetySupervisor::step`] per control tick with explicit inputs (time,
+//! newest command, link state, liveliness, measured position, sensor health); it returns
+//! the setpoint the servo must track, or `valve_centre` (category 0: ignore the servo,
+//! `u = 0`). No I/O, no clock, no panic on any input.
+//!
+//! # States
+//! * **Disarmed** (start) and **Holding** hold a constant setpoint; **Faulted** centres the
+//!   valve. These three are the only states that can (re-)arm.
+//! * **Armed** / **SpeedLimited** follow the command: the setpoint moves toward
+//!   `setpoint_pos_m` clamped to the stroke, at most `max_speed_mps` (Armed) or
+//!   `degraded_speed_mps` (SpeedLimited, link Degraded) per second. Position never steps;
+//!   the velocity may change at once (e.g. Armed → SpeedLimited drops it to the lower
+//!   limit). The command's `setpoint_vel_mps` is only checked for finiteness.
+//! * **Stopping** (category 2): the setpoint velocity ramps from the value it had to zero
+//!   at `decel_mps2` (exact trapezoidal integration: distance `v²/(2a)`); the tick after
+//!   it reached zero the state becomes **Holding** at that position. Commands are ignored.
+//!
+//! # Rules, in priority order each tick
+//! 1. `!sensors_ok` (SensorFault), non-finite `x_m` or non-finite command values
+//!    (NonFinite) → **Faulted**, latched, from any state. The first fault's reason is kept.
+//! 2. Armed/SpeedLimited: no command or `command_age_s > stale_ms` (StaleCommand), then
+//!    `!peer_alive` (LivelinessLost), then link Lost (LinkLost), then `stop_request` or
+//!    deadman released (OperatorStop) → **Stopping**. Otherwise link Degraded →
+//!    SpeedLimited(LinkDegraded), Healthy → Armed.
+//! 3. Holding: `|x − hold| > hold_tolerance_m` → Faulted(HoldFailure). (Disarmed does not
+//!    check this: the hold position at start-up is the caller's `x0_m`.)
+//! 4. Re-arm from Disarmed, Holding **or Faulted** (policy: a Faulted axis may re-arm by
+//!    the same deliberate procedure, once the fault cause is gone; any tick with a fault
+//!    cause re-latches Faulted and restarts the procedure). All of:
+//!    * link Healthy **and** peer alive continuously for `rearm_healthy_ms`, the period
+//!      starting no earlier than the entry into the current state;
+//!    * a deadman release → press edge seen in fresh commands during that period (a
+//!      deadman held down throughout never re-arms; releasing again cancels the edge);
+//!    * now a fresh command (`command_age_s <= stale_ms`) with the deadman pressed and no
+//!      `stop_request`.
+//!
+//!    On re-arm the setpoint starts at the hold position (Disarmed/Holding) or at the
+//!    measured `x_m` clamped to the stroke (Faulted; while Faulted the reported setpoint
+//!    follows `x_m` so that the re-arm is bumpless), with zero velocity, and follows the
+//!    command from the next tick.
+//!
+//! # Robustness
+//! * `dt_s` non-finite or ≤ 0 is taken as 0 (nothing moves); above [`MAX_DT_S`] it is
+//!   capped (a stalled loop never makes the setpoint jump).
+//! * A non-finite `now_s` breaks the healthy period (it cannot be timed); time going
+//!   backwards restarts it. A NaN `command_age_s` counts as stale.
+//! * The staleness test has a 1e-9 ms tolerance so that float noise in `now − arrival`
+//!   does not move the detection tick.
+//! * [`SafetySupervisor::new`] replaces invalid config fields by their defaults (call
+//!   [`SafetyConfig::validate`] to reject them instead); the setpoint is always finite and
+//!   inside `[stroke_min_m, stroke_max_m]`.
+
+use serde::{Deserialize, Serialize};
+pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
+use thiserror::Error;
+
+/// Longest tick the motion integrates over (s); a longer `dt_s` is capped to this.
+pub const MAX_DT_S: f64 = 0.1;
+
+/// Tolerance (ms) on the staleness comparison, against float noise in ages.
+const AGE_TOL_MS: f64 = 1e-9;
+
+/// Limits and time constants of the [`SafetySupervisor`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// A command older than this (ms) stops the axis.
+    pub stale_ms: f64,
+    /// Deceleration of the setpoint in a category-2 stop (m/s²).
+    pub decel_mps2: f64,
+    /// Setpoint rate limit when Armed (m/s).
+    pub max_speed_mps: f64,
+    /// Setpoint rate limit when SpeedLimited (m/s), at most `max_speed_mps`.
+    pub degraded_speed_mps: f64,
+    /// The link must be Healthy (and the peer alive) this long (ms) before re-arm.
+    pub rearm_healthy_ms: f64,
+    /// In Holding, `|x − hold|` beyond this (m) is a HoldFailure.
+    pub hold_tolerance_m: f64,
+    /// Lower end of the stroke (m); the setpoint never goes below.
+    pub stroke_min_m: f64,
+    /// Upper end of the stroke (m); the setpoint never goes above.
+    pub stroke_max_m: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            stale_ms: 20.0,
+            decel_mps2: 2.0,
+            max_speed_mps: 0.5,
+            degraded_speed_mps: 0.05,
+            rearm_healthy_ms: 500.0,
+            hold_tolerance_m: 0.005,
+            stroke_min_m: 0.0,
+            stroke_max_m: 1.0,
+        }
+    }
+}
+
+/// A [`SafetyConfig`] field that is out of range.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("safety config: `{field}` {reason}")]
+pub struct SafetyConfigError {
+    /// Name of the offending field, as spelled in the config file.
+    pub field: &'static str,
+    /// What is wrong with it.
+    pub reason: &'static str,
+}
+
+fn pos_fin(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+fn nonneg_fin(v: f64) -> bool {
+    v.is_finite() && v >= 0.0
+}
+
+impl SafetyConfig {
+    /// Checks every field; the error names the first field out of range.
+    pub fn validate(&self) -> Result<(), SafetyConfigError> {
+        let err = |field, reason| Err(SafetyConfigError { field, reason });
+        if !pos_fin(self.stale_ms) {
+            return err("stale_ms", "must be finite and > 0");
+        }
+        if !pos_fin(self.decel_mps2) {
+            return err("decel_mps2", "must be finite and > 0");
+        }
+        if !pos_fin(self.max_speed_mps) {
+            return err("max_speed_mps", "must be finite and > 0");
+        }
+        if !(nonneg_fin(self.degraded_speed_mps) && self.degraded_speed_mps <= self.max_speed_mps) {
+            return err(
+                "degraded_speed_mps",
+                "must be finite, >= 0 and <= max_speed_mps",
+            );
+        }
+        if !nonneg_fin(self.rearm_healthy_ms) {
+            return err("rearm_healthy_ms", "must be finite and >= 0");
+        }
+        if !pos_fin(self.hold_tolerance_m) {
+            return err("hold_tolerance_m", "must be finite and > 0");
+        }
+        if !self.stroke_min_m.is_finite() {
+            return err("stroke_min_m", "must be finite");
+        }
+        if !(self.stroke_max_m.is_finite() && self.stroke_max_m > self.stroke_min_m) {
+            return err("stroke_max_m", "must be finite and > stroke_min_m");
+        }
+        Ok(())
+    }
+
+    /// A copy where every invalid field is replaced by its default (never panics).
+    fn sanitized(&self) -> Self {
+        let d = Self::default();
+        let mut c = *self;
+        let fix = |v: f64, ok: fn(f64) -> bool, dv: f64| if ok(v) { v } else { dv };
+        c.stale_ms = fix(c.stale_ms, pos_fin, d.stale_ms);
+        c.decel_mps2 = fix(c.decel_mps2, pos_fin, d.decel_mps2);
+        c.max_speed_mps = fix(c.max_speed_mps, pos_fin, d.max_speed_mps);
+        c.degraded_speed_mps = fix(c.degraded_speed_mps, nonneg_fin, d.degraded_speed_mps);
+        c.degraded_speed_mps = c.degraded_speed_mps.min(c.max_speed_mps);
+        c.rearm_healthy_ms = fix(c.rearm_healthy_ms, nonneg_fin, d.rearm_healthy_ms);
+        c.hold_tolerance_m = fix(c.hold_tolerance_m, pos_fin, d.hold_tolerance_m);
+        if !(c.stroke_min_m.is_finite()
+            && c.stroke_max_m.is_finite()
+            && c.stroke_max_m > c.stroke_min_m)
+        {
+            c.stroke_min_m = d.stroke_min_m;
+            c.stroke_max_m = d.stroke_max_m;
+        }
+        c
+    }
+}
+
+/// The newest command from the operator, as the supervisor needs it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CommandView {
+    /// The operator's sequence number.
+    pub seq: u64,
+    /// Desired axis position (m).
+    pub setpoint_pos_m: f64,
+    /// Desired axis velocity (m/s); only checked for finiteness.
+    pub setpoint_vel_mps: f64,
+    /// Deadman pressed.
+    pub deadman: bool,
+    /// The operator asks to stop.
+    pub stop_request: bool,
+}
+
+/// Everything the supervisor looks at in one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SafetyInput {
+    /// Time of this tick (s).
+    pub now_s: f64,
+    /// The newest command received, if any ever.
+    pub command: Option<CommandView>,
+    /// `now − arrival` of that command (s); `INFINITY` if none.
+    pub command_age_s: f64,
+    /// The link monitor's state.
+    pub link: LinkState,
+    /// The operator's liveliness token is present.
+    pub peer_alive: bool,
+    /// Measured axis position (m).
+    pub x_m: f64,
+    /// No sensor fault flag and sensor values finite.
+    pub sensors_ok: bool,
+}
+
+/// What the supervisor decided this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SafetyOutput {
+    /// State after this tick.
+    pub state: SafetyState,
+    /// Reason of that state.
+    pub reason: SafetyReason,
+    /// Position the servo should track (m); always finite and within the stroke.
+    pub setpoint_m: f64,
+    /// Velocity of that setpoint (m/s).
+    pub setpoint_vel_mps: f64,
+    /// Category 0: ignore the servo, drive the valve to centre (`u = 0`).
+    pub valve_centre: bool,
+    /// `Some((from, to, reason))` on the tick the state changed.
+    pub transition: Option<(SafetyState, SafetyState, SafetyReason)>,
+}
+
+/// Progress of the re-arm procedure.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Rearm {
+    healthy_since_s: Option<f64>,
+    last_deadman: Option<bool>,
+    edge: bool,
+}
+
+/// The safe-stop supervisor; see the module docs for the rules.
+#[derive(Debug, Clone)]
+pub struct SafetySupervisor {
+    cfg: SafetyConfig,
+    state: SafetyState,
+    reason: SafetyReason,
+    setpoint_m: f64,
+    vel_mps: f64,
+    hold_m: f64,
+    rearm: Rearm,
+}
+
+impl SafetySupervisor {
+    /// A supervisor in Disarmed holding `x0_m` (clamped to the stroke; the stroke's lower
+    /// end if `x0_m` is not finite).
+    pub fn new(cfg: SafetyConfig, x0_m: f64) -> Self {
+        let cfg = cfg.sanitized();
+        let mut s = Self {
+            cfg,
+            state: SafetyState::Disarmed,
+            reason: SafetyReason::NotArmed,
+            setpoint_m: cfg.stroke_min_m,
+            vel_mps: 0.0,
+            hold_m: cfg.stroke_min_m,
+            rearm: Rearm::default(),
+        };
+        s.setpoint_m = s.clamp_stroke(x0_m).unwrap_or(cfg.stroke_min_m);
+        s.hold_m = s.setpoint_m;
+        s
+    }
+
+    /// The (sanitized) configuration in use.
+    pub fn config(&self) -> &SafetyConfig {
+        &self.cfg
+    }
+
+    /// Current state.
+    pub fn state(&self) -> SafetyState {
+        self.state
+    }
+
+    /// Reason of the current state.
+    pub fn reason(&self) -> SafetyReason {
+        self.reason
+    }
+
+    /// `x` clamped to the stroke, `None` if `x` is NaN.
+    fn clamp_stroke(&self, x: f64) -> Option<f64> {
+        if x.is_nan() {
+            None
+        } else {
+            Some(x.max(self.cfg.stroke_min_m).min(self.cfg.stroke_max_m))
+        }
+    }
+
+    fn fresh_command(&self, input: &SafetyInput) -> Option<CommandView> {
+        let fresh = input.command_age_s * 1000.0 <= self.cfg.stale_ms + AGE_TOL_MS;
+        input.command.filter(|_| fresh)
+    }
+
+    fn fault_cause(input: &SafetyInput) -> Option<SafetyReason> {
+        if !input.sensors_ok {
+            return Some(SafetyReason::SensorFault);
+        }
+        if !input.x_m.is_finite() {
+            return Some(SafetyReason::NonFinite);
+        }
+        if let Some(c) = input.command
+            && !(c.setpoint_pos_m.is_finite() && c.setpoint_vel_mps.is_finite())
+        {
+            return Some(SafetyReason::NonFinite);
+        }
+        None
+    }
+
+    fn stop_cause(&self, input: &SafetyInput) -> Option<SafetyReason> {
+        let Some(cmd) = self.fresh_command(input) else {
+            return Some(SafetyReason::StaleCommand);
+        };
+        if !input.peer_alive {
+            return Some(SafetyReason::LivelinessLost);
+        }
+        if input.link == LinkState::Lost {
+            return Some(SafetyReason::LinkLost);
+        }
+        if cmd.stop_request || !cmd.deadman {
+            return Some(SafetyReason::OperatorStop);
+        }
+        None
+    }
+
+    /// Updates the re-arm procedure; returns true when every re-arm condition holds.
+    fn track_rearm(&mut self, input: &SafetyInput) -> bool {
+        let now = input.now_s;
+        let healthy = input.link == LinkState::Healthy && input.peer_alive && now.is_finite();
+        if !healthy {
+            self.rearm = Rearm::default();
+            return false;
+        }
+        let since = match self.rearm.healthy_since_s {
+            Some(t) if t <= now => t,
+            _ => {
+                // Start (or, after time went backwards, restart) the healthy period.
+                self.rearm = Rearm {
+                    healthy_since_s: Some(now),
+                    ..Rearm::default()
+                };
+                now
+            }
+        };
+        let Some(cmd) = self.fresh_command(input) else {
+            return false;
+        };
+        if cmd.deadman {
+            if self.rearm.last_deadman == Some(false) {
+                self.rearm.edge = true;
+            }
+        } else {
+            self.rearm.edge = false;
+        }
+        self.rearm.last_deadman = Some(cmd.deadman);
+        (now - since) * 1000.0 >= self.cfg.rearm_healthy_ms
+            && self.rearm.edge
+            && cmd.deadman
+            && !cmd.stop_request
+    }
+
+    /// One step of the category-2 ramp: velocity toward zero at `decel`, position
+    /// integrated exactly (trapezoid), clamped to the stroke.
+    fn ramp(&mut self, dt_s: f64) {
+        let v = self.vel_mps;
+        let dv = self.cfg.decel_mps2 * dt_s;
+        let v_new = if v > 0.0 {
+            (v - dv).max(0.0)
+        } else {
+            (v + dv).min(0.0)
+        };
+        let x = self.setpoint_m + 0.5 * (v + v_new) * dt_s;
+        let xc = self.clamp_stroke(x).unwrap_or(self.setpoint_m);
+        self.vel_mps = if xc == x { v_new } else { 0.0 };
+        self.setpoint_m = xc;
+    }
+
+    fn follow(&mut self, dt_s: f64, target_m: f64, limit_mps: f64) {
+        let target = self.clamp_stroke(target_m).unwrap_or(self.setpoint_m);
+        let max_step = limit_mps * dt_s;
+        let step = (target - self.setpoint_m).max(-max_step).min(max_step);
+        let next = self
+            .clamp_stroke(self.setpoint_m + step)
+            .unwrap_or(self.setpoint_m);
+        if dt_s > 0.0 {
+            self.vel_mps = (next - self.setpoint_m) / dt_s;
+        }
+        self.setpoint_m = next;
+    }
+
+    fn enter(&mut self, state: SafetyState, reason: SafetyReason) {
+        self.state = state;
+        self.reason = reason;
+    }
+
+    /// Advances the supervisor by one tick of `dt_s` seconds with `input`.
+    pub fn step(&mut self, dt_s: f64, input: &SafetyInput) -> SafetyOutput {
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s.min(MAX_DT_S)
+        } else {
+            0.0
+        };
+        let prev = self.state;
+
+        if let Some(cause) = Self::fault_cause(input) {
+            if self.state != SafetyState::Faulted {
+                self.enter(SafetyState::Faulted, cause);
+            }
+            self.rearm = Rearm::default();
+            self.vel_mps = 0.0;
+            if let Some(x) = self.clamp_stroke(input.x_m)
+                && input.x_m.is_finite()
+            {
+                self.setpoint_m = x;
+            }
+        } else {
+            match self.state {
+                SafetyState::Armed | SafetyState::SpeedLimited => {
+                    if let Some(cause) = self.stop_cause(input) {
+                        self.enter(SafetyState::Stopping, cause);
+                        self.ramp(dt);
+                    } else {
+                        let (st, reason, limit) = if input.link == LinkState::Degraded {
+                            (
+                                SafetyState::SpeedLimited,
+                                SafetyReason::LinkDegraded,
+                                self.cfg.degraded_speed_mps,
+                            )
+                        } else {
+                            (
+                                SafetyState::Armed,
+                                SafetyReason::None,
+                                self.cfg.max_speed_mps,
+                            )
+                        };
+                        self.enter(st, reason);
+                        // stop_cause returned None, so a fresh command exists.
+                        if let Some(cmd) = self.fresh_command(input) {
+                            self.follow(dt, cmd.setpoint_pos_m, limit);
+                        }
+                    }
+                }
+                SafetyState::Stopping => {
+                    if self.vel_mps == 0.0 {
+                        self.hold_m = self.setpoint_m;
+                        self.enter(SafetyState::Holding, self.reason);
+                    } else {
+                        self.ramp(dt);
+                    }
+                }
+                SafetyState::Disarmed | SafetyState::Holding | SafetyState::Faulted => {
+                    let hold_failed = self.state == SafetyState::Holding
+                        // x_m is finite here (checked by fault_cause).
+                        && (input.x_m - self.hold_m).abs() > self.cfg.hold_tolerance_m;
+                    if hold_failed {
+                        self.enter(SafetyState::Faulted, SafetyReason::HoldFailure);
+                        self.rearm = Rearm::default();
+                        self.vel_mps = 0.0;
+                    } else if self.track_rearm(input) {
+                        if self.state == SafetyState::Faulted {
+                            self.hold_m = self.clamp_stroke(input.x_m).unwrap_or(self.hold_m);
+                        }
+                        self.setpoint_m = self.hold_m;
+                        self.vel_mps = 0.0;
+                        self.enter(SafetyState::Armed, SafetyReason::None);
+                    } else if self.state == SafetyState::Faulted {
+                        // Valve centred: report the measured position (bumpless re-arm).
+                        self.setpoint_m = self.clamp_stroke(input.x_m).unwrap_or(self.setpoint_m);
+                        self.vel_mps = 0.0;
+                    } else {
+                        self.setpoint_m = self.hold_m;
+                        self.vel_mps = 0.0;
+                    }
+                }
+            }
+        }
+
+        if self.state != prev {
+            self.rearm = Rearm::default();
+        }
+        SafetyOutput {
+            state: self.state,
+            reason: self.reason,
+            setpoint_m: self.setpoint_m,
+            setpoint_vel_mps: self.vel_mps,
+            valve_centre: self.state == SafetyState::Faulted,
+            transition: (self.state != prev).then_some((prev, self.state, self.reason)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const DT: f64 = 0.001;
+
+    fn cmd(pos_m: f64, deadman: bool) -> CommandView {
+        CommandView {
+            seq: 0,
+            setpoint_pos_m: pos_m,
+            setpoint_vel_mps: 0.0,
+            deadman,
+            stop_request: false,
+        }
+    }
+
+    /// A test rig: a supervisor ticked at 1 ms with integer tick times, a perfect plant
+    /// (x = setpoint unless overridden) and a command stream.
+    struct Rig {
+        sup: SafetySupervisor,
+        tick: u64,
+        cmd: Option<CommandView>,
+        cmd_tick: Option<u64>,
+        link: LinkState,
+        peer_alive: bool,
+        x_override: Option<f64>,
+        sensors_ok: bool,
+        last: Option<SafetyOutput>,
+    }
+
+    impl Rig {
+        fn new(x0: f64) -> Self {
+            Self {
+                sup: SafetySupervisor::new(SafetyConfig::default(), x0),
+                tick: 0,
+                cmd: None,
+                cmd_tick: None,
+                link: LinkState::Healthy,
+                peer_alive: true,
+                x_override: None,
+                sensors_ok: true,
+                last: None,
+            }
+        }
+
+        fn now_s(&self) -> f64 {
+            self.tick as f64 / 1000.0
+        }
+
+        /// A new command arrives this tick.
+        fn send(&mut self, c: CommandView) {
+            self.cmd = Some(c);
+            self.cmd_tick = Some(self.tick);
+        }
+
+        fn step(&mut self) -> SafetyOutput {
+            let age = match self.cmd_tick {
+                Some(t) => (self.tick - t) as f64 / 1000.0,
+                None => f64::INFINITY,
+            };
+            let x = self
+                .x_override
+                .unwrap_or_else(|| self.last.map_or(self.sup.setpoint_m, |o| o.setpoint_m));
+            let input = SafetyInput {
+                now_s: self.now_s(),
+                command: self.cmd,
+                command_age_s: age,
+                link: self.link,
+                peer_alive: self.peer_alive,
+                x_m: x,
+                sensors_ok: self.sensors_ok,
+            };
+            let out = self.sup.step(DT, &input);
+            assert!(out.setpoint_m.is_finite());
+            assert!((0.0..=1.0).contains(&out.setpoint_m));
+            self.last = Some(out);
+            self.tick += 1;
+            out
+        }
+
+        /// `n` ticks each with a fresh command `c`.
+        fn run_cmd(&mut self, n: u64, c: CommandView) -> SafetyOutput {
+            let mut out = None;
+            for _ in 0..n {
+                self.send(c);
+                out = Some(self.step());
+            }
+            out.unwrap()
+        }
+
+        /// The standard arm procedure: healthy with deadman released for 500 ms, press.
+        fn arm(&mut self, pos: f64) {
+            self.run_cmd(500, cmd(pos, false));
+            let out = self.run_cmd(1, cmd(pos, true));
+            assert_eq!(out.state, SafetyState::Armed, "{out:?}");
+        }
+    }
+
+    #[test]
+    fn default_config_valid_and_validate_names_field() {
+        assert_eq!(SafetyConfig::default().validate(), Ok(()));
+        let c = SafetyConfig {
+            degraded_speed_mps: 1.0,
+            ..Default::default()
+        };
+        assert_eq!(c.validate().unwrap_err().field, "degraded_speed_mps");
+        let c = SafetyConfig {
+            stroke_max_m: -1.0,
+            ..Default::default()
+        };
+        assert_eq!(c.validate().unwrap_err().field, "stroke_max_m");
+        let s = SafetySupervisor::new(
+            SafetyConfig {
+                decel_mps2: f64::NAN,
+                stroke_min_m: 2.0,
+                ..Default::default()
+            },
+            f64::NAN,
+        );
+        assert_eq!(s.config().validate(), Ok(()));
+        assert_eq!(s.state(), SafetyState::Disarmed);
+        assert_eq!(s.reason(), SafetyReason::NotArmed);
+    }
+
+    #[test]
+    fn arm_needs_release_press_edge_after_healthy_period() {
+        let mut r = Rig::new(0.3);
+        // Deadman held down throughout: never arms.
+        let out = r.run_cmd(2000, cmd(0.3, true));
+        assert_eq!(out.state, SafetyState::Disarmed);
+        assert_eq!(out.setpoint_m, 0.3);
+        // Release then press, but before the healthy period is over: the edge is
+        // remembered, arming happens when the period completes (deadman still pressed).
+        let mut r = Rig::new(0.3);
+        r.run_cmd(100, cmd(0.3, false));
+        r.run_cmd(1, cmd(0.3, true));
+        let mut armed_tick = None;
+        for _ in 0..600 {
+            let out = r.run_cmd(1, cmd(0.3, true));
+            if out.state == SafetyState::Armed {
+                armed_tick = Some(r.tick - 1);
+                assert_eq!(
+                    out.transition,
+                    Some((
+                        SafetyState::Disarmed,
+                        SafetyState::Armed,
+                        SafetyReason::None
+                    ))
+                );
+                break;
+            }
+        }
+        assert_eq!(armed_tick, Some(500));
+        // Edge observed before the healthy period began does not count.
+        let mut r = Rig::new(0.3);
+        r.link = LinkState::Degraded;
+        r.run_cmd(10, cmd(0.3, false));
+        r.run_cmd(10, cmd(0.3, true));
+        r.link = LinkState::Healthy;
+        let out = r.run_cmd(1000, cmd(0.3, true));
+        assert_eq!(out.state, SafetyState::Disarmed);
+        // No peer liveliness: no arming.
+        let mut r = Rig::new(0.3);
+        r.peer_alive = false;
+        r.run_cmd(600, cmd(0.3, false));
+        let out = r.run_cmd(10, cmd(0.3, true));
+        assert_eq!(out.state, SafetyState::Disarmed);
+        // Standard procedure works; setpoint starts at the hold position.
+        let mut r = Rig::new(0.3);
+        r.arm(0.8);
+        assert_eq!(r.last.unwrap().setpoint_m, 0.3);
+    }
+
+    #[test]
+    fn follows_with_rate_limit() {
+        let mut r = Rig::new(0.3);
+        r.arm(0.3);
+        let mut prev = 0.3;
+        // 10 cm jump.
+        for i in 0..300 {
+            let out = r.run_cmd(1, cmd(0.4, true));
+            let d = out.setpoint_m - prev;
+            assert!((0.0..=0.5 * DT + 1e-12).contains(&d), "tick {i} step {d}");
+            prev = out.setpoint_m;
+        }
+        assert!((prev - 0.4).abs() < 1e-12);
+        // 0.1 m at 0.5 m/s takes 200 ticks.
+        let mut r = Rig::new(0.3);
+        r.arm(0.3);
+        let out = r.run_cmd(199, cmd(0.4, true));
+        assert!(out.setpoint_m < 0.4 - 1e-4);
+        assert!((out.setpoint_vel_mps - 0.5).abs() < 1e-9);
+        let out = r.run_cmd(2, cmd(0.4, true));
+        assert!((out.setpoint_m - 0.4).abs() < 1e-12);
+        // Command beyond the stroke: clamped.
+        let out = r.run_cmd(3000, cmd(7.0, true));
+        assert_eq!(out.setpoint_m, 1.0);
+        let out = r.run_cmd(3000, cmd(-7.0, true));
+        assert_eq!(out.setpoint_m, 0.0);
+    }
+
+    #[test]
+    fn stale_command_stops_at_exact_tick_ramps_and_latches() {
+        let mut r = Rig::new(0.1);
+        r.arm(0.1);
+        // Moving at full speed toward 0.9.
+        r.run_cmd(300, cmd(0.9, true));
+        let last_cmd_tick = r.tick - 1;
+        let mut stop_tick = None;
+        let mut x_at_stop_start = 0.0;
+        let mut entry_v = 0.0;
+        let mut prev = r.last.unwrap();
+        assert!((prev.setpoint_vel_mps - 0.5).abs() < 1e-9);
+        for _ in 0..100 {
+            let out = r.step();
+            if out.state == SafetyState::Stopping {
+                stop_tick = Some(r.tick - 1);
+                x_at_stop_start = prev.setpoint_m;
+                // The ramp starts from the velocity the setpoint had.
+                assert!((out.setpoint_vel_mps - (0.5 - 2.0 * DT)).abs() < 1e-12);
+                entry_v = out.setpoint_vel_mps;
+                assert_eq!(
+                    out.transition,
+                    Some((
+                        SafetyState::Armed,
+                        SafetyState::Stopping,
+                        SafetyReason::StaleCommand
+                    ))
+                );
+                break;
+            }
+            prev = out;
+        }
+        // First tick with age > 20 ms is age = 21 ms.
+        assert_eq!(stop_tick, Some(last_cmd_tick + 21));
+        // Ramp: velocity decreases by decel*dt per tick, until Holding.
+        let mut prev_v = entry_v;
+        let mut holding = None;
+        for _ in 0..1000 {
+            let out = r.step();
+            if out.state == SafetyState::Holding {
+                holding = Some(out);
+                break;
+            }
+            assert_eq!(out.state, SafetyState::Stopping);
+            let dv = prev_v - out.setpoint_vel_mps;
+            assert!((0.0..=2.0 * DT + 1e-12).contains(&dv), "{dv}");
+            prev_v = out.setpoint_vel_mps;
+        }
+        let h = holding.unwrap();
+        assert_eq!(h.reason, SafetyReason::StaleCommand);
+        let dist = h.setpoint_m - x_at_stop_start;
+        assert!((dist - 0.5 * 0.5 / (2.0 * 2.0)).abs() < 1e-3, "{dist}");
+        // Latched: fresh commands with the deadman held do not resume.
+        let out = r.run_cmd(2000, cmd(0.9, true));
+        assert_eq!(out.state, SafetyState::Holding);
+        assert_eq!(out.setpoint_m, h.setpoint_m);
+        // Re-arm: release, press after a healthy period; starts at the hold position.
+        r.run_cmd(500, cmd(0.9, false));
+        let out = r.run_cmd(1, cmd(0.9, true));
+        assert_eq!(out.state, SafetyState::Armed);
+        assert_eq!(out.setpoint_m, h.setpoint_m);
+        let out = r.run_cmd(1, cmd(0.9, true));
+        assert!((out.setpoint_m - h.setpoint_m - 0.5 * DT).abs() < 1e-12);
+    }
+
+    #[test]
+    fn liveliness_and_link_lost_stop() {
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        r.peer_alive = false;
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Stopping, SafetyReason::LivelinessLost)
+        );
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        r.link = LinkState::Lost;
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Stopping, SafetyReason::LinkLost)
+        );
+        // At rest the stop goes to Holding on the next tick.
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Holding, SafetyReason::LinkLost)
+        );
+        // Link back but deadman held throughout: stays Holding.
+        r.link = LinkState::Healthy;
+        let out = r.run_cmd(1000, cmd(0.5, true));
+        assert_eq!(out.state, SafetyState::Holding);
+    }
+
+    #[test]
+    fn degraded_speed_limits_then_healthy_rearms_speed() {
+        let mut r = Rig::new(0.2);
+        r.arm(0.2);
+        r.link = LinkState::Degraded;
+        let out = r.run_cmd(1, cmd(0.8, true));
+        assert_eq!(
+            out.transition,
+            Some((
+                SafetyState::Armed,
+                SafetyState::SpeedLimited,
+                SafetyReason::LinkDegraded
+            ))
+        );
+        let mut prev = out.setpoint_m;
+        for _ in 0..100 {
+            let out = r.run_cmd(1, cmd(0.8, true));
+            assert_eq!(out.state, SafetyState::SpeedLimited);
+            assert!(out.setpoint_m - prev <= 0.05 * DT + 1e-12);
+            prev = out.setpoint_m;
+        }
+        r.link = LinkState::Healthy;
+        let out = r.run_cmd(1, cmd(0.8, true));
+        assert_eq!(
+            out.transition,
+            Some((
+                SafetyState::SpeedLimited,
+                SafetyState::Armed,
+                SafetyReason::None
+            ))
+        );
+        assert!((out.setpoint_m - prev - 0.5 * DT).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nan_position_faults_and_centres_valve() {
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        r.x_override = Some(f64::NAN);
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(
+            (out.state, out.reason, out.valve_centre),
+            (SafetyState::Faulted, SafetyReason::NonFinite, true)
+        );
+        // Latched even when x is fine again and the deadman stays down.
+        r.x_override = Some(0.52);
+        let out = r.run_cmd(1000, cmd(0.5, true));
+        assert_eq!(out.state, SafetyState::Faulted);
+        assert_eq!(out.reason, SafetyReason::NonFinite);
+        assert_eq!(out.setpoint_m, 0.52);
+        // Re-arm policy: same procedure; setpoint starts at the measured x.
+        r.run_cmd(500, cmd(0.5, false));
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(out.state, SafetyState::Armed);
+        assert!(!out.valve_centre);
+        assert_eq!(out.setpoint_m, 0.52);
+        // Sensor fault and non-finite command also fault.
+        r.x_override = None;
+        r.sensors_ok = false;
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Faulted, SafetyReason::SensorFault)
+        );
+        let mut r = Rig::new(0.5);
+        let out = r.run_cmd(1, cmd(f64::INFINITY, true));
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Faulted, SafetyReason::NonFinite)
+        );
+    }
+
+    #[test]
+    fn hold_failure_faults() {
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        r.link = LinkState::Lost;
+        r.run_cmd(2, cmd(0.5, true));
+        assert_eq!(r.sup.state(), SafetyState::Holding);
+        r.x_override = Some(0.504);
+        let out = r.run_cmd(10, cmd(0.5, true));
+        assert_eq!(out.state, SafetyState::Holding);
+        r.x_override = Some(0.506);
+        let out = r.run_cmd(1, cmd(0.5, true));
+        assert_eq!(
+            out.transition,
+            Some((
+                SafetyState::Holding,
+                SafetyState::Faulted,
+                SafetyReason::HoldFailure
+            ))
+        );
+        assert!(out.valve_centre);
+    }
+
+    #[test]
+    fn stop_request_and_deadman_release_stop() {
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        let mut c = cmd(0.5, true);
+        c.stop_request = true;
+        let out = r.run_cmd(1, c);
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Stopping, SafetyReason::OperatorStop)
+        );
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        let out = r.run_cmd(1, cmd(0.5, false));
+        assert_eq!(
+            (out.state, out.reason),
+            (SafetyState::Stopping, SafetyReason::OperatorStop)
+        );
+    }
+
+    #[test]
+    fn bad_dt_and_time_do_not_move_or_panic() {
+        let mut s = SafetySupervisor::new(SafetyConfig::default(), 0.5);
+        let mut input = SafetyInput {
+            now_s: f64::NAN,
+            command: Some(cmd(0.9, true)),
+            command_age_s: f64::NAN,
+            link: LinkState::Healthy,
+            peer_alive: true,
+            x_m: 0.5,
+            sensors_ok: true,
+        };
+        for dt in [0.0, f64::NAN, -1.0, f64::INFINITY, 1e300] {
+            let out = s.step(dt, &input);
+            assert_eq!(out.setpoint_m, 0.5);
+        }
+        input.now_s = 10.0;
+        input.command_age_s = 0.0;
+        s.step(DT, &input);
+        input.now_s = 5.0; // backwards
+        let out = s.step(DT, &input);
+        assert_eq!(out.state, SafetyState::Disarmed);
+    }
+
+    fn arb_link() -> impl Strategy<Value = LinkState> {
+        prop_oneof![
+            6 => Just(LinkState::Healthy),
+            1 => Just(LinkState::Degraded),
+            1 => Just(LinkState::Lost),
+        ]
+    }
+
+    fn arb_f64() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            8 => -0.5f64..1.5,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(-1e300f64),
+        ]
+    }
+
+    #[derive(Debug, Clone)]
+    struct Tick {
+        dt_s: f64,
+        input: SafetyInput,
+    }
+
+    fn arb_tick() -> impl Strategy<Value = Tick> {
+        (
+            prop_oneof![8 => Just(0.001), 1 => Just(0.0), 1 => Just(f64::NAN), 1 => Just(-0.001), 1 => Just(0.5)],
+            prop_oneof![8 => 0.0f64..100.0, 1 => Just(f64::NAN)],
+            proptest::option::weighted(0.9, (arb_f64(), arb_f64(), any::<bool>(), prop::bool::weighted(0.05))),
+            prop_oneof![6 => 0.0f64..0.03, 1 => Just(f64::INFINITY), 1 => Just(f64::NAN)],
+            arb_link(),
+            prop::bool::weighted(0.95),
+            arb_f64(),
+            prop::bool::weighted(0.97),
+        )
+            .prop_map(|(dt_s, now_s, c, age, link, peer_alive, x_m, sensors_ok)| Tick {
+                dt_s,
+                input: SafetyInput {
+                    now_s,
+                    command: c.map(|(p, v, deadman, stop_request)| CommandView {
+                        seq: 0,
+                        setpoint_pos_m: p,
+                        setpoint_vel_mps: v,
+                        deadman,
+                        stop_request,
+                    }),
+                    command_age_s: age,
+                    link,
+                    peer_alive,
+                    x_m,
+                    sensors_ok,
+                },
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, rng_seed: proptest::test_runner::RngSeed::Fixed(0x5afe), ..ProptestConfig::default() })]
+        #[test]
+        fn random_inputs_never_panic_and_keep_invariants(ticks in prop::collection::vec(arb_tick(), 1..400), x0 in arb_f64()) {
+            let cfg = SafetyConfig::default();
+            let mut s = SafetySupervisor::new(cfg, x0);
+            let mut prev_sp = s.setpoint_m;
+            let mut prev_v = 0.0f64;
+            let mut prev_state = s.state();
+            for t in &ticks {
+                let out = s.step(t.dt_s, &t.input);
+                prop_assert!(out.setpoint_m.is_finite());
+                prop_assert!(out.setpoint_vel_mps.is_finite());
+                prop_assert!(out.setpoint_m >= cfg.stroke_min_m && out.setpoint_m <= cfg.stroke_max_m);
+                prop_assert_eq!(out.valve_centre, out.state == SafetyState::Faulted);
+                prop_assert_eq!(out.transition.is_some(), out.state != prev_state);
+                if prev_state != SafetyState::Faulted && out.state != SafetyState::Faulted {
+                    let dt = if t.dt_s.is_finite() && t.dt_s > 0.0 { t.dt_s.min(MAX_DT_S) } else { 0.0 };
+                    let bound = cfg.max_speed_mps.max(prev_v.abs()) * dt + 1e-12;
+                    prop_assert!((out.setpoint_m - prev_sp).abs() <= bound,
+                        "step {} > {} in {:?}", (out.setpoint_m - prev_sp).abs(), bound, out.state);
+                }
+                prop_assert!(out.setpoint_vel_mps.abs() <= cfg.max_speed_mps + 1e-9);
+                prev_sp = out.setpoint_m;
+                prev_v = out.setpoint_vel_mps;
+                prev_state = out.state;
+            }
+        }
+    }
+}
