@@ -107,7 +107,7 @@ pub enum SwitchOutcome {
 }
 
 /// Operator → robot setpoint, published at 1 kHz.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Command {
     /// Operator session; only the session holding authority moves the robot.
     pub session_id: u64,
@@ -133,7 +133,7 @@ pub struct Command {
 }
 
 /// Robot → operator state, published at 1 kHz.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RobotState {
     /// Sequence number of this state.
     pub seq: u64,
@@ -175,7 +175,7 @@ pub struct RobotState {
 }
 
 /// Link statistics of one station, published at 10 Hz by both.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LinkReport {
     /// The reporting station.
     pub station: Station,

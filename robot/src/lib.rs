@@ -11,4 +11,5 @@ pub mod hydraulics;
 pub mod plant;
 pub mod runtime;
 pub mod sim;
+pub mod station;
 pub mod tuning;

@@ -40,6 +40,11 @@ enum Command {
     /// filtration rejects it (add `--explain` for the reason). Bad lines print
     /// `error: line N: ...` in their place and make the exit status non-zero.
     Evaluate(EvaluateArgs),
+    /// Run the robot station: the 1 kHz servo loop on the emulated rig, the shadow simulator,
+    /// the BF-PSO tuner and the intelligent switch, linked to the operator station by Zenoh,
+    /// with the safe stop. Machine-readable events (JSON lines) on stdout, logs on stderr.
+    /// Stops on Ctrl-C / SIGTERM or after --duration-s.
+    Run(RunArgs),
     /// Run one optimiser on one scenario window with at most N evaluations and print the best
     /// gains (last line: `best k1=… k2=… k3=… ise=… evals=…`).
     Optimize(OptimizeArgs),
@@ -91,6 +96,56 @@ struct TuneArgs {
     /// Write per-window figures here (CSV: window,t_s,k1,k2,k3,real_ise,shadow_ise,switched).
     #[arg(long)]
     csv: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// Robot station file (TOML; see deploy/config/robot.toml); defaults when absent.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Zenoh configuration (JSON5; see deploy/zenoh/); Zenoh's defaults when absent.
+    #[arg(long)]
+    zenoh: Option<PathBuf>,
+    /// Listen on this endpoint (repeatable), replacing the Zenoh file's, e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Connect to this endpoint (repeatable), replacing the Zenoh file's.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Rig name (overrides the station file): keys are teleop/<rig>/...
+    #[arg(long)]
+    rig_name: Option<String>,
+    /// Scenario whose disturbances and initial state the emulated rig takes (its reference is
+    /// ignored: the operator commands the robot). Default: free space, mid-stroke.
+    #[arg(long)]
+    scenario: Option<String>,
+    /// Plant: emulated (true parameters offset from nominal, sensor noise) or nominal.
+    #[arg(long, default_value = "emulated")]
+    plant: PlantKind,
+    /// Seed of the rig (sensor noise, random loads).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Stop after this long [s]; runs until Ctrl-C when absent.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Plant parameter file (TOML).
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Emulated-rig file (TOML).
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Tuner search file (TOML, like deploy/config/tuner.toml); overrides the station file's.
+    #[arg(long)]
+    tuner: Option<PathBuf>,
+    /// Turn the live tuner off (the linear gains stay).
+    #[arg(long)]
+    no_tuner: bool,
+    /// Override safety.stale_ms [ms].
+    #[arg(long)]
+    stale_ms: Option<f64>,
+    /// Override loop.rt_priority (0: normal scheduling).
+    #[arg(long)]
+    rt_priority: Option<u8>,
 }
 
 #[derive(Debug, Args)]
@@ -205,9 +260,109 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Simulate(args) => simulate(args),
         Command::Tune(args) => tune::tune(args),
+        Command::Run(args) => run_station(args),
         Command::Evaluate(args) => tune::evaluate(args),
         Command::Optimize(args) => tune::optimize(args),
     }
+}
+
+fn run_station(a: RunArgs) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    use teleop_common::link::session::SessionConfig;
+    use teleop_robot::plant::{EmulatedRig, scenario::Reference};
+    use teleop_robot::runtime::robot::{self, RobotRun};
+    use teleop_robot::station::RobotConfig;
+    use teleop_robot::tuning::config::TunerConfig;
+
+    let mut cfg: RobotConfig = match &a.config {
+        Some(p) => config::load_toml(p)?,
+        None => RobotConfig::default(),
+    };
+    if let Some(r) = a.rig_name {
+        cfg.rig = r;
+    }
+    if let Some(ms) = a.stale_ms {
+        cfg.safety.stale_ms = ms;
+    }
+    if let Some(p) = a.rt_priority {
+        cfg.loop_.rt_priority = p;
+    }
+    if a.no_tuner {
+        cfg.tuner.enabled = false;
+    }
+    config::Validate::validate(&cfg)
+        .map_err(|e| anyhow::anyhow!("station settings: `{}` {}", e.key, e.reason))?;
+    let search_file = a
+        .tuner
+        .clone()
+        .or(cfg.tuner.search_file.clone().map(PathBuf::from));
+    let search: TunerConfig = match &search_file {
+        Some(p) => config::load_toml(p)?,
+        None => TunerConfig::default(),
+    };
+    let params: HydraulicParams = match &a.params {
+        Some(p) => config::load_toml(p)?,
+        None => HydraulicParams::default(),
+    };
+    let rig: RigConfig = match &a.rig {
+        Some(p) => config::load_toml(p)?,
+        None => RigConfig::default(),
+    };
+    let scenario = match &a.scenario {
+        Some(s) => Scenario::load(s)?,
+        None => Scenario {
+            name: "free".into(),
+            description: "free space, mid-stroke".into(),
+            duration_s: 86_400.0,
+            reference: Reference::Hold {
+                pos_m: 0.5 * params.cylinder.stroke_m,
+            },
+            initial: Default::default(),
+            supply: Vec::new(),
+            mass: None,
+            contact: None,
+        },
+    };
+    scenario.check_stroke(params.cylinder.stroke_m)?;
+    if let Some(d) = a.duration_s
+        && (!d.is_finite() || d <= 0.0)
+    {
+        bail!("--duration-s must be > 0, got {d}");
+    }
+    let rig_cfg = match a.plant {
+        PlantKind::Nominal => RigConfig::nominal(),
+        PlantKind::Emulated => rig,
+    };
+    let plant = EmulatedRig::new(&params, rig_cfg, ModelOptions::default(), &scenario, a.seed);
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing the signal handler")?;
+    }
+    let summary = robot::run(RobotRun {
+        config: cfg,
+        session: SessionConfig {
+            file: a.zenoh,
+            listen: a.listen,
+            connect: a.connect,
+            overrides: Vec::new(),
+        },
+        search,
+        nominal: params,
+        plant: Box::new(plant),
+        duration_s: a.duration_s,
+        stop,
+    })?;
+    tracing::info!(
+        ticks = summary.loop_report.ticks,
+        overruns = summary.loop_report.overruns,
+        jitter_p99_us = summary.loop_report.jitter_p99_us,
+        jitter_max_us = summary.loop_report.jitter_max_us,
+        searches = summary.searches,
+        "robot station stopped"
+    );
+    Ok(())
 }
 
 fn simulate(a: SimulateArgs) -> Result<()> {

@@ -30,6 +30,16 @@
 //! probability [`Impairment::loss_frac`]. Datagrams arriving during a
 //! blackout, or due for delivery during one, are dropped.
 //!
+//! # Timing
+//!
+//! Data is released within a few tens of microseconds of its release time
+//! (tokio's 1 ms timer wheel would add about +1.25 ms per direction). Each TCP
+//! connection runs four std threads (a blocking reader and a release/writer
+//! thread per direction); UDP receives on the async runtime and has one
+//! release thread per direction. A release thread sleeps until
+//! [`SPIN_MARGIN`] before the release time, then spins (yielding while more
+//! than [`SPIN_HOT`] remains) until the exact instant and writes.
+//!
 //! All randomness comes from a ChaCha8 generator seeded from
 //! [`Impairment::seed`] (salted per connection and direction), so runs are
 //! reproducible for a given traffic pattern.
@@ -37,21 +47,20 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::fmt;
-use std::io;
-use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
+use std::io::{self, Read, Write};
+use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, Shutdown, SocketAddr};
 use std::str::FromStr;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
-use std::time::Duration;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, TryRecvError};
+use std::sync::{Arc, Condvar, Mutex, PoisonError, Weak};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
-use tokio::sync::{mpsc, watch};
-use tokio::task::{JoinHandle, JoinSet};
-use tokio::time::Instant;
+use tokio::sync::watch;
+use tokio::task::{JoinHandle as TokioJoinHandle, JoinSet};
 use tracing::{debug, info, warn};
 
 /// Largest accepted delay or jitter, in milliseconds (one hour).
@@ -65,6 +74,15 @@ const TCP_READ_CHUNK_BYTES: usize = 64 * 1024;
 const TCP_QUEUE_CHUNKS: usize = 1024;
 /// Receive buffer for one UDP datagram, in bytes.
 const UDP_BUFFER_BYTES: usize = 65_536;
+/// How long before a release time the release threads stop sleeping and
+/// start spinning; covers OS timer slack and wake-up latency.
+pub const SPIN_MARGIN: Duration = Duration::from_micros(500);
+/// While more than this remains before a release time, the spin yields the
+/// CPU between checks; closer than this it busy-waits.
+pub const SPIN_HOT: Duration = Duration::from_micros(50);
+/// How long a UDP send may keep finding the socket buffer full before the
+/// datagram is dropped.
+const UDP_SEND_RETRY: Duration = Duration::from_millis(1);
 
 /// Errors reported by the impairment proxy.
 #[derive(Debug, thiserror::Error)]
@@ -218,12 +236,12 @@ pub struct ProxyStats {
 }
 
 /// Handle to a running proxy. Dropping it stops the proxy (without waiting);
-/// use [`ProxyHandle::shutdown`] to stop it and wait for the tasks to end.
+/// use [`ProxyHandle::shutdown`] to stop it and wait for its tasks and threads to end.
 pub struct ProxyHandle {
     local_addr: SocketAddr,
     shared: Arc<Shared>,
     shutdown_tx: watch::Sender<bool>,
-    task: Option<JoinHandle<()>>,
+    task: Option<TokioJoinHandle<()>>,
 }
 
 impl fmt::Debug for ProxyHandle {
@@ -283,7 +301,7 @@ impl ProxyHandle {
     }
 
     /// Stops accepting, closes all proxied connections/sockets and waits for
-    /// the proxy tasks to finish.
+    /// the proxy task and its release/reader threads to finish.
     pub async fn shutdown(mut self) {
         // Ignoring the error is fine: it only means the task already ended.
         let _ = self.shutdown_tx.send(true);
@@ -347,32 +365,7 @@ pub async fn start(cfg: ProxyConfig) -> Result<ProxyHandle, ImpairError> {
             ));
             (local_addr, task)
         }
-        Protocol::Udp => {
-            let client_sock =
-                UdpSocket::bind(cfg.listen)
-                    .await
-                    .map_err(|source| ImpairError::Bind {
-                        addr: cfg.listen,
-                        source,
-                    })?;
-            let local_addr = client_sock.local_addr()?;
-            let bind_addr = SocketAddr::new(local_ip_for(cfg.upstream.ip()), 0);
-            let upstream_sock =
-                UdpSocket::bind(bind_addr)
-                    .await
-                    .map_err(|source| ImpairError::Bind {
-                        addr: bind_addr,
-                        source,
-                    })?;
-            upstream_sock.connect(cfg.upstream).await?;
-            let task = tokio::spawn(run_udp(
-                client_sock,
-                upstream_sock,
-                Arc::clone(&shared),
-                shutdown_rx,
-            ));
-            (local_addr, task)
-        }
+        Protocol::Udp => start_udp(&cfg, &shared, shutdown_rx)?,
     };
     info!(
         listen = %local_addr,
@@ -467,11 +460,15 @@ impl Shared {
         (end > t).then_some(end)
     }
 
-    /// Sleeps until no blackout is active.
-    async fn wait_out_blackout(&self) {
+    /// Sleeps (precisely) until no blackout is active; `false` if `stop` was
+    /// set first.
+    fn wait_out_blackout(&self, stop: &StopSignal) -> bool {
         while let Some(end) = self.blackout_end(Instant::now()) {
-            tokio::time::sleep_until(end).await;
+            if !stop.sleep_until(end) {
+                return false;
+            }
         }
+        true
     }
 }
 
@@ -608,6 +605,92 @@ fn salt(conn_id: u64, dir: Direction) -> u64 {
 }
 
 // ---------------------------------------------------------------------------
+// Precise release timing
+// ---------------------------------------------------------------------------
+
+/// Busy-waits until `deadline`, never longer than [`SPIN_MARGIN`] (callers
+/// sleep first). Yields the CPU while more than [`SPIN_HOT`] remains so that a
+/// spinning release thread does not starve other threads on a small machine.
+fn spin_until(deadline: Instant) {
+    let deadline = deadline.min(Instant::now() + SPIN_MARGIN);
+    loop {
+        let now = Instant::now();
+        if now >= deadline {
+            return;
+        }
+        if deadline - now > SPIN_HOT {
+            std::thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// A stop flag that release threads can sleep on.
+#[derive(Debug, Default)]
+struct StopSignal {
+    stopped: Mutex<bool>,
+    wake: Condvar,
+}
+
+impl StopSignal {
+    /// Sets the flag and wakes every sleeper.
+    fn stop(&self) {
+        *self.stopped.lock().unwrap_or_else(PoisonError::into_inner) = true;
+        self.wake.notify_all();
+    }
+
+    fn is_stopped(&self) -> bool {
+        *self.stopped.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Sleeps until `deadline` with sub-millisecond precision: an OS sleep
+    /// until [`SPIN_MARGIN`] before it, then a short spin. Returns `false`
+    /// (early) if the flag is set first.
+    fn sleep_until(&self, deadline: Instant) -> bool {
+        let mut stopped = self.stopped.lock().unwrap_or_else(PoisonError::into_inner);
+        loop {
+            if *stopped {
+                return false;
+            }
+            let now = Instant::now();
+            if now + SPIN_MARGIN >= deadline {
+                break;
+            }
+            let nap = deadline - now - SPIN_MARGIN;
+            stopped = match self.wake.wait_timeout(stopped, nap) {
+                Ok((guard, _)) => guard,
+                Err(poisoned) => poisoned.into_inner().0,
+            };
+        }
+        drop(stopped);
+        spin_until(deadline);
+        true
+    }
+}
+
+/// Joins proxy threads without blocking the async runtime.
+async fn join_threads(threads: Vec<JoinHandle<()>>) {
+    if threads.is_empty() {
+        return;
+    }
+    let joined = tokio::task::spawn_blocking(move || {
+        threads.into_iter().filter_map(|t| t.join().err()).count()
+    })
+    .await;
+    match joined {
+        Ok(0) => {}
+        Ok(panicked) => warn!(panicked, "proxy threads panicked"),
+        Err(e) => warn!(error = %e, "joining proxy threads failed"),
+    }
+}
+
+/// Spawns a named proxy thread.
+fn spawn_thread(name: String, f: impl FnOnce() + Send + 'static) -> io::Result<JoinHandle<()>> {
+    std::thread::Builder::new().name(name).spawn(f)
+}
+
+// ---------------------------------------------------------------------------
 // TCP
 // ---------------------------------------------------------------------------
 
@@ -617,7 +700,10 @@ async fn run_tcp(
     shared: Arc<Shared>,
     mut shutdown_rx: watch::Receiver<bool>,
 ) {
-    let mut conns = JoinSet::new();
+    // Dropping `conns` (e.g. when the runtime drops this task) tears every
+    // connection down, so no thread outlives the proxy for long.
+    let mut conns = TcpConns::default();
+    let mut connecting = JoinSet::new();
     let mut next_conn_id: u64 = 0;
     loop {
         tokio::select! {
@@ -632,7 +718,7 @@ async fn run_tcp(
                     let conn_id = next_conn_id;
                     next_conn_id += 1;
                     debug!(conn_id, %peer, "accepted connection");
-                    conns.spawn(run_tcp_conn(client, upstream, Arc::clone(&shared), conn_id));
+                    connecting.spawn(connect_upstream(client, upstream, conn_id));
                 }
                 Err(e) => {
                     warn!(error = %e, "accept failed");
@@ -640,48 +726,176 @@ async fn run_tcp(
                     tokio::time::sleep(Duration::from_millis(10)).await;
                 }
             },
-            Some(_) = conns.join_next(), if !conns.is_empty() => {}
+            Some(joined) = connecting.join_next(), if !connecting.is_empty() => match joined {
+                Ok(Some((client, server, conn_id))) => conns.start(client, server, &shared, conn_id),
+                Ok(None) => {}
+                Err(e) => warn!(error = %e, "upstream connect task failed"),
+            },
         }
     }
     drop(listener);
-    // Aborting drops (and so closes) every proxied socket.
-    conns.shutdown().await;
+    connecting.shutdown().await;
+    join_threads(conns.stop_all()).await;
 }
 
-async fn run_tcp_conn(client: TcpStream, upstream: SocketAddr, shared: Arc<Shared>, conn_id: u64) {
+/// Connects to upstream for an accepted client and turns both sockets into
+/// blocking std sockets for the connection's threads. `None` (closing the
+/// client) if upstream cannot be reached.
+async fn connect_upstream(
+    client: TcpStream,
+    upstream: SocketAddr,
+    conn_id: u64,
+) -> Option<(std::net::TcpStream, std::net::TcpStream, u64)> {
     let server = match TcpStream::connect(upstream).await {
         Ok(s) => s,
         Err(e) => {
             warn!(conn_id, %upstream, error = %e, "upstream connect failed; closing client");
-            return;
+            return None;
         }
     };
-    for s in [&client, &server] {
-        if let Err(e) = s.set_nodelay(true) {
-            warn!(conn_id, error = %e, "set_nodelay failed");
+    let to_std = |s: TcpStream| -> io::Result<std::net::TcpStream> {
+        s.set_nodelay(true)?;
+        let s = s.into_std()?;
+        s.set_nonblocking(false)?;
+        Ok(s)
+    };
+    match (to_std(client), to_std(server)) {
+        (Ok(c), Ok(s)) => Some((c, s, conn_id)),
+        (Err(e), _) | (_, Err(e)) => {
+            warn!(conn_id, error = %e, "socket setup failed; closing connection");
+            None
         }
     }
-    let (client_rd, client_wr) = client.into_split();
-    let (server_rd, server_wr) = server.into_split();
-    let result = tokio::try_join!(
-        pump_tcp(
-            client_rd,
-            server_wr,
-            Arc::clone(&shared),
-            Direction::ClientToUpstream,
-            conn_id
-        ),
-        pump_tcp(
-            server_rd,
-            client_wr,
-            Arc::clone(&shared),
-            Direction::UpstreamToClient,
-            conn_id
-        ),
-    );
-    match result {
-        Ok(_) => debug!(conn_id, "connection closed"),
-        Err(e) => debug!(conn_id, error = %e, "connection aborted"),
+}
+
+/// The two sockets of one proxied connection, shared by its four threads.
+#[derive(Debug)]
+struct ConnLink {
+    conn_id: u64,
+    client: std::net::TcpStream,
+    server: std::net::TcpStream,
+    stop: StopSignal,
+}
+
+impl ConnLink {
+    /// Socket a direction reads from.
+    fn src(&self, dir: Direction) -> &std::net::TcpStream {
+        match dir {
+            Direction::ClientToUpstream => &self.client,
+            Direction::UpstreamToClient => &self.server,
+        }
+    }
+
+    /// Socket a direction writes to.
+    fn dst(&self, dir: Direction) -> &std::net::TcpStream {
+        match dir {
+            Direction::ClientToUpstream => &self.server,
+            Direction::UpstreamToClient => &self.client,
+        }
+    }
+
+    /// Stops both directions and shuts both sockets down, which wakes any
+    /// thread blocked in a read or write on them.
+    fn tear_down(&self) {
+        self.stop.stop();
+        for s in [&self.client, &self.server] {
+            // NotConnected just means the peer is already gone.
+            let _ = s.shutdown(Shutdown::Both);
+        }
+    }
+}
+
+/// A connection's link (weak: the threads own it, so the sockets close when
+/// the last thread ends) and its threads.
+#[derive(Debug)]
+struct TcpConn {
+    link: Weak<ConnLink>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+/// The live connections of a TCP proxy. Dropping it tears them all down.
+#[derive(Debug, Default)]
+struct TcpConns {
+    conns: Vec<TcpConn>,
+}
+
+impl TcpConns {
+    /// Starts the reader and writer threads of both directions.
+    fn start(
+        &mut self,
+        client: std::net::TcpStream,
+        server: std::net::TcpStream,
+        shared: &Arc<Shared>,
+        conn_id: u64,
+    ) {
+        self.prune();
+        let link = Arc::new(ConnLink {
+            conn_id,
+            client,
+            server,
+            stop: StopSignal::default(),
+        });
+        let mut threads = Vec::with_capacity(4);
+        let mut spawn_all = || -> io::Result<()> {
+            for (dir, tag) in [
+                (Direction::ClientToUpstream, "c2u"),
+                (Direction::UpstreamToClient, "u2c"),
+            ] {
+                let (tx, rx) = std::sync::mpsc::sync_channel::<Chunk>(TCP_QUEUE_CHUNKS);
+                let (l, s) = (Arc::clone(&link), Arc::clone(shared));
+                threads.push(spawn_thread(
+                    format!("impair-{conn_id}-{tag}-rd"),
+                    move || {
+                        tcp_reader(&l, &s, dir, &tx);
+                    },
+                )?);
+                let (l, s) = (Arc::clone(&link), Arc::clone(shared));
+                threads.push(spawn_thread(
+                    format!("impair-{conn_id}-{tag}-wr"),
+                    move || {
+                        tcp_writer(&l, &s, dir, &rx);
+                    },
+                )?);
+            }
+            Ok(())
+        };
+        if let Err(e) = spawn_all() {
+            warn!(conn_id, error = %e, "cannot start connection threads; closing connection");
+            link.tear_down();
+        }
+        self.conns.push(TcpConn {
+            link: Arc::downgrade(&link),
+            threads,
+        });
+    }
+
+    /// Forgets connections whose threads have all ended.
+    fn prune(&mut self) {
+        self.conns
+            .retain(|c| c.threads.iter().any(|t| !t.is_finished()));
+    }
+
+    /// Tears every connection down and returns their threads to be joined.
+    fn stop_all(&mut self) -> Vec<JoinHandle<()>> {
+        let conns = std::mem::take(&mut self.conns);
+        let mut threads = Vec::new();
+        for c in conns {
+            if let Some(link) = c.link.upgrade() {
+                link.tear_down();
+            }
+            threads.extend(c.threads);
+        }
+        threads
+    }
+}
+
+impl Drop for TcpConns {
+    fn drop(&mut self) {
+        for c in &self.conns {
+            if let Some(link) = c.link.upgrade() {
+                link.tear_down();
+            }
+        }
     }
 }
 
@@ -692,83 +906,155 @@ struct Chunk {
     data: Vec<u8>,
 }
 
-/// Pumps one TCP direction through a delay queue. On EOF, flushes and closes
-/// the write half; on error, returns it (which tears down the connection).
-async fn pump_tcp(
-    mut rd: OwnedReadHalf,
-    mut wr: OwnedWriteHalf,
-    shared: Arc<Shared>,
-    dir: Direction,
-    conn_id: u64,
-) -> io::Result<()> {
-    let (tx, mut rx) = mpsc::channel::<Chunk>(TCP_QUEUE_CHUNKS);
-    let reader_shared = Arc::clone(&shared);
-    let reader = async move {
-        let mut sched = Scheduler::new(reader_shared.impairment().seed, salt(conn_id, dir));
-        let mut buf = vec![0u8; TCP_READ_CHUNK_BYTES];
-        loop {
-            let n = rd.read(&mut buf).await?;
-            if n == 0 {
+/// Reads one direction and queues timestamped chunks for its writer. Ends on
+/// EOF (dropping `tx` lets the writer flush and half-close) or on error
+/// (tearing the connection down).
+fn tcp_reader(link: &ConnLink, shared: &Shared, dir: Direction, tx: &SyncSender<Chunk>) {
+    let conn_id = link.conn_id;
+    let mut sched = Scheduler::new(shared.impairment().seed, salt(conn_id, dir));
+    let mut buf = vec![0u8; TCP_READ_CHUNK_BYTES];
+    let mut src = link.src(dir);
+    loop {
+        let n = match src.read(&mut buf) {
+            Ok(0) => {
                 debug!(conn_id, ?dir, "eof");
-                break;
+                return;
             }
-            let arrival = Instant::now();
-            let imp = reader_shared.impairment();
-            let release = sched.release_time(&imp, &reader_shared, arrival, true);
-            add(&reader_shared.counters.dir(dir).bytes_received, n);
-            let chunk = Chunk {
-                release,
-                data: buf[..n].to_vec(),
-            };
-            if tx.send(chunk).await.is_err() {
-                break;
+            Ok(n) => n,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                debug!(conn_id, ?dir, error = %e, "read failed; closing connection");
+                link.tear_down();
+                return;
             }
+        };
+        let arrival = Instant::now();
+        let imp = shared.impairment();
+        let release = sched.release_time(&imp, shared, arrival, true);
+        add(&shared.counters.dir(dir).bytes_received, n);
+        let chunk = Chunk {
+            release,
+            data: buf[..n].to_vec(),
+        };
+        // Blocks when the queue is full (back-pressure); fails once the
+        // writer has ended.
+        if tx.send(chunk).is_err() {
+            return;
         }
-        Ok::<(), io::Error>(())
-    };
-    let writer = async move {
-        while let Some(chunk) = rx.recv().await {
-            tokio::time::sleep_until(chunk.release).await;
-            shared.wait_out_blackout().await;
-            wr.write_all(&chunk.data).await?;
-            add(&shared.counters.dir(dir).bytes_forwarded, chunk.data.len());
+    }
+}
+
+/// Writes one direction's chunks at their release times (holding them while
+/// a blackout lasts); on EOF, half-closes the destination once everything is
+/// written. A write error tears the connection down.
+fn tcp_writer(link: &ConnLink, shared: &Shared, dir: Direction, rx: &Receiver<Chunk>) {
+    let conn_id = link.conn_id;
+    let mut dst = link.dst(dir);
+    while let Ok(chunk) = rx.recv() {
+        if !link.stop.sleep_until(chunk.release) || !shared.wait_out_blackout(&link.stop) {
+            return;
         }
-        wr.shutdown().await
-    };
-    tokio::try_join!(reader, writer)?;
-    Ok(())
+        if let Err(e) = dst.write_all(&chunk.data) {
+            debug!(conn_id, ?dir, error = %e, "write failed; closing connection");
+            link.tear_down();
+            return;
+        }
+        add(&shared.counters.dir(dir).bytes_forwarded, chunk.data.len());
+    }
+    if !link.stop.is_stopped()
+        && let Err(e) = dst.shutdown(Shutdown::Write)
+    {
+        debug!(conn_id, ?dir, error = %e, "half-close failed");
+    }
 }
 
 // ---------------------------------------------------------------------------
 // UDP
 // ---------------------------------------------------------------------------
 
-/// A datagram waiting in a delay queue: (release time, sequence, payload).
-type Pending = Reverse<(Instant, u64, Vec<u8>)>;
+/// A datagram waiting in a delay queue: (release time, sequence, destination
+/// or `None` for the connected upstream socket, payload).
+type Pending = Reverse<(Instant, u64, Option<SocketAddr>, Vec<u8>)>;
+
+/// Binds the UDP sockets and starts the two release threads; returns the
+/// listen address and the proxy task.
+fn start_udp(
+    cfg: &ProxyConfig,
+    shared: &Arc<Shared>,
+    shutdown_rx: watch::Receiver<bool>,
+) -> Result<(SocketAddr, TokioJoinHandle<()>), ImpairError> {
+    let bind = |addr: SocketAddr| -> Result<std::net::UdpSocket, ImpairError> {
+        let sock =
+            std::net::UdpSocket::bind(addr).map_err(|source| ImpairError::Bind { addr, source })?;
+        sock.set_nonblocking(true)?;
+        Ok(sock)
+    };
+    let client_std = bind(cfg.listen)?;
+    let local_addr = client_std.local_addr()?;
+    let upstream_std = bind(SocketAddr::new(local_ip_for(cfg.upstream.ip()), 0))?;
+    upstream_std.connect(cfg.upstream)?;
+    // The async task receives on one handle; the release threads send on a
+    // clone of the same socket (non-blocking, see `send_datagram`).
+    let c2u_out = upstream_std.try_clone()?;
+    let u2c_out = client_std.try_clone()?;
+    let client_sock = UdpSocket::from_std(client_std)?;
+    let upstream_sock = UdpSocket::from_std(upstream_std)?;
+
+    let (c2u_tx, c2u_rx) = std::sync::mpsc::channel::<Pending>();
+    let (u2c_tx, u2c_rx) = std::sync::mpsc::channel::<Pending>();
+    let s = Arc::clone(shared);
+    let c2u_thread = spawn_thread("impair-udp-c2u".to_owned(), move || {
+        udp_releaser(&c2u_rx, &c2u_out, &s, Direction::ClientToUpstream);
+    })?;
+    let s = Arc::clone(shared);
+    // If this spawn fails, dropping `c2u_tx` ends the first thread.
+    let u2c_thread = spawn_thread("impair-udp-u2c".to_owned(), move || {
+        udp_releaser(&u2c_rx, &u2c_out, &s, Direction::UpstreamToClient);
+    })?;
+    let task = tokio::spawn(run_udp(
+        UdpSockets {
+            client: client_sock,
+            upstream: upstream_sock,
+            to_upstream: c2u_tx,
+            to_client: u2c_tx,
+        },
+        Arc::clone(shared),
+        shutdown_rx,
+        vec![c2u_thread, u2c_thread],
+    ));
+    Ok((local_addr, task))
+}
+
+/// The receiving sockets and the queues of the release threads.
+#[derive(Debug)]
+struct UdpSockets {
+    client: UdpSocket,
+    upstream: UdpSocket,
+    to_upstream: Sender<Pending>,
+    to_client: Sender<Pending>,
+}
 
 async fn run_udp(
-    client_sock: UdpSocket,
-    upstream_sock: UdpSocket,
+    socks: UdpSockets,
     shared: Arc<Shared>,
     mut shutdown_rx: watch::Receiver<bool>,
+    threads: Vec<JoinHandle<()>>,
 ) {
+    let UdpSockets {
+        client: client_sock,
+        upstream: upstream_sock,
+        to_upstream,
+        to_client,
+    } = socks;
     let seed = shared.impairment().seed;
     let mut sched_c2u = Scheduler::new(seed, salt(0, Direction::ClientToUpstream));
     let mut sched_u2c = Scheduler::new(seed, salt(0, Direction::UpstreamToClient));
-    let mut to_upstream: BinaryHeap<Pending> = BinaryHeap::new();
-    let mut to_client: BinaryHeap<Pending> = BinaryHeap::new();
     let mut seq: u64 = 0;
     let mut client: Option<SocketAddr> = None;
     let mut buf_c = vec![0u8; UDP_BUFFER_BYTES];
     let mut buf_u = vec![0u8; UDP_BUFFER_BYTES];
     let counters = &shared.counters;
     loop {
-        let next_due = [to_upstream.peek(), to_client.peek()]
-            .into_iter()
-            .flatten()
-            .map(|Reverse((t, _, _))| *t)
-            .min();
-        let sleep_target = next_due.unwrap_or_else(|| Instant::now() + Duration::from_secs(3600));
         tokio::select! {
             changed = shutdown_rx.changed() => {
                 if changed.is_err() || *shutdown_rx.borrow() {
@@ -792,7 +1078,8 @@ async fn run_udp(
                     let dc = counters.dir(Direction::ClientToUpstream);
                     dc.datagrams_received.fetch_add(1, Ordering::Relaxed);
                     add(&dc.bytes_received, n);
-                    schedule_datagram(&shared, &mut sched_c2u, &mut to_upstream, &mut seq, dc, &buf_c[..n]);
+                    let out = UdpQueue { tx: &to_upstream, dst: None };
+                    schedule_datagram(&shared, &mut sched_c2u, &out, &mut seq, dc, &buf_c[..n]);
                 }
                 Err(e) => debug!(error = %e, "udp recv from client failed"),
             },
@@ -801,58 +1088,36 @@ async fn run_udp(
                     let dc = counters.dir(Direction::UpstreamToClient);
                     dc.datagrams_received.fetch_add(1, Ordering::Relaxed);
                     add(&dc.bytes_received, n);
-                    if client.is_none() {
+                    let Some(dst) = client else {
                         dc.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
                         debug!("dropping upstream datagram: no client yet");
                         continue;
-                    }
-                    schedule_datagram(&shared, &mut sched_u2c, &mut to_client, &mut seq, dc, &buf_u[..n]);
+                    };
+                    let out = UdpQueue { tx: &to_client, dst: Some(dst) };
+                    schedule_datagram(&shared, &mut sched_u2c, &out, &mut seq, dc, &buf_u[..n]);
                 }
                 // E.g. ECONNREFUSED reported via ICMP when upstream is not up yet.
                 Err(e) => debug!(error = %e, "udp recv from upstream failed"),
             },
-            () = tokio::time::sleep_until(sleep_target), if next_due.is_some() => {
-                let now = Instant::now();
-                let blacked_out = shared.blackout_end(now).is_some();
-                while let Some(Reverse((_, _, data))) = pop_due(&mut to_upstream, now) {
-                    let dc = counters.dir(Direction::ClientToUpstream);
-                    if blacked_out {
-                        dc.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
-                        continue;
-                    }
-                    match upstream_sock.send(&data).await {
-                        Ok(n) => {
-                            dc.datagrams_forwarded.fetch_add(1, Ordering::Relaxed);
-                            add(&dc.bytes_forwarded, n);
-                        }
-                        Err(e) => debug!(error = %e, "udp send to upstream failed"),
-                    }
-                }
-                while let Some(Reverse((_, _, data))) = pop_due(&mut to_client, now) {
-                    let dc = counters.dir(Direction::UpstreamToClient);
-                    let Some(dst) = client else { continue };
-                    if blacked_out {
-                        dc.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
-                        continue;
-                    }
-                    match client_sock.send_to(&data, dst).await {
-                        Ok(n) => {
-                            dc.datagrams_forwarded.fetch_add(1, Ordering::Relaxed);
-                            add(&dc.bytes_forwarded, n);
-                        }
-                        Err(e) => debug!(error = %e, "udp send to client failed"),
-                    }
-                }
-            }
         }
     }
+    // Closing the queues ends the release threads (pending datagrams are dropped).
+    drop((to_upstream, to_client));
+    join_threads(threads).await;
+}
+
+/// Where a direction's scheduled datagrams go.
+#[derive(Debug)]
+struct UdpQueue<'a> {
+    tx: &'a Sender<Pending>,
+    dst: Option<SocketAddr>,
 }
 
 /// Applies blackout/loss to a received datagram and queues it if it survives.
 fn schedule_datagram(
     shared: &Shared,
     sched: &mut Scheduler,
-    queue: &mut BinaryHeap<Pending>,
+    out: &UdpQueue<'_>,
     seq: &mut u64,
     counters: &DirCounters,
     data: &[u8],
@@ -865,13 +1130,144 @@ fn schedule_datagram(
     }
     let release = sched.release_time(&imp, shared, arrival, false);
     *seq += 1;
-    queue.push(Reverse((release, *seq, data.to_vec())));
+    if out
+        .tx
+        .send(Reverse((release, *seq, out.dst, data.to_vec())))
+        .is_err()
+    {
+        counters.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// Release thread of one UDP direction: holds the delay queue (a heap, so
+/// jittered datagrams may overtake each other) and sends each datagram at its
+/// release time, dropping those due during a blackout. Ends when the queue's
+/// sender is dropped.
+fn udp_releaser(
+    rx: &Receiver<Pending>,
+    sock: &std::net::UdpSocket,
+    shared: &Shared,
+    dir: Direction,
+) {
+    let counters = shared.counters.dir(dir);
+    let mut queue: BinaryHeap<Pending> = BinaryHeap::new();
+    loop {
+        loop {
+            match rx.try_recv() {
+                Ok(p) => queue.push(p),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => return,
+            }
+        }
+        let Some(next) = queue.peek().map(|Reverse((t, ..))| *t) else {
+            match rx.recv() {
+                Ok(p) => queue.push(p),
+                Err(_) => return,
+            }
+            continue;
+        };
+        let now = Instant::now();
+        if now + SPIN_MARGIN < next {
+            match rx.recv_timeout(next - now - SPIN_MARGIN) {
+                Ok(p) => queue.push(p),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return,
+            }
+            continue;
+        }
+        spin_until(next);
+        let now = Instant::now();
+        let blacked_out = shared.blackout_end(now).is_some();
+        while let Some(Reverse((_, _, dst, data))) = pop_due(&mut queue, now) {
+            if blacked_out {
+                counters.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+            match send_datagram(sock, &data, dst) {
+                Ok(n) => {
+                    counters.datagrams_forwarded.fetch_add(1, Ordering::Relaxed);
+                    add(&counters.bytes_forwarded, n);
+                }
+                Err(e) => {
+                    if e.kind() == io::ErrorKind::WouldBlock {
+                        counters.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    debug!(?dir, error = %e, "udp send failed");
+                }
+            }
+        }
+    }
+}
+
+/// Sends on a non-blocking socket, retrying for up to [`UDP_SEND_RETRY`] while
+/// its send buffer is full.
+fn send_datagram(
+    sock: &std::net::UdpSocket,
+    data: &[u8],
+    dst: Option<SocketAddr>,
+) -> io::Result<usize> {
+    let give_up = Instant::now() + UDP_SEND_RETRY;
+    loop {
+        let r = match dst {
+            Some(addr) => sock.send_to(data, addr),
+            None => sock.send(data),
+        };
+        match r {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+                ) && Instant::now() < give_up =>
+            {
+                std::thread::yield_now();
+            }
+            other => return other,
+        }
+    }
 }
 
 /// Pops the earliest datagram if it is due at `now`.
 fn pop_due(queue: &mut BinaryHeap<Pending>, now: Instant) -> Option<Pending> {
     match queue.peek() {
-        Some(Reverse((t, _, _))) if *t <= now => queue.pop(),
+        Some(Reverse((t, ..))) if *t <= now => queue.pop(),
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sleep_until_is_precise() {
+        let stop = StopSignal::default();
+        let mut worst = Duration::ZERO;
+        for _ in 0..20 {
+            let deadline = Instant::now() + Duration::from_millis(3);
+            assert!(stop.sleep_until(deadline));
+            let late = Instant::now() - deadline;
+            worst = worst.max(late);
+        }
+        // Generous: a busy 2-core machine may deschedule us.
+        assert!(worst < Duration::from_millis(2), "woke {worst:?} late");
+    }
+
+    #[test]
+    fn sleep_until_returns_early_when_stopped() {
+        let stop = Arc::new(StopSignal::default());
+        let s = Arc::clone(&stop);
+        let t0 = Instant::now();
+        let sleeper =
+            std::thread::spawn(move || s.sleep_until(Instant::now() + Duration::from_secs(60)));
+        stop.stop();
+        assert!(!sleeper.join().unwrap());
+        assert!(t0.elapsed() < Duration::from_secs(10));
+    }
+
+    #[test]
+    fn spin_until_is_bounded() {
+        let t0 = Instant::now();
+        spin_until(t0 + Duration::from_secs(3600));
+        assert!(t0.elapsed() < Duration::from_millis(100));
     }
 }

@@ -1,3 +1,4 @@
 //! `teleop-tests`: end-to-end tests that start the binaries (see `tests/`).
 
 pub mod impair;
+pub mod pingpong;

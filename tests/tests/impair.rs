@@ -18,7 +18,7 @@ use teleop_tests::impair::{
 };
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
-use tokio::sync::mpsc;
+use tokio::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard, mpsc};
 use tokio::time::{Instant, timeout};
 use wait_timeout::ChildExt;
 
@@ -26,8 +26,30 @@ use wait_timeout::ChildExt;
 const STEP_TIMEOUT: Duration = Duration::from_secs(10);
 /// Number of round trips whose median is checked.
 const RTT_SAMPLES: usize = 20;
-/// Allowed excess of the median RTT above the configured value, in ms.
-const RTT_MARGIN_MS: f64 = 15.0;
+/// Allowed excess of the median RTT above the configured value, in ms (the
+/// proxy releases data within a fraction of a millisecond of its due time).
+const RTT_MARGIN_MS: f64 = 1.5;
+/// Upper bound for waiting on the timing lock (other tests may hold it).
+const LOCK_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// Latency measurements hold this exclusively; load-generating tests hold it
+/// shared, so they never run concurrently with a measurement on a small
+/// machine.
+static TIMING: RwLock<()> = RwLock::const_new(());
+
+/// Exclusive access for a latency measurement.
+async fn measuring() -> RwLockWriteGuard<'static, ()> {
+    timeout(LOCK_TIMEOUT, TIMING.write())
+        .await
+        .expect("timed out waiting for the timing lock")
+}
+
+/// Shared access for a test that generates load but measures no latency.
+async fn loading() -> RwLockReadGuard<'static, ()> {
+    timeout(LOCK_TIMEOUT, TIMING.read())
+        .await
+        .expect("timed out waiting for the timing lock")
+}
 
 /// Awaits `fut` under [`STEP_TIMEOUT`], panicking with `what` on timeout.
 async fn within<F: std::future::Future>(what: &str, fut: F) -> F::Output {
@@ -167,19 +189,21 @@ async fn wait_stats(what: &str, handle: &ProxyHandle, cond: impl Fn(&ProxyStats)
 fn assert_rtt(label: &str, median_ms: f64, expected_ms: f64) {
     println!("{label}: median RTT {median_ms:.2} ms (expected {expected_ms} ms)");
     assert!(
-        median_ms >= expected_ms && median_ms < expected_ms + RTT_MARGIN_MS,
-        "{label}: median RTT {median_ms:.2} ms not in [{expected_ms}, {})",
+        median_ms >= expected_ms && median_ms <= expected_ms + RTT_MARGIN_MS,
+        "{label}: median RTT {median_ms:.2} ms not in [{expected_ms}, {}]",
         expected_ms + RTT_MARGIN_MS
     );
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn tcp_delay_20ms_gives_40ms_round_trip() {
+/// Checks that a TCP one-way delay of `delay_ms` gives a median echo round
+/// trip in `[2 delay, 2 delay + RTT_MARGIN_MS]`.
+async fn check_tcp_delay(delay_ms: f64) {
+    let _timing = measuring().await;
     let (echo, _) = spawn_tcp_echo().await;
-    let proxy = start_proxy(echo, delay(20.0), vec![], Protocol::Tcp).await;
+    let proxy = start_proxy(echo, delay(delay_ms), vec![], Protocol::Tcp).await;
     let mut s = connect(proxy.local_addr()).await;
     let rtt = tcp_median_rtt_ms(&mut s).await;
-    assert_rtt("tcp delay 20 ms", rtt, 40.0);
+    assert_rtt(&format!("tcp delay {delay_ms} ms"), rtt, 2.0 * delay_ms);
     let st = proxy.stats();
     assert_eq!(st.connections_accepted, 1);
     assert_eq!(
@@ -194,7 +218,23 @@ async fn tcp_delay_20ms_gives_40ms_round_trip() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_delay_5ms_gives_10ms_round_trip() {
+    check_tcp_delay(5.0).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_delay_20ms_gives_40ms_round_trip() {
+    check_tcp_delay(20.0).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_delay_50ms_gives_100ms_round_trip() {
+    check_tcp_delay(50.0).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tcp_1mb_with_jitter_is_ordered_and_byte_exact() {
+    let _timing = loading().await;
     let (echo, _) = spawn_tcp_echo().await;
     let imp = Impairment {
         delay_ms: 5.0,
@@ -291,6 +331,7 @@ async fn tcp_scheduled_blackout_delays_first_arrival_at_server() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tcp_concurrent_connections_are_independent() {
+    let _timing = loading().await;
     let (echo, _) = spawn_tcp_echo().await;
     let proxy = start_proxy(echo, delay(2.0), vec![], Protocol::Tcp).await;
     let addr = proxy.local_addr();
@@ -343,6 +384,7 @@ async fn tcp_close_propagates_both_ways() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn set_impairment_changes_delay_for_new_data() {
+    let _timing = measuring().await;
     let (echo, _) = spawn_tcp_echo().await;
     let proxy = start_proxy(echo, delay(5.0), vec![], Protocol::Tcp).await;
     let mut s = connect(proxy.local_addr()).await;
@@ -445,6 +487,7 @@ async fn udp_drops_for_seed(count: u64, loss_frac: f64, seed: u64) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn udp_loss_5_percent_is_seeded_and_in_range() {
+    let _timing = loading().await;
     let dropped = udp_drops_for_seed(2000, 0.05, 1234).await;
     println!(
         "udp loss 0.05 seed 1234: {dropped} of 2000 dropped ({:.2} %)",
@@ -458,14 +501,16 @@ async fn udp_loss_5_percent_is_seeded_and_in_range() {
     assert_eq!(dropped, again, "same seed and traffic must drop the same");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn udp_delay_20ms_gives_40ms_round_trip() {
+/// Checks that a UDP one-way delay of `delay_ms` gives a median echo round
+/// trip in `[2 delay, 2 delay + RTT_MARGIN_MS]`.
+async fn check_udp_delay(delay_ms: f64) {
+    let _timing = measuring().await;
     let echo = spawn_udp_echo().await;
-    let proxy = start_proxy(echo, delay(20.0), vec![], Protocol::Udp).await;
+    let proxy = start_proxy(echo, delay(delay_ms), vec![], Protocol::Udp).await;
     let client = UdpSocket::bind(loopback0()).await.unwrap();
     client.connect(proxy.local_addr()).await.unwrap();
     let rtt = udp_median_rtt_ms(&client).await;
-    assert_rtt("udp delay 20 ms", rtt, 40.0);
+    assert_rtt(&format!("udp delay {delay_ms} ms"), rtt, 2.0 * delay_ms);
     let st = proxy.stats();
     assert_eq!(
         st.client_to_upstream.datagrams_forwarded,
@@ -476,6 +521,21 @@ async fn udp_delay_20ms_gives_40ms_round_trip() {
         RTT_SAMPLES as u64
     );
     within("shutdown", proxy.shutdown()).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn udp_delay_5ms_gives_10ms_round_trip() {
+    check_udp_delay(5.0).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn udp_delay_20ms_gives_40ms_round_trip() {
+    check_udp_delay(20.0).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn udp_delay_50ms_gives_100ms_round_trip() {
+    check_udp_delay(50.0).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -625,6 +685,7 @@ fn binary_rejects_bad_arguments() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn binary_proxies_with_delay() {
+    let _timing = measuring().await;
     let (echo, _) = spawn_tcp_echo().await;
     let upstream = echo.to_string();
     let mut child = Command::new(env!("CARGO_BIN_EXE_teleop-impair"))

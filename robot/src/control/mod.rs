@@ -1,7 +1,9 @@
-//! Control: the paper's linear controller (PID). The servo loop and the safe stop join
-//! with the runtime issue.
+//! Control: the paper's linear controller (PID), the safe-stop supervisor and the stop
+//! figures. All pure: time and inputs are arguments.
 
 pub mod pid;
+pub mod safety;
+pub mod stop_report;
 
 pub use pid::{Gains, Pid, PidConfig, PidOutput};
-pub mod safety;
+pub mod damping;

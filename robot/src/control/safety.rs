@@ -78,6 +78,8 @@ pub struct SafetyConfig {
     pub rearm_healthy_ms: f64,
     /// In Holding, `|x − hold|` beyond this (m) is a HoldFailure.
     pub hold_tolerance_m: f64,
+    /// Time the servo gets after Holding begins before the hold tolerance is judged [ms].
+    pub hold_settle_ms: f64,
     /// Lower end of the stroke (m); the setpoint never goes below.
     pub stroke_min_m: f64,
     /// Upper end of the stroke (m); the setpoint never goes above.
@@ -88,11 +90,12 @@ impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
             stale_ms: 20.0,
-            decel_mps2: 2.0,
+            decel_mps2: 4.0,
             max_speed_mps: 0.5,
             degraded_speed_mps: 0.05,
             rearm_healthy_ms: 500.0,
             hold_tolerance_m: 0.005,
+            hold_settle_ms: 300.0,
             stroke_min_m: 0.0,
             stroke_max_m: 1.0,
         }
@@ -139,6 +142,9 @@ impl SafetyConfig {
         if !nonneg_fin(self.rearm_healthy_ms) {
             return err("rearm_healthy_ms", "must be finite and >= 0");
         }
+        if !(self.hold_settle_ms.is_finite() && self.hold_settle_ms >= 0.0) {
+            return err("hold_settle_ms", "must be finite and >= 0");
+        }
         if !pos_fin(self.hold_tolerance_m) {
             return err("hold_tolerance_m", "must be finite and > 0");
         }
@@ -163,6 +169,11 @@ impl SafetyConfig {
         c.degraded_speed_mps = c.degraded_speed_mps.min(c.max_speed_mps);
         c.rearm_healthy_ms = fix(c.rearm_healthy_ms, nonneg_fin, d.rearm_healthy_ms);
         c.hold_tolerance_m = fix(c.hold_tolerance_m, pos_fin, d.hold_tolerance_m);
+        c.hold_settle_ms = fix(
+            c.hold_settle_ms,
+            |v| v.is_finite() && v >= 0.0,
+            d.hold_settle_ms,
+        );
         if !(c.stroke_min_m.is_finite()
             && c.stroke_max_m.is_finite()
             && c.stroke_max_m > c.stroke_min_m)
@@ -204,6 +215,9 @@ pub struct SafetyInput {
     pub peer_alive: bool,
     /// Measured axis position (m).
     pub x_m: f64,
+    /// Measured velocity [m/s] (a stop starts its ramp from the measured motion; a
+    /// non-finite value counts as 0 here, the position check catches sensor faults).
+    pub v_mps: f64,
     /// No sensor fault flag and sensor values finite.
     pub sensors_ok: bool,
 }
@@ -242,6 +256,7 @@ pub struct SafetySupervisor {
     setpoint_m: f64,
     vel_mps: f64,
     hold_m: f64,
+    holding_since_s: f64,
     rearm: Rearm,
 }
 
@@ -257,6 +272,7 @@ impl SafetySupervisor {
             setpoint_m: cfg.stroke_min_m,
             vel_mps: 0.0,
             hold_m: cfg.stroke_min_m,
+            holding_since_s: f64::NEG_INFINITY,
             rearm: Rearm::default(),
         };
         s.setpoint_m = s.clamp_stroke(x0_m).unwrap_or(cfg.stroke_min_m);
@@ -419,6 +435,19 @@ impl SafetySupervisor {
                 SafetyState::Armed | SafetyState::SpeedLimited => {
                     if let Some(cause) = self.stop_cause(input) {
                         self.enter(SafetyState::Stopping, cause);
+                        // Stop the axis where it is, not where the setpoint was: the piston
+                        // may lag the setpoint by centimetres, and driving it on to the old
+                        // setpoint would be motion after the stop began. The ramp starts from
+                        // the measured position and velocity (bounded by the speed limit).
+                        if let Some(x) = self.clamp_stroke(input.x_m) {
+                            self.setpoint_m = x;
+                        }
+                        let v = if input.v_mps.is_finite() {
+                            input.v_mps
+                        } else {
+                            0.0
+                        };
+                        self.vel_mps = v.clamp(-self.cfg.max_speed_mps, self.cfg.max_speed_mps);
                         self.ramp(dt);
                     } else {
                         let (st, reason, limit) = if input.link == LinkState::Degraded {
@@ -444,13 +473,19 @@ impl SafetySupervisor {
                 SafetyState::Stopping => {
                     if self.vel_mps == 0.0 {
                         self.hold_m = self.setpoint_m;
+                        self.holding_since_s = input.now_s;
                         self.enter(SafetyState::Holding, self.reason);
                     } else {
                         self.ramp(dt);
                     }
                 }
                 SafetyState::Disarmed | SafetyState::Holding | SafetyState::Faulted => {
+                    // Judged once the servo had `hold_settle_ms` to bring the piston to the
+                    // hold point (a NaN time never judges: the position check still faults).
+                    let settled =
+                        (input.now_s - self.holding_since_s) * 1e3 >= self.cfg.hold_settle_ms;
                     let hold_failed = self.state == SafetyState::Holding
+                        && settled
                         // x_m is finite here (checked by fault_cause).
                         && (input.x_m - self.hold_m).abs() > self.cfg.hold_tolerance_m;
                     if hold_failed {
@@ -561,6 +596,7 @@ mod tests {
                 link: self.link,
                 peer_alive: self.peer_alive,
                 x_m: x,
+                v_mps: self.last.map_or(0.0, |o| o.setpoint_vel_mps),
                 sensors_ok: self.sensors_ok,
             };
             let out = self.sup.step(DT, &input);
@@ -702,6 +738,7 @@ mod tests {
         let mut stop_tick = None;
         let mut x_at_stop_start = 0.0;
         let mut entry_v = 0.0;
+        let decel = r.sup.config().decel_mps2;
         let mut prev = r.last.unwrap();
         assert!((prev.setpoint_vel_mps - 0.5).abs() < 1e-9);
         for _ in 0..100 {
@@ -709,8 +746,8 @@ mod tests {
             if out.state == SafetyState::Stopping {
                 stop_tick = Some(r.tick - 1);
                 x_at_stop_start = prev.setpoint_m;
-                // The ramp starts from the velocity the setpoint had.
-                assert!((out.setpoint_vel_mps - (0.5 - 2.0 * DT)).abs() < 1e-12);
+                // The ramp starts from the measured velocity (the rig's plant is perfect).
+                assert!((out.setpoint_vel_mps - (0.5 - decel * DT)).abs() < 1e-12);
                 entry_v = out.setpoint_vel_mps;
                 assert_eq!(
                     out.transition,
@@ -737,13 +774,13 @@ mod tests {
             }
             assert_eq!(out.state, SafetyState::Stopping);
             let dv = prev_v - out.setpoint_vel_mps;
-            assert!((0.0..=2.0 * DT + 1e-12).contains(&dv), "{dv}");
+            assert!((0.0..=decel * DT + 1e-12).contains(&dv), "{dv}");
             prev_v = out.setpoint_vel_mps;
         }
         let h = holding.unwrap();
         assert_eq!(h.reason, SafetyReason::StaleCommand);
         let dist = h.setpoint_m - x_at_stop_start;
-        assert!((dist - 0.5 * 0.5 / (2.0 * 2.0)).abs() < 1e-3, "{dist}");
+        assert!((dist - 0.5 * 0.5 / (2.0 * decel)).abs() < 1e-3, "{dist}");
         // Latched: fresh commands with the deadman held do not resume.
         let out = r.run_cmd(2000, cmd(0.9, true));
         assert_eq!(out.state, SafetyState::Holding);
@@ -866,8 +903,12 @@ mod tests {
         r.link = LinkState::Lost;
         r.run_cmd(2, cmd(0.5, true));
         assert_eq!(r.sup.state(), SafetyState::Holding);
+        // Before the settle time a large error is the servo still settling: no fault.
+        r.x_override = Some(0.52);
+        let out = r.run_cmd(100, cmd(0.5, true));
+        assert_eq!(out.state, SafetyState::Holding);
         r.x_override = Some(0.504);
-        let out = r.run_cmd(10, cmd(0.5, true));
+        let out = r.run_cmd(300, cmd(0.5, true));
         assert_eq!(out.state, SafetyState::Holding);
         r.x_override = Some(0.506);
         let out = r.run_cmd(1, cmd(0.5, true));
@@ -912,6 +953,7 @@ mod tests {
             link: LinkState::Healthy,
             peer_alive: true,
             x_m: 0.5,
+            v_mps: 0.0,
             sensors_ok: true,
         };
         for dt in [0.0, f64::NAN, -1.0, f64::INFINITY, 1e300] {
@@ -975,6 +1017,7 @@ mod tests {
                     link,
                     peer_alive,
                     x_m,
+                    v_mps: 0.0,
                     sensors_ok,
                 },
             })
@@ -996,7 +1039,9 @@ mod tests {
                 prop_assert!(out.setpoint_m >= cfg.stroke_min_m && out.setpoint_m <= cfg.stroke_max_m);
                 prop_assert_eq!(out.valve_centre, out.state == SafetyState::Faulted);
                 prop_assert_eq!(out.transition.is_some(), out.state != prev_state);
-                if prev_state != SafetyState::Faulted && out.state != SafetyState::Faulted {
+                // Entering Stopping re-bases the setpoint on the measured position on purpose.
+                let rebased = out.state == SafetyState::Stopping && prev_state != SafetyState::Stopping;
+                if prev_state != SafetyState::Faulted && out.state != SafetyState::Faulted && !rebased {
                     let dt = if t.dt_s.is_finite() && t.dt_s > 0.0 { t.dt_s.min(MAX_DT_S) } else { 0.0 };
                     let bound = cfg.max_speed_mps.max(prev_v.abs()) * dt + 1e-12;
                     prop_assert!((out.setpoint_m - prev_sp).abs() <= bound,

@@ -82,7 +82,7 @@ pub enum PlantFault {
 }
 
 /// A hydraulic axis that takes a valve command and can be read.
-pub trait Plant {
+pub trait Plant: std::fmt::Debug {
     /// Reads every sensor now.
     fn measure(&mut self) -> Measurement;
 

@@ -1,6 +1,18 @@
-//! Runtime: the only place that starts threads. Today: the parallel batch runner of the
-//! shadow simulator. The 1 kHz loop and the tuner thread join with the link issue.
+//! Runtime: the only place that starts threads.
+//!
+//! - [`rt`]: the 1 kHz loop (its own thread, SCHED_FIFO when permitted, absolute deadlines);
+//! - [`io`]: the publisher thread (robot state, link reports, events, the JSON event stream);
+//! - [`tuner`]: the tuner thread (BF-PSO on the shadow, the intelligent switch);
+//! - [`intake`]: what Zenoh's receive thread does with each command (authority, monitor,
+//!   latest-value slot);
+//! - [`pool`]: parallel batches of shadow evaluations;
+//! - [`robot`]: assembles the station.
 
+pub mod intake;
+pub mod io;
 pub mod pool;
+pub mod robot;
+pub mod rt;
+pub mod tuner;
 
 pub use pool::ThreadedRunner;

@@ -38,7 +38,7 @@ impl Default for SwitchConfig {
         Self {
             margin_frac: 0.05,
             blend_s: 0.5,
-            rollback_margin_frac: 0.0,
+            rollback_margin_frac: 0.1,
             linear: Gains::PAPER_A,
         }
     }
@@ -808,7 +808,7 @@ mod tests {
             toml::from_str("blend_s = 1.5\nlinear = { k1 = 40.0, k2 = 0.2, k3 = 0.01 }").unwrap();
         assert_eq!(partial.blend_s, 1.5);
         assert_eq!(partial.margin_frac, 0.05);
-        assert_eq!(partial.rollback_margin_frac, 0.0);
+        assert_eq!(partial.rollback_margin_frac, 0.1);
         assert_eq!(
             partial.linear,
             Gains {

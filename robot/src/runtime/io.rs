@@ -1,0 +1,264 @@
+//! The publisher thread: drains the loop's samples, publishes the newest robot state at once
+//! (1 kHz), link reports at 10 Hz, events and tuning reports as they come, polls the link
+//! monitor for the loop, measures stops, and writes the machine-readable event stream
+//! (JSON lines on stdout).
+
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use serde_json::json;
+use teleop_common::clock::{Clock, MonotonicClock};
+use teleop_common::link::session::Publisher;
+use teleop_common::msg::{
+    Event, EventKind, LinkReport, Message, RobotState, SafetyState, Station, TuningReport,
+};
+
+use super::intake::{CommandIntake, IntakeEvent};
+use super::rt::{LoopCounters, StateSample, link_to_u8};
+use crate::control::stop_report::StopObserver;
+use crate::tuning::switch::LedgerEntry;
+
+/// The publishers of the robot station.
+#[derive(Debug)]
+pub struct Publishers {
+    /// Robot state (control priority).
+    pub state: Publisher,
+    /// Link reports.
+    pub link: Publisher,
+    /// Events.
+    pub event: Publisher,
+    /// Tuning reports.
+    pub tuning: Publisher,
+}
+
+/// The publisher thread's parts.
+#[derive(Debug)]
+pub struct IoParts {
+    /// Publishers.
+    pub publishers: Publishers,
+    /// The command intake (monitor, authority).
+    pub intake: Arc<Mutex<CommandIntake>>,
+    /// Events from Zenoh's callbacks.
+    pub intake_events: mpsc::Receiver<IntakeEvent>,
+    /// The loop's samples.
+    pub state_rx: rtrb::Consumer<StateSample>,
+    /// Tuning reports.
+    pub tuning_rx: Option<mpsc::Receiver<(TuningReport, LedgerEntry)>>,
+    /// Link state for the loop.
+    pub link_state: Arc<AtomicU8>,
+    /// The loop's counters.
+    pub counters: Arc<LoopCounters>,
+    /// Shared clock.
+    pub clock: MonotonicClock,
+    /// Set when the loop has ended: drain and stop.
+    pub done: Arc<AtomicBool>,
+    /// Status line period [s].
+    pub status_period_s: f64,
+}
+
+/// Figures the publisher gathered.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct IoReport {
+    /// States published.
+    pub published: u64,
+    /// Publication errors.
+    pub publish_errors: u64,
+    /// Samples drained from the loop.
+    pub samples: u64,
+}
+
+fn emit(v: &serde_json::Value) {
+    let mut out = std::io::stdout().lock();
+    // stdout closed: nothing to tell anyone; the station keeps running.
+    let _ = writeln!(out, "{v}");
+    let _ = out.flush();
+}
+
+fn safety_name(s: SafetyState) -> String {
+    format!("{s:?}")
+}
+
+/// Starts the publisher thread.
+pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
+    std::thread::Builder::new().name("robot-io".into()).spawn(move || {
+        let mut report = IoReport::default();
+        let mut stops = StopObserver::new(0.002, 0.05, 0.5);
+        let mut hold_m: Option<f64> = None;
+        let mut next_link_s = 0.0;
+        let mut next_status_s = 0.0;
+        let mut state_seq = 0u64;
+        let mut last_link = None;
+        let mut newest: Option<StateSample> = None;
+        loop {
+            std::thread::park_timeout(Duration::from_millis(1));
+            let finished = p.done.load(Ordering::Acquire);
+            let mut fresh = None;
+            while let Ok(s) = p.state_rx.pop() {
+                report.samples += 1;
+                let v = s.true_v_mps.unwrap_or(s.meas.v_mps);
+                let x = s.true_x_m.unwrap_or(s.meas.x_m);
+                if let Some((from, to, reason)) = s.transition {
+                    let now_s = p.clock.now_s();
+                    let age_ms = s.cmd.map_or(f64::INFINITY, |c| (now_s - c.arrival_s) * 1e3);
+                    emit(&json!({
+                        "event": "safety", "t_s": s.t_s, "from": safety_name(from), "to": safety_name(to),
+                        "reason": format!("{reason:?}"), "x_m": x, "setpoint_m": s.setpoint_m,
+                        "command_age_ms": if age_ms.is_finite() { Some(age_ms) } else { None },
+                    }));
+                    tracing::info!(?from, ?to, ?reason, t_s = s.t_s, "safety transition");
+                    let ev = Message::Event(Event {
+                        station: Station::Robot,
+                        t_ns: p.clock.elapsed().as_nanos() as u64,
+                        kind: EventKind::SafetyTransition { from, to, reason },
+                    });
+                    if p.publishers.event.send(&ev).is_err() {
+                        report.publish_errors += 1;
+                    }
+                    if to == SafetyState::Stopping {
+                        stops.start(s.t_s, x, v, if age_ms.is_finite() { age_ms } else { f64::NAN });
+                        hold_m = None;
+                    }
+                    if to == SafetyState::Holding {
+                        hold_m = Some(s.setpoint_m);
+                    }
+                }
+                if let Some(f) = stops.update(s.t_s, x, v, hold_m) {
+                    emit(&json!({ "event": "stop", "figures": f }));
+                    tracing::info!(?f, "controlled stop measured");
+                }
+                fresh = Some(s);
+            }
+            if let Some(s) = fresh {
+                newest = Some(s);
+                let now_ns = p.clock.elapsed().as_nanos() as u64;
+                let authority = p.intake.lock().map(|g| g.authority.holder()).unwrap_or(0);
+                state_seq += 1;
+                let st = RobotState {
+                    seq: state_seq,
+                    t_ns: now_ns,
+                    echo_seq: s.cmd.map_or(0, |c| c.seq),
+                    echo_sent_ns: s.cmd.map_or(0, |c| c.sent_ns),
+                    hold_ns: s.cmd.map_or(0, |c| now_ns.saturating_sub((c.arrival_s * 1e9) as u64)),
+                    echo_session_id: s.cmd.map_or(0, |c| c.session_id),
+                    pos_m: s.meas.x_m,
+                    vel_mps: s.meas.v_mps,
+                    setpoint_pos_m: s.setpoint_m,
+                    force_n: s.meas.force_n,
+                    force_saturated: s.meas.force_saturated,
+                    p1_pa: s.meas.p1_pa.clamp(0.0, 1e8),
+                    p2_pa: s.meas.p2_pa.clamp(0.0, 1e8),
+                    u_v: s.u_v,
+                    gains: [s.gains.k1, s.gains.k2, s.gains.k3],
+                    safety: s.safety,
+                    safety_reason: s.reason,
+                    authority_session_id: authority,
+                };
+                match p.publishers.state.send(&Message::State(st)) {
+                    Ok(()) => report.published += 1,
+                    Err(_) => report.publish_errors += 1,
+                }
+            }
+
+            let now_s = p.clock.now_s();
+            let stats = match p.intake.lock() {
+                Ok(mut g) => {
+                    let state = g.monitor.poll(now_s);
+                    p.link_state.store(link_to_u8(state), Ordering::Release);
+                    Some((g.monitor.stats(now_s), g.stats.errors()))
+                }
+                Err(_) => None,
+            };
+            while let Ok(ev) = p.intake_events.try_recv() {
+                match ev {
+                    IntakeEvent::Granted(id) => {
+                        emit(&json!({"event": "authority", "granted": id}));
+                        tracing::info!(session = id, "command authority granted");
+                    }
+                    IntakeEvent::Refused(id) => {
+                        emit(&json!({"event": "authority", "refused": id}));
+                        tracing::warn!(session = id, "commands from a second operator session ignored");
+                        let ev = Message::Event(Event {
+                            station: Station::Robot,
+                            t_ns: p.clock.elapsed().as_nanos() as u64,
+                            kind: EventKind::AuthorityRefused { session_id: id },
+                        });
+                        let _ = p.publishers.event.send(&ev);
+                    }
+                    IntakeEvent::DecodeError(kind) => {
+                        tracing::warn!(kind = kind.name(), "undecodable payload on the command key (dropped; logged once per second)");
+                    }
+                }
+            }
+            if let Some(rx) = p.tuning_rx.as_ref() {
+                while let Ok((tr, entry)) = rx.try_recv() {
+                    emit(&json!({"event": "tuning", "ledger": entry}));
+                    tracing::info!(window = tr.window, outcome = ?tr.outcome, gains = ?tr.gains, real_ise = tr.real_ise_m2s, "tuner");
+                    if p.publishers.tuning.send(&Message::Tuning(tr)).is_err() {
+                        report.publish_errors += 1;
+                    }
+                }
+            }
+            if let Some((st, decode_errors)) = stats {
+                if last_link != Some(st.state) {
+                    emit(&json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state)}));
+                    tracing::info!(state = ?st.state, "robot-side link state");
+                    last_link = Some(st.state);
+                }
+                let c = &p.counters;
+                if now_s >= next_link_s {
+                    next_link_s = now_s + 0.1;
+                    let fin = |v: f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
+                    let lr = LinkReport {
+                        station: Station::Robot,
+                        t_ns: p.clock.elapsed().as_nanos() as u64,
+                        state: st.state,
+                        rtt_p50_us: fin(st.rtt_p50_us),
+                        rtt_p99_us: fin(st.rtt_p99_us),
+                        rtt_p999_us: fin(st.rtt_p999_us),
+                        rtt_last_us: fin(st.rtt_last_us),
+                        jitter_us: fin(st.jitter_us),
+                        loss_frac: fin(st.loss_frac).min(1.0),
+                        stale_ms: fin(st.stale_ms),
+                        received: st.received,
+                        lost: st.lost,
+                        decode_errors,
+                        loop_overruns: c.overruns.load(Ordering::Relaxed),
+                        loop_jitter_p99_us: c.jitter_p99_us.load(Ordering::Relaxed) as f64,
+                        loop_jitter_max_us: c.jitter_max_us.load(Ordering::Relaxed) as f64,
+                    };
+                    tracing::debug!(?lr, "link report");
+                    if p.publishers.link.send(&Message::Link(lr)).is_err() {
+                        report.publish_errors += 1;
+                    }
+                }
+                if now_s >= next_status_s {
+                    next_status_s = now_s + p.status_period_s;
+                    if let Some(s) = newest {
+                        emit(&json!({
+                            "event": "status", "t_s": s.t_s, "safety": safety_name(s.safety), "reason": format!("{:?}", s.reason),
+                            "x_m": s.meas.x_m, "setpoint_m": s.setpoint_m, "force_n": s.meas.force_n,
+                            "gains": [s.gains.k1, s.gains.k2, s.gains.k3],
+                            "link": {"state": format!("{:?}", st.state), "rtt_p50_us": st.rtt_p50_us, "rtt_p99_us": st.rtt_p99_us,
+                                     "loss_frac": st.loss_frac, "received": st.received, "lost": st.lost, "stale_ms": if st.stale_ms.is_finite() { Some(st.stale_ms) } else { None }},
+                            "loop": {"ticks": c.ticks.load(Ordering::Relaxed), "overruns": c.overruns.load(Ordering::Relaxed),
+                                     "jitter_p99_us": c.jitter_p99_us.load(Ordering::Relaxed), "jitter_max_us": c.jitter_max_us.load(Ordering::Relaxed),
+                                     "state_drops": c.state_drops.load(Ordering::Relaxed), "tuner_drops": c.tuner_drops.load(Ordering::Relaxed)},
+                        }));
+                        tracing::info!(
+                            safety = ?s.safety, x_m = s.meas.x_m, setpoint_m = s.setpoint_m, link = ?st.state,
+                            rtt_p50_us = st.rtt_p50_us, rtt_p99_us = st.rtt_p99_us, loss = st.loss_frac,
+                            overruns = c.overruns.load(Ordering::Relaxed), "status"
+                        );
+                    }
+                }
+            }
+            if finished && p.state_rx.is_empty() {
+                break;
+            }
+        }
+        report
+    })
+}

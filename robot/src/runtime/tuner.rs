@@ -1,0 +1,293 @@
+//! The tuner thread: takes each finished window of the real loop, searches gains on the
+//! shadow simulator, lets the intelligent switch decide, and hands the switch's new state to
+//! the loop through a wait-free queue. It never touches the plant and never blocks the loop:
+//! while it searches, samples wait in the queue; windows that finished during a search are
+//! skipped but the newest (newest wins).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use teleop_common::msg::{SwitchOutcome, TuningReport};
+
+use super::pool::ThreadedRunner;
+use super::rt::TunerSample;
+use crate::control::Gains;
+use crate::tuning::cost::{GainBounds, ShadowCost};
+use crate::tuning::filtration::Filtration;
+use crate::tuning::optim::{AlgoParams, Bounds};
+use crate::tuning::shadow::{Shadow, StateObserver, WindowData};
+use crate::tuning::switch::{IntelligentSwitch, LedgerEntry, Outcome, WindowReport};
+
+/// Settings of the live tuner.
+#[derive(Debug, Clone)]
+pub struct TunerSettings {
+    /// The optimiser; `None` only records windows (no search, the linear gains stay).
+    pub algo: Option<AlgoParams>,
+    /// Window length [ticks].
+    pub window_ticks: usize,
+    /// Most evaluations per search.
+    pub budget_evals: usize,
+    /// Gain bounds.
+    pub bounds: GainBounds,
+    /// Threads for the shadow's batches.
+    pub threads: usize,
+    /// Seed of the searches.
+    pub seed: u64,
+    /// Control period [s].
+    pub dt_s: f64,
+}
+
+/// The tuner thread's parts.
+#[derive(Debug)]
+pub struct TunerParts {
+    /// Samples from the loop.
+    pub rx: rtrb::Consumer<TunerSample>,
+    /// New switch states to the loop.
+    pub switch_tx: rtrb::Producer<IntelligentSwitch>,
+    /// Reports and ledger entries to the publisher.
+    pub reports: mpsc::Sender<(TuningReport, LedgerEntry)>,
+    /// The switch (the loop holds a copy).
+    pub switch: IntelligentSwitch,
+    /// The shadow simulator.
+    pub shadow: Shadow,
+    /// State observer (nominal model).
+    pub observer: StateObserver,
+    /// Settings.
+    pub settings: TunerSettings,
+    /// Set to stop.
+    pub stop: Arc<AtomicBool>,
+}
+
+struct Recorder {
+    start: Option<(f64, crate::hydraulics::HydraulicState, crate::control::Pid)>,
+    refs: Vec<f64>,
+    ps: Vec<f64>,
+    fext: Vec<f64>,
+    ise: f64,
+    all_tracking: bool,
+    gains: Option<Gains>,
+    settled: bool,
+    index: u64,
+}
+
+/// A finished window: its data, real ISE, whether the servo tracked throughout, and the
+/// gains if they were the same on every tick (None: a blend or a switch inside the window).
+type Finished = (WindowData, f64, bool, Option<Gains>);
+
+/// Starts the tuner thread.
+pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
+    std::thread::Builder::new()
+        .name("tuner".into())
+        .spawn(move || {
+            let n = p.settings.window_ticks.max(2);
+            let mut rec = Recorder {
+                start: None,
+                refs: Vec::with_capacity(n),
+                ps: Vec::with_capacity(n),
+                fext: Vec::with_capacity(n),
+                ise: 0.0,
+                all_tracking: true,
+                gains: None,
+                settled: true,
+                index: 0,
+            };
+            let runner = ThreadedRunner::new(p.settings.threads);
+            let mut latest_t_s = 0.0;
+            let mut searches = 0u64;
+            while !p.stop.load(Ordering::Acquire) {
+                let (pending, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                if let Some((window, real_ise, tracking, gains)) = pending {
+                    // Judge only windows the servo tracked throughout with the switch's current
+                    // gains: a window with a blend (or a decision not yet applied) in it says
+                    // nothing about either gain set.
+                    if tracking && gains == Some(p.switch.target()) {
+                        let found = search(&p, &runner, &window);
+                        // The search took wall time: the loop has moved on. Catch up with the
+                        // samples that arrived meanwhile (they belong to the next window), so the
+                        // blend starts now, not in the past.
+                        let (next, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                        decide(&mut p, &window, real_ise, found, latest_t_s);
+                        searches += 1;
+                        let _ = next; // a window that finished during the search is stale: skip it
+                    }
+                }
+                if !got {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            searches
+        })
+}
+
+/// Takes every queued sample; returns the newest finished window (older ones are skipped)
+/// and whether any sample came.
+fn drain(
+    p: &mut TunerParts,
+    rec: &mut Recorder,
+    n: usize,
+    latest_t_s: &mut f64,
+) -> (Option<Finished>, bool) {
+    let mut pending = None;
+    let mut got = false;
+    while let Ok(s) = p.rx.pop() {
+        got = true;
+        *latest_t_s = s.t_s;
+        if let Some(done) = record(rec, &mut p.observer, &s, n, p.settings.dt_s) {
+            pending = Some(done);
+        }
+    }
+    (pending, got)
+}
+
+fn record(
+    rec: &mut Recorder,
+    obs: &mut StateObserver,
+    s: &TunerSample,
+    n: usize,
+    dt_s: f64,
+) -> Option<Finished> {
+    if rec.start.is_none() {
+        rec.gains = Some(s.gains);
+        rec.settled = true;
+        rec.start = Some((s.t_s, obs.estimate(&s.meas), s.pid.clone()));
+    }
+    let e = s.ref_m - s.meas.x_m;
+    rec.ise += e * e * dt_s;
+    rec.all_tracking &= s.tracking;
+    rec.settled &= rec.gains == Some(s.gains);
+    rec.refs.push(s.ref_m);
+    rec.ps.push(s.meas.ps_pa);
+    rec.fext.push(s.meas.force_n);
+    obs.update(&s.meas, s.u_v);
+    if rec.refs.len() < n {
+        return None;
+    }
+    let (t0_s, initial, pid) = rec.start.take()?;
+    let w = WindowData {
+        index: rec.index,
+        t0_s,
+        initial,
+        pid,
+        reference_m: std::mem::replace(&mut rec.refs, Vec::with_capacity(n)),
+        ps_pa: std::mem::replace(&mut rec.ps, Vec::with_capacity(n)),
+        fext_n: std::mem::replace(&mut rec.fext, Vec::with_capacity(n)),
+    };
+    rec.index += 1;
+    let out = (
+        w,
+        rec.ise,
+        rec.all_tracking,
+        if rec.settled { rec.gains } else { None },
+    );
+    rec.ise = 0.0;
+    rec.all_tracking = true;
+    Some(out)
+}
+
+/// What a search found: the best vetted candidate, evaluations, rejections, and the shadow
+/// ISE of the linear and of the current gains on the window.
+struct Found {
+    best: Option<crate::tuning::filtration::Vetted>,
+    evaluations: u64,
+    rejected: u64,
+    linear_ise_est_m2s: f64,
+    current_shadow_m2s: f64,
+}
+
+fn search(p: &TunerParts, runner: &ThreadedRunner, window: &WindowData) -> Found {
+    let linear = p.switch.config().linear;
+    let eval = |g: Gains| {
+        let e = p.shadow.evaluate(window, g, f64::INFINITY);
+        if e.rejection.is_some() {
+            f64::INFINITY
+        } else {
+            e.ise_m2s
+        }
+    };
+    let linear_ise_est_m2s = eval(linear);
+    let current = p.switch.target();
+    let current_shadow_m2s = if current == linear {
+        linear_ise_est_m2s
+    } else {
+        eval(current)
+    };
+    let mut found = Found {
+        best: None,
+        evaluations: 0,
+        rejected: 0,
+        linear_ise_est_m2s,
+        current_shadow_m2s,
+    };
+    let Some(algo) = &p.settings.algo else {
+        return found;
+    };
+    let bounds = match Bounds::new(p.settings.bounds.lo.to_vec(), p.settings.bounds.hi.to_vec()) {
+        Ok(b) => b,
+        Err(e) => {
+            tracing::warn!("tuner bounds: {e}");
+            return found;
+        }
+    };
+    let mut opt = match algo.clone().build() {
+        Ok(o) => o,
+        Err(e) => {
+            tracing::warn!("tuner optimiser: {e}");
+            return found;
+        }
+    };
+    let mut cost = ShadowCost::new(&p.shadow, window, runner, Filtration::new());
+    let seed = p.settings.seed.wrapping_add(window.index);
+    match opt.run(&mut cost, &bounds, p.settings.budget_evals, seed) {
+        Ok(r) => {
+            let f = cost.filtration();
+            found.best = f.best();
+            found.evaluations = r.evaluations as u64;
+            found.rejected = f.counts().rejected();
+        }
+        Err(e) => tracing::warn!("tuner search failed: {e}"),
+    }
+    found
+}
+
+fn decide(p: &mut TunerParts, window: &WindowData, real_ise: f64, f: Found, now_t_s: f64) {
+    let report = WindowReport {
+        window: window.index,
+        t_end_s: now_t_s,
+        real_ise_m2s: real_ise,
+        linear_ise_est_m2s: f.linear_ise_est_m2s,
+        best: f.best,
+        current_shadow_ise_m2s: Some(f.current_shadow_m2s),
+    };
+    let entry = p.switch.decide(now_t_s, &report);
+    if matches!(entry.outcome, Outcome::Switched | Outcome::RolledBack)
+        && p.switch_tx.push(p.switch.clone()).is_err()
+    {
+        tracing::warn!("switch queue full: decision not delivered to the loop");
+    }
+    let g = |g: Gains| [g.k1, g.k2, g.k3];
+    let tr = TuningReport {
+        window: window.index,
+        t_s: now_t_s,
+        gains: g(p.switch.target()),
+        candidate: f.best.map(|b| g(b.gains())),
+        real_ise_m2s: real_ise,
+        shadow_ise_m2s: f.best.map(|b| b.shadow_ise_m2s()),
+        linear_ise_est_m2s: if f.linear_ise_est_m2s.is_finite() {
+            f.linear_ise_est_m2s
+        } else {
+            0.0
+        },
+        outcome: match entry.outcome {
+            Outcome::Switched => SwitchOutcome::Switched,
+            Outcome::Kept => SwitchOutcome::Kept,
+            Outcome::RolledBack => SwitchOutcome::RolledBack,
+            Outcome::Rejected => SwitchOutcome::Rejected,
+        },
+        evaluations: f.evaluations,
+        rejected: f.rejected,
+    };
+    let _ = p.reports.send((tr, entry));
+}

@@ -1,0 +1,176 @@
+//! The robot station's configuration file (`deploy/config/robot.toml`).
+
+use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, in_range, positive};
+use teleop_common::link::monitor::MonitorConfig;
+
+use crate::control::PidConfig;
+use crate::control::damping::DampingConfig;
+use crate::control::safety::SafetyConfig;
+
+/// Settings of the 1 kHz loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopSettings {
+    /// Control period [ms].
+    pub period_ms: f64,
+    /// SCHED_FIFO priority of the loop thread, 1..=99; 0 keeps normal scheduling.
+    pub rt_priority: u8,
+    /// Lock all memory (mlockall) so the loop never page-faults.
+    pub lock_memory: bool,
+}
+
+impl Default for LoopSettings {
+    fn default() -> Self {
+        Self {
+            period_ms: 1.0,
+            rt_priority: 80,
+            lock_memory: true,
+        }
+    }
+}
+
+/// Settings of the live tuner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiveTuner {
+    /// Run the tuner at all.
+    pub enabled: bool,
+    /// bfpso | pso | bfo | none.
+    pub algo: String,
+    /// Window length T [s].
+    pub window_s: f64,
+    /// Most evaluations per search.
+    pub budget: usize,
+    /// Threads for the shadow's batches (1 leaves a core to the loop and Zenoh).
+    pub threads: usize,
+    /// Seed of the searches.
+    pub seed: u64,
+    /// Optimiser, bounds, filtration and switch settings: a tuner file (like
+    /// `deploy/config/tuner.toml`); its defaults when absent.
+    pub search_file: Option<String>,
+}
+
+impl Default for LiveTuner {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            algo: "bfpso".into(),
+            window_s: 2.0,
+            budget: 2000,
+            threads: 2,
+            seed: 1,
+            search_file: None,
+        }
+    }
+}
+
+/// The robot station.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Rig name: the key expressions are `teleop/<rig>/...`.
+    pub rig: String,
+    /// A holder of command authority silent this long loses it [s].
+    pub authority_timeout_s: f64,
+    /// Status line period on stdout [s].
+    pub status_period_s: f64,
+    /// The loop.
+    #[serde(rename = "loop")]
+    pub loop_: LoopSettings,
+    /// Safe stop.
+    pub safety: SafetyConfig,
+    /// Robot-side link monitor.
+    pub monitor: MonitorConfig,
+    /// Controller.
+    pub pid: PidConfig,
+    /// Pressure feedback during the stop and the hold.
+    pub damping: DampingConfig,
+    /// Live tuner.
+    pub tuner: LiveTuner,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            rig: "rig1".into(),
+            authority_timeout_s: 1.0,
+            status_period_s: 1.0,
+            loop_: LoopSettings::default(),
+            safety: SafetyConfig::default(),
+            monitor: MonitorConfig::default(),
+            pid: PidConfig::default(),
+            damping: DampingConfig::default(),
+            tuner: LiveTuner::default(),
+        }
+    }
+}
+
+impl Validate for RobotConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        teleop_common::keys::check_rig(&self.rig)
+            .map_err(|e| Invalid::new("rig", e.to_string()))?;
+        positive("authority_timeout_s", self.authority_timeout_s)?;
+        positive("status_period_s", self.status_period_s)?;
+        in_range("loop.period_ms", self.loop_.period_ms, 0.1, 100.0)?;
+        if self.loop_.rt_priority > 99 {
+            return Err(Invalid::new("loop.rt_priority", "must be 0..=99"));
+        }
+        self.safety
+            .validate()
+            .map_err(|e| Invalid::new(format!("safety.{}", e.field), e.reason))?;
+        self.monitor
+            .validate()
+            .map_err(|e| Invalid::new(format!("monitor.{}", e.field), e.reason))?;
+        self.pid.validate().map_err(|e| e.prefixed("pid"))?;
+        let d = &self.damping;
+        teleop_common::config::non_negative("damping.gain_v_per_n", d.gain_v_per_n)?;
+        positive("damping.tau_s", d.tau_s)?;
+        teleop_common::config::non_negative("damping.max_v", d.max_v)?;
+        let t = &self.tuner;
+        if !["bfpso", "pso", "bfo", "none"].contains(&t.algo.as_str()) {
+            return Err(Invalid::new(
+                "tuner.algo",
+                format!("must be bfpso, pso, bfo or none, got {:?}", t.algo),
+            ));
+        }
+        in_range("tuner.window_s", t.window_s, 0.1, 600.0)?;
+        if t.budget == 0 {
+            return Err(Invalid::new("tuner.budget", "must be at least 1"));
+        }
+        if t.threads == 0 || t.threads > 64 {
+            return Err(Invalid::new("tuner.threads", "must be in 1..=64"));
+        }
+        Ok(())
+    }
+}
+
+/// The shipped robot station file, which lists every default.
+pub const DEFAULT_ROBOT_TOML: &str = include_str!("../../deploy/config/robot.toml");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_common::config::parse_toml;
+
+    #[test]
+    fn shipped_file_lists_exactly_the_defaults() {
+        let c: RobotConfig = parse_toml(DEFAULT_ROBOT_TOML, "robot.toml").unwrap();
+        assert_eq!(c, RobotConfig::default());
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        for (t, key) in [
+            ("rig = 'a/b'\n", "rig"),
+            ("[safety]\nstale_ms = -1.0\n", "safety.stale_ms"),
+            ("[loop]\nperiod_ms = 0.0\n", "loop.period_ms"),
+            ("[tuner]\nalgo = 'ga'\n", "tuner.algo"),
+            ("[tuner]\nthreads = 0\n", "tuner.threads"),
+            ("[monitor]\nlost_stale_ms = nan\n", "monitor.lost_stale_ms"),
+        ] {
+            let e = parse_toml::<RobotConfig>(t, "x").unwrap_err().to_string();
+            assert!(e.contains(key), "{t}: {e}");
+        }
+    }
+}
