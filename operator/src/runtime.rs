@@ -14,9 +14,7 @@ use teleop_common::keys::Keys;
 use teleop_common::link::monitor::{LinkMonitor, LinkStats};
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::{SlotReader, SlotWriter, latest_slot};
-use teleop_common::msg::{
-    Command, LinkReport, LinkState, Message, RobotState, SafetyState, Station,
-};
+use teleop_common::msg::{Command, LinkState, Message, RobotState, SafetyState, Station};
 
 use crate::force::{ForceOutput, ForceRenderer, ForceStatus};
 use crate::script::{Deadman, Script};
@@ -233,25 +231,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     }
                     if now_s >= next_link_s {
                         next_link_s = now_s + 0.1;
-                        let fin = |v: f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
-                        let lr = LinkReport {
-                            station: Station::Operator,
-                            t_ns: clock.elapsed().as_nanos() as u64,
-                            state: st.state,
-                            rtt_p50_us: fin(st.rtt_p50_us),
-                            rtt_p99_us: fin(st.rtt_p99_us),
-                            rtt_p999_us: fin(st.rtt_p999_us),
-                            rtt_last_us: fin(st.rtt_last_us),
-                            jitter_us: fin(st.jitter_us),
-                            loss_frac: fin(st.loss_frac).min(1.0),
-                            stale_ms: fin(st.stale_ms),
-                            received: st.received,
-                            lost: st.lost,
-                            decode_errors,
-                            loop_overruns: 0,
-                            loop_jitter_p99_us: 0.0,
-                            loop_jitter_max_us: 0.0,
-                        };
+                        let lr = st.to_report(Station::Operator, clock.elapsed().as_nanos() as u64, decode_errors, 0, 0.0, 0.0);
                         let _ = link_pub.send(&Message::Link(lr));
                     }
                     if now_s >= next_status_s {

@@ -571,6 +571,40 @@ impl LinkMonitor {
     }
 }
 
+impl LinkStats {
+    /// The wire report of these statistics (non-finite figures become 0: a report always
+    /// validates), with the sender's loop counters (zeros where the station has no 1 kHz loop).
+    pub fn to_report(
+        &self,
+        station: crate::msg::Station,
+        t_ns: u64,
+        decode_errors: u64,
+        loop_overruns: u64,
+        loop_jitter_p99_us: f64,
+        loop_jitter_max_us: f64,
+    ) -> crate::msg::LinkReport {
+        let fin = |v: f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
+        crate::msg::LinkReport {
+            station,
+            t_ns,
+            state: self.state,
+            rtt_p50_us: fin(self.rtt_p50_us),
+            rtt_p99_us: fin(self.rtt_p99_us),
+            rtt_p999_us: fin(self.rtt_p999_us),
+            rtt_last_us: fin(self.rtt_last_us),
+            jitter_us: fin(self.jitter_us),
+            loss_frac: fin(self.loss_frac).min(1.0),
+            stale_ms: fin(self.stale_ms),
+            received: self.received,
+            lost: self.lost,
+            decode_errors,
+            loop_overruns,
+            loop_jitter_p99_us: fin(loop_jitter_p99_us),
+            loop_jitter_max_us: fin(loop_jitter_max_us),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,7 +13,7 @@ use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::link::session::Publisher;
 use teleop_common::msg::{
-    Event, EventKind, LinkReport, Message, RobotState, SafetyState, Station, TuningReport,
+    Event, EventKind, Message, RobotState, SafetyState, Station, TuningReport,
 };
 
 use super::intake::{CommandIntake, IntakeEvent};
@@ -210,25 +210,14 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 let c = &p.counters;
                 if now_s >= next_link_s {
                     next_link_s = now_s + 0.1;
-                    let fin = |v: f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
-                    let lr = LinkReport {
-                        station: Station::Robot,
-                        t_ns: p.clock.elapsed().as_nanos() as u64,
-                        state: st.state,
-                        rtt_p50_us: fin(st.rtt_p50_us),
-                        rtt_p99_us: fin(st.rtt_p99_us),
-                        rtt_p999_us: fin(st.rtt_p999_us),
-                        rtt_last_us: fin(st.rtt_last_us),
-                        jitter_us: fin(st.jitter_us),
-                        loss_frac: fin(st.loss_frac).min(1.0),
-                        stale_ms: fin(st.stale_ms),
-                        received: st.received,
-                        lost: st.lost,
+                    let lr = st.to_report(
+                        Station::Robot,
+                        p.clock.elapsed().as_nanos() as u64,
                         decode_errors,
-                        loop_overruns: c.overruns.load(Ordering::Relaxed),
-                        loop_jitter_p99_us: c.jitter_p99_us.load(Ordering::Relaxed) as f64,
-                        loop_jitter_max_us: c.jitter_max_us.load(Ordering::Relaxed) as f64,
-                    };
+                        c.overruns.load(Ordering::Relaxed),
+                        c.jitter_p99_us.load(Ordering::Relaxed) as f64,
+                        c.jitter_max_us.load(Ordering::Relaxed) as f64,
+                    );
                     tracing::debug!(?lr, "link report");
                     if p.publishers.link.send(&Message::Link(lr)).is_err() {
                         report.publish_errors += 1;
