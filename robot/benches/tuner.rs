@@ -101,7 +101,9 @@ fn main() {
         );
     }
 
-    // 3. Algorithms at equal budgets.
+    // 3. Algorithms at equal budgets: in the shipped bounds (whose optimum on this window is
+    // the corner K1 = 200, K2 = 0, K3 = 0.5, which every algorithm finds) and in wide bounds
+    // (an interior optimum: a real contest).
     let runner = ThreadedRunner::new(2);
     let seeds: u64 = if quick { 5 } else { 20 };
     let budgets: &[usize] = if quick {
@@ -109,25 +111,32 @@ fn main() {
     } else {
         &[300, 1000, 3000]
     };
-    println!("median best ISE over {seeds} seeds [m2s] (evaluations used, median):");
-    for &budget in budgets {
-        let mut line = format!("  budget {budget:>5}:");
-        for algo in Algo::ALL {
-            let mut best = Vec::new();
-            let mut used = Vec::new();
-            for seed in 0..seeds {
-                let mut cost = ShadowCost::new(&shadow, &window, &runner, Filtration::new());
-                let mut opt = AlgoParams::build(algo.default_params()).expect("params");
-                let r = opt.run(&mut cost, &bounds, budget, seed).expect("run");
-                best.push(r.best_cost);
-                used.push(r.evaluations as f64);
+    let wide = Bounds::new(vec![0.0, 0.0, 0.0], vec![2000.0, 50.0, 20.0]).expect("bounds");
+    let sets = [
+        ("shipped bounds [5,200]x[0,2]x[0,0.5]", &bounds),
+        ("wide bounds [0,2000]x[0,50]x[0,20]", &wide),
+    ];
+    for (label, b) in sets {
+        println!("{label}: median best ISE over {seeds} seeds [m2s] (evaluations used, median):");
+        for &budget in budgets {
+            let mut line = format!("  budget {budget:>5}:");
+            for algo in Algo::ALL {
+                let mut best = Vec::new();
+                let mut used = Vec::new();
+                for seed in 0..seeds {
+                    let mut cost = ShadowCost::new(&shadow, &window, &runner, Filtration::new());
+                    let mut opt = AlgoParams::build(algo.default_params()).expect("params");
+                    let r = opt.run(&mut cost, b, budget, seed).expect("run");
+                    best.push(r.best_cost);
+                    used.push(r.evaluations as f64);
+                }
+                line += &format!(
+                    "  {algo} {:.4e} ({:.0})",
+                    median(&mut best),
+                    median(&mut used)
+                );
             }
-            line += &format!(
-                "  {algo} {:.4e} ({:.0})",
-                median(&mut best),
-                median(&mut used)
-            );
+            println!("{line}");
         }
-        println!("{line}");
     }
 }

@@ -1,0 +1,507 @@
+//! Harness for the end-to-end tests: builds `teleop-robot` and `teleop-operator` once
+//! per test process, starts them as child processes on loopback with explicit ports,
+//! reads their JSON-lines stdout on a thread per child and waits on events with a
+//! deadline. Children are killed and reaped on drop (also when a test panics), so no
+//! test leaves orphans behind.
+//!
+//! Nothing here sleeps to synchronise: every wait is on an event (a stdout line or a
+//! process exit) and bounded by a timeout.
+
+use std::collections::VecDeque;
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read};
+use std::net::{TcpListener, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock, PoisonError};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde_json::Value;
+
+/// Upper bound for the one build of both binaries.
+pub const BUILD_TIMEOUT: Duration = Duration::from_secs(15 * 60);
+/// How long [`Station::terminate`] waits after SIGTERM before it kills.
+pub const TERM_TIMEOUT: Duration = Duration::from_secs(5);
+/// How many stdout lines an error message quotes.
+const TAIL_LINES: usize = 20;
+/// How many bytes of a child's stderr an error message quotes.
+const STDERR_TAIL_BYTES: usize = 2000;
+/// Poll period while waiting for a process to exit (bounded by a deadline).
+const EXIT_POLL: Duration = Duration::from_millis(5);
+
+/// Paths of the built binaries and the workspace root.
+#[derive(Debug, Clone)]
+pub struct Bins {
+    /// Workspace root (the binaries' relative paths, e.g. `deploy/zenoh/...`, start here).
+    pub root: PathBuf,
+    /// `teleop-robot`.
+    pub robot: PathBuf,
+    /// `teleop-operator`.
+    pub operator: PathBuf,
+}
+
+static BINS: OnceLock<Result<Bins, String>> = OnceLock::new();
+
+/// Builds both binaries (release) once per test process and returns their paths.
+///
+/// Always the same package selection (`-p teleop-robot -p teleop-operator --bins`), so a
+/// CI pre-build or an earlier test binary's build is reused.
+pub fn bins() -> Result<&'static Bins, String> {
+    BINS.get_or_init(build).as_ref().map_err(Clone::clone)
+}
+
+fn build() -> Result<Bins, String> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .ok_or("CARGO_MANIFEST_DIR has no parent")?
+        .to_path_buf();
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(|d| root.join(d))
+        .unwrap_or_else(|| root.join("target"));
+    let log = scratch_file("cargo-build.stderr")?;
+    let t0 = Instant::now();
+    let mut child = Command::new(env!("CARGO"))
+        .current_dir(&root)
+        .args([
+            "build",
+            "--release",
+            "-p",
+            "teleop-robot",
+            "-p",
+            "teleop-operator",
+            "--bins",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?)
+        .spawn()
+        .map_err(|e| format!("starting cargo build: {e}"))?;
+    let status = match wait_deadline(&mut child, t0 + BUILD_TIMEOUT) {
+        Some(s) => s,
+        None => {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!(
+                "cargo build timed out after {BUILD_TIMEOUT:?}; stderr:\n{}",
+                file_tail(&log, 8000)
+            ));
+        }
+    };
+    if !status.success() {
+        return Err(format!(
+            "cargo build failed ({status}); stderr:\n{}",
+            file_tail(&log, 8000)
+        ));
+    }
+    let bins = Bins {
+        robot: target.join("release").join("teleop-robot"),
+        operator: target.join("release").join("teleop-operator"),
+        root,
+    };
+    for p in [&bins.robot, &bins.operator] {
+        if !p.is_file() {
+            return Err(format!("built, but {} does not exist", p.display()));
+        }
+    }
+    eprintln!(
+        "harness: binaries ready in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(bins)
+}
+
+/// Serialises the tests of one process that run stations: the 1 kHz loops are timing
+/// sensitive and a small machine cannot host several pairs at once. Poison-tolerant
+/// (a failed test does not fail the others).
+pub fn exclusive() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// A free TCP port on 127.0.0.1 (bound, read, released).
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(0)
+}
+
+/// A free UDP port on 127.0.0.1 (bound, read, released).
+pub fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(0)
+}
+
+/// A new file path in this process's scratch directory.
+fn scratch_file(name: &str) -> Result<PathBuf, String> {
+    static N: AtomicU64 = AtomicU64::new(0);
+    let dir = std::env::temp_dir().join(format!("teleop-tests-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    let n = N.fetch_add(1, Ordering::Relaxed);
+    Ok(dir.join(format!("{n:03}-{name}")))
+}
+
+/// The last `max` bytes of a file, lossily decoded.
+fn file_tail(path: &Path, max: usize) -> String {
+    let mut buf = Vec::new();
+    if File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut buf))
+        .is_err()
+    {
+        return format!("(cannot read {})", path.display());
+    }
+    let start = buf.len().saturating_sub(max);
+    String::from_utf8_lossy(&buf[start..]).into_owned()
+}
+
+/// Polls `child` until it exits or `deadline` passes.
+fn wait_deadline(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
+    loop {
+        match child.try_wait() {
+            Ok(Some(s)) => return Some(s),
+            Ok(None) => {}
+            Err(_) => return None,
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return None;
+        }
+        std::thread::sleep(EXIT_POLL.min(deadline - now));
+    }
+}
+
+/// The `"event"` field of a line ("" when absent).
+pub fn event(v: &Value) -> &str {
+    v.get("event").and_then(Value::as_str).unwrap_or("")
+}
+
+/// `v[key]` as a string ("" when absent).
+pub fn str_of<'a>(v: &'a Value, key: &str) -> &'a str {
+    v.get(key).and_then(Value::as_str).unwrap_or("")
+}
+
+/// A number at a JSON pointer (e.g. `/link/rtt_p50_us`).
+pub fn num(v: &Value, pointer: &str) -> Option<f64> {
+    v.pointer(pointer).and_then(Value::as_f64)
+}
+
+/// Is this a robot `safety` event into state `to`?
+pub fn is_safety_to(v: &Value, to: &str) -> bool {
+    event(v) == "safety" && str_of(v, "to") == to
+}
+
+/// Is this a `link` event into state `state`?
+pub fn is_link(v: &Value, state: &str) -> bool {
+    event(v) == "link" && str_of(v, "state") == state
+}
+
+/// Why a wait ended without the awaited line.
+#[derive(Debug)]
+enum WaitFail {
+    /// The deadline passed.
+    Timeout,
+    /// The child's stdout closed (it exited).
+    Closed,
+}
+
+/// One running binary: its process, its stdout lines as JSON, its stderr in a file.
+#[derive(Debug)]
+pub struct Station {
+    label: String,
+    child: Option<Child>,
+    status: Option<ExitStatus>,
+    /// Lines not yet consumed by a wait, in order.
+    pub lines: Receiver<Value>,
+    /// Every line seen so far (consumed or not).
+    pub all: Arc<Mutex<Vec<Value>>>,
+    stderr_path: PathBuf,
+    /// When the process was started.
+    pub started: Instant,
+}
+
+impl Station {
+    /// Starts `program args` in `cwd` with `RUST_LOG=warn`, stdout piped to a reader
+    /// thread, stderr to a scratch file.
+    pub fn spawn(label: &str, program: &Path, cwd: &Path, args: &[String]) -> Result<Self, String> {
+        let stderr_path = scratch_file(&format!("{label}.stderr"))?;
+        let stderr = File::create(&stderr_path)
+            .map_err(|e| format!("creating {}: {e}", stderr_path.display()))?;
+        let mut child = Command::new(program)
+            .current_dir(cwd)
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(stderr)
+            .spawn()
+            .map_err(|e| format!("starting {label} ({}): {e}", program.display()))?;
+        let started = Instant::now();
+        let Some(stdout) = child.stdout.take() else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!("{label}: no stdout pipe"));
+        };
+        let (tx, lines) = mpsc::channel();
+        let all = Arc::new(Mutex::new(Vec::new()));
+        let all_w = Arc::clone(&all);
+        let spawned = std::thread::Builder::new()
+            .name(format!("{label}-stdout"))
+            .spawn(move || {
+                for line in BufReader::new(stdout).lines() {
+                    let Ok(line) = line else { break };
+                    let v = serde_json::from_str::<Value>(&line)
+                        .unwrap_or_else(|_| serde_json::json!({"event": "non-json", "raw": line}));
+                    all_w
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .push(v.clone());
+                    // When nobody listens any more, keep draining so the pipe never fills.
+                    let _ = tx.send(v);
+                }
+            });
+        if let Err(e) = spawned {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!("{label}: reader thread: {e}"));
+        }
+        eprintln!(
+            "harness: started {label} (pid {}): {}",
+            child.id(),
+            args.join(" ")
+        );
+        Ok(Self {
+            label: label.to_owned(),
+            child: Some(child),
+            status: None,
+            lines,
+            all,
+            stderr_path,
+            started,
+        })
+    }
+
+    /// Starts `teleop-robot run` listening on `listen` (e.g. `tcp/127.0.0.1:7447`) with
+    /// the loopback Zenoh file and rig `rig`, plus `extra` arguments.
+    pub fn robot(label: &str, rig: &str, listen: &str, extra: &[&str]) -> Result<Self, String> {
+        let b = bins()?;
+        let mut args: Vec<String> = [
+            "run",
+            "--zenoh",
+            "deploy/zenoh/loopback-robot.json5",
+            "--listen",
+            listen,
+            "--rig-name",
+            rig,
+        ]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        Self::spawn(label, &b.robot, &b.root, &args)
+    }
+
+    /// Starts `teleop-operator run` connecting to `connect` with the loopback Zenoh file
+    /// and rig `rig`, plus `extra` arguments (`--script`, `--deadman`, ...).
+    pub fn operator(label: &str, rig: &str, connect: &str, extra: &[&str]) -> Result<Self, String> {
+        let b = bins()?;
+        let mut args: Vec<String> = [
+            "run",
+            "--zenoh",
+            "deploy/zenoh/loopback-operator.json5",
+            "--connect",
+            connect,
+            "--rig-name",
+            rig,
+        ]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        Self::spawn(label, &b.operator, &b.root, &args)
+    }
+
+    /// The label given at start.
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// Process id (0 once reaped).
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    fn wait_inner(
+        &self,
+        timeout: Duration,
+        pred: &mut dyn FnMut(&Value) -> bool,
+    ) -> Result<Value, WaitFail> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(v) if pred(&v) => return Ok(v),
+                Ok(_) => {}
+                Err(RecvTimeoutError::Timeout) => return Err(WaitFail::Timeout),
+                Err(RecvTimeoutError::Disconnected) => return Err(WaitFail::Closed),
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for the next line matching `pred` (lines before it are
+    /// consumed). On failure the error quotes the last lines and the stderr tail.
+    pub fn wait_for(
+        &self,
+        timeout: Duration,
+        mut pred: impl FnMut(&Value) -> bool,
+    ) -> Result<Value, String> {
+        self.wait_inner(timeout, &mut pred).map_err(|f| {
+            let why = match f {
+                WaitFail::Timeout => format!("timed out after {timeout:?}"),
+                WaitFail::Closed => "stdout closed (process exited)".to_owned(),
+            };
+            format!("{}: {why}\n{}", self.label, self.context())
+        })
+    }
+
+    /// Waits for the next event named `name`.
+    pub fn wait_event(&self, timeout: Duration, name: &str) -> Result<Value, String> {
+        self.wait_for(timeout, |v| event(v) == name)
+    }
+
+    /// Checks that no line matching `pred` arrives for `window` (a timeout is success).
+    /// Fails if such a line arrives or if the process exits meanwhile.
+    pub fn expect_none(
+        &self,
+        window: Duration,
+        what: &str,
+        mut pred: impl FnMut(&Value) -> bool,
+    ) -> Result<(), String> {
+        match self.wait_inner(window, &mut pred) {
+            Err(WaitFail::Timeout) => Ok(()),
+            Ok(v) => Err(format!(
+                "{}: unexpected {what} within {window:?}: {v}\n{}",
+                self.label,
+                self.context()
+            )),
+            Err(WaitFail::Closed) => Err(format!(
+                "{}: exited while checking for no {what}\n{}",
+                self.label,
+                self.context()
+            )),
+        }
+    }
+
+    /// Snapshot of every line seen so far.
+    pub fn all_lines(&self) -> Vec<Value> {
+        self.all
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    /// The last stdout lines and the stderr tail, for error messages.
+    pub fn context(&self) -> String {
+        let all = self.all_lines();
+        let mut tail: VecDeque<&Value> = VecDeque::new();
+        for v in &all {
+            if tail.len() == TAIL_LINES {
+                tail.pop_front();
+            }
+            tail.push_back(v);
+        }
+        let mut s = format!("--- last {} stdout lines of {}:\n", tail.len(), self.label);
+        for v in tail {
+            let mut line = v.to_string();
+            if line.len() > 600 {
+                line.truncate(600);
+                line.push_str("...");
+            }
+            let _ = writeln!(s, "{line}");
+        }
+        let _ = write!(
+            s,
+            "--- stderr tail ({}):\n{}",
+            self.stderr_path.display(),
+            file_tail(&self.stderr_path, STDERR_TAIL_BYTES)
+        );
+        s
+    }
+
+    /// Waits up to `timeout` for the process to exit by itself.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Result<ExitStatus, String> {
+        if let Some(s) = self.status {
+            return Ok(s);
+        }
+        let Some(child) = self.child.as_mut() else {
+            return Err(format!("{}: no process", self.label));
+        };
+        match wait_deadline(child, Instant::now() + timeout) {
+            Some(s) => {
+                self.status = Some(s);
+                Ok(s)
+            }
+            None => Err(format!(
+                "{}: did not exit within {timeout:?}\n{}",
+                self.label,
+                self.context()
+            )),
+        }
+    }
+
+    /// SIGTERM, then waits up to [`TERM_TIMEOUT`]; kills if it is still running.
+    /// Returns the exit status, or an error if it had to be killed.
+    pub fn terminate(&mut self) -> Result<ExitStatus, String> {
+        if let Some(s) = self.status {
+            return Ok(s);
+        }
+        let Some(child) = self.child.as_mut() else {
+            return Err(format!("{}: no process", self.label));
+        };
+        let pid = Pid::from_raw(i32::try_from(child.id()).unwrap_or(i32::MAX));
+        if let Err(e) = kill(pid, Signal::SIGTERM) {
+            eprintln!("harness: SIGTERM to {} failed: {e}", self.label);
+        }
+        if let Some(s) = wait_deadline(child, Instant::now() + TERM_TIMEOUT) {
+            self.status = Some(s);
+            return Ok(s);
+        }
+        let _ = child.kill();
+        let s = child.wait().ok();
+        self.status = s;
+        Err(format!(
+            "{}: did not exit within {TERM_TIMEOUT:?} of SIGTERM (killed)\n{}",
+            self.label,
+            self.context()
+        ))
+    }
+
+    /// SIGKILL and reap; returns the instant the signal was sent.
+    pub fn kill9(&mut self) -> Instant {
+        let t = Instant::now();
+        if self.status.is_none()
+            && let Some(child) = self.child.as_mut()
+        {
+            let _ = child.kill();
+            self.status = child.wait().ok();
+        }
+        t
+    }
+}
+
+impl Drop for Station {
+    fn drop(&mut self) {
+        if self.status.is_none()
+            && let Some(child) = self.child.as_mut()
+        {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}

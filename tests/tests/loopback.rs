@@ -1,0 +1,446 @@
+//! End-to-end tests of the two stations on loopback (issue 4, item 6): tracking and RTT,
+//! `kill -9` of either side, restarts. Every test uses its own rig name and free port,
+//! every wait is bounded, and the children are killed and reaped on any failure.
+//! Measured figures are printed with `eprintln!` (run with `--nocapture` to see them).
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use teleop_tests::harness::{
+    Station, event, exclusive, free_port, is_link, is_safety_to, num, str_of,
+};
+
+/// Robot `stale_ms` (default).
+const STALE_MS: f64 = 20.0;
+/// One loop tick.
+const TICK_MS: f64 = 1.0;
+/// Scheduling slack allowed on top of `stale_ms + 1 tick` for the detection time.
+const DETECT_SLACK_MS: f64 = 5.0;
+/// Arming: link Healthy 500 ms + deadman at 0.7 s + Zenoh session set-up; generous.
+const ARM_TIMEOUT: Duration = Duration::from_secs(10);
+/// Any single state change expected "soon".
+const STEP: Duration = Duration::from_secs(3);
+
+fn tcp(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Robot status lines in state `safety`, counted until `n` have arrived.
+fn wait_status_n(st: &Station, n: usize, safety: &str) -> Result<(), String> {
+    for _ in 0..n {
+        st.wait_for(STEP, |v| {
+            event(v) == "status" && str_of(v, "safety") == safety
+        })?;
+    }
+    Ok(())
+}
+
+/// Any robot safety transition out of Armed/SpeedLimited among `lines`.
+fn stops_in(lines: &[Value]) -> Vec<Value> {
+    lines
+        .iter()
+        .filter(|v| event(v) == "safety")
+        .filter(|v| matches!(str_of(v, "to"), "Stopping" | "Holding" | "Faulted"))
+        .cloned()
+        .collect()
+}
+
+/// One robot + sine operator run of `secs` seconds; returns (operator summary, robot summary).
+fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
+    let port = free_port();
+    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), robot_extra).unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let dur = secs.to_string();
+    let mut op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &tcp(port),
+        &["--script", "sine", "--duration-s", &dur],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    op.wait_exit(Duration::from_secs(u64::from(secs) + 15))
+        .unwrap();
+    let op_sum = op.wait_for(STEP, |v| event(v) == "summary").unwrap();
+    let mut robot = robot;
+    robot.terminate().unwrap();
+    let robot_sum = robot.wait_for(STEP, |v| event(v) == "summary").unwrap();
+    let stops = stops_in(&robot.all_lines());
+    assert!(
+        stops.is_empty(),
+        "{name}: the robot stopped during the sine run: {stops:?}\n{}",
+        robot.context()
+    );
+    (op_sum, robot_sum)
+}
+
+fn check_sine(name: &str, op_sum: &Value, robot_sum: &Value) {
+    let samples = num(op_sum, "/tracking/samples").unwrap_or(0.0);
+    let rms = num(op_sum, "/tracking/rms_m").unwrap_or(f64::NAN);
+    let max_abs = num(op_sum, "/tracking/max_abs_m").unwrap_or(f64::NAN);
+    let p50 = num(op_sum, "/rtt_p50_us").unwrap_or(f64::NAN);
+    let p99 = num(op_sum, "/rtt_p99_us").unwrap_or(f64::NAN);
+    let p999 = num(op_sum, "/rtt_p999_us").unwrap_or(f64::NAN);
+    let total_p50 = num(op_sum, "/rtt_total_p50_us").unwrap_or(f64::NAN);
+    let ticks = num(robot_sum, "/loop/ticks").unwrap_or(0.0);
+    let overruns = num(robot_sum, "/loop/overruns").unwrap_or(f64::NAN);
+    let jit_p99 = num(robot_sum, "/loop/jitter_p99_us").unwrap_or(f64::NAN);
+    let jit_max = num(robot_sum, "/loop/jitter_max_us").unwrap_or(f64::NAN);
+    let realtime = robot_sum.pointer("/loop/realtime").cloned();
+    eprintln!(
+        "FIGURES {name}: tracking samples={samples} rms={:.2} mm max_abs={:.2} mm; \
+         operator rtt p50={p50} us p99={p99} us p99.9={p999} us total_p50={total_p50} us; \
+         robot rtt p50={:?} us; loop ticks={ticks} overruns={overruns} ({:.2} %) \
+         jitter p99={jit_p99} us max={jit_max} us realtime={realtime:?}",
+        rms * 1e3,
+        max_abs * 1e3,
+        num(robot_sum, "/rtt_p50_us"),
+        100.0 * overruns / ticks.max(1.0),
+    );
+    assert!(
+        samples > 3000.0,
+        "{name}: tracking samples {samples} <= 3000"
+    );
+    assert!(
+        max_abs < 0.12,
+        "{name}: max tracking error {max_abs} m >= 0.12 m"
+    );
+    assert!(rms < 0.06, "{name}: rms tracking error {rms} m >= 0.06 m");
+    assert!(
+        p50 > 0.0 && p50 < 5000.0,
+        "{name}: rtt_p50_us {p50} not in (0, 5000)"
+    );
+    assert!(ticks > 0.0, "{name}: no loop ticks");
+    assert!(
+        overruns < 0.05 * ticks,
+        "{name}: {overruns} overruns of {ticks} ticks (>= 5 %)"
+    );
+}
+
+#[test]
+fn tracks_a_sine_and_reports_rtt() {
+    let _g = exclusive();
+    let (op, robot) = sine_run("tracks_a_sine_tuner", &[], 8);
+    check_sine("tracks_a_sine_tuner", &op, &robot);
+    let (op, robot) = sine_run("tracks_a_sine_notuner", &["--no-tuner"], 8);
+    check_sine("tracks_a_sine_notuner", &op, &robot);
+}
+
+#[test]
+fn kill9_operator_puts_robot_in_safe_hold() {
+    let _g = exclusive();
+    let name = "kill9_operator_puts_robot_in_safe_hold";
+    let port = free_port();
+    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let mut op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &tcp(port),
+        &["--script", "sine"],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    // Moving: three robot status lines while Armed (the sine starts at 1.5 s).
+    wait_status_n(&robot, 3, "Armed").unwrap();
+    let before = robot.all_lines().len();
+    let pre = stops_in(&robot.all_lines());
+    assert!(pre.is_empty(), "robot stopped before the kill: {pre:?}");
+    let t_kill = op.kill9();
+    let stopping = robot.wait_for(STEP, |v| event(v) == "safety").unwrap();
+    let seen_s = t_kill.elapsed().as_secs_f64();
+    assert!(
+        is_safety_to(&stopping, "Stopping"),
+        "first safety event after the kill is not to=Stopping: {stopping}"
+    );
+    let age = num(&stopping, "/command_age_ms").unwrap();
+    let reason = str_of(&stopping, "reason").to_owned();
+    let holding = robot.wait_for(STEP, |v| event(v) == "safety").unwrap();
+    assert!(
+        is_safety_to(&holding, "Holding"),
+        "after Stopping expected to=Holding: {holding}\n{}",
+        robot.context()
+    );
+    let stop = robot.wait_event(STEP, "stop").unwrap();
+    let past = num(&stop, "/figures/past_hold_m").unwrap();
+    let standstill = num(&stop, "/figures/standstill_ms");
+    let ramp_ms = (num(&holding, "/t_s").unwrap() - num(&stopping, "/t_s").unwrap()) * 1e3;
+    eprintln!(
+        "FIGURES {name}: reason={reason} command_age_ms={age:.3} (limit {:.0}) \
+         from={} x_m={:?} setpoint_m={:?}; Stopping->Holding {ramp_ms:.0} ms; \
+         stop figures {}; test saw Stopping {:.0} ms after SIGKILL; \
+         lines between kill and Stopping: {}",
+        STALE_MS + TICK_MS + DETECT_SLACK_MS,
+        str_of(&stopping, "from"),
+        num(&stopping, "/x_m"),
+        num(&stopping, "/setpoint_m"),
+        stop["figures"],
+        seen_s * 1e3,
+        robot.all_lines().len().saturating_sub(before),
+    );
+    assert!(
+        matches!(reason.as_str(), "StaleCommand" | "LivelinessLost"),
+        "unexpected stop reason {reason}"
+    );
+    assert!(
+        age <= STALE_MS + TICK_MS + DETECT_SLACK_MS,
+        "detection: command_age_ms {age} > stale_ms + 1 tick + {DETECT_SLACK_MS} ms slack"
+    );
+    assert!(past <= 0.002, "moved {past} m past the hold point (> 2 mm)");
+    if let Some(s) = standstill {
+        assert!(s <= 600.0, "standstill after {s} ms (> 600 ms)");
+    }
+    // Latched: no re-arm while nothing is connected.
+    robot
+        .expect_none(Duration::from_millis(1500), "re-arm", |v| {
+            is_safety_to(v, "Armed")
+        })
+        .unwrap();
+}
+
+#[test]
+fn kill9_robot_fades_operator_force_and_reports_lost() {
+    let _g = exclusive();
+    let name = "kill9_robot_fades_operator_force";
+    let port = free_port();
+    let mut robot = Station::robot(
+        &format!("{name}-robot"),
+        name,
+        &tcp(port),
+        &["--scenario", "contact-slow"],
+    )
+    .unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let mut op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &tcp(port),
+        &["--script", "contact-slow"],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    // In contact: an operator status at t >= 4 s with a rendered force.
+    let contact = op
+        .wait_for(Duration::from_secs(15), |v| {
+            event(v) == "status"
+                && num(v, "/t_s").is_some_and(|t| t >= 4.0)
+                && num(v, "/force_n").is_some_and(|f| f.abs() > 0.5)
+        })
+        .unwrap();
+    let max_force_before = op
+        .all_lines()
+        .iter()
+        .filter(|v| event(v) == "status")
+        .filter_map(|v| num(v, "/force_n"))
+        .fold(0.0f64, |a, f| a.max(f.abs()));
+    assert!(max_force_before > 0.0, "no force before the kill");
+    let t_kill = robot.kill9();
+    let lost = op
+        .wait_for(Duration::from_secs(2), |v| is_link(v, "Lost"))
+        .unwrap();
+    let lost_after = t_kill.elapsed();
+    let faded = op
+        .wait_for(Duration::from_secs(2), |v| event(v) == "status")
+        .unwrap();
+    let faded_force = num(&faded, "/force_n").unwrap_or(f64::NAN);
+    op.terminate().unwrap();
+    let sum = op.wait_event(STEP, "summary").unwrap();
+    eprintln!(
+        "FIGURES {name}: force at contact status t={:?} s: {:?} N (robot force {:?} N); \
+         max |force| before kill {max_force_before:.3} N; Lost seen {:.0} ms after SIGKILL \
+         (force_n at Lost {:?}); next status force_n={faded_force} status={:?} robot={}; \
+         summary max_force_n={:?} force_n={:?}",
+        num(&contact, "/t_s"),
+        num(&contact, "/force_n"),
+        num(&contact, "/robot/force_n"),
+        lost_after.as_secs_f64() * 1e3,
+        lost.get("force_n"),
+        faded.get("force_status"),
+        faded["link"],
+        num(&sum, "/max_force_n"),
+        num(&sum, "/force_n"),
+    );
+    assert!(
+        lost_after <= Duration::from_secs(1),
+        "operator reported Lost {lost_after:?} after the kill (> 1 s)"
+    );
+    assert!(
+        faded_force == 0.0,
+        "force not faded to zero in the status after Lost: {faded}"
+    );
+}
+
+#[test]
+fn restarts_reconnect_and_robot_stays_latched() {
+    let _g = exclusive();
+    restart_operators();
+    restart_robot();
+}
+
+/// (a) Operator A arms and leaves; B (deadman held) reconnects but never re-arms; C
+/// (release → press) re-arms.
+fn restart_operators() {
+    let name = "restarts_operators";
+    let port = free_port();
+    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let mut a = Station::operator(
+        &format!("{name}-opA"),
+        name,
+        &tcp(port),
+        &["--script", "hold", "--session-id", "101"],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    a.terminate().unwrap();
+    let stopping = robot
+        .wait_for(STEP, |v| is_safety_to(v, "Stopping"))
+        .unwrap();
+    robot
+        .wait_for(STEP, |v| is_safety_to(v, "Holding"))
+        .unwrap();
+    eprintln!(
+        "FIGURES {name}: A terminated -> Stopping reason={} command_age_ms={:?}",
+        str_of(&stopping, "reason"),
+        num(&stopping, "/command_age_ms")
+    );
+    robot.wait_for(STEP, |v| is_link(v, "Lost")).unwrap();
+
+    let t_b = Instant::now();
+    let mut b = Station::operator(
+        &format!("{name}-opB"),
+        name,
+        &tcp(port),
+        &[
+            "--script",
+            "hold",
+            "--deadman",
+            "held",
+            "--session-id",
+            "102",
+        ],
+    )
+    .unwrap();
+    robot
+        .wait_for(Duration::from_secs(5), |v| {
+            event(v) == "authority" && v.get("granted").and_then(Value::as_u64) == Some(102)
+        })
+        .unwrap();
+    let granted_b = t_b.elapsed();
+    robot
+        .wait_for(Duration::from_secs(5), |v| is_link(v, "Healthy"))
+        .unwrap();
+    let healthy_b = t_b.elapsed();
+    // Latched: Healthy link, fresh commands, deadman held throughout: stays Holding.
+    robot
+        .expect_none(Duration::from_millis(2500), "safety transition", |v| {
+            event(v) == "safety"
+        })
+        .unwrap();
+    let last_status = robot
+        .all_lines()
+        .into_iter()
+        .rev()
+        .find(|v| event(v) == "status")
+        .unwrap();
+    assert_eq!(str_of(&last_status, "safety"), "Holding", "{last_status}");
+    assert_eq!(
+        num(&last_status, "/link/received").map(|r| r > 0.0),
+        Some(true)
+    );
+    eprintln!(
+        "FIGURES {name}: B granted {:.0} ms after its start, robot link Healthy at {:.0} ms; \
+         stayed {} for 2.5 s (link {})",
+        granted_b.as_secs_f64() * 1e3,
+        healthy_b.as_secs_f64() * 1e3,
+        str_of(&last_status, "safety"),
+        last_status["link"]
+    );
+    b.terminate().unwrap();
+    robot.wait_for(STEP, |v| is_link(v, "Lost")).unwrap();
+
+    // C: default deadman (released, pressed at 0.7 s). Authority passes to C only 1 s after
+    // B's last command, and re-arming needs the edge inside a 500 ms Healthy period.
+    let t_c = Instant::now();
+    let _c = Station::operator(
+        &format!("{name}-opC"),
+        name,
+        &tcp(port),
+        &["--script", "hold", "--session-id", "103"],
+    )
+    .unwrap();
+    let armed = robot
+        .wait_for(ARM_TIMEOUT, |v| event(v) == "safety")
+        .unwrap();
+    assert!(is_safety_to(&armed, "Armed"), "C did not re-arm: {armed}");
+    eprintln!(
+        "FIGURES {name}: C re-armed {:.0} ms after its start (from {})",
+        t_c.elapsed().as_secs_f64() * 1e3,
+        str_of(&armed, "from")
+    );
+}
+
+/// (b) The robot is killed and restarted on the same port: the operator reconnects, the new
+/// robot stays Disarmed (the operator's deadman edge was long ago).
+fn restart_robot() {
+    let name = "restarts_robot";
+    let port = free_port();
+    let mut r1 = Station::robot(&format!("{name}-robot1"), name, &tcp(port), &[]).unwrap();
+    r1.wait_event(STEP, "link").unwrap();
+    let op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &tcp(port),
+        &["--script", "sine"],
+    )
+    .unwrap();
+    r1.wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    op.wait_for(STEP, |v| {
+        event(v) == "robot_safety" && str_of(v, "state") == "Armed"
+    })
+    .unwrap();
+    let t_kill = r1.kill9();
+    op.wait_for(Duration::from_secs(2), |v| is_link(v, "Lost"))
+        .unwrap();
+    let lost_ms = t_kill.elapsed().as_secs_f64() * 1e3;
+    let t_r2 = Instant::now();
+    let r2 = Station::robot(&format!("{name}-robot2"), name, &tcp(port), &[]).unwrap();
+    op.wait_for(Duration::from_secs(10), |v| is_link(v, "Healthy"))
+        .unwrap();
+    let healthy_ms = t_r2.elapsed().as_secs_f64() * 1e3;
+    r2.wait_for(Duration::from_secs(5), |v| is_link(v, "Healthy"))
+        .unwrap();
+    r2.expect_none(Duration::from_millis(2500), "safety transition", |v| {
+        event(v) == "safety"
+    })
+    .unwrap();
+    let statuses: Vec<Value> = r2
+        .all_lines()
+        .into_iter()
+        .filter(|v| event(v) == "status")
+        .collect();
+    assert!(
+        statuses.iter().all(|v| str_of(v, "safety") == "Disarmed"),
+        "new robot left Disarmed: {statuses:?}"
+    );
+    let last = statuses.last().unwrap();
+    assert!(num(last, "/link/received").unwrap_or(0.0) > 0.0, "{last}");
+    eprintln!(
+        "FIGURES {name}: operator Lost {lost_ms:.0} ms after SIGKILL of the robot; \
+         Healthy again {healthy_ms:.0} ms after the new robot started; new robot stayed \
+         Disarmed for 2.5 s ({} status lines, last link {})",
+        statuses.len(),
+        last["link"]
+    );
+}
