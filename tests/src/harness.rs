@@ -65,7 +65,17 @@ fn build() -> Result<Bins, String> {
         .unwrap_or_else(|| root.join("target"));
     let log = scratch_file("cargo-build.stderr")?;
     let t0 = Instant::now();
-    let mut child = Command::new(env!("CARGO"))
+    let mut cmd = Command::new(env!("CARGO"));
+    // Cargo sets per-crate variables (CARGO_PKG_NAME, CARGO_MANIFEST_DIR, ...) for this test
+    // process; build scripts that watch them (ring: rerun-if-env-changed) would otherwise
+    // rebuild in the nested build and again in the next plain `cargo build`.
+    for (key, _) in std::env::vars_os() {
+        let Some(k) = key.to_str() else { continue };
+        if is_per_crate_cargo_var(k) {
+            cmd.env_remove(k);
+        }
+    }
+    let mut child = cmd
         .current_dir(&root)
         .args([
             "build",
@@ -113,6 +123,25 @@ fn build() -> Result<Bins, String> {
         t0.elapsed().as_secs_f64()
     );
     Ok(bins)
+}
+
+/// Variables cargo sets for the crate it runs (not user configuration).
+fn is_per_crate_cargo_var(k: &str) -> bool {
+    const PREFIXES: [&str; 5] = [
+        "CARGO_PKG_",
+        "CARGO_MANIFEST_",
+        "CARGO_BIN_",
+        "CARGO_CFG_",
+        "CARGO_CRATE_",
+    ];
+    const EXACT: [&str; 5] = [
+        "CARGO_PRIMARY_PACKAGE",
+        "CARGO_TARGET_TMPDIR",
+        "CARGO_RUSTC_CURRENT_DIR",
+        "OUT_DIR",
+        "CARGO_SBOM_PATH",
+    ];
+    PREFIXES.iter().any(|p| k.starts_with(p)) || EXACT.contains(&k)
 }
 
 /// Serialises the tests of one process that run stations: the 1 kHz loops are timing

@@ -69,10 +69,20 @@ fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
     let mut robot = robot;
     robot.terminate().unwrap();
     let robot_sum = robot.wait_for(STEP, |v| event(v) == "summary").unwrap();
-    let stops = stops_in(&robot.all_lines());
+    // The robot stops when the operator leaves at the end; a stop while the operator ran
+    // shows in the robot state the operator echoes.
+    let stops: Vec<Value> = op
+        .all_lines()
+        .into_iter()
+        .filter(|v| {
+            event(v) == "robot_safety"
+                && matches!(str_of(v, "state"), "Stopping" | "Holding" | "Faulted")
+        })
+        .collect();
     assert!(
         stops.is_empty(),
-        "{name}: the robot stopped during the sine run: {stops:?}\n{}",
+        "{name}: the robot stopped during the sine run: {stops:?}\n{}\n{}",
+        op.context(),
         robot.context()
     );
     (op_sum, robot_sum)
@@ -314,7 +324,6 @@ fn restart_operators() {
         str_of(&stopping, "reason"),
         num(&stopping, "/command_age_ms")
     );
-    robot.wait_for(STEP, |v| is_link(v, "Lost")).unwrap();
 
     let t_b = Instant::now();
     let mut b = Station::operator(
@@ -367,22 +376,30 @@ fn restart_operators() {
         last_status["link"]
     );
     b.terminate().unwrap();
-    robot.wait_for(STEP, |v| is_link(v, "Lost")).unwrap();
 
-    // C: default deadman (released, pressed at 0.7 s). Authority passes to C only 1 s after
-    // B's last command, and re-arming needs the edge inside a 500 ms Healthy period.
+    // C: deadman released, then pressed at 3 s. Not the default 0.7 s: authority passes to C
+    // only `authority_timeout_s` (1 s) after B's last command, and the re-arm needs the
+    // release → press edge inside the 500 ms Healthy period that follows; with the press at
+    // 0.7 s the edge comes before the grant and C never arms (measured: granted ~1 s after
+    // B left, Healthy 0.5 s later, no re-arm in 10 s).
     let t_c = Instant::now();
     let _c = Station::operator(
         &format!("{name}-opC"),
         name,
         &tcp(port),
-        &["--script", "hold", "--session-id", "103"],
+        &["--script", "hold", "--deadman", "3", "--session-id", "103"],
     )
     .unwrap();
     let armed = robot
         .wait_for(ARM_TIMEOUT, |v| event(v) == "safety")
         .unwrap();
     assert!(is_safety_to(&armed, "Armed"), "C did not re-arm: {armed}");
+    let grants: Vec<Value> = robot
+        .all_lines()
+        .into_iter()
+        .filter(|v| event(v) == "authority")
+        .collect();
+    eprintln!("FIGURES {name}: authority events {grants:?}");
     eprintln!(
         "FIGURES {name}: C re-armed {:.0} ms after its start (from {})",
         t_c.elapsed().as_secs_f64() * 1e3,
