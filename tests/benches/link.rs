@@ -61,7 +61,16 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|s| s.parse().ok())
         .unwrap_or(60.0);
-    let status = Command::new(env!("CARGO"))
+    let mut build = Command::new(env!("CARGO"));
+    // Cargo's per-crate variables would make build scripts (ring's) rerun: see the harness.
+    for (k, _) in std::env::vars_os() {
+        if let Some(k) = k.to_str()
+            && teleop_tests::harness::is_per_crate_cargo_var(k)
+        {
+            build.env_remove(k);
+        }
+    }
+    let status = build
         .args([
             "build",
             "--release",

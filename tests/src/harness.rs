@@ -126,7 +126,7 @@ fn build() -> Result<Bins, String> {
 }
 
 /// Variables cargo sets for the crate it runs (not user configuration).
-fn is_per_crate_cargo_var(k: &str) -> bool {
+pub fn is_per_crate_cargo_var(k: &str) -> bool {
     const PREFIXES: [&str; 5] = [
         "CARGO_PKG_",
         "CARGO_MANIFEST_",
