@@ -2,7 +2,8 @@
 //! Zenoh ping-pong with the same payload size and QoS, in the same run, as ratios; and the
 //! robot loop's tick jitter with the tuner running.
 //!
-//! `cargo bench -p teleop-tests --bench link [-- --seconds S]` (default 60 s of teleop).
+//! `cargo bench -p teleop-tests --bench link [-- --seconds S] [--no-tuner]` (default 60 s of
+//! teleop, live tuner on).
 //! Loopback only; both legs use TCP on 127.0.0.1 with the loopback Zenoh configurations.
 
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // a bench fails loudly
@@ -61,6 +62,7 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|s| s.parse().ok())
         .unwrap_or(60.0);
+    let no_tuner = args.iter().any(|a| a == "--no-tuner");
     let mut build = Command::new(env!("CARGO"));
     // Cargo's per-crate variables would make build scripts (ring's) rerun: see the harness.
     for (k, _) in std::env::vars_os() {
@@ -146,6 +148,11 @@ fn main() {
                 "--duration-s",
                 &format!("{}", seconds + 4.0),
             ])
+            .args(if no_tuner {
+                &["--no-tuner"][..]
+            } else {
+                &[][..]
+            })
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
@@ -196,7 +203,7 @@ fn main() {
     );
     let lp = &robot_sum["loop"];
     println!(
-        "robot loop over {} ticks with the tuner running ({} searches): jitter p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
+        "robot loop over {} ticks ({} tuner searches): jitter p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
         lp["ticks"],
         robot_sum["searches"],
         lp["jitter_p50_us"],

@@ -82,6 +82,13 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
     std::thread::Builder::new()
         .name("tuner".into())
         .spawn(move || {
+            // Lowest normal priority (nice 19; its batch workers inherit it): the search must
+            // not compete with Zenoh's threads and the publisher for the two cores.
+            if thread_priority::set_current_thread_priority(thread_priority::ThreadPriority::Min)
+                .is_err()
+            {
+                tracing::warn!("could not lower the tuner thread's priority");
+            }
             let n = p.settings.window_ticks.max(2);
             let mut rec = Recorder {
                 start: None,
