@@ -4,12 +4,13 @@
 //! robot must detect it within stale_ms + one tick, stand still within 200 ms and not move
 //! past the hold point by more than 2 mm.
 
-use teleop_robot::control::damping::{DampingConfig, PressureDamper};
+use teleop_robot::control::damping::DampingConfig;
 use teleop_robot::control::safety::{
     CommandView, LinkState, SafetyConfig, SafetyInput, SafetyState, SafetySupervisor,
 };
+use teleop_robot::control::servo::Servo;
 use teleop_robot::control::stop_report::StopObserver;
-use teleop_robot::control::{Gains, Pid, PidConfig};
+use teleop_robot::control::{Gains, PidConfig};
 use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
 use teleop_robot::plant::{EmulatedRig, Plant, RigConfig, Scenario};
 
@@ -24,9 +25,12 @@ fn run(gains: Gains, stop_at_s: f64) -> (f64, teleop_robot::control::stop_report
     );
     let cfg = SafetyConfig::default();
     let mut sup = SafetySupervisor::new(cfg, 0.5);
-    let mut pid = Pid::new(PidConfig::default());
-    let mut damper = PressureDamper::new(DampingConfig::default());
-    let (a1, a2) = (8.04e-4, 4.24e-4);
+    let p = HydraulicParams::default().cylinder;
+    let mut servo = Servo::new(
+        PidConfig::default(),
+        DampingConfig::default(),
+        (p.a1_m2, p.a2_m2),
+    );
     let mut obs = StopObserver::new(0.002, 0.05, 0.6);
     let mut last_cmd_s = 0.0;
     let mut hold = None;
@@ -76,18 +80,7 @@ fn run(gains: Gains, stop_at_s: f64) -> (f64, teleop_robot::control::stop_report
         if let Some(f) = obs.update(t, truth.x_m(), truth.v_mps(), hold) {
             return (detect_ms, f);
         }
-        let stopping = matches!(out.state, SafetyState::Stopping | SafetyState::Holding);
-        let ud = if stopping {
-            damper.update(m.p1_pa * a1 - m.p2_pa * a2, dt)
-        } else {
-            damper.reset();
-            0.0
-        };
-        let u = if out.valve_centre {
-            0.0
-        } else {
-            (pid.update(&gains, out.setpoint_m - m.x_m, dt).u_v + ud).clamp(-10.0, 10.0)
-        };
+        let u = servo.update(&gains, &out, &m, dt);
         rig.step(u, dt).unwrap();
     }
     panic!("no stop observed");

@@ -15,8 +15,9 @@ use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::link::slot::SlotReader;
 use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
 
-use crate::control::damping::{DampingConfig, PressureDamper};
+use crate::control::damping::DampingConfig;
 use crate::control::safety::{CommandView, SafetyConfig, SafetyInput, SafetySupervisor};
+use crate::control::servo::Servo;
 use crate::control::{Gains, Pid, PidConfig};
 use crate::plant::{Measurement, Plant};
 use crate::tuning::switch::IntelligentSwitch;
@@ -241,10 +242,7 @@ fn run_loop(
     let dt = cfg.period_s;
     let first = parts.plant.measure();
     let mut safety = SafetySupervisor::new(parts.safety, first.x_m);
-    let mut pid = Pid::new(parts.pid);
-    let mut damper = PressureDamper::new(parts.damping);
-    let (a1, a2) = parts.areas_m2;
-    let u_max = parts.pid.u_max_v;
+    let mut servo = Servo::new(parts.pid, parts.damping, parts.areas_m2);
     let mut jitter = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
     let mut overruns = 0u64;
     let mut max_late_us = 0u64;
@@ -304,20 +302,8 @@ fn run_loop(
         };
         let out = safety.step(dt, &input);
         let gains = parts.switch.gains_at(t_s);
-        let pid_before = pid.clone();
-        let stopping = matches!(out.state, SafetyState::Stopping | SafetyState::Holding);
-        let u_damp = if stopping {
-            damper.update(meas.p1_pa * a1 - meas.p2_pa * a2, dt)
-        } else {
-            damper.reset();
-            0.0
-        };
-        let u_v = if out.valve_centre {
-            pid.reset();
-            0.0
-        } else {
-            (pid.update(&gains, out.setpoint_m - meas.x_m, dt).u_v + u_damp).clamp(-u_max, u_max)
-        };
+        let pid_before = servo.pid().clone();
+        let u_v = servo.update(&gains, &out, &meas, dt);
         let truth = parts.plant.truth();
         // A plant fault (non-finite state) is latched in the plant and shows up as a
         // sensor fault on the next tick: the supervisor then centres the valve.
