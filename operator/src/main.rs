@@ -1,5 +1,6 @@
 //! `teleop-operator`: the operator station's command line.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -8,13 +9,17 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use teleop_common::config;
 use teleop_common::link::session::SessionConfig;
+use teleop_operator::device::HapticDevice;
+use teleop_operator::device::hd::HdDevice;
+use teleop_operator::device::sim::{Intent, SimPhantom};
 use teleop_operator::runtime::{self, OperatorRun};
-use teleop_operator::script::{Deadman, Script};
-use teleop_operator::station::OperatorConfig;
+use teleop_operator::script::Deadman;
+use teleop_operator::station::{DeviceKind, OperatorConfig};
 
-/// The operator station of the ITER welding/machining teleoperation system: reads the
-/// setpoint source at 1 kHz, sends position setpoints to the robot over Zenoh, renders the
-/// robot's contact force back (35:1, bounded to the device limit), measures the link.
+/// The operator station of the ITER welding/machining teleoperation system: reads the haptic
+/// device (a simulated PHANTOM Premium 1.5, or a real one through OpenHaptics) at 1 kHz,
+/// sends position setpoints to the robot over Zenoh, renders the robot's contact force back
+/// into the hand (35:1, bounded to the device limit, passivity-controlled), measures the link.
 #[derive(Debug, Parser)]
 #[command(name = "teleop-operator", version, about, long_about = None)]
 struct Cli {
@@ -24,12 +29,12 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
-    /// Run the station (headless: JSON lines on stdout, logs on stderr). The haptic device
-    /// layer and the terminal UI arrive with the operator issue; until then the setpoint comes
-    /// from a script. Stops on Ctrl-C / SIGTERM or after --duration-s.
+    /// Run the station: the terminal UI (keys: a arm, s stop, q quit) or, with --headless,
+    /// JSON lines on stdout and logs on stderr. Stops on q, Ctrl-C / SIGTERM or after
+    /// --duration-s.
     Run(Box<RunArgs>),
-    /// List the built-in setpoint scripts.
-    Scripts,
+    /// List the simulated hand's built-in intents.
+    Intents,
 }
 
 #[derive(Debug, Args)]
@@ -49,40 +54,65 @@ struct RunArgs {
     /// Rig name (overrides the station file).
     #[arg(long)]
     rig_name: Option<String>,
-    /// Setpoint script: hold | sine | contact-slow | contact-fast, or a TOML file.
-    #[arg(long, default_value = "sine")]
-    script: String,
-    /// When the scripted motion starts [s].
+    /// Haptic device (overrides the station file's device.kind).
+    #[arg(long, value_enum)]
+    device: Option<DeviceArg>,
+    /// OpenHaptics: the libHD library to load (overrides device.openhaptics.library).
+    #[arg(long)]
+    hd_library: Option<PathBuf>,
+    /// Simulated device: what the operator's hand does: hold | sine | contact-slow |
+    /// contact-fast, or an intent file (TOML; `teleop-operator intents` shows the format).
+    #[arg(long, alias = "script", default_value = "sine")]
+    intent: String,
+    /// Simulated device: when the intent's motion starts [s].
     #[arg(long, default_value_t = 1.5)]
     start_s: f64,
-    /// Deadman: press at this time [s] (the robot arms on a release→press edge), `held`
-    /// (pressed throughout: never arms) or `never`.
-    #[arg(long, default_value = "0.7")]
-    deadman: String,
-    /// Stop after this long [s]; runs until Ctrl-C when absent.
+    /// Simulated device: the stylus (deadman) button is pressed at this time [s] (the robot
+    /// arms on a release→press edge), `held` (pressed throughout: never arms) or `never`.
+    /// Default: the intent's (0.8 s before the motion for the built-ins).
+    #[arg(long)]
+    deadman: Option<String>,
+    /// Turn the passivity controller off (for comparisons only).
+    #[arg(long)]
+    no_passivity: bool,
+    /// Stop after this long [s]; runs until q / Ctrl-C when absent.
     #[arg(long)]
     duration_s: Option<f64>,
     /// Operator session id (non-zero); random when absent.
     #[arg(long)]
     session_id: Option<u64>,
-    /// Headless: no terminal UI (the only mode until the UI lands).
+    /// No terminal UI: JSON lines on stdout (status, link and safety events, a summary at
+    /// the end), logs on stderr; the operator's enable is on from the start.
     #[arg(long)]
     headless: bool,
+    /// With the UI: where the logs go (the screen belongs to the UI).
+    #[arg(long, default_value = "teleop-operator.log")]
+    log_file: PathBuf,
+    /// Write one CSV row per tick (device, setpoint, robot, forces, passivity) to this file.
+    #[arg(long)]
+    trace_csv: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum DeviceArg {
+    /// The simulated PHANTOM Premium 1.5 with a model of the operator's hand.
+    Simulated,
+    /// A real device through OpenHaptics (libHD).
+    Openhaptics,
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let cli = Cli::parse();
     let r = match cli.command {
-        Cmd::Scripts => {
-            for n in Script::BUILTIN {
+        Cmd::Intents => {
+            init_logs(None);
+            for n in Intent::BUILTIN {
                 println!("{n}");
             }
+            println!(
+                "\nIntent file format (--intent FILE):\n{}",
+                Intent::EXAMPLE_TOML
+            );
             Ok(())
         }
         Cmd::Run(a) => run(*a),
@@ -96,7 +126,35 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// Logs (level from RUST_LOG, default info) to stderr, or to a file while the UI owns the
+/// terminal.
+fn init_logs(file: Option<std::fs::File>) {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    match file {
+        Some(f) => tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_ansi(false)
+            .with_writer(std::sync::Mutex::new(f))
+            .init(),
+        None => tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr)
+            .init(),
+    }
+}
+
 fn run(a: RunArgs) -> Result<()> {
+    if a.headless {
+        init_logs(None);
+    } else {
+        if !std::io::stdout().is_terminal() {
+            bail!("the terminal UI needs a terminal on stdout; use --headless");
+        }
+        let f = std::fs::File::create(&a.log_file)
+            .with_context(|| format!("creating the log file {}", a.log_file.display()))?;
+        init_logs(Some(f));
+    }
     let mut cfg: OperatorConfig = match &a.config {
         Some(p) => config::load_toml(p)?,
         None => OperatorConfig::default(),
@@ -104,42 +162,25 @@ fn run(a: RunArgs) -> Result<()> {
     if let Some(r) = a.rig_name {
         cfg.rig = r;
     }
+    if let Some(d) = a.device {
+        cfg.device.kind = match d {
+            DeviceArg::Simulated => DeviceKind::Simulated,
+            DeviceArg::Openhaptics => DeviceKind::Openhaptics,
+        };
+    }
+    if let Some(l) = a.hd_library {
+        cfg.device.openhaptics.library = Some(l);
+    }
+    if a.no_passivity {
+        cfg.passivity.enabled = false;
+    }
+    // The simulated hand moves along the mapped axis.
+    cfg.device.simulated.axis = cfg.mapping.axis;
     config::Validate::validate(&cfg)
         .map_err(|e| anyhow::anyhow!("station settings: `{}` {}", e.key, e.reason))?;
     if !a.start_s.is_finite() || a.start_s < 0.0 {
         bail!("--start-s must be >= 0, got {}", a.start_s);
     }
-    let script = match Script::builtin(&a.script, a.start_s) {
-        Some(s) => s,
-        None => {
-            #[derive(serde::Deserialize)]
-            #[serde(deny_unknown_fields)]
-            struct File {
-                script: Script,
-            }
-            let p = PathBuf::from(&a.script);
-            if !p.is_file() {
-                bail!(
-                    "no script named {:?} (built-in: {:?}) and no such file",
-                    a.script,
-                    Script::BUILTIN
-                );
-            }
-            let text =
-                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-            let f: File =
-                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-            f.script
-        }
-    };
-    let deadman = match a.deadman.as_str() {
-        "held" => Deadman::HeldThroughout,
-        "never" => Deadman::Never,
-        t => match t.parse::<f64>() {
-            Ok(v) if v.is_finite() && v >= 0.0 => Deadman::PressAt(v),
-            _ => bail!("--deadman must be a time in seconds, `held` or `never`, got {t:?}"),
-        },
-    };
     if let Some(d) = a.duration_s
         && (!d.is_finite() || d <= 0.0)
     {
@@ -150,6 +191,48 @@ fn run(a: RunArgs) -> Result<()> {
         Some(id) => id,
         None => rand::random::<u64>().max(1),
     };
+    let device: Box<dyn HapticDevice> = match cfg.device.kind {
+        DeviceKind::Simulated => {
+            let mut intent = match Intent::builtin(&a.intent, a.start_s) {
+                Some(i) => i,
+                None => {
+                    let p = PathBuf::from(&a.intent);
+                    if !p.is_file() {
+                        bail!(
+                            "no intent named {:?} (built-in: {:?}) and no such file",
+                            a.intent,
+                            Intent::BUILTIN
+                        );
+                    }
+                    let text = std::fs::read_to_string(&p)
+                        .with_context(|| format!("reading {}", p.display()))?;
+                    Intent::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+                }
+            };
+            if let Some(d) = &a.deadman {
+                intent.deadman = match d.as_str() {
+                    "held" => Deadman::HeldThroughout,
+                    "never" => Deadman::Never,
+                    t => match t.parse::<f64>() {
+                        Ok(v) if v.is_finite() && v >= 0.0 => Deadman::PressAt(v),
+                        _ => bail!(
+                            "--deadman must be a time in seconds, `held` or `never`, got {t:?}"
+                        ),
+                    },
+                };
+            }
+            Box::new(SimPhantom::new(cfg.device.simulated.clone(), intent)?)
+        }
+        DeviceKind::Openhaptics => {
+            if a.deadman.is_some() {
+                bail!(
+                    "--deadman is for the simulated device; the real stylus button is the deadman"
+                );
+            }
+            Box::new(HdDevice::open(&cfg.device.openhaptics)?)
+        }
+    };
+    tracing::info!(device = device.name(), "haptic device ready");
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -163,11 +246,12 @@ fn run(a: RunArgs) -> Result<()> {
             connect: a.connect,
             overrides: Vec::new(),
         },
-        script,
-        deadman,
+        device,
         session_id,
         duration_s: a.duration_s,
         stop,
+        ui: !a.headless,
+        trace_csv: a.trace_csv,
     })?;
     Ok(())
 }

@@ -1,9 +1,12 @@
-//! The operator station at run time: the 1 kHz operator loop (setpoint source, force
-//! rendering, command assembly) on its own thread, and a publisher thread that sends the
-//! commands, watches the robot's state, measures the link and writes the JSON event stream.
+//! The operator station at run time: the 1 kHz operator loop (haptic device → mapping →
+//! command; robot force → rendering → passivity → device) on its own thread, a publisher
+//! thread that sends the commands, watches the robot's state, measures the link and writes
+//! the JSON event stream (headless) or fills the terminal UI's view, and the UI itself on the
+//! calling thread.
 
 use std::io::Write;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -14,11 +17,16 @@ use teleop_common::keys::Keys;
 use teleop_common::link::monitor::{LinkMonitor, LinkStats};
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::{SlotReader, SlotWriter, latest_slot};
-use teleop_common::msg::{Command, LinkState, Message, RobotState, SafetyState, Station};
+use teleop_common::msg::{
+    Command, LinkState, Message, RobotState, SafetyState, Station, SwitchOutcome, TuningReport,
+};
 
-use crate::force::{ForceOutput, ForceRenderer, ForceStatus};
-use crate::script::{Deadman, Script};
+use crate::device::{DeviceReading, HapticDevice};
+use crate::force::{ForceConfig, ForceOutput, ForceRenderer, ForceStatus};
+use crate::mapping::{Mapping, Setpoint};
+use crate::passivity::{Passivity, PassivityOutput};
 use crate::station::OperatorConfig;
+use crate::ui::{TerminalUi, UiAction, UiView};
 
 /// Why the station could not run.
 #[derive(Debug, thiserror::Error)]
@@ -29,29 +37,53 @@ pub enum OperatorError {
     /// Bad rig name.
     #[error("rig name: {0}")]
     Keys(#[from] teleop_common::keys::KeyError),
+    /// The trace file could not be written.
+    #[error("trace CSV {0}: {1}")]
+    Trace(String, String),
+    /// The terminal UI failed.
+    #[error("terminal UI: {0}")]
+    Ui(String),
     /// A thread could not be started or panicked.
     #[error("thread {0}: {1}")]
     Thread(&'static str, String),
 }
 
 /// Everything a run needs.
-#[derive(Debug)]
 pub struct OperatorRun {
     /// Station settings.
     pub config: OperatorConfig,
     /// Zenoh.
     pub session: SessionConfig,
-    /// Setpoint script.
-    pub script: Script,
-    /// Deadman script.
-    pub deadman: Deadman,
+    /// The haptic device (simulated PHANTOM or libHD).
+    pub device: Box<dyn HapticDevice>,
     /// This operator session's id (non-zero).
     pub session_id: u64,
     /// Stop after this long [s].
     pub duration_s: Option<f64>,
     /// Set (e.g. by a signal) to stop.
     pub stop: Arc<AtomicBool>,
+    /// Show the terminal UI (otherwise headless: JSON lines on stdout).
+    pub ui: bool,
+    /// Write one CSV row per tick here.
+    pub trace_csv: Option<PathBuf>,
 }
+
+impl std::fmt::Debug for OperatorRun {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OperatorRun")
+            .field("config", &self.config)
+            .field("session", &self.session)
+            .field("device", &self.device.name())
+            .field("session_id", &self.session_id)
+            .field("duration_s", &self.duration_s)
+            .field("ui", &self.ui)
+            .field("trace_csv", &self.trace_csv)
+            .finish()
+    }
+}
+
+/// The header of the per-tick trace (`--trace-csv`).
+pub const TRACE_HEADER: &str = "t_s,device_m,setpoint_m,deadman,clutch,enabled,robot_pos_m,robot_force_n,robot_safety,state_age_ms,force_target_n,force_hand_n,force_status,pc_damping_n_s_per_m,pc_energy_j,link_ok";
 
 /// The receive side of the robot's state stream.
 #[derive(Debug)]
@@ -105,8 +137,27 @@ impl StateIntake {
 struct OpSample {
     cmd: Command,
     t_s: f64,
+    sp: Setpoint,
+    enabled: bool,
     force: ForceOutput,
+    /// Robot force ÷ scale, opposing penetration, before clamp, rate limit and passivity [N].
+    force_target_n: f64,
+    /// Force commanded to the device along the mapped axis [N].
+    force_hand_n: f64,
+    pc: PassivityOutput,
     state: Option<(RobotState, f64)>,
+    state_age_s: f64,
+    link_ok: bool,
+    device_fault: bool,
+}
+
+/// What the operator (UI keys) asks of the loop.
+#[derive(Debug, Default)]
+pub struct Controls {
+    /// The operator's enable: the deadman only counts while it is set.
+    pub enabled: AtomicBool,
+    /// Bumped on every stop request; the loop sends `stop_request` for a while after a bump.
+    pub stops: AtomicU64,
 }
 
 fn emit(v: &serde_json::Value) {
@@ -124,13 +175,90 @@ struct Tracking {
     max_abs: f64,
 }
 
+fn opt(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// Writes the per-tick trace; a write error is reported once and ends the trace, never the run.
+#[derive(Debug)]
+struct Trace {
+    out: Option<std::io::BufWriter<std::fs::File>>,
+    path: PathBuf,
+    rows: u64,
+}
+
+impl Trace {
+    fn create(path: Option<PathBuf>) -> Result<Option<Trace>, OperatorError> {
+        let Some(path) = path else { return Ok(None) };
+        let f = std::fs::File::create(&path)
+            .map_err(|e| OperatorError::Trace(path.display().to_string(), e.to_string()))?;
+        let mut out = std::io::BufWriter::new(f);
+        writeln!(out, "{TRACE_HEADER}")
+            .map_err(|e| OperatorError::Trace(path.display().to_string(), e.to_string()))?;
+        Ok(Some(Trace {
+            out: Some(out),
+            path,
+            rows: 0,
+        }))
+    }
+
+    fn row(&mut self, s: &OpSample) {
+        let Some(out) = self.out.as_mut() else { return };
+        let (pos, force, safety) = match s.state {
+            Some((st, _)) => (st.pos_m, st.force_n, format!("{:?}", st.safety)),
+            None => (f64::NAN, f64::NAN, String::new()),
+        };
+        let r = writeln!(
+            out,
+            "{:.3},{:.7},{:.7},{},{},{},{:.7},{:.4},{},{:.3},{:.5},{:.5},{:?},{:.3},{:.6},{}",
+            s.t_s,
+            s.sp.device_m,
+            s.cmd.setpoint_pos_m,
+            u8::from(s.cmd.deadman),
+            u8::from(s.sp.clutch),
+            u8::from(s.enabled),
+            pos,
+            force,
+            safety,
+            s.state_age_s * 1e3,
+            s.force_target_n,
+            s.force_hand_n,
+            s.force.status,
+            s.pc.damping_n_s_per_m,
+            s.pc.energy_j,
+            u8::from(s.link_ok),
+        );
+        self.rows += 1;
+        let r = r.and_then(|()| {
+            if self.rows.is_multiple_of(1000) {
+                out.flush()
+            } else {
+                Ok(())
+            }
+        });
+        if let Err(e) = r {
+            tracing::error!(path = %self.path.display(), "trace CSV write failed, trace stopped: {e}");
+            self.out = None;
+        }
+    }
+
+    fn finish(&mut self) {
+        if let Some(mut out) = self.out.take()
+            && let Err(e) = out.flush()
+        {
+            tracing::error!(path = %self.path.display(), "trace CSV flush failed: {e}");
+        }
+    }
+}
+
 /// Runs the station to the end.
 pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let cfg = &r.config;
     let keys = Keys::new(&cfg.rig)?;
     let clock = MonotonicClock::new();
+    let mut trace = Trace::create(r.trace_csv.clone())?;
     let session = LinkSession::open(&r.session)?;
-    tracing::info!(zid = %session.id(), rig = %cfg.rig, session_id = r.session_id, "operator station: zenoh session open");
+    tracing::info!(zid = %session.id(), rig = %cfg.rig, session_id = r.session_id, device = r.device.name(), "operator station: zenoh session open");
 
     let (slot_w, slot_r) = latest_slot::<RobotState>();
     let intake = Arc::new(Mutex::new(StateIntake {
@@ -149,6 +277,15 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             g.on_payload(decoded, now_s, now_ns);
         }
     })?;
+    let tuning: Arc<Mutex<Option<TuningReport>>> = Arc::new(Mutex::new(None));
+    let sub_tuning = Arc::clone(&tuning);
+    let _tuning_sub = session.subscribe(&keys.robot_tuning, move |decoded| {
+        if let Ok(Message::Tuning(t)) = decoded
+            && let Ok(mut g) = sub_tuning.lock()
+        {
+            *g = Some(t);
+        }
+    })?;
     let robot_alive = Arc::new(AtomicBool::new(false));
     let _alive_sub = session.watch_alive(&keys.alive_robot, Arc::clone(&robot_alive))?;
     let _token = session.declare_alive(&keys.alive_operator)?;
@@ -158,12 +295,26 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let (mut tx, mut rx) = rtrb::RingBuffer::<OpSample>::new(4096);
     let link_ok = Arc::new(AtomicBool::new(false));
     let done = Arc::new(AtomicBool::new(false));
+    let controls = Arc::new(Controls {
+        enabled: AtomicBool::new(!r.ui),
+        stops: AtomicU64::new(0),
+    });
+    let view = Arc::new(Mutex::new(UiView {
+        device_name: r.device.name().to_string(),
+        stroke_m: cfg.mapping.stroke_max_m + cfg.mapping.stroke_min_m,
+        force_limit_n: cfg.force.limit_n.min(r.device.limits().max_force_n),
+        force_continuous_n: cfg.force.continuous_n,
+        ..UiView::default()
+    }));
+    let headless = !r.ui;
 
     // The publisher thread.
     let io_intake = Arc::clone(&intake);
     let io_done = Arc::clone(&done);
     let io_link_ok = Arc::clone(&link_ok);
     let io_alive = Arc::clone(&robot_alive);
+    let io_view = Arc::clone(&view);
+    let io_tuning = Arc::clone(&tuning);
     let status_period_s = cfg.status_period_s;
     let io = std::thread::Builder::new()
         .name("operator-io".into())
@@ -173,12 +324,22 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut last_state_seq = 0u64;
             let mut last_safety: Option<SafetyState> = None;
             let mut last_link: Option<LinkState> = None;
+            let mut last_tuning_window: Option<u64> = None;
             let mut next_link_s = 0.0;
             let mut next_status_s = 0.0;
+            let mut next_view_s = 0.0;
             let mut newest: Option<OpSample> = None;
             let mut sent = 0u64;
             let mut errors = 0u64;
             let mut max_force = 0.0f64;
+            let mut pc_active_ticks = 0u64;
+            let mut messages: Vec<String> = Vec::new();
+            let note = |m: String, messages: &mut Vec<String>| {
+                messages.push(m);
+                if messages.len() > 50 {
+                    messages.remove(0);
+                }
+            };
             loop {
                 std::thread::park_timeout(Duration::from_millis(1));
                 let finished = io_done.load(Ordering::Acquire);
@@ -193,24 +354,31 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                             }
                         }
                     }
-                    max_force = max_force.max(s.force.force_n.abs());
+                    if let Some(t) = trace.as_mut() {
+                        t.row(&s);
+                    }
+                    max_force = max_force.max(s.force_hand_n.abs());
+                    if s.pc.damping_n_s_per_m > 0.0 {
+                        pc_active_ticks += 1;
+                    }
                     if let Some((st, _)) = s.state
                         && st.seq != last_state_seq
                     {
-                        {
-                            last_state_seq = st.seq;
-                            let (seq, sp) = setpoints[(st.echo_seq % 4096) as usize];
-                            if seq == st.echo_seq && st.safety == SafetyState::Armed {
-                                let e = sp - st.pos_m;
-                                tracking.n += 1;
-                                tracking.sum_sq += e * e;
-                                tracking.max_abs = tracking.max_abs.max(e.abs());
-                            }
-                            if last_safety != Some(st.safety) {
+                        last_state_seq = st.seq;
+                        let (seq, sp) = setpoints[(st.echo_seq % 4096) as usize];
+                        if seq == st.echo_seq && st.safety == SafetyState::Armed {
+                            let e = sp - st.pos_m;
+                            tracking.n += 1;
+                            tracking.sum_sq += e * e;
+                            tracking.max_abs = tracking.max_abs.max(e.abs());
+                        }
+                        if last_safety != Some(st.safety) {
+                            if headless {
                                 emit(&json!({"event": "robot_safety", "t_s": s.t_s, "state": format!("{:?}", st.safety), "reason": format!("{:?}", st.safety_reason)}));
-                                tracing::info!(state = ?st.safety, reason = ?st.safety_reason, "robot safety state");
-                                last_safety = Some(st.safety);
                             }
+                            note(format!("{:.1} s robot {:?} ({:?})", s.t_s, st.safety, st.safety_reason), &mut messages);
+                            tracing::info!(state = ?st.safety, reason = ?st.safety_reason, "robot safety state");
+                            last_safety = Some(st.safety);
                         }
                     }
                     newest = Some(s);
@@ -220,12 +388,25 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     g.monitor.poll(now_s);
                     (g.monitor.stats(now_s), g.stats.errors())
                 });
+                let tuning_now = io_tuning.lock().ok().and_then(|g| g.clone());
+                if let Some(t) = &tuning_now
+                    && last_tuning_window != Some(t.window)
+                {
+                    last_tuning_window = Some(t.window);
+                    if !matches!(t.outcome, SwitchOutcome::Kept | SwitchOutcome::Rejected) {
+                        note(format!("{:.1} s tuner window {}: {:?}", now_s, t.window, t.outcome), &mut messages);
+                    }
+                }
                 if let Some((st, decode_errors)) = stats {
-                    let ok = st.state != LinkState::Lost && io_alive.load(Ordering::Acquire);
+                    let alive = io_alive.load(Ordering::Acquire);
+                    let ok = st.state != LinkState::Lost && alive;
                     io_link_ok.store(ok, Ordering::Release);
                     if last_link != Some(st.state) {
-                        emit(&json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state),
-                                     "force_n": newest.map(|s| s.force.force_n)}));
+                        if headless {
+                            emit(&json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state),
+                                         "force_n": newest.map(|s| s.force_hand_n)}));
+                        }
+                        note(format!("{now_s:.1} s link {:?}", st.state), &mut messages);
                         tracing::info!(state = ?st.state, "operator-side link state");
                         last_link = Some(st.state);
                     }
@@ -234,25 +415,66 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         let lr = st.to_report(Station::Operator, clock.elapsed().as_nanos() as u64, decode_errors, 0, 0.0, 0.0);
                         let _ = link_pub.send(&Message::Link(lr));
                     }
-                    if now_s >= next_status_s {
+                    if !headless && now_s >= next_view_s {
+                        next_view_s = now_s + 0.05;
+                        if let Ok(mut v) = io_view.lock() {
+                            let rs = newest.and_then(|s| s.state);
+                            v.t_s = newest.map_or(0.0, |s| s.t_s);
+                            v.link_state = format!("{:?}", st.state);
+                            v.robot_alive = alive;
+                            v.rtt_p50_ms = opt(st.rtt_p50_us * 1e-3).filter(|_| st.received > 0);
+                            v.rtt_p99_ms = opt(st.rtt_p99_us * 1e-3).filter(|_| st.received > 0);
+                            v.loss_frac = opt(st.loss_frac);
+                            v.stale_ms = opt(st.stale_ms);
+                            v.setpoint_m = newest.map(|s| s.cmd.setpoint_pos_m);
+                            v.robot_pos_m = rs.map(|(s, _)| s.pos_m);
+                            v.force_hand_n = newest.map_or(0.0, |s| s.force_hand_n);
+                            v.force_status = newest.map_or(String::new(), |s| format!("{:?}", s.force.status));
+                            v.passivity_active = newest.is_some_and(|s| s.pc.damping_n_s_per_m > 0.0);
+                            v.robot_force_n = rs.map(|(s, _)| s.force_n);
+                            v.gains = rs.map(|(s, _)| s.gains);
+                            v.tuner = tuning_now.as_ref().map(|t| {
+                                format!(
+                                    "window {}: {:?}, real ISE {:.3e} m²s, {} evaluations, {} rejected",
+                                    t.window, t.outcome, t.real_ise_m2s, t.evaluations, t.rejected
+                                )
+                            });
+                            v.safety_state = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety));
+                            v.safety_reason = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety_reason));
+                            v.deadman = newest.is_some_and(|s| s.sp.deadman);
+                            v.clutch = newest.is_some_and(|s| s.sp.clutch);
+                            v.enabled = newest.is_some_and(|s| s.enabled);
+                            if newest.is_some_and(|s| s.device_fault) {
+                                note(format!("{now_s:.1} s haptic device fault: commands sent with the deadman released"), &mut messages);
+                            }
+                            v.messages.clone_from(&messages);
+                        }
+                    }
+                    if headless && now_s >= next_status_s {
                         next_status_s = now_s + status_period_s;
                         let rs = newest.and_then(|s| s.state);
                         emit(&json!({
                             "event": "status", "t_s": newest.map(|s| s.t_s),
                             "link": {"state": format!("{:?}", st.state), "rtt_p50_us": st.rtt_p50_us, "rtt_p99_us": st.rtt_p99_us,
                                      "rtt_p999_us": st.rtt_p999_us, "loss_frac": st.loss_frac, "received": st.received, "lost": st.lost,
-                                     "stale_ms": if st.stale_ms.is_finite() { Some(st.stale_ms) } else { None }},
+                                     "stale_ms": opt(st.stale_ms)},
+                            "device_m": newest.map(|s| s.sp.device_m),
                             "setpoint_m": newest.map(|s| s.cmd.setpoint_pos_m), "deadman": newest.map(|s| s.cmd.deadman),
+                            "clutch": newest.map(|s| s.sp.clutch), "device_fault": newest.map(|s| s.device_fault),
                             "robot": rs.map(|(s, _)| json!({"pos_m": s.pos_m, "safety": format!("{:?}", s.safety), "reason": format!("{:?}", s.safety_reason), "force_n": s.force_n, "gains": s.gains})),
-                            "force_n": newest.map(|s| s.force.force_n), "force_status": newest.map(|s| format!("{:?}", s.force.status)),
+                            "force_n": newest.map(|s| s.force_hand_n), "force_status": newest.map(|s| format!("{:?}", s.force.status)),
+                            "passivity": newest.map(|s| json!({"damping_n_s_per_m": s.pc.damping_n_s_per_m, "energy_j": s.pc.energy_j})),
                         }));
                         tracing::info!(
                             link = ?st.state, rtt_p50_us = st.rtt_p50_us, rtt_p99_us = st.rtt_p99_us, loss = st.loss_frac,
-                            robot = ?rs.map(|(s, _)| s.safety), force_n = newest.map(|s| s.force.force_n), "status"
+                            robot = ?rs.map(|(s, _)| s.safety), force_n = newest.map(|s| s.force_hand_n), "status"
                         );
                     }
                 }
                 if finished && rx.is_empty() {
+                    if let Some(t) = trace.as_mut() {
+                        t.finish();
+                    }
                     let (st, rtt_total) = match io_intake.lock() {
                         Ok(g) => (
                             Some(g.monitor.stats(clock.now_s())),
@@ -261,15 +483,22 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         Err(_) => (None, None),
                     };
                     let rms = if tracking.n > 0 { (tracking.sum_sq / tracking.n as f64).sqrt() } else { f64::NAN };
-                    emit(&json!({
+                    let summary = json!({
                         "event": "summary", "station": "operator", "commands_sent": sent, "publish_errors": errors,
                         "rtt_p50_us": st.map(|s| s.rtt_p50_us), "rtt_p99_us": st.map(|s| s.rtt_p99_us), "rtt_p999_us": st.map(|s| s.rtt_p999_us),
                         "rtt_total_p50_us": rtt_total.map(|t| t.0), "rtt_total_p99_us": rtt_total.map(|t| t.1),
                         "loss_frac": st.map(|s| s.loss_frac), "received": st.map(|s| s.received), "lost": st.map(|s| s.lost),
                         "link": st.map(|s| format!("{:?}", s.state)),
-                        "tracking": {"samples": tracking.n, "rms_m": if rms.is_finite() { Some(rms) } else { None }, "max_abs_m": tracking.max_abs},
-                        "force_n": newest.map(|s| s.force.force_n), "max_force_n": max_force,
-                    }));
+                        "tracking": {"samples": tracking.n, "rms_m": opt(rms), "max_abs_m": tracking.max_abs},
+                        "force_n": newest.map(|s| s.force_hand_n), "max_force_n": max_force,
+                        "passivity_active_ticks": pc_active_ticks,
+                        "passivity_energy_j": newest.map(|s| s.pc.energy_j),
+                    });
+                    if headless {
+                        emit(&summary);
+                    } else {
+                        tracing::info!(%summary, "operator summary");
+                    }
                     break;
                 }
             }
@@ -279,22 +508,40 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     // The operator loop.
     let wake = io.thread().clone();
     let lp_cfg = cfg.clone();
-    let script = r.script.clone();
-    let deadman = r.deadman;
+    let mut device = r.device;
     let session_id = r.session_id;
     let stop = Arc::clone(&r.stop);
     let duration_s = r.duration_s;
     let lp_link_ok = Arc::clone(&link_ok);
+    let lp_controls = Arc::clone(&controls);
+    let lp_done = Arc::new(AtomicBool::new(false));
+    let lp_done_flag = Arc::clone(&lp_done);
     let mut slot_r: SlotReader<RobotState> = slot_r;
     let lp = std::thread::Builder::new()
         .name("operator-loop".into())
         .spawn(move || {
             let dt = lp_cfg.period_ms * 1e-3;
             let period = Duration::from_secs_f64(dt);
-            let mut force = ForceRenderer::new(lp_cfg.force);
+            let limits = device.limits();
+            let limit_n = lp_cfg.force.limit_n.min(limits.max_force_n);
+            let mut force = ForceRenderer::new(ForceConfig {
+                limit_n,
+                ..lp_cfg.force
+            });
+            let mut mapping = Mapping::new(lp_cfg.mapping);
+            let mut passivity = Passivity::new(lp_cfg.passivity);
+            let axis = lp_cfg.mapping.axis.min(2);
+            let sign = lp_cfg.mapping.scale.signum();
             let start = Instant::now();
             let max_ticks = duration_s.map(|d| (d / dt).round() as u64);
             let mut tick = 0u64;
+            let mut last_reading = DeviceReading {
+                pos_mm: [0.0; 3],
+                buttons: 0,
+            };
+            let mut device_errors = 0u64;
+            let mut seen_stops = 0u64;
+            let mut stop_until_tick = 0u64;
             while !stop.load(Ordering::Acquire) && max_ticks.is_none_or(|m| tick < m) {
                 let deadline = start + period.mul_f64(tick as f64);
                 let now = Instant::now();
@@ -304,23 +551,50 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 let t_s = tick as f64 * dt;
                 let now_s = clock.now_s();
                 let now_ns = clock.elapsed().as_nanos() as u64;
+                let mut device_fault = false;
+                match device.read(t_s) {
+                    Ok(rd) => last_reading = rd,
+                    Err(e) => {
+                        device_fault = true;
+                        device_errors += 1;
+                        if device_errors == 1 || device_errors.is_multiple_of(1000) {
+                            tracing::error!(
+                                errors = device_errors,
+                                "haptic device: {e} (deadman released)"
+                            );
+                        }
+                    }
+                }
+                let sp = mapping.step(dt, &last_reading);
+                let stops = lp_controls.stops.load(Ordering::Acquire);
+                if stops != seen_stops {
+                    seen_stops = stops;
+                    stop_until_tick = tick + 100;
+                }
+                let enabled = lp_controls.enabled.load(Ordering::Acquire);
                 let state = slot_r.latest().map(|s| (s.value, s.arrival_s));
-                let age_s = state.as_ref().map_or(f64::INFINITY, |(_, a)| now_s - a);
-                let f = force.step(
-                    dt,
-                    state.as_ref().map_or(0.0, |(s, _)| s.force_n),
-                    age_s,
-                    lp_link_ok.load(Ordering::Acquire),
-                );
-                let (pos, vel) = script.at(t_s);
+                let state_age_s = state.as_ref().map_or(f64::INFINITY, |(_, a)| now_s - a);
+                let link_ok = lp_link_ok.load(Ordering::Acquire);
+                let robot_force_n = state.as_ref().map_or(0.0, |(s, _)| s.force_n);
+                let f = force.step(dt, robot_force_n, state_age_s, link_ok);
+                let pc = passivity.step(dt, sp.device_m, f.force_n * sign, limit_n);
+                let mut dev_force = [0.0; 3];
+                dev_force[axis] = pc.force_n;
+                if let Err(e) = device.command_force(dev_force) {
+                    device_fault = true;
+                    device_errors += 1;
+                    if device_errors == 1 || device_errors.is_multiple_of(1000) {
+                        tracing::error!(errors = device_errors, "haptic device: {e}");
+                    }
+                }
                 let cmd = Command {
                     session_id,
                     seq: tick + 1,
                     sent_ns: now_ns,
-                    setpoint_pos_m: pos,
-                    setpoint_vel_mps: vel,
-                    deadman: deadman.pressed(t_s),
-                    stop_request: false,
+                    setpoint_pos_m: sp.pos_m,
+                    setpoint_vel_mps: sp.vel_mps,
+                    deadman: sp.deadman && enabled && !device_fault,
+                    stop_request: tick < stop_until_tick,
                     echo_seq: state.as_ref().map_or(0, |(s, _)| s.seq),
                     echo_t_ns: state.as_ref().map_or(0, |(s, _)| s.t_ns),
                     echo_hold_ns: state
@@ -330,8 +604,16 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 let _ = tx.push(OpSample {
                     cmd,
                     t_s,
+                    sp,
+                    enabled,
                     force: f,
+                    force_target_n: -robot_force_n / lp_cfg.force.scale_down,
+                    force_hand_n: pc.force_n,
+                    pc,
                     state,
+                    state_age_s,
+                    link_ok,
+                    device_fault,
                 });
                 wake.unpark();
                 if f.status == ForceStatus::Clamped
@@ -342,8 +624,22 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 }
                 tick += 1;
             }
+            // Leave the hand free.
+            if let Err(e) = device.command_force([0.0; 3]) {
+                tracing::warn!("haptic device: zeroing the force at exit: {e}");
+            }
+            lp_done_flag.store(true, Ordering::Release);
         })
         .map_err(|e| OperatorError::Thread("loop", e.to_string()))?;
+
+    let ui_result = if r.ui {
+        run_ui(&view, &controls, &r.stop, &lp_done)
+    } else {
+        Ok(())
+    };
+    if ui_result.is_err() {
+        r.stop.store(true, Ordering::Release);
+    }
     lp.join()
         .map_err(|_| OperatorError::Thread("loop", "panicked".into()))?;
     done.store(true, Ordering::Release);
@@ -352,6 +648,34 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         .map_err(|_| OperatorError::Thread("publisher", "panicked".into()))?;
     if let Err(e) = session.close() {
         tracing::warn!("closing the zenoh session: {e}");
+    }
+    ui_result
+}
+
+/// The terminal UI on the calling thread, until the loop ends or the operator quits.
+fn run_ui(
+    view: &Mutex<UiView>,
+    controls: &Controls,
+    stop: &AtomicBool,
+    loop_done: &AtomicBool,
+) -> Result<(), OperatorError> {
+    let mut tui = TerminalUi::start().map_err(|e| OperatorError::Ui(e.to_string()))?;
+    while !loop_done.load(Ordering::Acquire) && !stop.load(Ordering::Acquire) {
+        let snapshot = view.lock().map(|v| v.clone()).unwrap_or_default();
+        tui.draw(&snapshot)
+            .map_err(|e| OperatorError::Ui(e.to_string()))?;
+        match tui
+            .poll_action(Duration::from_millis(50))
+            .map_err(|e| OperatorError::Ui(e.to_string()))?
+        {
+            Some(UiAction::Arm) => controls.enabled.store(true, Ordering::Release),
+            Some(UiAction::Stop) => {
+                controls.enabled.store(false, Ordering::Release);
+                controls.stops.fetch_add(1, Ordering::AcqRel);
+            }
+            Some(UiAction::Quit) => stop.store(true, Ordering::Release),
+            None => {}
+        }
     }
     Ok(())
 }

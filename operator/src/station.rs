@@ -4,7 +4,43 @@ use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range, positive};
 use teleop_common::link::monitor::MonitorConfig;
 
+use crate::device::hd::HdConfig;
+use crate::device::sim::SimConfig;
 use crate::force::ForceConfig;
+use crate::mapping::MappingConfig;
+use crate::passivity::PassivityConfig;
+
+/// Which haptic device the station drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeviceKind {
+    /// The simulated PHANTOM Premium 1.5 with a model of the operator's hand.
+    Simulated,
+    /// A real device through OpenHaptics (libHD, loaded at run time).
+    Openhaptics,
+}
+
+/// The haptic device.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeviceSection {
+    /// `simulated` or `openhaptics`.
+    pub kind: DeviceKind,
+    /// The simulated PHANTOM (its axis is the mapping's).
+    pub simulated: SimConfig,
+    /// OpenHaptics.
+    pub openhaptics: HdConfig,
+}
+
+impl Default for DeviceSection {
+    fn default() -> Self {
+        Self {
+            kind: DeviceKind::Simulated,
+            simulated: SimConfig::default(),
+            openhaptics: HdConfig::default(),
+        }
+    }
+}
 
 /// The operator station.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -16,8 +52,14 @@ pub struct OperatorConfig {
     pub period_ms: f64,
     /// Status line period on stdout [s].
     pub status_period_s: f64,
+    /// The haptic device.
+    pub device: DeviceSection,
+    /// Device → slider mapping.
+    pub mapping: MappingConfig,
     /// Force rendering.
     pub force: ForceConfig,
+    /// Passivity observer and controller.
+    pub passivity: PassivityConfig,
     /// Operator-side link monitor.
     pub monitor: MonitorConfig,
 }
@@ -28,7 +70,10 @@ impl Default for OperatorConfig {
             rig: "rig1".into(),
             period_ms: 1.0,
             status_period_s: 1.0,
+            device: DeviceSection::default(),
+            mapping: MappingConfig::default(),
             force: ForceConfig::default(),
+            passivity: PassivityConfig::default(),
             monitor: MonitorConfig::default(),
         }
     }
@@ -46,6 +91,16 @@ impl Validate for OperatorConfig {
         positive("force.continuous_n", f.continuous_n)?;
         positive("force.rate_n_per_s", f.rate_n_per_s)?;
         positive("force.stale_ms", f.stale_ms)?;
+        self.mapping
+            .validate()
+            .map_err(|(k, why)| Invalid::new(format!("mapping.{k}"), why))?;
+        self.passivity
+            .validate()
+            .map_err(|(k, why)| Invalid::new(format!("passivity.{k}"), why))?;
+        self.device
+            .simulated
+            .validate()
+            .map_err(|why| Invalid::new("device.simulated", why))?;
         self.monitor
             .validate()
             .map_err(|e| Invalid::new(format!("monitor.{}", e.field), e.reason))
@@ -72,6 +127,13 @@ mod tests {
             ("[force]\nlimit_n = -7.0\n", "force.limit_n"),
             ("[forces]\n", "forces"),
             ("rig = ''\n", "rig"),
+            ("[mapping]\nscale = 0.0\n", "mapping.scale"),
+            (
+                "[passivity]\nmin_speed_mps = 0.0\n",
+                "passivity.min_speed_mps",
+            ),
+            ("[device.simulated.hand]\nmass_kg = -1.0\n", "mass_kg"),
+            ("[device]\nkind = 'falcon'\n", "kind"),
         ] {
             let e = parse_toml::<OperatorConfig>(t, "x")
                 .unwrap_err()

@@ -171,7 +171,8 @@ fn main() {
         .args([
             "--rig-name",
             "bench",
-            "--script",
+            "--headless",
+            "--intent",
             "sine",
             "--duration-s",
             &format!("{seconds}"),

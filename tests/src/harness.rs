@@ -169,7 +169,7 @@ pub fn free_udp_port() -> u16 {
 }
 
 /// A new file path in this process's scratch directory.
-fn scratch_file(name: &str) -> Result<PathBuf, String> {
+pub fn scratch_file(name: &str) -> Result<PathBuf, String> {
     static N: AtomicU64 = AtomicU64::new(0);
     let dir = std::env::temp_dir().join(format!("teleop-tests-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
@@ -337,7 +337,8 @@ impl Station {
     }
 
     /// Starts `teleop-operator run` connecting to `connect` with the loopback Zenoh file
-    /// and rig `rig`, plus `extra` arguments (`--script`, `--deadman`, ...).
+    /// and rig `rig`, headless, with the simulated PHANTOM, plus `extra` arguments (`--intent`,
+    /// `--deadman`, ...).
     pub fn operator(label: &str, rig: &str, connect: &str, extra: &[&str]) -> Result<Self, String> {
         let b = bins()?;
         let mut args: Vec<String> = [
@@ -348,6 +349,7 @@ impl Station {
             connect,
             "--rig-name",
             rig,
+            "--headless",
         ]
         .iter()
         .map(|s| (*s).to_owned())

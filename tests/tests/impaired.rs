@@ -71,7 +71,7 @@ fn delayed_run(rt: &Runtime, delay_ms: f64) -> Value {
         &format!("{name}-operator"),
         &name,
         &format!("tcp/{}", px.local_addr()),
-        &["--script", "sine", "--duration-s", "6"],
+        &["--intent", "sine", "--duration-s", "6"],
     )
     .unwrap();
     op.wait_exit(Duration::from_secs(25)).unwrap();
@@ -153,7 +153,7 @@ fn blackout_longer_than_stale_triggers_safe_stop() {
         &format!("{name}-operator"),
         name,
         &format!("tcp/{}", px.local_addr()),
-        &["--script", "sine"],
+        &["--intent", "sine"],
     )
     .unwrap();
     robot
@@ -226,7 +226,7 @@ fn five_percent_loss_never_moves_the_robot_unexpectedly() {
         &format!("{name}-operator"),
         name,
         &format!("udp/{}", px.local_addr()),
-        &["--script", "sine", "--duration-s", "8"],
+        &["--intent", "sine", "--duration-s", "8"],
     )
     .unwrap();
     robot

@@ -57,7 +57,7 @@ fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
         &format!("{name}-operator"),
         name,
         &tcp(port),
-        &["--script", "sine", "--duration-s", &dur],
+        &["--intent", "sine", "--duration-s", &dur],
     )
     .unwrap();
     robot
@@ -151,7 +151,7 @@ fn kill9_operator_puts_robot_in_safe_hold() {
         &format!("{name}-operator"),
         name,
         &tcp(port),
-        &["--script", "sine"],
+        &["--intent", "sine"],
     )
     .unwrap();
     robot
@@ -231,7 +231,7 @@ fn kill9_robot_fades_operator_force_and_reports_lost() {
         &format!("{name}-operator"),
         name,
         &tcp(port),
-        &["--script", "contact-slow"],
+        &["--intent", "contact-slow"],
     )
     .unwrap();
     robot
@@ -306,7 +306,7 @@ fn restart_operators() {
         &format!("{name}-opA"),
         name,
         &tcp(port),
-        &["--script", "hold", "--session-id", "101"],
+        &["--intent", "hold", "--session-id", "101"],
     )
     .unwrap();
     robot
@@ -331,7 +331,7 @@ fn restart_operators() {
         name,
         &tcp(port),
         &[
-            "--script",
+            "--intent",
             "hold",
             "--deadman",
             "held",
@@ -387,7 +387,7 @@ fn restart_operators() {
         &format!("{name}-opC"),
         name,
         &tcp(port),
-        &["--script", "hold", "--deadman", "3", "--session-id", "103"],
+        &["--intent", "hold", "--deadman", "3", "--session-id", "103"],
     )
     .unwrap();
     let armed = robot
@@ -418,7 +418,7 @@ fn restart_robot() {
         &format!("{name}-operator"),
         name,
         &tcp(port),
-        &["--script", "sine"],
+        &["--intent", "sine"],
     )
     .unwrap();
     r1.wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
