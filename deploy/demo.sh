@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The loopback demo: both stations on this host over Zenoh (tcp/127.0.0.1), the robot on the
-# emulated rig with the live BF-PSO tuner, the operator on a scripted setpoint (the simulated
-# PHANTOM arrives with the operator issue). Builds first; stops both on its own or on Ctrl-C.
+# emulated rig with the live BF-PSO tuner, the operator on the simulated PHANTOM whose hand
+# follows a scripted intent (headless: logs, JSON lines and a per-tick trace CSV). Builds first;
+# stops both on its own or on Ctrl-C.
 #
-#   deploy/demo.sh [--script sine|contact-slow|contact-fast|hold] [--duration-s S] [--port P]
+#   deploy/demo.sh [--intent sine|contact-slow|contact-fast|hold] [--duration-s S] [--port P]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -12,10 +13,10 @@ duration=20
 port=17447
 while [ $# -gt 0 ]; do
   case "$1" in
-    --script) script=$2; shift 2 ;;
+    --intent|--script) script=$2; shift 2 ;;
     --duration-s) duration=$2; shift 2 ;;
     --port) port=$2; shift 2 ;;
-    -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
     *) echo "unknown argument: $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -37,7 +38,8 @@ trap cleanup EXIT INT TERM
   "${scenario[@]}" >"$out/robot.jsonl" 2>"$out/robot.log" &
 robot_pid=$!
 "$bin/teleop-operator" run --zenoh deploy/zenoh/loopback-operator.json5 --connect "tcp/127.0.0.1:$port" \
-  --script "$script" --duration-s "$duration" >"$out/operator.jsonl" 2>"$out/operator.log" &
+  --headless --intent "$script" --duration-s "$duration" --trace-csv "$out/operator-trace.csv" \
+  >"$out/operator.jsonl" 2>"$out/operator.log" &
 op_pid=$!
 echo "robot pid $robot_pid, operator pid $op_pid; running '$script' for $duration s (Ctrl-C stops both)"
 tail -n +1 -f "$out/operator.log" --pid "$op_pid" | grep --line-buffered -E "status|WARN|ERROR" || true
@@ -54,4 +56,4 @@ grep '"event":"safety"' "$out/robot.jsonl" || true
 echo "== summaries:"
 grep '"event":"summary"' "$out/robot.jsonl" "$out/operator.jsonl" || true
 echo
-echo "recording (JSON lines) and logs in $out/"
+echo "recording (JSON lines), the operator's per-tick trace (operator-trace.csv) and logs in $out/"

@@ -151,6 +151,17 @@ fn haptic_run(r: &HapticRun<'_>) -> Vec<Row> {
     if let Some(p) = proxy {
         rt.block_on(p.shutdown());
     }
+    let safety: Vec<String> = robot
+        .all_lines()
+        .iter()
+        .filter(|v| v["event"] == "safety")
+        .map(|v| format!("{}→{} ({})", v["from"], v["to"], v["reason"]))
+        .collect();
+    eprintln!(
+        "{}: robot safety transitions: {}",
+        r.name,
+        safety.join(", ")
+    );
     read_trace(&trace)
 }
 
@@ -409,7 +420,9 @@ fn passivity_keeps_a_delayed_contact_bounded() {
             intent: &intent_s,
             duration_s: 12.0,
             scenario: &ball_s,
-            robot_extra: &["--config", robot_s.as_str()],
+            // A long link gets a longer stale limit than loopback's 20 ms (the proxy's own
+            // scheduling adds jitter on top of the 50 ms).
+            robot_extra: &["--config", robot_s.as_str(), "--stale-ms", "60"],
             operator_extra: &op_extra,
             delay_ms: Some(50.0),
         });
