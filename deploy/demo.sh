@@ -35,10 +35,11 @@ cleanup() {
 trap cleanup EXIT INT TERM
 
 "$bin/teleop-robot" run --zenoh deploy/zenoh/loopback-robot.json5 --listen "tcp/127.0.0.1:$port" \
-  "${scenario[@]}" >"$out/robot.jsonl" 2>"$out/robot.log" &
+  "${scenario[@]}" --record "$out/robot.mcap" >"$out/robot.jsonl" 2>"$out/robot.log" &
 robot_pid=$!
 "$bin/teleop-operator" run --zenoh deploy/zenoh/loopback-operator.json5 --connect "tcp/127.0.0.1:$port" \
   --headless --intent "$script" --duration-s "$duration" --trace-csv "$out/operator-trace.csv" \
+  --record "$out/operator.mcap" \
   >"$out/operator.jsonl" 2>"$out/operator.log" &
 op_pid=$!
 echo "robot pid $robot_pid, operator pid $op_pid; running '$script' for $duration s (Ctrl-C stops both)"
@@ -55,5 +56,9 @@ echo "== safety transitions (robot):"
 grep '"event":"safety"' "$out/robot.jsonl" || true
 echo "== summaries:"
 grep '"event":"summary"' "$out/robot.jsonl" "$out/operator.jsonl" || true
+"$bin/teleop-robot" export "$out/robot.mcap" --out "$out/csv/robot" >/dev/null || echo "exporting robot.mcap failed" >&2
+"$bin/teleop-robot" export "$out/operator.mcap" --out "$out/csv/operator" >/dev/null || echo "exporting operator.mcap failed" >&2
 echo
-echo "recording (JSON lines), the operator's per-tick trace (operator-trace.csv) and logs in $out/"
+echo "recordings (MCAP, open them in Foxglove): $out/robot.mcap $out/operator.mcap"
+echo "CSV export of every topic: $out/csv/{robot,operator}/"
+echo "event streams (JSON lines), the operator's per-tick trace (operator-trace.csv) and logs: $out/"

@@ -13,3 +13,4 @@ pub mod config;
 pub mod keys;
 pub mod link;
 pub mod msg;
+pub mod telemetry;

@@ -91,6 +91,11 @@ struct RunArgs {
     /// Write one CSV row per tick (device, setpoint, robot, forces, passivity) to this file.
     #[arg(long)]
     trace_csv: Option<PathBuf>,
+    /// Record the station's streams and events (commands, received robot states, link
+    /// reports, events, the per-tick trace) into this MCAP file (Foxglove reads it;
+    /// `teleop-robot export` turns it into CSV). Flushed every second.
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -252,6 +257,7 @@ fn run(a: RunArgs) -> Result<()> {
         stop,
         ui: !a.headless,
         trace_csv: a.trace_csv,
+        record: a.record,
     })?;
     Ok(())
 }

@@ -20,6 +20,7 @@ use teleop_common::link::slot::{SlotReader, SlotWriter, latest_slot};
 use teleop_common::msg::{
     Command, LinkState, Message, RobotState, SafetyState, Station, SwitchOutcome, TuningReport,
 };
+use teleop_common::telemetry::{RecItem, spawn_recorder, topics};
 
 use crate::device::{DeviceReading, HapticDevice};
 use crate::force::{ForceConfig, ForceOutput, ForceRenderer, ForceStatus};
@@ -40,6 +41,9 @@ pub enum OperatorError {
     /// The trace file could not be written.
     #[error("trace CSV {0}: {1}")]
     Trace(String, String),
+    /// The recording could not be started.
+    #[error("recording: {0}")]
+    Record(#[from] teleop_common::telemetry::RecordError),
     /// The terminal UI failed.
     #[error("terminal UI: {0}")]
     Ui(String),
@@ -66,6 +70,8 @@ pub struct OperatorRun {
     pub ui: bool,
     /// Write one CSV row per tick here.
     pub trace_csv: Option<PathBuf>,
+    /// Record the station's streams and events into this MCAP file.
+    pub record: Option<PathBuf>,
 }
 
 impl std::fmt::Debug for OperatorRun {
@@ -78,6 +84,7 @@ impl std::fmt::Debug for OperatorRun {
             .field("duration_s", &self.duration_s)
             .field("ui", &self.ui)
             .field("trace_csv", &self.trace_csv)
+            .field("record", &self.record)
             .finish()
     }
 }
@@ -257,6 +264,16 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let keys = Keys::new(&cfg.rig)?;
     let clock = MonotonicClock::new();
     let mut trace = Trace::create(r.trace_csv.clone())?;
+    let recorder = match &r.record {
+        Some(p) => {
+            let (sink, handle) =
+                spawn_recorder(p, "operator", move || clock.elapsed().as_nanos() as u64)?;
+            tracing::info!(path = %p.display(), "recording");
+            Some((sink, handle))
+        }
+        None => None,
+    };
+    let io_rec = recorder.as_ref().map(|(s, _)| s.clone());
     let session = LinkSession::open(&r.session)?;
     tracing::info!(zid = %session.id(), rig = %cfg.rig, session_id = r.session_id, device = r.device.name(), "operator station: zenoh session open");
 
@@ -334,6 +351,15 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut max_force = 0.0f64;
             let mut pc_active_ticks = 0u64;
             let mut messages: Vec<String> = Vec::new();
+            // An event line: recorded, and on stdout when headless.
+            let event = |v: &serde_json::Value| {
+                if let Some(r) = io_rec.as_ref() {
+                    r.send(RecItem::Json { topic: topics::OPERATOR_EVENTS, t_ns: clock.elapsed().as_nanos() as u64, value: v.clone() });
+                }
+                if headless {
+                    emit(v);
+                }
+            };
             let note = |m: String, messages: &mut Vec<String>| {
                 messages.push(m);
                 if messages.len() > 50 {
@@ -357,6 +383,10 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     if let Some(t) = trace.as_mut() {
                         t.row(&s);
                     }
+                    if let Some(r) = io_rec.as_ref() {
+                        r.send(RecItem::Msg { topic: topics::OPERATOR_CMD, t_ns: s.cmd.sent_ns, msg: Message::Command(s.cmd) });
+                        r.send(RecItem::Json { topic: topics::OPERATOR_TRACE, t_ns: s.cmd.sent_ns, value: trace_json(&s) });
+                    }
                     max_force = max_force.max(s.force_hand_n.abs());
                     if s.pc.damping_n_s_per_m > 0.0 {
                         pc_active_ticks += 1;
@@ -365,6 +395,9 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         && st.seq != last_state_seq
                     {
                         last_state_seq = st.seq;
+                        if let Some(r) = io_rec.as_ref() {
+                            r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: s.cmd.sent_ns, msg: Message::State(st) });
+                        }
                         let (seq, sp) = setpoints[(st.echo_seq % 4096) as usize];
                         if seq == st.echo_seq && st.safety == SafetyState::Armed {
                             let e = sp - st.pos_m;
@@ -373,9 +406,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                             tracking.max_abs = tracking.max_abs.max(e.abs());
                         }
                         if last_safety != Some(st.safety) {
-                            if headless {
-                                emit(&json!({"event": "robot_safety", "t_s": s.t_s, "state": format!("{:?}", st.safety), "reason": format!("{:?}", st.safety_reason)}));
-                            }
+                                event(&json!({"event": "robot_safety", "t_s": s.t_s, "state": format!("{:?}", st.safety), "reason": format!("{:?}", st.safety_reason)}));
                             note(format!("{:.1} s robot {:?} ({:?})", s.t_s, st.safety, st.safety_reason), &mut messages);
                             tracing::info!(state = ?st.safety, reason = ?st.safety_reason, "robot safety state");
                             last_safety = Some(st.safety);
@@ -402,10 +433,8 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     let ok = st.state != LinkState::Lost && alive;
                     io_link_ok.store(ok, Ordering::Release);
                     if last_link != Some(st.state) {
-                        if headless {
-                            emit(&json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state),
-                                         "force_n": newest.map(|s| s.force_hand_n)}));
-                        }
+                        event(&json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state),
+                                      "force_n": newest.map(|s| s.force_hand_n)}));
                         note(format!("{now_s:.1} s link {:?}", st.state), &mut messages);
                         tracing::info!(state = ?st.state, "operator-side link state");
                         last_link = Some(st.state);
@@ -413,6 +442,9 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     if now_s >= next_link_s {
                         next_link_s = now_s + 0.1;
                         let lr = st.to_report(Station::Operator, clock.elapsed().as_nanos() as u64, decode_errors, 0, 0.0, 0.0);
+                        if let Some(r) = io_rec.as_ref() {
+                            r.send(RecItem::Msg { topic: topics::OPERATOR_LINK, t_ns: lr.t_ns, msg: Message::Link(lr) });
+                        }
                         let _ = link_pub.send(&Message::Link(lr));
                     }
                     if !headless && now_s >= next_view_s {
@@ -450,10 +482,10 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                             v.messages.clone_from(&messages);
                         }
                     }
-                    if headless && now_s >= next_status_s {
+                    if now_s >= next_status_s {
                         next_status_s = now_s + status_period_s;
                         let rs = newest.and_then(|s| s.state);
-                        emit(&json!({
+                        event(&json!({
                             "event": "status", "t_s": newest.map(|s| s.t_s),
                             "link": {"state": format!("{:?}", st.state), "rtt_p50_us": st.rtt_p50_us, "rtt_p99_us": st.rtt_p99_us,
                                      "rtt_p999_us": st.rtt_p999_us, "loss_frac": st.loss_frac, "received": st.received, "lost": st.lost,
@@ -494,11 +526,10 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         "passivity_active_ticks": pc_active_ticks,
                         "passivity_energy_j": newest.map(|s| s.pc.energy_j),
                     });
-                    if headless {
-                        emit(&summary);
-                    } else {
+                    if !headless {
                         tracing::info!(%summary, "operator summary");
                     }
+                    event(&summary);
                     break;
                 }
             }
@@ -649,7 +680,37 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     if let Err(e) = session.close() {
         tracing::warn!("closing the zenoh session: {e}");
     }
+    if let Some((sink, handle)) = recorder {
+        let dropped = sink.dropped();
+        drop(sink);
+        match handle.join() {
+            Ok(Ok(stats)) => tracing::info!(
+                messages = stats.messages,
+                bytes = stats.bytes,
+                dropped,
+                "recording finished"
+            ),
+            Ok(Err(e)) => tracing::error!(dropped, "recording: {e}"),
+            Err(_) => tracing::error!("the recorder thread panicked"),
+        }
+    }
     ui_result
+}
+
+/// The per-tick trace as JSON (the same fields as the trace CSV).
+fn trace_json(s: &OpSample) -> serde_json::Value {
+    let st = s.state.map(|(st, _)| st);
+    json!({
+        "t_s": s.t_s, "device_m": s.sp.device_m, "setpoint_m": s.cmd.setpoint_pos_m,
+        "deadman": s.cmd.deadman, "clutch": s.sp.clutch, "enabled": s.enabled,
+        "robot_pos_m": st.map(|x| x.pos_m), "robot_force_n": st.map(|x| x.force_n),
+        "robot_safety": st.map(|x| format!("{:?}", x.safety)),
+        "state_age_ms": opt(s.state_age_s * 1e3),
+        "force_target_n": opt(s.force_target_n), "force_hand_n": s.force_hand_n,
+        "force_status": format!("{:?}", s.force.status),
+        "pc_damping_n_s_per_m": s.pc.damping_n_s_per_m, "pc_energy_j": s.pc.energy_j,
+        "link_ok": s.link_ok,
+    })
 }
 
 /// The terminal UI on the calling thread, until the loop ends or the operator quits.

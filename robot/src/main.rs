@@ -48,6 +48,10 @@ enum Command {
     /// Run one optimiser on one scenario window with at most N evaluations and print the best
     /// gains (last line: `best k1=… k2=… k3=… ise=… evals=…`).
     Optimize(OptimizeArgs),
+    /// Export a recording (MCAP, from either station's `--record`) to CSV: one file per topic,
+    /// `t_s` first, nested fields flattened (`gains[0]`, `kind.SafetyTransition.to`). A
+    /// recording cut off by a crash is read up to its last complete chunk (said on stderr).
+    Export(ExportArgs),
 }
 
 /// Where the scenario, parameters and tuner settings come from.
@@ -140,6 +144,11 @@ struct RunArgs {
     /// Turn the live tuner off (the linear gains stay).
     #[arg(long)]
     no_tuner: bool,
+    /// Record the station's streams and events (robot state at 1 kHz, link and tuning
+    /// reports, safety/authority/stop events) into this MCAP file (Foxglove reads it;
+    /// `teleop-robot export` turns it into CSV). Flushed every second.
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// Override safety.stale_ms [ms].
     #[arg(long)]
     stale_ms: Option<f64>,
@@ -263,7 +272,34 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(args) => run_station(args),
         Command::Evaluate(args) => tune::evaluate(args),
         Command::Optimize(args) => tune::optimize(args),
+        Command::Export(args) => export(args),
     }
+}
+
+#[derive(Debug, Args)]
+struct ExportArgs {
+    /// The recording (.mcap).
+    recording: PathBuf,
+    /// Directory for the CSV files (created if missing).
+    #[arg(long, default_value = ".")]
+    out: PathBuf,
+}
+
+fn export(a: ExportArgs) -> Result<()> {
+    use teleop_common::telemetry::{export_csv, read_recording};
+    let rec = read_recording(&a.recording)?;
+    if rec.info.truncated {
+        eprintln!(
+            "note: {} was cut off (no footer: the station did not finish it); read {} messages from its complete chunks",
+            a.recording.display(),
+            rec.messages.len()
+        );
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    for p in export_csv(&rec, &a.out)? {
+        println!("{}", p.display());
+    }
+    Ok(())
 }
 
 fn run_station(a: RunArgs) -> Result<()> {
@@ -353,6 +389,7 @@ fn run_station(a: RunArgs) -> Result<()> {
         plant: Box::new(plant),
         duration_s: a.duration_s,
         stop,
+        record: a.record,
     })?;
     tracing::info!(
         ticks = summary.loop_report.ticks,

@@ -15,6 +15,7 @@ use teleop_common::link::session::Publisher;
 use teleop_common::msg::{
     Event, EventKind, Message, RobotState, SafetyState, Station, TuningReport,
 };
+use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
 use super::intake::{CommandIntake, IntakeEvent};
 use super::rt::{LoopCounters, StateSample, link_to_u8};
@@ -57,6 +58,8 @@ pub struct IoParts {
     pub done: Arc<AtomicBool>,
     /// Status line period [s].
     pub status_period_s: f64,
+    /// The recorder, if recording.
+    pub rec: Option<RecordSink>,
 }
 
 /// Figures the publisher gathered.
@@ -68,6 +71,18 @@ pub struct IoReport {
     pub publish_errors: u64,
     /// Samples drained from the loop.
     pub samples: u64,
+}
+
+/// Writes an event line on stdout and records it.
+fn emit_rec(rec: Option<&RecordSink>, clock: &MonotonicClock, v: serde_json::Value) {
+    if let Some(r) = rec {
+        r.send(RecItem::Json {
+            topic: topics::ROBOT_EVENTS,
+            t_ns: clock.elapsed().as_nanos() as u64,
+            value: v.clone(),
+        });
+    }
+    emit(&v);
 }
 
 fn emit(v: &serde_json::Value) {
@@ -103,7 +118,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 if let Some((from, to, reason)) = s.transition {
                     let now_s = p.clock.now_s();
                     let age_ms = s.cmd.map_or(f64::INFINITY, |c| (now_s - c.arrival_s) * 1e3);
-                    emit(&json!({
+                    emit_rec(p.rec.as_ref(), &p.clock, json!({
                         "event": "safety", "t_s": s.t_s, "from": safety_name(from), "to": safety_name(to),
                         "reason": format!("{reason:?}"), "x_m": x, "setpoint_m": s.setpoint_m,
                         "command_age_ms": if age_ms.is_finite() { Some(age_ms) } else { None },
@@ -126,7 +141,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                     }
                 }
                 if let Some(f) = stops.update(s.t_s, x, v, hold_m) {
-                    emit(&json!({ "event": "stop", "figures": f }));
+                    emit_rec(p.rec.as_ref(), &p.clock, json!({ "event": "stop", "figures": f }));
                     tracing::info!(?f, "controlled stop measured");
                 }
                 fresh = Some(s);
@@ -156,6 +171,9 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                     safety_reason: s.reason,
                     authority_session_id: authority,
                 };
+                if let Some(r) = p.rec.as_ref() {
+                    r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: now_ns, msg: Message::State(st) });
+                }
                 match p.publishers.state.send(&Message::State(st)) {
                     Ok(()) => report.published += 1,
                     Err(_) => report.publish_errors += 1,
@@ -174,11 +192,11 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
             while let Ok(ev) = p.intake_events.try_recv() {
                 match ev {
                     IntakeEvent::Granted(id) => {
-                        emit(&json!({"event": "authority", "granted": id}));
+                        emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "authority", "granted": id}));
                         tracing::info!(session = id, "command authority granted");
                     }
                     IntakeEvent::Refused(id) => {
-                        emit(&json!({"event": "authority", "refused": id}));
+                        emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "authority", "refused": id}));
                         tracing::warn!(session = id, "commands from a second operator session ignored");
                         let ev = Message::Event(Event {
                             station: Station::Robot,
@@ -194,8 +212,11 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
             }
             if let Some(rx) = p.tuning_rx.as_ref() {
                 while let Ok((tr, entry)) = rx.try_recv() {
-                    emit(&json!({"event": "tuning", "ledger": entry}));
+                    emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "tuning", "ledger": entry}));
                     tracing::info!(window = tr.window, outcome = ?tr.outcome, gains = ?tr.gains, real_ise = tr.real_ise_m2s, "tuner");
+                    if let Some(r) = p.rec.as_ref() {
+                        r.send(RecItem::Msg { topic: topics::ROBOT_TUNING, t_ns: p.clock.elapsed().as_nanos() as u64, msg: Message::Tuning(tr.clone()) });
+                    }
                     if p.publishers.tuning.send(&Message::Tuning(tr)).is_err() {
                         report.publish_errors += 1;
                     }
@@ -203,7 +224,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
             }
             if let Some((st, decode_errors)) = stats {
                 if last_link != Some(st.state) {
-                    emit(&json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state)}));
+                    emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state)}));
                     tracing::info!(state = ?st.state, "robot-side link state");
                     last_link = Some(st.state);
                 }
@@ -219,6 +240,9 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         c.jitter_max_us.load(Ordering::Relaxed) as f64,
                     );
                     tracing::debug!(?lr, "link report");
+                    if let Some(r) = p.rec.as_ref() {
+                        r.send(RecItem::Msg { topic: topics::ROBOT_LINK, t_ns: lr.t_ns, msg: Message::Link(lr) });
+                    }
                     if p.publishers.link.send(&Message::Link(lr)).is_err() {
                         report.publish_errors += 1;
                     }
@@ -226,7 +250,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 if now_s >= next_status_s {
                     next_status_s = now_s + p.status_period_s;
                     if let Some(s) = newest {
-                        emit(&json!({
+                        emit_rec(p.rec.as_ref(), &p.clock, json!({
                             "event": "status", "t_s": s.t_s, "safety": safety_name(s.safety), "reason": format!("{:?}", s.reason),
                             "x_m": s.meas.x_m, "setpoint_m": s.setpoint_m, "force_n": s.meas.force_n,
                             "gains": [s.gains.k1, s.gains.k2, s.gains.k3],

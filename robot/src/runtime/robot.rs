@@ -42,6 +42,9 @@ pub enum StationError {
     /// Bad tuner settings.
     #[error("tuner: {0}")]
     Tuner(String),
+    /// The recording could not be started.
+    #[error("recording: {0}")]
+    Record(#[from] teleop_common::telemetry::RecordError),
 }
 
 /// What a run produced.
@@ -72,6 +75,8 @@ pub struct RobotRun {
     pub duration_s: Option<f64>,
     /// Set (e.g. by a signal) to stop.
     pub stop: Arc<AtomicBool>,
+    /// Record the station's streams and events into this MCAP file.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// Runs the station to the end.
@@ -86,6 +91,16 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
         );
     }
 
+    let recorder = match &r.record {
+        Some(p) => {
+            let (sink, handle) = teleop_common::telemetry::spawn_recorder(p, "robot", move || {
+                clock.elapsed().as_nanos() as u64
+            })?;
+            tracing::info!(path = %p.display(), "recording");
+            Some((sink, handle))
+        }
+        None => None,
+    };
     let session = LinkSession::open(&r.session)?;
     tracing::info!(zid = %session.id(), rig = %cfg.rig, "robot station: zenoh session open");
 
@@ -176,6 +191,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
         clock,
         done: Arc::clone(&done),
         status_period_s: cfg.status_period_s,
+        rec: recorder.as_ref().map(|(s, _)| s.clone()),
     })
     .map_err(|e| StationError::Thread("publisher", e))?;
 
@@ -250,6 +266,20 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     drop(out);
     if let Err(e) = session.close() {
         tracing::warn!("closing the zenoh session: {e}");
+    }
+    if let Some((sink, handle)) = recorder {
+        let dropped = sink.dropped();
+        drop(sink);
+        match handle.join() {
+            Ok(Ok(stats)) => tracing::info!(
+                messages = stats.messages,
+                bytes = stats.bytes,
+                dropped,
+                "recording finished"
+            ),
+            Ok(Err(e)) => tracing::error!(dropped, "recording: {e}"),
+            Err(_) => tracing::error!("the recorder thread panicked"),
+        }
     }
     Ok(RobotSummary {
         loop_report,

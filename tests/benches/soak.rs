@@ -1,0 +1,238 @@
+//! Soak (issue 6, item 6; prints figures): both stations on loopback at 1 kHz for a long run
+//! (default 10 minutes) with the live tuner: robot loop overruns and jitter, RTT percentiles,
+//! unplanned stops (safety transitions to Stopping while the operator is still running:
+//! target 0) and the resident memory of both processes at the start and the end (target:
+//! flat), sampled every minute from /proc.
+//!
+//! `cargo bench -p teleop-tests --bench soak [-- --seconds S]`
+
+#![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // a bench fails loudly
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn bin(name: &str) -> PathBuf {
+    let target =
+        std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root().join("target"), PathBuf::from);
+    target.join("release").join(name)
+}
+
+struct Reaper(Child);
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Resident set size of `pid` [KiB], from /proc/PID/status.
+fn rss_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+}
+
+/// Reads JSON lines from `out` on a thread; each line with the instant it arrived.
+fn lines(out: impl std::io::Read + Send + 'static) -> mpsc::Receiver<(Instant, serde_json::Value)> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                let _ = tx.send((Instant::now(), v));
+            }
+        }
+    });
+    rx
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let seconds: f64 = args
+        .iter()
+        .position(|a| a == "--seconds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(600.0);
+    let mut build = Command::new(env!("CARGO"));
+    for (k, _) in std::env::vars_os() {
+        if let Some(k) = k.to_str()
+            && teleop_tests::harness::is_per_crate_cargo_var(k)
+        {
+            build.env_remove(k);
+        }
+    }
+    let status = build
+        .args([
+            "build",
+            "--release",
+            "-p",
+            "teleop-robot",
+            "-p",
+            "teleop-operator",
+            "--bins",
+        ])
+        .current_dir(root())
+        .status()
+        .expect("cargo build");
+    assert!(status.success(), "build failed");
+
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mut robot = Reaper(
+        Command::new(bin("teleop-robot"))
+            .current_dir(root())
+            .args([
+                "run",
+                "--zenoh",
+                "deploy/zenoh/loopback-robot.json5",
+                "--listen",
+            ])
+            .arg(format!("tcp/127.0.0.1:{port}"))
+            .args([
+                "--rig-name",
+                "soak",
+                "--scenario",
+                "pressure-drop",
+                "--duration-s",
+            ])
+            .arg(format!("{}", seconds + 6.0))
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("robot"),
+    );
+    let robot_lines = lines(robot.0.stdout.take().unwrap());
+    let mut op = Reaper(
+        Command::new(bin("teleop-operator"))
+            .current_dir(root())
+            .args([
+                "run",
+                "--zenoh",
+                "deploy/zenoh/loopback-operator.json5",
+                "--connect",
+            ])
+            .arg(format!("tcp/127.0.0.1:{port}"))
+            .args([
+                "--rig-name",
+                "soak",
+                "--headless",
+                "--intent",
+                "sine",
+                "--duration-s",
+            ])
+            .arg(format!("{seconds}"))
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("operator"),
+    );
+    let op_lines = lines(op.0.stdout.take().unwrap());
+    let (rpid, opid) = (robot.0.id(), op.0.id());
+    let t0 = Instant::now();
+    let mut rss: Vec<(f64, Option<u64>, Option<u64>)> = Vec::new();
+    let mut next_sample_s = 10.0;
+    let op_end = loop {
+        if let Some(st) = op.0.try_wait().unwrap() {
+            assert!(st.success(), "operator exited with {st}");
+            break Instant::now();
+        }
+        let t = t0.elapsed().as_secs_f64();
+        if t >= next_sample_s && t < seconds - 1.0 {
+            rss.push((t, rss_kib(rpid), rss_kib(opid)));
+            next_sample_s = if next_sample_s < 60.0 {
+                60.0
+            } else {
+                next_sample_s + 60.0
+            };
+            // Always one sample just before the end.
+            next_sample_s = next_sample_s.min(seconds - 2.0).max(t + 1.0);
+        }
+        assert!(t < seconds + 60.0, "operator did not finish");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while robot.0.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "robot did not finish");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let robot_all: Vec<(Instant, serde_json::Value)> = robot_lines.try_iter().collect();
+    let op_all: Vec<(Instant, serde_json::Value)> = op_lines.try_iter().collect();
+    let summary = |v: &[(Instant, serde_json::Value)]| {
+        v.iter()
+            .rev()
+            .find(|(_, l)| l["event"] == "summary")
+            .map(|(_, l)| l.clone())
+            .expect("summary line")
+    };
+    let (rs, os) = (summary(&robot_all), summary(&op_all));
+    let armed = robot_all
+        .iter()
+        .find(|(_, l)| l["event"] == "safety" && l["to"] == "Armed")
+        .map(|(t, _)| *t);
+    let unplanned: Vec<String> = robot_all
+        .iter()
+        .filter(|(t, l)| {
+            l["event"] == "safety"
+                && l["to"] == "Stopping"
+                && *t < op_end
+                && armed.is_some_and(|a| *t > a)
+        })
+        .map(|(_, l)| format!("t={} s reason={}", l["t_s"], l["reason"]))
+        .collect();
+    let lp = &rs["loop"];
+    println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
+    println!(
+        "robot loop: {} ticks, overruns {}, jitter p50 {} us p99 {} us max {} us, SCHED_FIFO {}; tuner searches {}",
+        lp["ticks"],
+        lp["overruns"],
+        lp["jitter_p50_us"],
+        lp["jitter_p99_us"],
+        lp["jitter_max_us"],
+        lp["realtime"],
+        rs["searches"]
+    );
+    println!(
+        "RTT (operator, network): p50 {} us, p99 {} us, p99.9 {} us; loss {} ({} lost of {})",
+        os["rtt_p50_us"],
+        os["rtt_p99_us"],
+        os["rtt_p999_us"],
+        os["loss_frac"],
+        os["lost"],
+        os["received"]
+    );
+    println!("unplanned stops: {} {:?}", unplanned.len(), unplanned);
+    for (t, r, o) in &rss {
+        println!("rss at {t:>5.0} s: robot {:?} KiB, operator {:?} KiB", r, o);
+    }
+    if let (Some(first), Some(last)) = (rss.first(), rss.last()) {
+        let growth = |a: Option<u64>, b: Option<u64>| match (a, b) {
+            (Some(a), Some(b)) => format!(
+                "{:+} KiB ({:+.1} %)",
+                b as i64 - a as i64,
+                (b as f64 / a as f64 - 1.0) * 100.0
+            ),
+            _ => "n/a".into(),
+        };
+        println!(
+            "rss growth {:.0} s → {:.0} s: robot {}, operator {}",
+            first.0,
+            last.0,
+            growth(first.1, last.1),
+            growth(first.2, last.2)
+        );
+    }
+}

@@ -1,0 +1,160 @@
+//! End-to-end tests of the stations' MCAP recordings (issue 6, item 2): both stations record
+//! a loopback run and finish their files on a clean exit; a robot killed with SIGKILL leaves a
+//! file that reads back up to about its last second. Figures are printed with `eprintln!`.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::time::Duration;
+
+use teleop_common::telemetry::{Recording, read_recording, topics};
+use teleop_tests::harness::{Station, exclusive, free_port, is_safety_to, num, scratch_file};
+
+const ARM_TIMEOUT: Duration = Duration::from_secs(10);
+const STEP: Duration = Duration::from_secs(3);
+
+fn count(rec: &Recording, topic: &str) -> usize {
+    rec.messages.iter().filter(|m| m.topic == topic).count()
+}
+
+#[test]
+fn both_stations_record_a_run() {
+    let _g = exclusive();
+    let name = "recording_clean";
+    let port = free_port();
+    let (r_path, o_path) = (
+        scratch_file("robot.mcap").unwrap(),
+        scratch_file("operator.mcap").unwrap(),
+    );
+    let r_arg = r_path.display().to_string();
+    let o_arg = o_path.display().to_string();
+    let mut robot = Station::robot(
+        &format!("{name}-robot"),
+        name,
+        &format!("tcp/127.0.0.1:{port}"),
+        &["--record", &r_arg, "--no-tuner"],
+    )
+    .unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let mut op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &format!("tcp/127.0.0.1:{port}"),
+        &["--intent", "sine", "--duration-s", "5", "--record", &o_arg],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    op.wait_exit(Duration::from_secs(25)).unwrap();
+    let op_sum = op.wait_event(STEP, "summary").unwrap();
+    robot.terminate().unwrap();
+    let r = read_recording(&r_path).unwrap();
+    let o = read_recording(&o_path).unwrap();
+    let sent = num(&op_sum, "/commands_sent").unwrap() as usize;
+    let armed_recorded = r.messages.iter().any(|m| {
+        m.topic == topics::ROBOT_EVENTS && m.value["event"] == "safety" && m.value["to"] == "Armed"
+    });
+    eprintln!(
+        "FIGURES {name}: robot file {} B: {} messages ({} states, {} link, {} events), truncated {}; \
+         operator file {} B: {} messages ({} commands of {sent} sent, {} trace, {} states, {} link, {} events), truncated {}",
+        std::fs::metadata(&r_path).unwrap().len(),
+        r.messages.len(),
+        count(&r, topics::ROBOT_STATE),
+        count(&r, topics::ROBOT_LINK),
+        count(&r, topics::ROBOT_EVENTS),
+        r.info.truncated,
+        std::fs::metadata(&o_path).unwrap().len(),
+        o.messages.len(),
+        count(&o, topics::OPERATOR_CMD),
+        count(&o, topics::OPERATOR_TRACE),
+        count(&o, topics::ROBOT_STATE),
+        count(&o, topics::OPERATOR_LINK),
+        count(&o, topics::OPERATOR_EVENTS),
+        o.info.truncated,
+    );
+    assert!(
+        !r.info.truncated && !o.info.truncated,
+        "clean exits finish both files"
+    );
+    assert_eq!(r.info.station.as_deref(), Some("robot"));
+    assert_eq!(o.info.station.as_deref(), Some("operator"));
+    assert!(armed_recorded, "the robot's arming is in its recording");
+    // Nothing lost on a clean run: every command sent and every tick's trace is recorded.
+    assert_eq!(count(&o, topics::OPERATOR_CMD), sent);
+    assert_eq!(count(&o, topics::OPERATOR_TRACE), sent);
+    // The robot publishes a state per tick while the operator runs (5 s) and after it.
+    assert!(
+        count(&r, topics::ROBOT_STATE) > 4500,
+        "{}",
+        count(&r, topics::ROBOT_STATE)
+    );
+    assert!(count(&o, topics::ROBOT_STATE) > 4000);
+    assert!(count(&r, topics::ROBOT_LINK) >= 40 && count(&o, topics::OPERATOR_LINK) >= 40);
+    // Log times increase.
+    assert!(r.messages.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
+}
+
+#[test]
+fn a_killed_robot_loses_at_most_about_a_second() {
+    let _g = exclusive();
+    let name = "recording_kill9";
+    let port = free_port();
+    let r_path = scratch_file("robot-killed.mcap").unwrap();
+    let r_arg = r_path.display().to_string();
+    let mut robot = Station::robot(
+        &format!("{name}-robot"),
+        name,
+        &format!("tcp/127.0.0.1:{port}"),
+        &["--record", &r_arg, "--no-tuner"],
+    )
+    .unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let mut op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &format!("tcp/127.0.0.1:{port}"),
+        &["--intent", "sine"],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    // Three more status lines (about 3 s of recording; whatever the safety state), then
+    // SIGKILL.
+    for _ in 0..3 {
+        robot.wait_for(STEP, |v| v["event"] == "status").unwrap();
+    }
+    let last_status_t_s = robot
+        .all_lines()
+        .iter()
+        .rev()
+        .find(|v| v["event"] == "status")
+        .and_then(|v| num(v, "/t_s"))
+        .unwrap();
+    let alive_s = robot.started.elapsed().as_secs_f64();
+    robot.kill9();
+    op.terminate().unwrap();
+    let r = read_recording(&r_path).unwrap();
+    let last_state_s = r
+        .messages
+        .iter()
+        .filter(|m| m.topic == topics::ROBOT_STATE)
+        .map(|m| m.t_ns as f64 * 1e-9)
+        .fold(0.0f64, f64::max);
+    let lost_s = alive_s - last_state_s;
+    eprintln!(
+        "FIGURES {name}: killed after {alive_s:.3} s of process life (last status t_s {last_status_t_s:.3}); \
+         recording truncated {}, {} messages, last robot state at {last_state_s:.3} s: lost {:.0} ms",
+        r.info.truncated,
+        r.messages.len(),
+        lost_s * 1e3
+    );
+    assert!(
+        r.info.truncated,
+        "a killed station cannot have finished its file"
+    );
+    assert!(count(&r, topics::ROBOT_STATE) > 1000);
+    // Flushed every second (plus up to 100 ms between polls, plus the process's start-up
+    // before its clock started, which only makes the figure larger).
+    assert!(lost_s < 1.5, "lost {lost_s:.3} s of recording");
+}
