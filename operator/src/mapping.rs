@@ -221,6 +221,28 @@ impl Mapping {
     }
 }
 
+/// The deadman as sent to the robot: the stylus button, counted only while the operator's
+/// enable is set, the device has no fault, and the button has been seen released since the
+/// last device fault (and since start). A fault must not fake the robot's deliberate
+/// release → press re-arm edge; a button held throughout never arms. (Setting the enable —
+/// the UI's arm key — is a deliberate act of its own and may produce the edge.)
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DeadmanGate {
+    released_seen: bool,
+}
+
+impl DeadmanGate {
+    /// One tick: returns the deadman to send.
+    pub fn step(&mut self, button: bool, enabled: bool, device_fault: bool) -> bool {
+        if device_fault {
+            self.released_seen = false;
+        } else if !button {
+            self.released_seen = true;
+        }
+        button && enabled && !device_fault && self.released_seen
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -300,6 +322,25 @@ mod tests {
             ..MappingConfig::default()
         });
         assert_eq!(r.device_force(-3.0), [0.0, 0.0, 3.0]);
+    }
+
+    #[test]
+    fn deadman_gate_needs_a_release_after_a_fault() {
+        let mut g = DeadmanGate::default();
+        // Held from the start: never counts.
+        assert!(!(0..10).any(|_| g.step(true, true, false)));
+        // Released, then pressed: counts.
+        assert!(!g.step(false, true, false));
+        assert!(g.step(true, true, false));
+        // A one-tick device fault, button still held: no false → true edge after it.
+        assert!(!g.step(true, true, true));
+        assert!(!(0..10).any(|_| g.step(true, true, false)));
+        // Release and press again: counts.
+        assert!(!g.step(false, true, false));
+        assert!(g.step(true, true, false));
+        // The enable gates it.
+        assert!(!g.step(true, false, false));
+        assert!(g.step(true, true, false));
     }
 
     #[test]

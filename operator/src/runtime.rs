@@ -24,7 +24,7 @@ use teleop_common::telemetry::{RecItem, spawn_recorder, topics};
 
 use crate::device::{DeviceReading, HapticDevice};
 use crate::force::{ForceConfig, ForceOutput, ForceRenderer, ForceStatus};
-use crate::mapping::{Mapping, Setpoint};
+use crate::mapping::{DeadmanGate, Mapping, Setpoint};
 use crate::passivity::{Passivity, PassivityOutput};
 use crate::station::OperatorConfig;
 use crate::ui::{TerminalUi, UiAction, UiView};
@@ -312,6 +312,8 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let (mut tx, mut rx) = rtrb::RingBuffer::<OpSample>::new(4096);
     let link_ok = Arc::new(AtomicBool::new(false));
     let done = Arc::new(AtomicBool::new(false));
+    let loop_overruns = Arc::new(AtomicU64::new(0));
+    let io_overruns = Arc::clone(&loop_overruns);
     let controls = Arc::new(Controls {
         enabled: AtomicBool::new(!r.ui),
         stops: AtomicU64::new(0),
@@ -351,6 +353,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut max_force = 0.0f64;
             let mut pc_active_ticks = 0u64;
             let mut messages: Vec<String> = Vec::new();
+            let mut rec_fail_noted = false;
             // An event line: recorded, and on stdout when headless.
             let event = |v: &serde_json::Value| {
                 if let Some(r) = io_rec.as_ref() {
@@ -476,6 +479,10 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                             v.deadman = newest.is_some_and(|s| s.sp.deadman);
                             v.clutch = newest.is_some_and(|s| s.sp.clutch);
                             v.enabled = newest.is_some_and(|s| s.enabled);
+                            if io_rec.as_ref().is_some_and(|r| r.failed()) && !rec_fail_noted {
+                                rec_fail_noted = true;
+                                note(format!("{now_s:.1} s RECORDING FAILED (see the log): nothing more is recorded"), &mut messages);
+                            }
                             if newest.is_some_and(|s| s.device_fault) {
                                 note(format!("{now_s:.1} s haptic device fault: commands sent with the deadman released"), &mut messages);
                             }
@@ -525,6 +532,8 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         "force_n": newest.map(|s| s.force_hand_n), "max_force_n": max_force,
                         "passivity_active_ticks": pc_active_ticks,
                         "passivity_energy_j": newest.map(|s| s.pc.energy_j),
+                        "loop_overruns": io_overruns.load(Ordering::Acquire),
+                        "recording": io_rec.as_ref().map(|r| json!({"failed": r.failed(), "dropped": r.dropped()})),
                     });
                     if !headless {
                         tracing::info!(%summary, "operator summary");
@@ -546,6 +555,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let lp_link_ok = Arc::clone(&link_ok);
     let lp_controls = Arc::clone(&controls);
     let lp_done = Arc::new(AtomicBool::new(false));
+    let lp_overruns = Arc::clone(&loop_overruns);
     let lp_done_flag = Arc::clone(&lp_done);
     let mut slot_r: SlotReader<RobotState> = slot_r;
     let lp = std::thread::Builder::new()
@@ -573,11 +583,32 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut device_errors = 0u64;
             let mut seen_stops = 0u64;
             let mut stop_until_tick = 0u64;
+            // Stop requests last 100 ms, whatever the period.
+            let stop_ticks = (0.1 / dt).ceil() as u64;
+            let mut gate = DeadmanGate::default();
+            let mut overruns = 0u64;
             while !stop.load(Ordering::Acquire) && max_ticks.is_none_or(|m| tick < m) {
                 let deadline = start + period.mul_f64(tick as f64);
                 let now = Instant::now();
                 if deadline > now {
                     std::thread::sleep(deadline - now);
+                } else if now - deadline > period {
+                    // Late by more than a period (the thread was not scheduled): skip the
+                    // missed ticks instead of running them back to back (which would step the
+                    // rate-limited force and replay stale setpoints), and count it.
+                    overruns += 1;
+                    let behind = ((now - deadline).as_secs_f64() / dt).floor() as u64;
+                    tick += behind;
+                    if overruns == 1 || overruns.is_multiple_of(100) {
+                        tracing::warn!(
+                            overruns,
+                            skipped_ticks = behind,
+                            "operator loop late: ticks skipped"
+                        );
+                    }
+                    if max_ticks.is_some_and(|m| tick >= m) {
+                        break;
+                    }
                 }
                 let t_s = tick as f64 * dt;
                 let now_s = clock.now_s();
@@ -600,7 +631,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 let stops = lp_controls.stops.load(Ordering::Acquire);
                 if stops != seen_stops {
                     seen_stops = stops;
-                    stop_until_tick = tick + 100;
+                    stop_until_tick = tick + stop_ticks;
                 }
                 let enabled = lp_controls.enabled.load(Ordering::Acquire);
                 let state = slot_r.latest().map(|s| (s.value, s.arrival_s));
@@ -624,7 +655,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     sent_ns: now_ns,
                     setpoint_pos_m: sp.pos_m,
                     setpoint_vel_mps: sp.vel_mps,
-                    deadman: sp.deadman && enabled && !device_fault,
+                    deadman: gate.step(sp.deadman, enabled, device_fault),
                     stop_request: tick < stop_until_tick,
                     echo_seq: state.as_ref().map_or(0, |(s, _)| s.seq),
                     echo_t_ns: state.as_ref().map_or(0, |(s, _)| s.t_ns),
@@ -659,6 +690,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             if let Err(e) = device.command_force([0.0; 3]) {
                 tracing::warn!("haptic device: zeroing the force at exit: {e}");
             }
+            lp_overruns.store(overruns, Ordering::Release);
             lp_done_flag.store(true, Ordering::Release);
         })
         .map_err(|e| OperatorError::Thread("loop", e.to_string()))?;

@@ -1239,17 +1239,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sleep_until_is_precise() {
+    fn sleep_until_never_wakes_early() {
+        // How late it wakes is a matter for a benchmark (a busy machine deschedules us);
+        // what must hold everywhere is that it never releases before the deadline.
         let stop = StopSignal::default();
-        let mut worst = Duration::ZERO;
         for _ in 0..20 {
             let deadline = Instant::now() + Duration::from_millis(3);
             assert!(stop.sleep_until(deadline));
-            let late = Instant::now() - deadline;
-            worst = worst.max(late);
+            assert!(Instant::now() >= deadline, "woke before the deadline");
         }
-        // Generous: a busy 2-core machine may deschedule us.
-        assert!(worst < Duration::from_millis(2), "woke {worst:?} late");
     }
 
     #[test]

@@ -259,6 +259,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
                 "rtt_p50_us": rtt.map(|s| s.rtt_p50_us), "rtt_p99_us": rtt.map(|s| s.rtt_p99_us),
                 "received": rtt.map(|s| s.received), "lost": rtt.map(|s| s.lost),
                 "refused": refused, "decode_errors": decode_errors, "searches": searches,
+                "recording": recorder.as_ref().map(|(r, _)| json!({"failed": r.failed(), "dropped": r.dropped()})),
             })
         )
         .as_bytes(),
