@@ -366,6 +366,7 @@ fn every_deploy_zenoh_file_loads() {
 }
 
 #[test]
+#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
 fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one() {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
@@ -639,6 +640,7 @@ fn check_acl(name: &str, r: &AclRun) {
 }
 
 #[test]
+#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
 fn acl_on_the_robot_peer_admits_only_the_operator_identity() {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
@@ -676,6 +678,7 @@ fn acl_on_the_robot_peer_admits_only_the_operator_identity() {
 }
 
 #[test]
+#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
 fn control_without_the_robot_acl_the_intruder_commands_arrive() {
     // The control of the test above: the same intruder session against the same robot file
     // with only `access_control/enabled` turned off gets its commands through. So what stops
@@ -718,6 +721,7 @@ fn control_without_the_robot_acl_the_intruder_commands_arrive() {
 }
 
 #[test]
+#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
 fn acl_on_the_router_admits_only_the_station_identities() {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
@@ -937,6 +941,7 @@ fn arms(robot: &mut Station, op: &mut Station, t0: Instant) -> String {
 }
 
 #[test]
+#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
 fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls() {
     // teleop-robot with tls-robot.json5, and the operator station with tls-operator.json5 but
     // the intruder's certificate: TLS admits it (a certificate of the CA), the robot's ACL
