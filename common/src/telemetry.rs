@@ -1913,3 +1913,24 @@ pub fn spawn_recorder(
         })?;
     Ok((sink, handle))
 }
+
+/// Ends a recording started by [`spawn_recorder`]: drops the station's last sink (the thread
+/// then drains its queue and finishes the file), joins the thread and logs the outcome. Every
+/// other clone of the sink must already be dropped, or this waits for it.
+pub fn finish_recorder(
+    sink: RecordSink,
+    handle: std::thread::JoinHandle<Result<RecordStats, RecordError>>,
+) {
+    let dropped = sink.dropped();
+    drop(sink);
+    match handle.join() {
+        Ok(Ok(stats)) => tracing::info!(
+            messages = stats.messages,
+            bytes = stats.bytes,
+            dropped,
+            "recording finished"
+        ),
+        Ok(Err(e)) => tracing::error!(dropped, "recording: {e}"),
+        Err(_) => tracing::error!("the recorder thread panicked"),
+    }
+}

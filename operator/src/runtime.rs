@@ -713,18 +713,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         tracing::warn!("closing the zenoh session: {e}");
     }
     if let Some((sink, handle)) = recorder {
-        let dropped = sink.dropped();
-        drop(sink);
-        match handle.join() {
-            Ok(Ok(stats)) => tracing::info!(
-                messages = stats.messages,
-                bytes = stats.bytes,
-                dropped,
-                "recording finished"
-            ),
-            Ok(Err(e)) => tracing::error!(dropped, "recording: {e}"),
-            Err(_) => tracing::error!("the recorder thread panicked"),
-        }
+        teleop_common::telemetry::finish_recorder(sink, handle);
     }
     ui_result
 }
