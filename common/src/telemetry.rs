@@ -57,6 +57,9 @@ pub mod topics {
     pub const OPERATOR_LINK: &str = "/operator/link";
     /// [`crate::msg::TuningReport`] (tuner and switch ledger).
     pub const ROBOT_TUNING: &str = "/robot/tuning";
+    /// The tuner's trace of each judged window: reference, rig and shadow positions, the
+    /// search's convergence (robot only; recorded, never sent).
+    pub const ROBOT_SHADOW: &str = "/robot/shadow";
     /// The robot's [`crate::msg::Event`]s (safety transitions, authority, notes).
     pub const ROBOT_EVENTS: &str = "/robot/events";
     /// The operator's [`crate::msg::Event`]s.

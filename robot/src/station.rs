@@ -42,7 +42,11 @@ pub struct LiveTuner {
     pub window_s: f64,
     /// Most evaluations per search.
     pub budget: usize,
-    /// Threads for the shadow's batches (1 leaves a core to the loop and Zenoh).
+    /// Threads for the shadow's batches. Default 1: leave the other cores to the loop, the
+    /// link and the recorder. Priorities do not protect them when every core is busy on a
+    /// VM with a CPU quota: the host freezes the whole VM until the next quota period
+    /// (on this 2-vCPU machine, ~100 ms stalls whenever both vCPUs were saturated, even with
+    /// the burners at SCHED_IDLE — fatal for a 20 ms stale-command limit).
     pub threads: usize,
     /// Seed of the searches.
     pub seed: u64,
@@ -58,7 +62,7 @@ impl Default for LiveTuner {
             algo: "bfpso".into(),
             window_s: 2.0,
             budget: 2000,
-            threads: 2,
+            threads: 1,
             seed: 1,
             search_file: None,
         }

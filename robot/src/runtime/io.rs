@@ -12,15 +12,13 @@ use std::time::Duration;
 use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::link::session::Publisher;
-use teleop_common::msg::{
-    Event, EventKind, Message, RobotState, SafetyState, Station, TuningReport,
-};
+use teleop_common::msg::{Event, EventKind, Message, RobotState, SafetyState, Station};
 use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
 use super::intake::{CommandIntake, IntakeEvent};
 use super::rt::{LoopCounters, StateSample, link_to_u8};
+use super::tuner::TunerOutput;
 use crate::control::stop_report::StopObserver;
-use crate::tuning::switch::LedgerEntry;
 
 /// The publishers of the robot station.
 #[derive(Debug)]
@@ -47,7 +45,7 @@ pub struct IoParts {
     /// The loop's samples.
     pub state_rx: rtrb::Consumer<StateSample>,
     /// Tuning reports.
-    pub tuning_rx: Option<mpsc::Receiver<(TuningReport, LedgerEntry)>>,
+    pub tuning_rx: Option<mpsc::Receiver<TunerOutput>>,
     /// Link state for the loop.
     pub link_state: Arc<AtomicU8>,
     /// The loop's counters.
@@ -211,11 +209,16 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 }
             }
             if let Some(rx) = p.tuning_rx.as_ref() {
-                while let Ok((tr, entry)) = rx.try_recv() {
+                while let Ok(TunerOutput { report: tr, entry, trace }) = rx.try_recv() {
                     emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "tuning", "ledger": entry}));
                     tracing::info!(window = tr.window, outcome = ?tr.outcome, gains = ?tr.gains, real_ise = tr.real_ise_m2s, "tuner");
                     if let Some(r) = p.rec.as_ref() {
-                        r.send(RecItem::Msg { topic: topics::ROBOT_TUNING, t_ns: p.clock.elapsed().as_nanos() as u64, msg: Message::Tuning(tr.clone()) });
+                        let t_ns = p.clock.elapsed().as_nanos() as u64;
+                        r.send(RecItem::Msg { topic: topics::ROBOT_TUNING, t_ns, msg: Message::Tuning(tr.clone()) });
+                        match serde_json::to_value(&trace) {
+                            Ok(value) => r.send(RecItem::Json { topic: topics::ROBOT_SHADOW, t_ns, value }),
+                            Err(e) => tracing::warn!("window trace not recorded: {e}"),
+                        }
                     }
                     if p.publishers.tuning.send(&Message::Tuning(tr)).is_err() {
                         report.publish_errors += 1;

@@ -47,8 +47,8 @@ pub struct TunerParts {
     pub rx: rtrb::Consumer<TunerSample>,
     /// New switch states to the loop.
     pub switch_tx: rtrb::Producer<IntelligentSwitch>,
-    /// Reports and ledger entries to the publisher.
-    pub reports: mpsc::Sender<(TuningReport, LedgerEntry)>,
+    /// Reports, ledger entries and window traces to the publisher.
+    pub reports: mpsc::Sender<TunerOutput>,
     /// The switch (the loop holds a copy).
     pub switch: IntelligentSwitch,
     /// The shadow simulator.
@@ -61,9 +61,53 @@ pub struct TunerParts {
     pub stop: Arc<AtomicBool>,
 }
 
+/// Every how many ticks [`WindowTrace`] keeps a sample (5: 200 Hz at a 1 kHz loop).
+pub const TRACE_DECIMATION: usize = 5;
+
+/// What the tuner hands the publisher after each window it judged.
+#[derive(Debug, Clone)]
+pub struct TunerOutput {
+    /// The report sent to the operator.
+    pub report: TuningReport,
+    /// The switch's ledger line.
+    pub entry: LedgerEntry,
+    /// The window's reference, real and shadow positions and the search's convergence
+    /// (recorded, not sent).
+    pub trace: WindowTrace,
+}
+
+/// One judged window as the recording keeps it (topic `/robot/shadow`): the reference, the
+/// rig's measured position and the shadow simulator's position with the same gains, every
+/// [`TRACE_DECIMATION`] ticks, and the search's convergence.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct WindowTrace {
+    /// Window index.
+    pub window: u64,
+    /// Loop time of the window's first tick [s].
+    pub t0_s: f64,
+    /// Time between samples [s].
+    pub dt_s: f64,
+    /// Gains the real loop ran the window with, which the shadow re-ran `[k1, k2, k3]`.
+    pub gains: [f64; 3],
+    /// Reference [m].
+    pub ref_m: Vec<f64>,
+    /// Measured position on the rig [m].
+    pub real_m: Vec<f64>,
+    /// Shadow position [m] (shorter than `ref_m` when the shadow diverged).
+    pub shadow_m: Vec<f64>,
+    /// The shadow's ISE with those gains [m²·s] (None: rejected by the filtration).
+    pub shadow_ise_m2s: Option<f64>,
+    /// The rig's ISE over the window [m²·s].
+    pub real_ise_m2s: f64,
+    /// `[evaluations, best ISE so far]` after each batch of the search that improved on a
+    /// finite cost (empty: no search).
+    pub convergence: Vec<[f64; 2]>,
+}
+
 struct Recorder {
     start: Option<(f64, crate::hydraulics::HydraulicState, crate::control::Pid)>,
     refs: Vec<f64>,
+    xs: Vec<f64>,
     ps: Vec<f64>,
     fext: Vec<f64>,
     ise: f64,
@@ -73,26 +117,26 @@ struct Recorder {
     index: u64,
 }
 
-/// A finished window: its data, real ISE, whether the servo tracked throughout, and the
-/// gains if they were the same on every tick (None: a blend or a switch inside the window).
-type Finished = (WindowData, f64, bool, Option<Gains>);
+/// A finished window: its data, real ISE, whether the servo tracked throughout, the gains if
+/// they were the same on every tick (None: a blend or a switch inside the window), and the
+/// measured positions.
+type Finished = (WindowData, f64, bool, Option<Gains>, Vec<f64>);
 
 /// Starts the tuner thread.
 pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
     std::thread::Builder::new()
         .name("tuner".into())
         .spawn(move || {
-            // Lowest normal priority (nice 19; its batch workers inherit it): the search must
-            // not compete with Zenoh's threads and the publisher for the two cores.
-            if thread_priority::set_current_thread_priority(thread_priority::ThreadPriority::Min)
-                .is_err()
-            {
-                tracing::warn!("could not lower the tuner thread's priority");
-            }
+            // The search must not compete with the loop, Zenoh's threads and the publisher
+            // for the cores: SCHED_IDLE (runs only when a core has nothing else to do, and
+            // any other thread that wakes preempts it at once), else nice 19. Its batch
+            // workers inherit the policy.
+            lower_priority();
             let n = p.settings.window_ticks.max(2);
             let mut rec = Recorder {
                 start: None,
                 refs: Vec::with_capacity(n),
+                xs: Vec::with_capacity(n),
                 ps: Vec::with_capacity(n),
                 fext: Vec::with_capacity(n),
                 ise: 0.0,
@@ -106,7 +150,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             let mut searches = 0u64;
             while !p.stop.load(Ordering::Acquire) {
                 let (pending, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
-                if let Some((window, real_ise, tracking, gains)) = pending {
+                if let Some((window, real_ise, tracking, gains, real_m)) = pending {
                     // Judge only windows the servo tracked throughout with the switch's current
                     // gains: a window with a blend (or a decision not yet applied) in it says
                     // nothing about either gain set.
@@ -116,7 +160,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         // samples that arrived meanwhile (they belong to the next window), so the
                         // blend starts now, not in the past.
                         let (next, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
-                        decide(&mut p, &window, real_ise, found, latest_t_s);
+                        decide(&mut p, &window, real_ise, &real_m, found, latest_t_s);
                         searches += 1;
                         let _ = next; // a window that finished during the search is stale: skip it
                     }
@@ -127,6 +171,25 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             }
             searches
         })
+}
+
+/// SCHED_IDLE for the calling thread, or the lowest nice level when that is refused.
+fn lower_priority() {
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let idle = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    );
+    if let Err(e) = idle {
+        tracing::debug!("SCHED_IDLE refused ({e:?}); nice 19 instead");
+        if thread_priority::set_current_thread_priority(ThreadPriority::Min).is_err() {
+            tracing::warn!("could not lower the tuner thread's priority");
+        }
+    }
 }
 
 /// Takes every queued sample; returns the newest finished window (older ones are skipped)
@@ -166,6 +229,7 @@ fn record(
     rec.all_tracking &= s.tracking;
     rec.settled &= rec.gains == Some(s.gains);
     rec.refs.push(s.ref_m);
+    rec.xs.push(s.meas.x_m);
     rec.ps.push(s.meas.ps_pa);
     rec.fext.push(s.meas.force_n);
     obs.update(&s.meas, s.u_v);
@@ -188,20 +252,24 @@ fn record(
         rec.ise,
         rec.all_tracking,
         if rec.settled { rec.gains } else { None },
+        std::mem::replace(&mut rec.xs, Vec::with_capacity(n)),
     );
     rec.ise = 0.0;
     rec.all_tracking = true;
     Some(out)
 }
 
-/// What a search found: the best vetted candidate, evaluations, rejections, and the shadow
-/// ISE of the linear and of the current gains on the window.
+/// What a search found: the best vetted candidate, evaluations, rejections, the shadow ISE
+/// of the linear and of the current gains on the window, the shadow's trajectory with the
+/// current gains and the search's convergence.
 struct Found {
     best: Option<crate::tuning::filtration::Vetted>,
     evaluations: u64,
     rejected: u64,
     linear_ise_est_m2s: f64,
     current_shadow_m2s: f64,
+    current_shadow_m: Vec<f64>,
+    convergence: Vec<[f64; 2]>,
 }
 
 fn search(p: &TunerParts, runner: &ThreadedRunner, window: &WindowData) -> Found {
@@ -216,17 +284,16 @@ fn search(p: &TunerParts, runner: &ThreadedRunner, window: &WindowData) -> Found
     };
     let linear_ise_est_m2s = eval(linear);
     let current = p.switch.target();
-    let current_shadow_m2s = if current == linear {
-        linear_ise_est_m2s
-    } else {
-        eval(current)
-    };
+    let (current_eval, current_shadow_m) = p.shadow.trajectory(window, current);
+    let current_shadow_m2s = current_eval.cost();
     let mut found = Found {
         best: None,
         evaluations: 0,
         rejected: 0,
         linear_ise_est_m2s,
         current_shadow_m2s,
+        current_shadow_m,
+        convergence: Vec::new(),
     };
     let Some(algo) = &p.settings.algo else {
         return found;
@@ -253,13 +320,43 @@ fn search(p: &TunerParts, runner: &ThreadedRunner, window: &WindowData) -> Found
             found.best = f.best();
             found.evaluations = r.evaluations as u64;
             found.rejected = f.counts().rejected();
+            found.convergence = r
+                .history
+                .iter()
+                .filter(|h| h.1.is_finite())
+                .map(|&(n, c)| [n as f64, c])
+                .collect();
         }
         Err(e) => tracing::warn!("tuner search failed: {e}"),
     }
     found
 }
 
-fn decide(p: &mut TunerParts, window: &WindowData, real_ise: f64, f: Found, now_t_s: f64) {
+fn decide(
+    p: &mut TunerParts,
+    window: &WindowData,
+    real_ise: f64,
+    real_m: &[f64],
+    f: Found,
+    now_t_s: f64,
+) {
+    let decimate = |v: &[f64]| v.iter().step_by(TRACE_DECIMATION).copied().collect();
+    let g = |g: Gains| [g.k1, g.k2, g.k3];
+    let trace = WindowTrace {
+        window: window.index,
+        t0_s: window.t0_s,
+        dt_s: p.settings.dt_s * TRACE_DECIMATION as f64,
+        gains: g(p.switch.target()),
+        ref_m: decimate(&window.reference_m),
+        real_m: decimate(real_m),
+        shadow_m: decimate(&f.current_shadow_m),
+        shadow_ise_m2s: f
+            .current_shadow_m2s
+            .is_finite()
+            .then_some(f.current_shadow_m2s),
+        real_ise_m2s: real_ise,
+        convergence: f.convergence.clone(),
+    };
     let report = WindowReport {
         window: window.index,
         t_end_s: now_t_s,
@@ -274,7 +371,6 @@ fn decide(p: &mut TunerParts, window: &WindowData, real_ise: f64, f: Found, now_
     {
         tracing::warn!("switch queue full: decision not delivered to the loop");
     }
-    let g = |g: Gains| [g.k1, g.k2, g.k3];
     let tr = TuningReport {
         window: window.index,
         t_s: now_t_s,
@@ -296,5 +392,9 @@ fn decide(p: &mut TunerParts, window: &WindowData, real_ise: f64, f: Found, now_
         evaluations: f.evaluations,
         rejected: f.rejected,
     };
-    let _ = p.reports.send((tr, entry));
+    let _ = p.reports.send(TunerOutput {
+        report: tr,
+        entry,
+        trace,
+    });
 }

@@ -379,6 +379,45 @@ mod tests {
         TuneConfig::new(Scenario::load(name).unwrap())
     }
 
+    /// The trajectory the report plots is the evaluation the switch judges: same ISE, one
+    /// position per tick, and it follows the reference like the loop it shadows.
+    #[test]
+    fn shadow_trajectory_is_its_evaluation() {
+        let c = cfg("sine");
+        let w = record_window(&c, 4.0, 2.0).unwrap();
+        let shadow = Shadow::new(
+            HydraulicModel::with_options(c.params.clone(), ModelOptions::default()),
+            c.filtration,
+        );
+        let g = c.switch.linear;
+        let (e, x_m) = shadow.trajectory(&w, g);
+        assert_eq!(e, shadow.evaluate(&w, g, f64::INFINITY));
+        assert!(e.rejection.is_none(), "{e:?}");
+        assert_eq!(x_m.len(), w.len());
+        let ise: f64 = w
+            .reference_m
+            .iter()
+            .zip(&x_m)
+            .map(|(r, x)| (r - x) * (r - x) * TICK_S)
+            .sum();
+        assert!(
+            (ise - e.ise_m2s).abs() <= 1e-12 * e.ise_m2s.max(1e-12),
+            "{ise} vs {}",
+            e.ise_m2s
+        );
+        let max_e = w
+            .reference_m
+            .iter()
+            .zip(&x_m)
+            .map(|(r, x)| (r - x).abs())
+            .fold(0.0, f64::max);
+        // Gains A lag the 0.31 m/s peak of the sine by v / (Kq·K1) ≈ 0.31 / (0.129·33) ≈ 73 mm.
+        assert!(
+            (0.06..0.09).contains(&max_e),
+            "max |ref − shadow| = {max_e} m"
+        );
+    }
+
     /// The paper's headline (Table 3: 0.0208 → 0.0088, 2.4×): starting from gains A, the
     /// real rig's ISE over the second half of the run is at least 2× lower than with gains A
     /// throughout, on the same windows.

@@ -178,6 +178,25 @@ impl Shadow {
     /// `cutoff_ise_m2s` (`f64::INFINITY`: run it all). Overshoot and stroke are judged on
     /// the part run; a cut-short candidate is not rejected for saturation (it lost anyway).
     pub fn evaluate(&self, w: &WindowData, gains: Gains, cutoff_ise_m2s: f64) -> Evaluation {
+        self.run(w, gains, cutoff_ise_m2s, |_| {})
+    }
+
+    /// Re-runs all of window `w` with `gains` like [`Shadow::evaluate`] and also returns the
+    /// shadow's position at each tick it ran [m] (shorter than the window when rejected).
+    pub fn trajectory(&self, w: &WindowData, gains: Gains) -> (Evaluation, Vec<f64>) {
+        let mut x_m = Vec::with_capacity(w.len());
+        let e = self.run(w, gains, f64::INFINITY, |x| x_m.push(x));
+        (e, x_m)
+    }
+
+    /// The evaluation; `on_tick(x)` sees the position at the start of each tick run.
+    fn run(
+        &self,
+        w: &WindowData,
+        gains: Gains,
+        cutoff_ise_m2s: f64,
+        mut on_tick: impl FnMut(f64),
+    ) -> Evaluation {
         let f = &self.filtration;
         let stroke_m = self.model.params().cylinder.stroke_m;
         let u_max = w.pid.config().u_max_v;
@@ -190,6 +209,7 @@ impl Shadow {
         for k in 0..w.len() {
             let r = w.reference_m[k];
             let x = s.x_m();
+            on_tick(x);
             let e = r - x;
             if !s.is_finite() || e.abs() > f.diverge_error_m {
                 return Evaluation {
