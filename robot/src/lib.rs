@@ -9,6 +9,7 @@
 pub mod control;
 pub mod hydraulics;
 pub mod plant;
+pub mod report;
 pub mod runtime;
 pub mod sim;
 pub mod station;

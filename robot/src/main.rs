@@ -52,6 +52,12 @@ enum Command {
     /// `t_s` first, nested fields flattened (`gains[0]`, `kind.SafetyTransition.to`). A
     /// recording cut off by a crash is read up to its last complete chunk (said on stderr).
     Export(ExportArgs),
+    /// Render recordings (the robot's and/or the operator's `--record` files) into PNG plots
+    /// and a text summary in --out: reference vs real vs shadow position, force–position,
+    /// force in the hand, ISE per window with the switches, BF-PSO convergence, gains, RTT
+    /// histogram, link and safety timeline; summary.txt lists the switches (like the paper's
+    /// Table 3), latency percentiles and safety events. Prints the summary.
+    Report(ReportArgs),
 }
 
 /// Where the scenario, parameters and tuner settings come from.
@@ -273,6 +279,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(args) => tune::evaluate(args),
         Command::Optimize(args) => tune::optimize(args),
         Command::Export(args) => export(args),
+        Command::Report(args) => report(args),
     }
 }
 
@@ -298,6 +305,27 @@ fn export(a: ExportArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     for p in export_csv(&rec, &a.out)? {
         println!("{}", p.display());
+    }
+    Ok(())
+}
+
+#[derive(Debug, Args)]
+struct ReportArgs {
+    /// The recordings (.mcap): the robot's, the operator's, or both (told apart by their
+    /// metadata).
+    #[arg(required = true, num_args = 1..=2)]
+    recordings: Vec<PathBuf>,
+    /// Directory for the PNGs and summary.txt (created if missing).
+    #[arg(long, default_value = "report")]
+    out: PathBuf,
+}
+
+fn report(a: ReportArgs) -> Result<()> {
+    let r = teleop_robot::report::write_report(&a.recordings, &a.out)?;
+    print!("{}", r.summary);
+    println!();
+    for f in &r.files {
+        println!("wrote {}", f.display());
     }
     Ok(())
 }

@@ -1,0 +1,881 @@
+//! The report's data: the two stations' recordings read into the series the plots draw, on
+//! one time axis, and the text summary. Pure: no drawing (see [`super::plot`]), no clock.
+//!
+//! Time axis: the robot station's clock [s since the robot started]. Robot messages are
+//! logged on it; the loop's own time (`t_s` of tuning reports, window traces, safety events)
+//! is shifted by the offset the status events show (log time − loop time); the operator's
+//! clock is aligned through the robot states it received: each is logged at its arrival, so
+//! operator time − robot `t_ns` = clock offset + one-way delay, taken as half the round trip.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use serde_json::Value;
+use teleop_common::msg::{LinkReport, LinkState, RobotState, SafetyState, SwitchOutcome};
+use teleop_common::telemetry::{self, RecordError, RecordedMessage, topics};
+
+/// Why a report could not be made.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ReportError {
+    /// A recording could not be read.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    /// The recordings given do not make one run of one robot and at most one operator.
+    #[error("{0}")]
+    Input(String),
+    /// Writing a plot or the summary failed.
+    #[error("{}: {message}", path.display())]
+    Output {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// One robot state (robot clock).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StatePoint {
+    /// [s]
+    pub t_s: f64,
+    /// Measured position [m].
+    pub pos_m: f64,
+    /// Setpoint applied by the loop [m].
+    pub setpoint_m: f64,
+    /// Measured velocity [m/s].
+    pub vel_mps: f64,
+    /// Measured contact force [N].
+    pub force_n: f64,
+    /// Gains in use `[k1, k2, k3]`.
+    pub gains: [f64; 3],
+    /// Safety state.
+    pub safety: SafetyState,
+}
+
+/// One judged window as the tuner recorded it (`/robot/shadow`), times on the report axis.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct WindowRecord {
+    /// Window index.
+    pub window: u64,
+    /// Time of the first sample [s] (report axis once read).
+    pub t0_s: f64,
+    /// Sample spacing [s].
+    pub dt_s: f64,
+    /// Gains of the window `[k1, k2, k3]`.
+    pub gains: [f64; 3],
+    /// Reference [m].
+    pub ref_m: Vec<f64>,
+    /// Rig position [m].
+    pub real_m: Vec<f64>,
+    /// Shadow position [m].
+    pub shadow_m: Vec<f64>,
+    /// Shadow ISE [m²·s] (None: rejected).
+    pub shadow_ise_m2s: Option<f64>,
+    /// Rig ISE [m²·s].
+    pub real_ise_m2s: Option<f64>,
+    /// `[evaluations, best ISE]` of the window's search.
+    #[serde(default)]
+    pub convergence: Vec<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+struct GainsJson {
+    k1: f64,
+    k2: f64,
+    k3: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+struct LedgerJson {
+    window: u64,
+    t_s: f64,
+    from: GainsJson,
+    to: GainsJson,
+    real_ise_m2s: Option<f64>,
+    shadow_ise_m2s: Option<f64>,
+    linear_ise_est_m2s: Option<f64>,
+    outcome: String,
+    reason: String,
+}
+
+/// One decision of the intelligent switch (from the robot's ledger events).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// Window judged.
+    pub window: u64,
+    /// Decision time [s].
+    pub t_s: f64,
+    /// Gains before `[k1, k2, k3]`.
+    pub from: [f64; 3],
+    /// Gains after.
+    pub to: [f64; 3],
+    /// Rig ISE of the window [m²·s].
+    pub real_ise_m2s: Option<f64>,
+    /// Shadow ISE of the candidate [m²·s].
+    pub shadow_ise_m2s: Option<f64>,
+    /// Shadow estimate for the linear gains [m²·s].
+    pub linear_ise_est_m2s: Option<f64>,
+    /// `Switched`, `Kept`, `RolledBack` or `Rejected`.
+    pub outcome: String,
+    /// The switch's reason, with its numbers.
+    pub reason: String,
+}
+
+/// A safety transition of the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetyChange {
+    /// [s]
+    pub t_s: f64,
+    /// Previous state.
+    pub from: String,
+    /// New state.
+    pub to: String,
+    /// Why.
+    pub reason: String,
+    /// Position at the transition [m].
+    pub x_m: Option<f64>,
+    /// Age of the newest command then [ms].
+    pub command_age_ms: Option<f64>,
+}
+
+/// A controlled stop as the robot measured it.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct StopRecord {
+    /// When the stop began [s] (report axis once read).
+    pub t_stop_s: f64,
+    /// Age of the newest command when it began [ms].
+    pub command_age_ms: Option<f64>,
+    /// To standstill [ms].
+    pub standstill_ms: Option<f64>,
+    /// Hold point [m].
+    pub hold_m: Option<f64>,
+    /// Past the hold point [m].
+    pub past_hold_m: Option<f64>,
+}
+
+/// One tick of the operator loop (report axis).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandPoint {
+    /// [s]
+    pub t_s: f64,
+    /// Device position mapped onto the stroke [m].
+    pub device_m: f64,
+    /// Setpoint sent [m].
+    pub setpoint_m: f64,
+    /// Force commanded to the device [N].
+    pub hand_n: f64,
+    /// Force the renderer aimed at (sensed ÷ scale, clamped) [N].
+    pub target_n: Option<f64>,
+    /// The robot's sensed force as last received [N].
+    pub robot_force_n: Option<f64>,
+}
+
+/// One link report (report axis).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkPoint {
+    /// [s]
+    pub t_s: f64,
+    /// The report.
+    pub report: LinkReport,
+}
+
+/// What one recording said about itself.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SourceInfo {
+    /// The file.
+    pub path: PathBuf,
+    /// Messages read.
+    pub messages: u64,
+    /// Messages skipped by the reader (not JSON, unknown channel).
+    pub skipped: u64,
+    /// Messages the report could not interpret (wrong shape for their topic).
+    pub unreadable: u64,
+    /// Cut off (no footer): a crash or a kill.
+    pub truncated: bool,
+    /// Last log time [s] (station clock).
+    pub last_s: f64,
+}
+
+/// Everything the plots and the summary use.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReportData {
+    /// The robot's recording.
+    pub robot: Option<SourceInfo>,
+    /// The operator's recording.
+    pub operator: Option<SourceInfo>,
+    /// Robot states (robot recording; else the states the operator received).
+    pub states: Vec<StatePoint>,
+    /// Judged windows.
+    pub windows: Vec<WindowRecord>,
+    /// Tuning reports, at their [`teleop_common::msg::TuningReport::t_s`] on the report axis.
+    pub tuning: Vec<(f64, teleop_common::msg::TuningReport)>,
+    /// Switch decisions.
+    pub decisions: Vec<Decision>,
+    /// Safety transitions.
+    pub safety: Vec<SafetyChange>,
+    /// Controlled stops.
+    pub stops: Vec<StopRecord>,
+    /// Other events worth listing: (time [s], station, text).
+    pub events: Vec<(f64, &'static str, String)>,
+    /// Robot link reports.
+    pub robot_link: Vec<LinkPoint>,
+    /// Operator link reports.
+    pub operator_link: Vec<LinkPoint>,
+    /// Operator ticks.
+    pub hand: Vec<HandPoint>,
+    /// Round trips of the robot states the operator received [µs] (arrival − command sent
+    /// − the robot's hold time), in arrival order.
+    pub rtt_us: Vec<f64>,
+    /// Robot clock − loop time [s].
+    pub loop_offset_s: f64,
+    /// Operator clock − robot clock [s], when an operator recording was aligned.
+    pub operator_offset_s: Option<f64>,
+    /// What the reader should know about the inputs.
+    pub notes: Vec<String>,
+}
+
+/// Which station wrote a recording, from its metadata.
+fn station_of(path: &Path) -> Result<String, ReportError> {
+    let mut station = None;
+    let info = telemetry::scan_recording(path, |_| {})?;
+    if let Some(s) = info.station {
+        station = Some(s);
+    }
+    station.ok_or_else(|| {
+        ReportError::Input(format!(
+            "{}: no station name in its metadata (not a teleop recording?)",
+            path.display()
+        ))
+    })
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+fn f(v: &Value, key: &str) -> Option<f64> {
+    v.get(key).and_then(Value::as_f64)
+}
+
+fn s(v: &Value, key: &str) -> String {
+    match v.get(key) {
+        Some(Value::String(x)) => x.clone(),
+        Some(Value::Null) | None => String::new(),
+        Some(x) => x.to_string(),
+    }
+}
+
+fn gains(g: GainsJson) -> [f64; 3] {
+    [g.k1, g.k2, g.k3]
+}
+
+/// Robot-side series in loop time, shifted once the offset is known.
+#[derive(Default)]
+struct RobotBuilder {
+    loop_offsets: Vec<f64>,
+    windows: Vec<WindowRecord>,
+    tuning: Vec<teleop_common::msg::TuningReport>,
+    decisions: Vec<Decision>,
+    safety: Vec<SafetyChange>,
+    stops: Vec<StopRecord>,
+    events: Vec<(f64, String)>,
+}
+
+impl ReportData {
+    /// Reads one or two recordings: the robot's and/or the operator's (told apart by their
+    /// metadata). At most one of each.
+    pub fn read(paths: &[PathBuf]) -> Result<ReportData, ReportError> {
+        if paths.is_empty() || paths.len() > 2 {
+            return Err(ReportError::Input(format!(
+                "give one or two recordings (the robot's and/or the operator's), got {}",
+                paths.len()
+            )));
+        }
+        let mut robot = None;
+        let mut operator = None;
+        for p in paths {
+            let station = station_of(p)?;
+            let slot = match station.as_str() {
+                "robot" => &mut robot,
+                "operator" => &mut operator,
+                other => {
+                    return Err(ReportError::Input(format!(
+                        "{}: recorded by station {other:?}, expected \"robot\" or \"operator\"",
+                        p.display()
+                    )));
+                }
+            };
+            if slot.is_some() {
+                return Err(ReportError::Input(format!(
+                    "two recordings of the {station} station; give at most one of each"
+                )));
+            }
+            *slot = Some(p.clone());
+        }
+        let mut d = ReportData::default();
+        if let Some(p) = &robot {
+            d.read_robot(p)?;
+        }
+        if let Some(p) = &operator {
+            d.read_operator(p, robot.is_none())?;
+        }
+        Ok(d)
+    }
+
+    fn read_robot(&mut self, path: &Path) -> Result<(), ReportError> {
+        let mut b = RobotBuilder::default();
+        let mut unreadable = 0u64;
+        let mut last_s = 0.0f64;
+        let states = &mut self.states;
+        let links = &mut self.robot_link;
+        let info = telemetry::scan_recording(path, |m: RecordedMessage| {
+            let t_s = m.t_ns as f64 * 1e-9;
+            last_s = last_s.max(t_s);
+            let ok = match m.topic.as_str() {
+                topics::ROBOT_STATE => serde_json::from_value::<RobotState>(m.value)
+                    .map(|st| states.push(state_point(t_s, &st)))
+                    .is_ok(),
+                topics::ROBOT_LINK => serde_json::from_value::<LinkReport>(m.value)
+                    .map(|report| links.push(LinkPoint { t_s, report }))
+                    .is_ok(),
+                topics::ROBOT_TUNING => serde_json::from_value(m.value)
+                    .map(|tr| b.tuning.push(tr))
+                    .is_ok(),
+                topics::ROBOT_SHADOW => serde_json::from_value::<WindowRecord>(m.value)
+                    .map(|w| b.windows.push(w))
+                    .is_ok(),
+                topics::ROBOT_EVENTS => robot_event(&mut b, t_s, &m.value),
+                _ => true,
+            };
+            if !ok {
+                unreadable += 1;
+            }
+        })?;
+        let offset = median(&mut b.loop_offsets).unwrap_or_else(|| {
+            self.notes.push(
+                "robot recording: no status event to align loop time with the clock; loop time used as is".into(),
+            );
+            0.0
+        });
+        self.loop_offset_s = offset;
+        for mut w in b.windows {
+            w.t0_s += offset;
+            self.windows.push(w);
+        }
+        self.tuning = b.tuning.into_iter().map(|t| (t.t_s + offset, t)).collect();
+        self.decisions = b
+            .decisions
+            .into_iter()
+            .map(|mut x| {
+                x.t_s += offset;
+                x
+            })
+            .collect();
+        self.safety = b
+            .safety
+            .into_iter()
+            .map(|mut x| {
+                x.t_s += offset;
+                x
+            })
+            .collect();
+        self.stops = b
+            .stops
+            .into_iter()
+            .map(|mut x| {
+                x.t_stop_s += offset;
+                x
+            })
+            .collect();
+        self.events
+            .extend(b.events.into_iter().map(|(t, e)| (t, "robot", e)));
+        self.robot = Some(SourceInfo {
+            path: path.to_owned(),
+            messages: info.messages,
+            skipped: info.skipped,
+            unreadable,
+            truncated: info.truncated,
+            last_s,
+        });
+        if info.truncated {
+            self.notes.push(format!(
+                "{} was cut off (the robot station did not finish it): read up to its last complete chunk",
+                path.display()
+            ));
+        }
+        Ok(())
+    }
+
+    fn read_operator(
+        &mut self,
+        path: &Path,
+        states_from_operator: bool,
+    ) -> Result<(), ReportError> {
+        let mut unreadable = 0u64;
+        let mut last_s = 0.0f64;
+        let mut hand = Vec::new();
+        let mut links = Vec::new();
+        let mut events = Vec::new();
+        let mut received: Vec<(f64, RobotState)> = Vec::new();
+        let info = telemetry::scan_recording(path, |m: RecordedMessage| {
+            let t_s = m.t_ns as f64 * 1e-9;
+            last_s = last_s.max(t_s);
+            let ok = match m.topic.as_str() {
+                topics::OPERATOR_TRACE => hand_point(t_s, &m.value).map(|h| hand.push(h)).is_some(),
+                topics::ROBOT_STATE => serde_json::from_value::<RobotState>(m.value)
+                    .map(|st| received.push((t_s, st)))
+                    .is_ok(),
+                topics::OPERATOR_LINK => serde_json::from_value::<LinkReport>(m.value)
+                    .map(|report| links.push(LinkPoint { t_s, report }))
+                    .is_ok(),
+                topics::OPERATOR_EVENTS => {
+                    if let Some(text) = operator_event(&m.value) {
+                        events.push((t_s, text));
+                    }
+                    true
+                }
+                _ => true,
+            };
+            if !ok {
+                unreadable += 1;
+            }
+        })?;
+        // Round trips: arrival − command sent − hold, both sent and arrival on this clock.
+        let mut rtts = Vec::with_capacity(received.len());
+        for (rx_s, st) in &received {
+            let total_s = rx_s - st.echo_sent_ns as f64 * 1e-9;
+            if st.echo_seq != 0 && total_s >= 0.0 {
+                rtts.push(((total_s - st.hold_ns as f64 * 1e-9) * 1e6).max(0.0));
+            }
+        }
+        // Operator clock − robot clock: arrival − robot send time − one way (half the RTT).
+        let mut diffs: Vec<f64> = received
+            .iter()
+            .map(|(rx_s, st)| rx_s - st.t_ns as f64 * 1e-9)
+            .collect();
+        let one_way_s = median(&mut rtts.clone()).unwrap_or(0.0) * 1e-6 / 2.0;
+        let offset = match median(&mut diffs) {
+            Some(d) => Some(d - one_way_s),
+            None => {
+                self.notes.push(
+                    "operator recording: no robot state received, so its clock is not aligned with the robot's (operator time shown as is)".into(),
+                );
+                None
+            }
+        };
+        let shift = offset.unwrap_or(0.0);
+        self.operator_offset_s = offset;
+        self.rtt_us = rtts;
+        self.hand = hand
+            .into_iter()
+            .map(|mut h| {
+                h.t_s -= shift;
+                h
+            })
+            .collect();
+        self.operator_link = links
+            .into_iter()
+            .map(|mut l| {
+                l.t_s -= shift;
+                l
+            })
+            .collect();
+        self.events
+            .extend(events.into_iter().map(|(t, e)| (t - shift, "operator", e)));
+        self.events.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if states_from_operator {
+            self.notes.push(
+                "no robot recording: positions and forces are the robot states the operator received".into(),
+            );
+            self.states = received
+                .iter()
+                .map(|(_, st)| state_point(st.t_ns as f64 * 1e-9, st))
+                .collect();
+        }
+        self.operator = Some(SourceInfo {
+            path: path.to_owned(),
+            messages: info.messages,
+            skipped: info.skipped,
+            unreadable,
+            truncated: info.truncated,
+            last_s,
+        });
+        if info.truncated {
+            self.notes.push(format!(
+                "{} was cut off (the operator station did not finish it): read up to its last complete chunk",
+                path.display()
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn state_point(t_s: f64, st: &RobotState) -> StatePoint {
+    StatePoint {
+        t_s,
+        pos_m: st.pos_m,
+        setpoint_m: st.setpoint_pos_m,
+        vel_mps: st.vel_mps,
+        force_n: st.force_n,
+        gains: st.gains,
+        safety: st.safety,
+    }
+}
+
+/// A trace row, at its log time (the operator clock when the tick sent its command).
+fn hand_point(t_s: f64, v: &Value) -> Option<HandPoint> {
+    Some(HandPoint {
+        t_s,
+        device_m: f(v, "device_m")?,
+        setpoint_m: f(v, "setpoint_m")?,
+        hand_n: f(v, "force_hand_n")?,
+        target_n: f(v, "force_target_n"),
+        robot_force_n: f(v, "robot_force_n"),
+    })
+}
+
+/// One robot event; false when its shape is not the one the robot writes.
+fn robot_event(b: &mut RobotBuilder, log_s: f64, v: &Value) -> bool {
+    match v.get("event").and_then(Value::as_str) {
+        Some("status") => {
+            if let Some(t) = f(v, "t_s") {
+                b.loop_offsets.push(log_s - t);
+            }
+            true
+        }
+        Some("safety") => {
+            let Some(t_s) = f(v, "t_s") else {
+                return false;
+            };
+            b.safety.push(SafetyChange {
+                t_s,
+                from: s(v, "from"),
+                to: s(v, "to"),
+                reason: s(v, "reason"),
+                x_m: f(v, "x_m"),
+                command_age_ms: f(v, "command_age_ms"),
+            });
+            true
+        }
+        Some("stop") => v
+            .get("figures")
+            .and_then(|x| serde_json::from_value::<StopRecord>(x.clone()).ok())
+            .map(|x| b.stops.push(x))
+            .is_some(),
+        Some("tuning") => v
+            .get("ledger")
+            .and_then(|x| serde_json::from_value::<LedgerJson>(x.clone()).ok())
+            .map(|l| {
+                b.decisions.push(Decision {
+                    window: l.window,
+                    t_s: l.t_s,
+                    from: gains(l.from),
+                    to: gains(l.to),
+                    real_ise_m2s: l.real_ise_m2s,
+                    shadow_ise_m2s: l.shadow_ise_m2s,
+                    linear_ise_est_m2s: l.linear_ise_est_m2s,
+                    outcome: l.outcome,
+                    reason: l.reason,
+                })
+            })
+            .is_some(),
+        Some("authority") => {
+            let text = match (v.get("granted"), v.get("refused")) {
+                (Some(g), _) => format!("command authority granted to session {g}"),
+                (_, Some(r)) => format!("commands of a second operator session {r} ignored"),
+                _ => return false,
+            };
+            b.events.push((log_s, text));
+            true
+        }
+        Some("link") => {
+            b.events
+                .push((log_s, format!("robot-side link {}", s(v, "state"))));
+            true
+        }
+        Some(_) => true,
+        None => false,
+    }
+}
+
+fn operator_event(v: &Value) -> Option<String> {
+    match v.get("event").and_then(Value::as_str)? {
+        "link" => Some(format!("operator-side link {}", s(v, "state"))),
+        "robot_safety" => Some(format!(
+            "operator sees robot {} ({})",
+            s(v, "state"),
+            s(v, "reason")
+        )),
+        "status" | "summary" => None,
+        other => Some(other.replace('_', " ")),
+    }
+}
+
+/// Exact percentile (nearest rank) of an ascending slice.
+pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    Some(sorted[rank.clamp(1, sorted.len()) - 1])
+}
+
+/// Tracking while armed: (samples, RMS [m], max |e| [m]) of setpoint − position.
+pub fn armed_tracking(states: &[StatePoint]) -> (usize, f64, f64) {
+    let (mut n, mut sq, mut max) = (0usize, 0.0, 0.0f64);
+    for p in states.iter().filter(|p| p.safety == SafetyState::Armed) {
+        let e = p.setpoint_m - p.pos_m;
+        n += 1;
+        sq += e * e;
+        max = max.max(e.abs());
+    }
+    let rms = if n > 0 {
+        (sq / n as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    (n, rms, max)
+}
+
+fn g3(g: [f64; 3]) -> String {
+    format!("{:>7.1} {:>7.2} {:>6.3}", g[0], g[1], g[2])
+}
+
+fn opt(v: Option<f64>, scale: f64, prec: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{:.*}", prec, x * scale),
+        _ => "-".into(),
+    }
+}
+
+fn link_line(name: &str, l: &LinkReport) -> String {
+    format!(
+        "  {name:<9} {:?}; RTT p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs; loss {:.3} % ({} lost of {}); decode errors {}; loop overruns {}, jitter p99 {:.0} µs, max {:.0} µs",
+        l.state,
+        l.rtt_p50_us,
+        l.rtt_p99_us,
+        l.rtt_p999_us,
+        l.loss_frac * 100.0,
+        l.lost,
+        l.received + l.lost,
+        l.decode_errors,
+        l.loop_overruns,
+        l.loop_jitter_p99_us,
+        l.loop_jitter_max_us,
+    )
+}
+
+/// The text summary: inputs, tracking and force, the switch list (like the paper's Table 3),
+/// latency percentiles, safety events and stops.
+pub fn summary(d: &ReportData) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let _ = writeln!(o, "# Teleoperation run report\n");
+    let _ = writeln!(o, "## Recordings");
+    for (name, src) in [("robot", &d.robot), ("operator", &d.operator)] {
+        match src {
+            Some(s) => {
+                let _ = writeln!(
+                    o,
+                    "  {name:<9} {} — {} messages over {:.1} s{}{}{}",
+                    s.path.display(),
+                    s.messages,
+                    s.last_s,
+                    if s.truncated {
+                        "; CUT OFF (no footer)"
+                    } else {
+                        ""
+                    },
+                    if s.skipped > 0 {
+                        format!("; {} skipped by the reader", s.skipped)
+                    } else {
+                        String::new()
+                    },
+                    if s.unreadable > 0 {
+                        format!("; {} not understood by the report", s.unreadable)
+                    } else {
+                        String::new()
+                    },
+                );
+            }
+            None => {
+                let _ = writeln!(o, "  {name:<9} (none given)");
+            }
+        }
+    }
+    if let Some(off) = d.operator_offset_s {
+        let _ = writeln!(
+            o,
+            "  time axis: robot clock; operator clock aligned through received states (operator − robot = {off:.3} s)"
+        );
+    }
+    for n in &d.notes {
+        let _ = writeln!(o, "  note: {n}");
+    }
+
+    let _ = writeln!(o, "\n## Tracking and force");
+    let (n, rms, max) = armed_tracking(&d.states);
+    if n > 0 {
+        let _ = writeln!(
+            o,
+            "  servo while armed: {n} states, setpoint − position RMS {:.2} mm, max {:.2} mm",
+            rms * 1e3,
+            max * 1e3
+        );
+    } else {
+        let _ = writeln!(o, "  the robot was never armed in the recording");
+    }
+    let fmax = d.states.iter().map(|p| p.force_n).fold(0.0f64, f64::max);
+    let _ = writeln!(o, "  largest sensed contact force {fmax:.1} N");
+    if !d.hand.is_empty() {
+        let hmax = d.hand.iter().map(|h| h.hand_n.abs()).fold(0.0f64, f64::max);
+        let _ = writeln!(o, "  largest force in the hand {hmax:.2} N");
+    }
+
+    let _ = writeln!(o, "\n## Intelligent switch (cf. the paper's Table 3)");
+    let count = |k: &str| d.decisions.iter().filter(|x| x.outcome == k).count();
+    let evals: u64 = d.tuning.last().map_or(0, |t| t.1.evaluations);
+    let _ = writeln!(
+        o,
+        "  {} windows judged: {} switched, {} rolled back, {} kept, {} rejected; {} shadow evaluations in the last search",
+        d.decisions.len(),
+        count("Switched"),
+        count("RolledBack"),
+        count("Kept"),
+        count("Rejected"),
+        evals
+    );
+    let changes: Vec<&Decision> = d
+        .decisions
+        .iter()
+        .filter(|x| x.outcome == "Switched" || x.outcome == "RolledBack")
+        .collect();
+    if changes.is_empty() {
+        let _ = writeln!(o, "  no switch: the gains stayed as they started");
+    } else {
+        let _ = writeln!(
+            o,
+            "  {:>6} {:>8}  {:<10} {:>23} -> {:>23}  {:>11} {:>11}",
+            "window",
+            "t [s]",
+            "outcome",
+            "from K1, K2, K3",
+            "to K1, K2, K3",
+            "rig ISE",
+            "shadow ISE"
+        );
+        let _ = writeln!(o, "  {:>88}", "[mm²·s]     [mm²·s]");
+        for x in changes {
+            let _ = writeln!(
+                o,
+                "  {:>6} {:>8.2}  {:<10} {} -> {}  {:>11} {:>11}",
+                x.window,
+                x.t_s,
+                x.outcome,
+                g3(x.from),
+                g3(x.to),
+                opt(x.real_ise_m2s, 1e6, 2),
+                opt(x.shadow_ise_m2s, 1e6, 2)
+            );
+            let _ = writeln!(o, "  {:>6} {:>8}  {}", "", "", x.reason);
+        }
+    }
+    if !d.tuning.is_empty() {
+        let first = d.tuning.first().map(|t| t.1.real_ise_m2s * 1e6);
+        let last = d.tuning.last().map(|t| t.1.real_ise_m2s * 1e6);
+        let _ = writeln!(
+            o,
+            "  rig ISE per window: first {} mm²·s, last {} mm²·s",
+            opt(first, 1.0, 2),
+            opt(last, 1.0, 2)
+        );
+    }
+
+    let _ = writeln!(o, "\n## Latency");
+    if !d.rtt_us.is_empty() {
+        let mut v = d.rtt_us.clone();
+        v.sort_by(f64::total_cmp);
+        let p = |q| opt(percentile(&v, q), 1.0, 0);
+        let _ = writeln!(
+            o,
+            "  round trip of {} robot states (operator-side, hold time removed): p50 {} µs, p90 {} µs, p99 {} µs, p99.9 {} µs, max {} µs",
+            v.len(),
+            p(0.5),
+            p(0.9),
+            p(0.99),
+            p(0.999),
+            opt(v.last().copied(), 1.0, 0)
+        );
+    }
+    for (name, links) in [("robot", &d.robot_link), ("operator", &d.operator_link)] {
+        if let Some(l) = links.last() {
+            let _ = writeln!(o, "{}", link_line(name, &l.report));
+        }
+        let degraded = links
+            .windows(2)
+            .filter(|w| w[0].report.state != w[1].report.state)
+            .count();
+        if !links.is_empty() {
+            let lost_s: f64 = links
+                .windows(2)
+                .filter(|w| w[0].report.state == LinkState::Lost)
+                .map(|w| w[1].t_s - w[0].t_s)
+                .sum();
+            let _ = writeln!(
+                o,
+                "  {:<9} {} link-state changes, {:.2} s Lost",
+                "", degraded, lost_s
+            );
+        }
+    }
+
+    let _ = writeln!(o, "\n## Safety");
+    if d.safety.is_empty() {
+        let _ = writeln!(o, "  no safety transition recorded");
+    }
+    for x in &d.safety {
+        let _ = writeln!(
+            o,
+            "  {:>8.3} s  {} -> {} ({}){}{}",
+            x.t_s,
+            x.from,
+            x.to,
+            x.reason,
+            x.x_m
+                .map_or(String::new(), |v| format!(" at {:.1} mm", v * 1e3)),
+            x.command_age_ms
+                .map_or(String::new(), |v| format!(", newest command {v:.1} ms old"))
+        );
+    }
+    for x in &d.stops {
+        let _ = writeln!(
+            o,
+            "  stop at {:.3} s: detected with the newest command {} ms old, standstill after {} ms, {} mm past the hold point",
+            x.t_stop_s,
+            opt(x.command_age_ms, 1.0, 1),
+            opt(x.standstill_ms, 1.0, 0),
+            opt(x.past_hold_m, 1e3, 2)
+        );
+    }
+    if !d.events.is_empty() {
+        let _ = writeln!(o, "\n## Events");
+        let shown = 40;
+        for (t, who, text) in d.events.iter().take(shown) {
+            let _ = writeln!(o, "  {t:>8.3} s  {who:<8} {text}");
+        }
+        if d.events.len() > shown {
+            let _ = writeln!(o, "  … {} more", d.events.len() - shown);
+        }
+    }
+    o
+}
+
+/// Outcome of a tuning report as the plots colour it.
+pub fn is_change(o: SwitchOutcome) -> bool {
+    matches!(o, SwitchOutcome::Switched | SwitchOutcome::RolledBack)
+}

@@ -1,0 +1,338 @@
+//! The report on recordings made here with the stations' own recorder: known states, windows,
+//! decisions, events and round trips in; the figures, the time alignment and the files out.
+
+use std::path::PathBuf;
+
+use serde_json::json;
+use teleop_common::msg::{
+    LinkReport, LinkState, RobotState, SafetyReason, SafetyState, Station, SwitchOutcome,
+    TuningReport,
+};
+use teleop_common::telemetry::{Recorder, topics};
+
+use super::data::{ReportData, percentile};
+use super::write_report;
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("teleop-report-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn state(
+    seq: u64,
+    t_ns: u64,
+    pos_m: f64,
+    vel_mps: f64,
+    force_n: f64,
+    gains: [f64; 3],
+) -> RobotState {
+    RobotState {
+        seq,
+        t_ns,
+        echo_seq: seq,
+        echo_sent_ns: 0,
+        hold_ns: 0,
+        echo_session_id: 7,
+        pos_m,
+        vel_mps,
+        setpoint_pos_m: pos_m + 0.001,
+        force_n,
+        force_saturated: false,
+        p1_pa: 5e6,
+        p2_pa: 5e6,
+        u_v: 0.0,
+        gains,
+        safety: if seq < 9000 {
+            SafetyState::Armed
+        } else {
+            SafetyState::Holding
+        },
+        safety_reason: SafetyReason::None,
+        authority_session_id: 7,
+    }
+}
+
+fn link(station: Station, t_ns: u64, state: LinkState) -> LinkReport {
+    LinkReport {
+        station,
+        t_ns,
+        state,
+        rtt_p50_us: 180.0,
+        rtt_p99_us: 500.0,
+        rtt_p999_us: 900.0,
+        rtt_last_us: 170.0,
+        jitter_us: 20.0,
+        loss_frac: 0.0,
+        stale_ms: 1.0,
+        received: 1000,
+        lost: 0,
+        decode_errors: 0,
+        loop_overruns: 3,
+        loop_jitter_p99_us: 40.0,
+        loop_jitter_max_us: 300.0,
+    }
+}
+
+const A: [f64; 3] = [30.0, 3.0, 0.1];
+const B: [f64; 3] = [80.0, 9.5, 0.45];
+/// Loop time + this = robot clock.
+const LOOP_OFFSET_S: f64 = 0.25;
+/// Operator clock − robot clock.
+const OP_OFFSET_S: f64 = 3.0;
+/// Round trip of every state in the operator recording.
+const RTT_US: u64 = 400;
+
+/// 10 s of robot recording: a contact squeeze and release, a switch A → B at loop time 4 s,
+/// a safety stop at 9 s.
+fn robot_recording(dir: &std::path::Path) -> PathBuf {
+    let path = dir.join("robot.mcap");
+    let mut r = Recorder::create(&path, "robot", 0).unwrap();
+    for k in 1..10_000u64 {
+        let t = k as f64 * 1e-3;
+        let phase = (t / 10.0 * std::f64::consts::TAU).sin();
+        let gains = if t >= 4.0 + LOOP_OFFSET_S { B } else { A };
+        let (pos, vel) = (0.5 + 0.05 * phase, 0.05 * phase.cos());
+        let force = if pos > 0.51 {
+            2e4 * (pos - 0.51) + if vel > 0.0 { 20.0 } else { 0.0 }
+        } else {
+            0.0
+        };
+        r.record(
+            topics::ROBOT_STATE,
+            k * 1_000_000,
+            &state(k, k * 1_000_000, pos, vel, force, gains),
+        )
+        .unwrap();
+        if k % 100 == 0 {
+            let st = if (5000..6000).contains(&k) {
+                LinkState::Degraded
+            } else {
+                LinkState::Healthy
+            };
+            r.record(
+                topics::ROBOT_LINK,
+                k * 1_000_000,
+                &link(Station::Robot, k * 1_000_000, st),
+            )
+            .unwrap();
+        }
+        if k % 1000 == 0 {
+            r.record(
+                topics::ROBOT_EVENTS,
+                k * 1_000_000,
+                &json!({"event": "status", "t_s": t - LOOP_OFFSET_S}),
+            )
+            .unwrap();
+        }
+    }
+    for w in 0..4u64 {
+        let t_end = 2.0 * (w + 1) as f64;
+        let outcome = if w == 1 {
+            SwitchOutcome::Switched
+        } else {
+            SwitchOutcome::Kept
+        };
+        let t_ns = ((t_end + LOOP_OFFSET_S) * 1e9) as u64;
+        r.record(
+            topics::ROBOT_TUNING,
+            t_ns,
+            &TuningReport {
+                window: w,
+                t_s: t_end,
+                gains: if w >= 1 { B } else { A },
+                candidate: Some(B),
+                real_ise_m2s: 4e-5 / (w + 1) as f64,
+                shadow_ise_m2s: Some(1e-5),
+                linear_ise_est_m2s: 4e-5,
+                outcome,
+                evaluations: 60,
+                rejected: 5,
+            },
+        )
+        .unwrap();
+        let n = 400;
+        r.record(
+            topics::ROBOT_SHADOW,
+            t_ns,
+            &json!({
+                "window": w, "t0_s": t_end - 2.0, "dt_s": 0.005, "gains": A,
+                "ref_m": vec![0.5; n], "real_m": vec![0.499; n], "shadow_m": vec![0.4995; n],
+                "shadow_ise_m2s": 1e-5, "real_ise_m2s": 4e-5,
+                "convergence": [[10.0, 3e-5], [30.0, 2e-5], [60.0, 1e-5]],
+            }),
+        )
+        .unwrap();
+        r.record(
+            topics::ROBOT_EVENTS,
+            t_ns,
+            &json!({"event": "tuning", "ledger": {
+                "window": w, "t_s": t_end,
+                "from": {"k1": A[0], "k2": A[1], "k3": A[2]},
+                "to": if w == 1 { json!({"k1": B[0], "k2": B[1], "k3": B[2]}) } else { json!({"k1": A[0], "k2": A[1], "k3": A[2]}) },
+                "real_ise_m2s": 4e-5, "shadow_ise_m2s": 1e-5, "linear_ise_est_m2s": null,
+                "outcome": if w == 1 { "Switched" } else { "Kept" }, "reason": "better by 75 %",
+            }}),
+        )
+        .unwrap();
+    }
+    r.record(
+        topics::ROBOT_EVENTS,
+        9_000_000_000,
+        &json!({"event": "safety", "t_s": 9.0 - LOOP_OFFSET_S, "from": "Armed", "to": "Stopping",
+                "reason": "StaleCommand", "x_m": 0.5, "command_age_ms": 21.0}),
+    )
+    .unwrap();
+    r.record(
+        topics::ROBOT_EVENTS,
+        9_300_000_000,
+        &json!({"event": "stop", "figures": {"t_stop_s": 9.0 - LOOP_OFFSET_S, "command_age_ms": 21.0,
+                "standstill_ms": 130.0, "hold_m": 0.5, "past_hold_m": 0.0004}}),
+    )
+    .unwrap();
+    r.finish().unwrap();
+    path
+}
+
+/// The operator's side of the same run: its clock runs OP_OFFSET_S ahead; every state
+/// arrives RTT/2 after the robot sent it, and answers a command sent RTT before arrival.
+fn operator_recording(dir: &std::path::Path) -> PathBuf {
+    let path = dir.join("operator.mcap");
+    let mut r = Recorder::create(&path, "operator", 0).unwrap();
+    let off_ns = (OP_OFFSET_S * 1e9) as u64;
+    for k in 1..10_000u64 {
+        let robot_ns = k * 1_000_000;
+        let rx_ns = robot_ns + off_ns + RTT_US * 500;
+        let mut st = state(k, robot_ns, 0.5, 0.0, 0.0, A);
+        st.echo_sent_ns = rx_ns - RTT_US * 1000 - 50_000;
+        st.hold_ns = 50_000;
+        r.record(topics::ROBOT_STATE, rx_ns, &st).unwrap();
+        let t_s = rx_ns as f64 * 1e-9;
+        r.record(
+            topics::OPERATOR_TRACE,
+            rx_ns,
+            &json!({"t_s": t_s, "device_m": 0.5, "setpoint_m": 0.5, "force_hand_n": 1.0,
+                    "force_target_n": 1.0, "robot_force_n": 35.0}),
+        )
+        .unwrap();
+        if k % 100 == 0 {
+            r.record(
+                topics::OPERATOR_LINK,
+                rx_ns,
+                &link(Station::Operator, rx_ns, LinkState::Healthy),
+            )
+            .unwrap();
+        }
+    }
+    r.finish().unwrap();
+    path
+}
+
+#[test]
+fn both_recordings_give_every_plot_aligned_figures_and_the_switch_list() {
+    let dir = scratch("both");
+    let robot = robot_recording(&dir);
+    let op = operator_recording(&dir);
+    let d = ReportData::read(&[op.clone(), robot.clone()]).unwrap();
+    // Loop time shifted onto the robot clock by the status events.
+    assert!(
+        (d.loop_offset_s - LOOP_OFFSET_S).abs() < 1e-9,
+        "{}",
+        d.loop_offset_s
+    );
+    assert!((d.tuning[0].0 - (2.0 + LOOP_OFFSET_S)).abs() < 1e-9);
+    assert!((d.windows[1].t0_s - (2.0 + LOOP_OFFSET_S)).abs() < 1e-9);
+    assert!((d.safety[0].t_s - 9.0).abs() < 1e-9);
+    // Operator clock aligned within a microsecond (its offset and half the round trip).
+    let off = d.operator_offset_s.unwrap();
+    assert!((off - OP_OFFSET_S).abs() < 1e-6, "{off}");
+    assert!(
+        (d.hand[0].t_s - (0.001 + RTT_US as f64 * 0.5e-6)).abs() < 1e-6,
+        "{}",
+        d.hand[0].t_s
+    );
+    // Round trips: arrival − sent − hold.
+    assert_eq!(d.rtt_us.len(), 9999);
+    let mut v = d.rtt_us.clone();
+    v.sort_by(f64::total_cmp);
+    assert!((percentile(&v, 0.99).unwrap() - RTT_US as f64).abs() < 1e-3);
+
+    let out = dir.join("report");
+    let r = write_report(&[robot, op], &out).unwrap();
+    assert!(r.skipped.is_empty(), "{:?}", r.skipped);
+    for name in [
+        "position.png",
+        "force_position.png",
+        "hand_force.png",
+        "ise.png",
+        "convergence.png",
+        "gains.png",
+        "rtt.png",
+        "link.png",
+        "summary.txt",
+    ] {
+        let p = out.join(name);
+        let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        if name.ends_with(".png") {
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}");
+            assert!(bytes.len() > 10_000, "{name}: {} bytes", bytes.len());
+        }
+    }
+    let s = &r.summary;
+    assert!(
+        s.contains("4 windows judged: 1 switched, 0 rolled back, 3 kept"),
+        "{s}"
+    );
+    assert!(
+        s.contains("   30.0    3.00  0.100 ->    80.0    9.50  0.450"),
+        "{s}"
+    );
+    assert!(s.contains("p50 400 µs"), "{s}");
+    assert!(s.contains("Armed -> Stopping (StaleCommand)"), "{s}");
+    assert!(s.contains("standstill after 130 ms"), "{s}");
+    assert!(
+        s.contains("servo while armed: 8999 states, setpoint − position RMS 1.00 mm"),
+        "{s}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("summary.txt")).unwrap(),
+        *s
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_operator_recording_alone_still_reports_and_says_what_is_missing() {
+    let dir = scratch("op");
+    let op = operator_recording(&dir);
+    let r = write_report(&[op], &dir.join("report")).unwrap();
+    assert!(r.summary.contains("no robot recording"), "{}", r.summary);
+    assert!(
+        r.skipped.iter().any(|s| s.starts_with("ise.png")),
+        "{:?}",
+        r.skipped
+    );
+    assert!(r.skipped.iter().any(|s| s.starts_with("convergence.png")));
+    assert!(dir.join("report/position.png").exists());
+    assert!(dir.join("report/rtt.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_inputs_are_refused_with_the_reason() {
+    let dir = scratch("bad");
+    let robot = robot_recording(&dir);
+    let e = write_report(&[robot.clone(), robot], &dir.join("r")).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("two recordings of the robot station"),
+        "{e}"
+    );
+    let e = write_report(&[], &dir.join("r")).unwrap_err();
+    assert!(e.to_string().contains("one or two recordings"), "{e}");
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file at all").unwrap();
+    assert!(write_report(&[junk], &dir.join("r")).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}
