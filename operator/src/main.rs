@@ -85,6 +85,10 @@ struct RunArgs {
     /// the end), logs on stderr; the operator's enable is on from the start.
     #[arg(long)]
     headless: bool,
+    /// With the UI: start with the operator's enable on, so the deadman alone arms the robot
+    /// (as --headless does); for demos and scripted intents. Without it, press a to arm.
+    #[arg(long)]
+    enabled: bool,
     /// With the UI: where the logs go (the screen belongs to the UI).
     #[arg(long, default_value = "teleop-operator.log")]
     log_file: PathBuf,
@@ -256,6 +260,7 @@ fn run(a: RunArgs) -> Result<()> {
         duration_s: a.duration_s,
         stop,
         ui: !a.headless,
+        enabled_at_start: a.enabled,
         trace_csv: a.trace_csv,
         record: a.record,
     })?;

@@ -66,6 +66,9 @@ pub struct OperatorRun {
     pub duration_s: Option<f64>,
     /// Set (e.g. by a signal) to stop.
     pub stop: Arc<AtomicBool>,
+    /// The operator's enable is on from the start (the deadman alone arms the robot);
+    /// otherwise the UI's arm key turns it on. Headless runs always start enabled.
+    pub enabled_at_start: bool,
     /// Show the terminal UI (otherwise headless: JSON lines on stdout).
     pub ui: bool,
     /// Write one CSV row per tick here.
@@ -83,6 +86,7 @@ impl std::fmt::Debug for OperatorRun {
             .field("session_id", &self.session_id)
             .field("duration_s", &self.duration_s)
             .field("ui", &self.ui)
+            .field("enabled_at_start", &self.enabled_at_start)
             .field("trace_csv", &self.trace_csv)
             .field("record", &self.record)
             .finish()
@@ -315,7 +319,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let loop_overruns = Arc::new(AtomicU64::new(0));
     let io_overruns = Arc::clone(&loop_overruns);
     let controls = Arc::new(Controls {
-        enabled: AtomicBool::new(!r.ui),
+        enabled: AtomicBool::new(!r.ui || r.enabled_at_start),
         stops: AtomicU64::new(0),
     });
     let view = Arc::new(Mutex::new(UiView {
@@ -394,12 +398,14 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     if s.pc.damping_n_s_per_m > 0.0 {
                         pc_active_ticks += 1;
                     }
-                    if let Some((st, _)) = s.state
+                    if let Some((st, rx_s)) = s.state
                         && st.seq != last_state_seq
                     {
                         last_state_seq = st.seq;
                         if let Some(r) = io_rec.as_ref() {
-                            r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: s.cmd.sent_ns, msg: Message::State(st) });
+                            // Logged at its arrival (the operator clock, like `echo_sent_ns`):
+                            // the report takes each state's round trip from it.
+                            r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: (rx_s * 1e9) as u64, msg: Message::State(st) });
                         }
                         let (seq, sp) = setpoints[(st.echo_seq % 4096) as usize];
                         if seq == st.echo_seq && st.safety == SafetyState::Armed {

@@ -29,6 +29,23 @@ pub enum Script {
         /// `[t_s, x_m]`, times increasing.
         points: Vec<[f64; 2]>,
     },
+    /// One motion after another: each step's motion rules from its `from_s` until the next
+    /// step's (the first step's also before its `from_s`). Times inside each motion are
+    /// absolute, like everywhere else.
+    Sequence {
+        /// The steps, `from_s` not decreasing.
+        steps: Vec<Step>,
+    },
+}
+
+/// One step of a [`Script::Sequence`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Step {
+    /// When this step's motion takes over [s].
+    pub from_s: f64,
+    /// The motion.
+    pub motion: Script,
 }
 
 impl Script {
@@ -57,9 +74,83 @@ impl Script {
     /// The names of the built-in scripts.
     pub const BUILTIN: [&'static str; 4] = ["hold", "sine", "contact-slow", "contact-fast"];
 
+    /// Checks that every time and position is finite, waypoint and step times do not
+    /// decrease and sine frequencies are ≥ 0; the error names the key under `key`
+    /// (`motion.points[2]`, `motion.steps[1].motion.freq_hz`).
+    pub fn validate(&self, key: &str) -> Result<(), String> {
+        let fin = |k: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("{key}.{k} must be finite (got {v})"))
+            }
+        };
+        match self {
+            Script::Hold { pos_m } => fin("pos_m", *pos_m),
+            Script::Sine {
+                center_m,
+                amplitude_m,
+                freq_hz,
+                start_s,
+            } => {
+                fin("center_m", *center_m)?;
+                fin("amplitude_m", *amplitude_m)?;
+                fin("start_s", *start_s)?;
+                if freq_hz.is_finite() && *freq_hz >= 0.0 {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "{key}.freq_hz must be finite and ≥ 0 (got {freq_hz})"
+                    ))
+                }
+            }
+            Script::Waypoints { points } => {
+                for (i, p) in points.iter().enumerate() {
+                    fin(&format!("points[{i}]"), p[0])?;
+                    fin(&format!("points[{i}]"), p[1])?;
+                }
+                match points.windows(2).position(|w| w[1][0] < w[0][0]) {
+                    Some(i) => Err(format!(
+                        "{key}.points times must not decrease (points[{}] at {} s after {} s)",
+                        i + 1,
+                        points[i + 1][0],
+                        points[i][0]
+                    )),
+                    None => Ok(()),
+                }
+            }
+            Script::Sequence { steps } => {
+                if steps.is_empty() {
+                    return Err(format!("{key}.steps must not be empty"));
+                }
+                for (i, st) in steps.iter().enumerate() {
+                    fin(&format!("steps[{i}].from_s"), st.from_s)?;
+                    st.motion.validate(&format!("{key}.steps[{i}].motion"))?;
+                }
+                match steps.windows(2).position(|w| w[1].from_s < w[0].from_s) {
+                    Some(i) => Err(format!(
+                        "{key}.steps from_s must not decrease (steps[{}] from {} s after {} s)",
+                        i + 1,
+                        steps[i + 1].from_s,
+                        steps[i].from_s
+                    )),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+
     /// Setpoint position and velocity at `t_s`.
     pub fn at(&self, t_s: f64) -> (f64, f64) {
         match self {
+            Script::Sequence { steps } => {
+                let step = steps
+                    .iter()
+                    .rev()
+                    .find(|s| s.from_s <= t_s)
+                    .or_else(|| steps.first());
+                step.map_or((0.5, 0.0), |s| s.motion.at(t_s))
+            }
             Script::Hold { pos_m } => (*pos_m, 0.0),
             Script::Sine {
                 center_m,

@@ -321,38 +321,9 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
                 Err(format!("intent: {key} must be finite (got {v})"))
             }
         };
-        match &self.motion {
-            Script::Hold { pos_m } => fin("motion.pos_m", *pos_m)?,
-            Script::Sine {
-                center_m,
-                amplitude_m,
-                freq_hz,
-                start_s,
-            } => {
-                fin("motion.center_m", *center_m)?;
-                fin("motion.amplitude_m", *amplitude_m)?;
-                fin("motion.start_s", *start_s)?;
-                if !(freq_hz.is_finite() && *freq_hz >= 0.0) {
-                    return Err(format!(
-                        "intent: motion.freq_hz must be finite and ≥ 0 (got {freq_hz})"
-                    ));
-                }
-            }
-            Script::Waypoints { points } => {
-                for (i, p) in points.iter().enumerate() {
-                    fin(&format!("motion.points[{i}]"), p[0])?;
-                    fin(&format!("motion.points[{i}]"), p[1])?;
-                }
-                if let Some(i) = points.windows(2).position(|w| w[1][0] < w[0][0]) {
-                    return Err(format!(
-                        "intent: motion.points times must not decrease (points[{}] at {} s after {} s)",
-                        i + 1,
-                        points[i + 1][0],
-                        points[i][0]
-                    ));
-                }
-            }
-        }
+        self.motion
+            .validate("motion")
+            .map_err(|e| format!("intent: {e}"))?;
         if let Deadman::PressAt(t) = self.deadman {
             fin("deadman_at_s", t)?;
         }
@@ -986,6 +957,39 @@ mod tests {
             Intent::EXAMPLE_TOML.replace("[motion]", "[intent.motion]")
         );
         assert!(toml::from_str::<Outer>(&nested).is_ok());
+    }
+
+    #[test]
+    fn the_demo_intent_runs_its_steps_in_order_and_bad_sequences_are_named() {
+        let i = Intent::from_toml(include_str!("../../../deploy/demo/intent.toml")).unwrap();
+        let at = |t: f64| i.at(t).0;
+        assert_eq!(at(0.0), 0.0);
+        assert!((at(6.5) - 0.05).abs() < 1e-12, "{}", at(6.5));
+        assert!((at(13.0) + 0.045).abs() < 1e-12, "{}", at(13.0));
+        // The sine takes over at 14 s from its centre, 80 mm amplitude at 0.5 Hz.
+        assert!((at(14.0) + 0.09).abs() < 1e-12);
+        assert!((at(14.5) - (-0.09 + 0.08)).abs() < 1e-12, "{}", at(14.5));
+        assert!((at(15.5) - (-0.09 - 0.08)).abs() < 1e-12, "{}", at(15.5));
+        assert!(i.deadman.pressed(0.7) && !i.deadman.pressed(0.6));
+        // It round-trips through the file format.
+        assert_eq!(Intent::from_toml(&i.to_toml().unwrap()).unwrap(), i);
+        let bad = |motion: &str| {
+            Intent::from_toml(&format!("deadman_at_s = 0.5\n[motion]\n{motion}")).unwrap_err()
+        };
+        let e = bad("kind = \"sequence\"\nsteps = []\n");
+        assert!(e.contains("motion.steps must not be empty"), "{e}");
+        let e = bad(
+            "kind = \"sequence\"\nsteps = [{ from_s = 2.0, motion = { kind = \"hold\", pos_m = 0.0 } }, { from_s = 1.0, motion = { kind = \"hold\", pos_m = 0.0 } }]\n",
+        );
+        assert!(e.contains("motion.steps from_s must not decrease"), "{e}");
+        let e = bad(
+            "kind = \"sequence\"\nsteps = [{ from_s = 0.0, motion = { kind = \"sine\", center_m = 0.0, amplitude_m = 0.1, freq_hz = -1.0 } }]\n",
+        );
+        assert!(e.contains("motion.steps[0].motion.freq_hz"), "{e}");
+        let e = bad(
+            "kind = \"sequence\"\nsteps = [{ from_s = 0.0, motion = { kind = \"hold\", pos_m = 0.0, speed = 1.0 } }]\n",
+        );
+        assert!(e.contains("speed"), "{e}");
     }
 
     #[test]
