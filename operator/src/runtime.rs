@@ -93,6 +93,10 @@ impl std::fmt::Debug for OperatorRun {
     }
 }
 
+/// Most commands the publisher sends in one wake-up: a backlog beyond it (the publisher was
+/// not scheduled for a while) is skipped, oldest first; the robot keeps only the newest.
+const MAX_BURST: usize = 3;
+
 /// The header of the per-tick trace (`--trace-csv`).
 pub const TRACE_HEADER: &str = "t_s,device_m,setpoint_m,deadman,clutch,enabled,robot_pos_m,robot_force_n,robot_safety,state_age_ms,force_target_n,force_hand_n,force_status,pc_damping_n_s_per_m,pc_energy_j,link_ok";
 
@@ -317,7 +321,9 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let link_ok = Arc::new(AtomicBool::new(false));
     let done = Arc::new(AtomicBool::new(false));
     let loop_overruns = Arc::new(AtomicU64::new(0));
+    let loop_realtime = Arc::new(AtomicBool::new(false));
     let io_overruns = Arc::clone(&loop_overruns);
+    let io_realtime = Arc::clone(&loop_realtime);
     let controls = Arc::new(Controls {
         enabled: AtomicBool::new(!r.ui || r.enabled_at_start),
         stops: AtomicU64::new(0),
@@ -353,6 +359,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut next_view_s = 0.0;
             let mut newest: Option<OpSample> = None;
             let mut sent = 0u64;
+            let mut superseded = 0u64;
             let mut errors = 0u64;
             let mut max_force = 0.0f64;
             let mut pc_active_ticks = 0u64;
@@ -378,12 +385,19 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 let finished = io_done.load(Ordering::Acquire);
                 while let Ok(s) = rx.pop() {
                     setpoints[(s.cmd.seq % 4096) as usize] = (s.cmd.seq, s.cmd.setpoint_pos_m);
-                    match cmd_pub.send(&Message::Command(s.cmd)) {
-                        Ok(()) => sent += 1,
-                        Err(e) => {
-                            errors += 1;
-                            if errors == 1 {
-                                tracing::warn!("publishing a command: {e}");
+                    // After a stall of this thread the queue holds a backlog: the robot keeps
+                    // only the newest command, so send the last few and skip the rest (still
+                    // traced and recorded) instead of bursting stale setpoints onto the link.
+                    if rx.slots() >= MAX_BURST {
+                        superseded += 1;
+                    } else {
+                        match cmd_pub.send(&Message::Command(s.cmd)) {
+                            Ok(()) => sent += 1,
+                            Err(e) => {
+                                errors += 1;
+                                if errors == 1 {
+                                    tracing::warn!("publishing a command: {e}");
+                                }
                             }
                         }
                     }
@@ -529,7 +543,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     };
                     let rms = if tracking.n > 0 { (tracking.sum_sq / tracking.n as f64).sqrt() } else { f64::NAN };
                     let summary = json!({
-                        "event": "summary", "station": "operator", "commands_sent": sent, "publish_errors": errors,
+                        "event": "summary", "station": "operator", "commands_sent": sent, "commands_superseded": superseded, "publish_errors": errors,
                         "rtt_p50_us": st.map(|s| s.rtt_p50_us), "rtt_p99_us": st.map(|s| s.rtt_p99_us), "rtt_p999_us": st.map(|s| s.rtt_p999_us),
                         "rtt_total_p50_us": rtt_total.map(|t| t.0), "rtt_total_p99_us": rtt_total.map(|t| t.1),
                         "loss_frac": st.map(|s| s.loss_frac), "received": st.map(|s| s.received), "lost": st.map(|s| s.lost),
@@ -539,6 +553,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         "passivity_active_ticks": pc_active_ticks,
                         "passivity_energy_j": newest.map(|s| s.pc.energy_j),
                         "loop_overruns": io_overruns.load(Ordering::Acquire),
+                        "loop_realtime": io_realtime.load(Ordering::Acquire),
                         "recording": io_rec.as_ref().map(|r| json!({"failed": r.failed(), "dropped": r.dropped()})),
                     });
                     if !headless {
@@ -562,11 +577,22 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let lp_controls = Arc::clone(&controls);
     let lp_done = Arc::new(AtomicBool::new(false));
     let lp_overruns = Arc::clone(&loop_overruns);
+    let lp_realtime = Arc::clone(&loop_realtime);
     let lp_done_flag = Arc::clone(&lp_done);
     let mut slot_r: SlotReader<RobotState> = slot_r;
     let lp = std::thread::Builder::new()
         .name("operator-loop".into())
         .spawn(move || {
+            if lp_cfg.rt_priority > 0 {
+                let granted = make_realtime(lp_cfg.rt_priority);
+                lp_realtime.store(granted, Ordering::Release);
+                if !granted {
+                    tracing::warn!(
+                        priority = lp_cfg.rt_priority,
+                        "SCHED_FIFO refused (needs CAP_SYS_NICE or RLIMIT_RTPRIO): the operator loop runs at normal priority"
+                    );
+                }
+            }
             let dt = lp_cfg.period_ms * 1e-3;
             let period = Duration::from_secs_f64(dt);
             let limits = device.limits();
@@ -593,6 +619,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let stop_ticks = (0.1 / dt).ceil() as u64;
             let mut gate = DeadmanGate::default();
             let mut overruns = 0u64;
+            let mut last_sample: Option<OpSample> = None;
             while !stop.load(Ordering::Acquire) && max_ticks.is_none_or(|m| tick < m) {
                 let deadline = start + period.mul_f64(tick as f64);
                 let now = Instant::now();
@@ -669,7 +696,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         .as_ref()
                         .map_or(0, |(_, a)| now_ns.saturating_sub((a * 1e9) as u64)),
                 };
-                let _ = tx.push(OpSample {
+                let sample = OpSample {
                     cmd,
                     t_s,
                     sp,
@@ -682,7 +709,9 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     state_age_s,
                     link_ok,
                     device_fault,
-                });
+                };
+                last_sample = Some(sample);
+                let _ = tx.push(sample);
                 wake.unpark();
                 if f.status == ForceStatus::Clamped
                     && f.over_continuous
@@ -691,6 +720,19 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     tracing::warn!(force_n = f.force_n, "rendered force at the device limit");
                 }
                 tick += 1;
+            }
+            // Leaving: a last command with the deadman released and a stop request, so the
+            // robot stops because the operator let go (OperatorStop), not because the stream
+            // went stale or the station vanished.
+            if let Some(mut last) = last_sample {
+                last.cmd.seq = tick + 1;
+                last.cmd.sent_ns = clock.elapsed().as_nanos() as u64;
+                last.cmd.deadman = false;
+                last.cmd.stop_request = true;
+                last.sp.deadman = false;
+                last.force_hand_n = 0.0;
+                let _ = tx.push(last);
+                wake.unpark();
             }
             // Leave the hand free.
             if let Err(e) = device.command_force([0.0; 3]) {
@@ -766,4 +808,22 @@ fn run_ui(
         }
     }
     Ok(())
+}
+
+/// Asks for SCHED_FIFO at `priority` (1..=99) for the calling thread; returns whether it was
+/// granted.
+fn make_realtime(priority: u8) -> bool {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let Ok(p) = ThreadPriority::try_from(priority.min(99)) else {
+        return false;
+    };
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        p,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .is_ok()
 }

@@ -50,6 +50,9 @@ pub struct OperatorConfig {
     pub rig: String,
     /// Loop period [ms].
     pub period_ms: f64,
+    /// SCHED_FIFO priority of the loop thread, 1–99 (0: normal scheduling). Refused (no
+    /// CAP_SYS_NICE / RLIMIT_RTPRIO): a warning, and the loop runs at normal priority.
+    pub rt_priority: u8,
     /// Status line period on stdout [s].
     pub status_period_s: f64,
     /// The haptic device.
@@ -69,6 +72,7 @@ impl Default for OperatorConfig {
         Self {
             rig: "rig1".into(),
             period_ms: 1.0,
+            rt_priority: 70,
             status_period_s: 1.0,
             device: DeviceSection::default(),
             mapping: MappingConfig::default(),
@@ -84,6 +88,9 @@ impl Validate for OperatorConfig {
         teleop_common::keys::check_rig(&self.rig)
             .map_err(|e| Invalid::new("rig", e.to_string()))?;
         in_range("period_ms", self.period_ms, 0.1, 100.0)?;
+        if self.rt_priority > 99 {
+            return Err(Invalid::new("rt_priority", "must be 0 (normal) to 99"));
+        }
         positive("status_period_s", self.status_period_s)?;
         let f = &self.force;
         positive("force.scale_down", f.scale_down)?;

@@ -48,6 +48,12 @@ pub struct LiveTuner {
     /// (on this 2-vCPU machine, ~100 ms stalls whenever both vCPUs were saturated, even with
     /// the burners at SCHED_IDLE — fatal for a 20 ms stale-command limit).
     pub threads: usize,
+    /// Most of the wall time the search may be busy, in (0, 1]: after each batch of shadow
+    /// runs it rests so that busy / (busy + rest) ≤ this. Default 0.5: together with the
+    /// loop, the link and the recorder the robot then stays under ~1 core of this 2-vCPU VM,
+    /// whose host quota (between 1 and 1.5 cores here) freezes the whole VM for ~100 ms when
+    /// passed. 1.0 on a machine with cores to spare.
+    pub busy_frac: f64,
     /// Seed of the searches.
     pub seed: u64,
     /// Optimiser, bounds, filtration and switch settings: a tuner file (like
@@ -63,6 +69,7 @@ impl Default for LiveTuner {
             window_s: 2.0,
             budget: 2000,
             threads: 1,
+            busy_frac: 0.5,
             seed: 1,
             search_file: None,
         }
@@ -144,6 +151,9 @@ impl Validate for RobotConfig {
         }
         if t.threads == 0 || t.threads > 64 {
             return Err(Invalid::new("tuner.threads", "must be in 1..=64"));
+        }
+        if !(t.busy_frac > 0.0 && t.busy_frac <= 1.0) {
+            return Err(Invalid::new("tuner.busy_frac", "must be in (0, 1]"));
         }
         Ok(())
     }

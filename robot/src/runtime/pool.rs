@@ -66,9 +66,93 @@ impl BatchRunner for ThreadedRunner {
     }
 }
 
+/// Runs batches on `inner`, then rests so that the time spent busy is at most `busy_frac` of
+/// the wall time: a batch that took `b` is followed by a sleep of `b·(1/busy_frac − 1)`.
+/// Keeps a background search from taking a whole core (on a VM with a CPU quota, passing the
+/// quota freezes every thread of the VM, the 1 kHz loop included).
+#[derive(Debug, Clone, Copy)]
+pub struct DutyLimited<R> {
+    inner: R,
+    rest_per_busy: f64,
+}
+
+impl<R> DutyLimited<R> {
+    /// `busy_frac` in (0, 1]; other values are taken as 1 (no rest).
+    pub fn new(inner: R, busy_frac: f64) -> Self {
+        let rest_per_busy = if busy_frac > 0.0 && busy_frac < 1.0 {
+            1.0 / busy_frac - 1.0
+        } else {
+            0.0
+        };
+        Self {
+            inner,
+            rest_per_busy,
+        }
+    }
+
+    /// The rest after a batch that took `busy`.
+    pub fn rest_after(&self, busy: std::time::Duration) -> std::time::Duration {
+        busy.mul_f64(self.rest_per_busy)
+    }
+}
+
+impl<R: BatchRunner> BatchRunner for DutyLimited<R> {
+    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync)) {
+        let start = std::time::Instant::now();
+        self.inner.run(out, f);
+        let rest = self.rest_after(start.elapsed());
+        if !rest.is_zero() {
+            std::thread::sleep(rest);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn duty_limit_rests_in_proportion_and_passes_results_through() {
+        let ms = Duration::from_millis;
+        assert_eq!(
+            DutyLimited::new(SerialRunnerStub, 0.5).rest_after(ms(10)),
+            ms(10)
+        );
+        assert_eq!(
+            DutyLimited::new(SerialRunnerStub, 0.25).rest_after(ms(10)),
+            ms(30)
+        );
+        for no_rest in [1.0, 0.0, -0.5, 2.0, f64::NAN] {
+            assert_eq!(
+                DutyLimited::new(SerialRunnerStub, no_rest).rest_after(ms(10)),
+                ms(0)
+            );
+        }
+        let r = DutyLimited::new(ThreadedRunner::new(2), 1.0);
+        let mut out = vec![
+            Evaluation {
+                ise_m2s: -1.0,
+                cut_short: false,
+                rejection: None
+            };
+            5
+        ];
+        r.run(&mut out, &|i| Evaluation {
+            ise_m2s: (i * i) as f64,
+            cut_short: false,
+            rejection: None,
+        });
+        assert!(
+            out.iter()
+                .enumerate()
+                .all(|(i, e)| e.ise_m2s == (i * i) as f64)
+        );
+    }
+
+    /// Only for `rest_after`, which does not run anything.
+    #[derive(Debug, Clone, Copy)]
+    struct SerialRunnerStub;
 
     #[test]
     fn fills_every_slot_in_order() {

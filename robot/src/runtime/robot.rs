@@ -170,6 +170,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
                 budget_evals: cfg.tuner.budget,
                 bounds: r.search.bounds,
                 threads: cfg.tuner.threads,
+                busy_frac: cfg.tuner.busy_frac,
                 seed: cfg.tuner.seed,
                 dt_s: cfg.loop_.period_ms * 1e-3,
             },

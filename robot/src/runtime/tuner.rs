@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use teleop_common::msg::{SwitchOutcome, TuningReport};
 
-use super::pool::ThreadedRunner;
+use super::pool::{DutyLimited, ThreadedRunner};
 use super::rt::TunerSample;
 use crate::control::Gains;
 use crate::tuning::cost::{GainBounds, ShadowCost};
@@ -34,6 +34,8 @@ pub struct TunerSettings {
     pub bounds: GainBounds,
     /// Threads for the shadow's batches.
     pub threads: usize,
+    /// Most of the wall time the search may be busy, (0, 1].
+    pub busy_frac: f64,
     /// Seed of the searches.
     pub seed: u64,
     /// Control period [s].
@@ -145,7 +147,10 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                 settled: true,
                 index: 0,
             };
-            let runner = ThreadedRunner::new(p.settings.threads);
+            let runner = DutyLimited::new(
+                ThreadedRunner::new(p.settings.threads),
+                p.settings.busy_frac,
+            );
             let mut latest_t_s = 0.0;
             let mut searches = 0u64;
             while !p.stop.load(Ordering::Acquire) {
@@ -272,7 +277,7 @@ struct Found {
     convergence: Vec<[f64; 2]>,
 }
 
-fn search(p: &TunerParts, runner: &ThreadedRunner, window: &WindowData) -> Found {
+fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowData) -> Found {
     let linear = p.switch.config().linear;
     let eval = |g: Gains| {
         let e = p.shadow.evaluate(window, g, f64::INFINITY);
