@@ -159,7 +159,7 @@ pub struct StopRecord {
 pub struct HandPoint {
     /// [s]
     pub t_s: f64,
-    /// Device position mapped onto the stroke [m].
+    /// Device position on the mapped axis, from the device centre [m].
     pub device_m: f64,
     /// Setpoint sent [m].
     pub setpoint_m: f64,

@@ -79,6 +79,8 @@ struct Panel {
     marks: Vec<(f64, RGBColor)>,
     /// Tick labels for y (value, text) instead of numbers (state timelines).
     y_names: Vec<(f64, &'static str)>,
+    /// Legend in the upper left corner (default upper right).
+    legend_left: bool,
 }
 
 /// Keeps at most `2 · buckets` points: the first, lowest, highest and last of each bucket
@@ -270,7 +272,11 @@ fn draw_panel(area: &DrawingArea<BitMapBackend<'_>, Shift>, p: &Panel) -> Result
             .label_font(("sans-serif", 15))
             .background_style(WHITE.mix(0.85))
             .border_style(C_GREY)
-            .position(SeriesLabelPosition::UpperRight)
+            .position(if p.legend_left {
+                SeriesLabelPosition::UpperLeft
+            } else {
+                SeriesLabelPosition::UpperRight
+            })
             .draw()
             .map_err(e)?;
     }
@@ -417,6 +423,7 @@ fn force_position(d: &ReportData) -> Option<Vec<Panel>> {
             Series::new("squeeze (v ≥ 0)", C_BAD, Kind::Dots, squeeze),
             Series::new("release (v < 0)", C_REAL, Kind::Dots, release),
         ],
+        legend_left: true,
         ..Panel::default()
     }])
 }
@@ -444,13 +451,13 @@ fn hand_force(d: &ReportData) -> Option<Vec<Panel>> {
             x_label: "time [s]".into(),
             y_label: "force [N]".into(),
             series: vec![
+                Series::new("commanded to the device", C_REAL, Kind::Line, hand),
                 Series::new(
                     "target (sensed ÷ scale, clamped)",
                     C_SHADOW,
                     Kind::Line,
                     target,
                 ),
-                Series::new("commanded to the device", C_REAL, Kind::Line, hand),
             ],
             ..Panel::default()
         },
@@ -462,7 +469,8 @@ fn hand_force(d: &ReportData) -> Option<Vec<Panel>> {
             ..Panel::default()
         },
         Panel {
-            title: "Device position mapped onto the stroke, and the setpoint sent".into(),
+            title: "Device position (from the device centre) and the setpoint sent (on the stroke)"
+                .into(),
             x_label: "time [s]".into(),
             y_label: "position [mm]".into(),
             series: vec![
@@ -513,6 +521,7 @@ fn ise(d: &ReportData) -> Option<Vec<Panel>> {
             Series::new("best candidate (shadow)", C_SHADOW, Kind::Dots, cand),
         ],
         marks,
+        legend_left: true,
         ..Panel::default()
     }])
 }
@@ -745,7 +754,7 @@ fn link(d: &ReportData) -> Option<Vec<Panel>> {
         }
     }
     panels.push(Panel {
-        title: "RTT 99th percentile in each 10 Hz link report".into(),
+        title: "RTT 99th percentile since the start, as each 10 Hz link report gave it".into(),
         x_label: "time [s]".into(),
         y_label: "RTT p99 [µs]".into(),
         series: rtt,
