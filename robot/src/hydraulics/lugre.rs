@@ -15,6 +15,7 @@ pub struct LuGre {
     inv_vs2: f64,
     sigma0: f64,
     sigma1: f64,
+    sigma1_plus_kv: f64,
 }
 
 /// Friction force and bristle rate at one state.
@@ -24,6 +25,21 @@ pub struct FrictionEval {
     pub force_n: f64,
     /// Bristle deflection rate z' [m/s].
     pub z_rate_mps: f64,
+}
+
+/// The friction regrouped for the motion equation: with `q = bristle_n_mps / stribeck_n`
+/// (the part of `z'` waiting on the Stribeck curve), `z' = v − q` and
+/// `Ff = linear_n − sigma1_n_s_per_m·q`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrictionSplit {
+    /// σ0·z + (σ1 + kv)·v [N].
+    pub linear_n: f64,
+    /// |v|·z·σ0 [N·m/s].
+    pub bristle_n_mps: f64,
+    /// The Stribeck curve σ0·g(v) [N].
+    pub stribeck_n: f64,
+    /// σ1 [N·s/m].
+    pub sigma1_n_s_per_m: f64,
 }
 
 impl LuGre {
@@ -37,6 +53,7 @@ impl LuGre {
             inv_vs2: 1.0 / (p.vs_mps * p.vs_mps),
             sigma0: p.sigma0_n_per_m,
             sigma1: p.sigma1_n_s_per_m,
+            sigma1_plus_kv: p.sigma1_n_s_per_m + p.kv_n_s_per_m,
         }
     }
 
@@ -66,6 +83,21 @@ impl LuGre {
             force_n: self.sigma0 * z_m + self.sigma1 * z_rate + self.kv * v_mps,
             z_rate_mps: z_rate,
         }
+    }
+
+    /// The friction at velocity `v_mps` and bristle state `z_m` as [`FrictionSplit`]; `None`
+    /// when friction is off.
+    #[inline(always)]
+    pub fn split(&self, v_mps: f64, z_m: f64) -> Option<FrictionSplit> {
+        if !self.enabled {
+            return None;
+        }
+        Some(FrictionSplit {
+            linear_n: self.sigma0 * z_m + self.sigma1_plus_kv * v_mps,
+            bristle_n_mps: v_mps.abs() * z_m * self.sigma0,
+            stribeck_n: self.stribeck_n(v_mps),
+            sigma1_n_s_per_m: self.sigma1,
+        })
     }
 
     /// The steady-state friction at constant velocity (bristles at rest): the Stribeck

@@ -260,7 +260,13 @@ impl HydraulicModel {
     /// Bulk modulus β(p) [Pa], evaluated at max(p, 0) (eq. 15).
     #[inline(always)]
     pub fn bulk_modulus_pa(&self, p_pa: f64) -> f64 {
-        self.beta_scale * (self.beta_a2_over_pmax * p_pa.max(0.0) + self.beta_a3).ln()
+        self.beta_scale * self.bulk_log(p_pa)
+    }
+
+    /// `ln(a2·max(p, 0)/pmax + a3)`, the bulk modulus over a1·Emax.
+    #[inline(always)]
+    fn bulk_log(&self, p_pa: f64) -> f64 {
+        (self.beta_a2_over_pmax * p_pa.max(0.0) + self.beta_a3).ln()
     }
 
     /// Chamber volumes (V1, V2) at position `x_m` [m³] (eq. 16).
@@ -302,6 +308,12 @@ impl HydraulicModel {
     }
 
     /// The right-hand side `ds/dt` at state `s` under inputs `inp` and environment `env`.
+    ///
+    /// Written for a short dependency chain from the state to its rates (each RK4 stage waits
+    /// on the previous one): what depends on position only (the volumes' reciprocals) or on
+    /// the inputs only (1/m) is computed beside the logarithms, the exponential and the
+    /// division, and the terms waiting on them are gathered so that each is followed by as
+    /// few operations as possible. The same equations as MODEL.md §1, up to rounding.
     #[inline(always)]
     pub fn derivative<E: Environment + ?Sized>(
         &self,
@@ -321,33 +333,58 @@ impl HydraulicModel {
         // Valve spool (eq. 6).
         let us_ddot = self.k_wn2 * u - self.two_zeta_wn * us_dot - self.wn2 * us;
 
-        // Flows (eqs. 11–13).
+        // Flows (eqs. 11–13); the leakage and piston terms are summed before the valve flow,
+        // which waits on a square root.
         let (q1, q2) = self.valve_flows_m3_s(us, p1, p2, inp.ps_pa);
         let q_li = self.li * (p2 - p1);
         let q_l1 = self.l1 * (p1 - self.pt);
         let q_l2 = self.l2 * (p2 - self.pt);
+        let net1_m3_s = q1 + (q_li - q_l1 - self.a1 * v);
+        let net2_m3_s = (self.a2 * v - q_li - q_l2) - q2;
 
-        // Pressures (eq. 14, corrected: +A2·v in chamber 2).
+        // Pressures (eq. 14, corrected: +A2·v in chamber 2): p' = β(p)/V·Q_net, computed as
+        // ln(a2·p/pmax + a3) · (a1·Emax/V · Q_net) so that the division by the volume and the
+        // flows do not wait for the logarithm.
         let (v1, v2) = self.volumes_m3(x);
-        let mut p1_dot = self.bulk_modulus_pa(p1) / v1 * (q1 - self.a1 * v + q_li - q_l1);
-        let mut p2_dot = self.bulk_modulus_pa(p2) / v2 * (-q2 + self.a2 * v - q_li - q_l2);
+        let rate1 = self.beta_scale / v1 * net1_m3_s;
+        let rate2 = self.beta_scale / v2 * net2_m3_s;
         // Cavitation below 0, relief above p_relief: the pressure stays in [0, p_relief].
-        if (p1 <= 0.0 && p1_dot < 0.0) || (p1 >= self.p_relief && p1_dot > 0.0) {
-            p1_dot = 0.0;
-        }
-        if (p2 <= 0.0 && p2_dot < 0.0) || (p2 >= self.p_relief && p2_dot > 0.0) {
-            p2_dot = 0.0;
-        }
+        // The logarithm is positive (a3 > 1, validated), so p' has the sign of `rate`.
+        let rate1 = if (p1 <= 0.0 && rate1 < 0.0) || (p1 >= self.p_relief && rate1 > 0.0) {
+            0.0
+        } else {
+            rate1
+        };
+        let rate2 = if (p2 <= 0.0 && rate2 < 0.0) || (p2 >= self.p_relief && rate2 > 0.0) {
+            0.0
+        } else {
+            rate2
+        };
+        let p1_dot = self.bulk_log(p1) * rate1;
+        let p2_dot = self.bulk_log(p2) * rate2;
 
-        // Friction (eqs. 8–10), environment, end stops, motion (eq. 7).
-        let fr = self.friction.eval(v, z);
+        // Motion (eq. 7) with friction (eqs. 8–10), environment and end stops:
+        // m·v' = p1·A1 − p2·A2 − Ff − f_ext − f_stop. With q = |v|·z·σ0/(σ0·g(v)), LuGre gives
+        // z' = v − q and Ff = σ0·z + (σ1 + kv)·v − σ1·q, so v' = a + σ1/m · |v|·z·σ0/(σ0·g(v))
+        // where `a` does not wait on the Stribeck curve.
         let f_ext = env.force_n(x, v);
         let f_stop = self.end_stop_n(x, v);
         // 1/m depends on the inputs only: off the state's dependency chain.
         let inv_mass = 1.0 / (self.params.cylinder.mass_kg + inp.load_mass_kg);
-        let v_dot = (p1 * self.a1 - p2 * self.a2 - fr.force_n - f_ext - f_stop) * inv_mass;
+        let (v_dot, z_rate) = match self.friction.split(v, z) {
+            Some(fr) => {
+                let a = (p1 * self.a1 - p2 * self.a2 - fr.linear_n - f_ext - f_stop) * inv_mass;
+                let v_dot = a + fr.sigma1_n_s_per_m * inv_mass * fr.bristle_n_mps / fr.stribeck_n;
+                let z_rate = v - fr.bristle_n_mps / fr.stribeck_n;
+                (v_dot, z_rate)
+            }
+            None => (
+                (p1 * self.a1 - p2 * self.a2 - f_ext - f_stop) * inv_mass,
+                0.0,
+            ),
+        };
 
-        SVector::<f64, 7>::from([us_dot, us_ddot, v, v_dot, p1_dot, p2_dot, fr.z_rate_mps])
+        SVector::<f64, 7>::from([us_dot, us_ddot, v, v_dot, p1_dot, p2_dot, z_rate])
     }
 
     /// Logged quantities at state `s`.
