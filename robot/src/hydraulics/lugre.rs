@@ -1,5 +1,6 @@
 //! LuGre friction (eqs. 8–10).
 
+use super::fastmath::Exp2Table;
 use super::params::FrictionParams;
 
 /// Precomputed LuGre constants.
@@ -12,7 +13,9 @@ pub struct LuGre {
     fc_n: f64,
     dfs_n: f64,
     kv: f64,
-    inv_vs2: f64,
+    /// −128/(vs²·ln2): exp(−(v/vs)²) = 2^(v²·this/128).
+    n128_per_v2: f64,
+    exp2: Exp2Table,
     sigma0: f64,
     sigma1: f64,
     sigma1_plus_kv: f64,
@@ -50,7 +53,8 @@ impl LuGre {
             fc_n: p.fc_n,
             dfs_n: p.fs_n - p.fc_n,
             kv: p.kv_n_s_per_m,
-            inv_vs2: 1.0 / (p.vs_mps * p.vs_mps),
+            n128_per_v2: -128.0 / (p.vs_mps * p.vs_mps * std::f64::consts::LN_2),
+            exp2: Exp2Table::new(),
             sigma0: p.sigma0_n_per_m,
             sigma1: p.sigma1_n_s_per_m,
             sigma1_plus_kv: p.sigma1_n_s_per_m + p.kv_n_s_per_m,
@@ -65,7 +69,10 @@ impl LuGre {
     /// The Stribeck curve σ0·g(v) [N].
     #[inline(always)]
     pub fn stribeck_n(&self, v_mps: f64) -> f64 {
-        self.fc_n + self.dfs_n * (-(v_mps * v_mps) * self.inv_vs2).exp()
+        self.fc_n
+            + self
+                .exp2
+                .mul_exp2_n128(self.dfs_n, v_mps * v_mps * self.n128_per_v2)
     }
 
     /// Friction and bristle rate at velocity `v_mps` and bristle state `z_m`.

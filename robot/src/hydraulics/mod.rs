@@ -4,6 +4,7 @@
 //!
 //! Pure: no I/O, no clock. Time enters as `dt_s`.
 
+mod fastmath;
 pub mod lugre;
 pub mod model;
 pub mod orifice;

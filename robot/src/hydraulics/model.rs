@@ -2,6 +2,7 @@
 
 use nalgebra::SVector;
 
+use super::fastmath::LnTable;
 use super::lugre::LuGre;
 use super::orifice::Orifice;
 use super::params::HydraulicParams;
@@ -183,6 +184,7 @@ pub struct HydraulicModel {
     beta_scale: f64,
     beta_a2_over_pmax: f64,
     beta_a3: f64,
+    ln: LnTable,
     k_stop: f64,
     c_stop: f64,
     substeps: u32,
@@ -226,6 +228,7 @@ impl HydraulicModel {
             beta_scale: f.a1 * f.emax_pa,
             beta_a2_over_pmax: f.a2 / f.pmax_pa,
             beta_a3: f.a3,
+            ln: LnTable::new(),
             k_stop: params.end_stop.stiffness_n_per_m,
             c_stop: params.end_stop.damping_n_s_per_m,
             substeps: params.integrator.substeps,
@@ -266,7 +269,8 @@ impl HydraulicModel {
     /// `ln(a2·max(p, 0)/pmax + a3)`, the bulk modulus over a1·Emax.
     #[inline(always)]
     fn bulk_log(&self, p_pa: f64) -> f64 {
-        (self.beta_a2_over_pmax * p_pa.max(0.0) + self.beta_a3).ln()
+        self.ln
+            .ln(self.beta_a2_over_pmax * p_pa.max(0.0) + self.beta_a3)
     }
 
     /// Chamber volumes (V1, V2) at position `x_m` [m³] (eq. 16).

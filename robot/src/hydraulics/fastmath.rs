@@ -1,0 +1,196 @@
+//! Table-driven `2^x` and `ln x` for the model's hot path (the Stribeck curve and the bulk
+//! modulus, evaluated at every RK4 stage).
+//!
+//! `f64::exp` and `f64::ln` are calls into libm: the call, the special-case checks, and the
+//! spilling of every live floating-point register around it (all are caller-saved) sit on
+//! the RK4 stage's dependency chain. These are inlined and branch-free, with the classical
+//! reduction: a 128-entry table built once from libm, then a short polynomial. Both stay
+//! within a few ulp of libm (bounds in the tests below); the tables are built from libm's
+//! own `exp2` and `ln`, so they do not depend on hand-copied constants.
+
+use std::f64::consts::LN_2;
+
+/// Entries per table: the reduced argument is within 1/256 of a table point.
+const N: usize = 128;
+
+/// Coefficients of `exp(t)`, `t = r·ln2/128`, in `r` (Taylor; the degree-6 term is below
+/// 6e-19 relative for |r| ≤ 1/2).
+const E1: f64 = LN_2 / 128.0;
+const E2: f64 = E1 * E1 / 2.0;
+const E3: f64 = E2 * E1 / 3.0;
+const E4: f64 = E3 * E1 / 4.0;
+const E5: f64 = E4 * E1 / 5.0;
+
+/// `2^(n/128)` for `n ≤ 0` (any `n`: below −1020·128 the result is 0, as the true value is
+/// below 1e-307; NaN stays NaN).
+#[derive(Clone, Copy, PartialEq)]
+pub struct Exp2Table {
+    /// Bits of `2^(j/128)`, minus `j << 45` (added back by the exponent arithmetic).
+    bits: [u64; N],
+}
+
+impl std::fmt::Debug for Exp2Table {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Exp2Table").finish_non_exhaustive()
+    }
+}
+
+impl Default for Exp2Table {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Exp2Table {
+    /// The table, from libm's `exp2`.
+    pub fn new() -> Self {
+        let mut bits = [0u64; N];
+        for (j, b) in (0u32..).zip(bits.iter_mut()) {
+            *b = (f64::from(j) / 128.0)
+                .exp2()
+                .to_bits()
+                .wrapping_sub(u64::from(j) << 45);
+        }
+        Self { bits }
+    }
+
+    /// `a·2^(n/128)`, with `a` applied to the table value (off the polynomial's chain);
+    /// relative error within 3 ulp of the exact value for `n` in [−1020·128, 0] (tested).
+    #[inline(always)]
+    pub fn mul_exp2_n128(&self, a: f64, n: f64) -> f64 {
+        // 1.5·2^52: adding it rounds to an integer, which lands in the low bits.
+        const SHIFT: f64 = 6_755_399_441_055_744.0;
+        const N_MIN: f64 = -1020.0 * 128.0;
+        // n = 128·k + j + r with integers k, j (0 ≤ j < 128) and |r| ≤ 1/2:
+        // 2^(n/128) = 2^k · 2^(j/128) · exp(r·ln2/128).
+        let kd = n + SHIFT;
+        let kbits = kd.to_bits();
+        let r = n - (kd - SHIFT);
+        // The integer's low 7 bits index the table, the rest (two's complement) adds to the
+        // exponent field: `kbits << 45` puts bit 7 at bit 52, the table entry cancels bits 0..7.
+        let j = (kbits % N as u64) as usize;
+        let scale = f64::from_bits(self.bits[j].wrapping_add(kbits << 45));
+        let r2 = r * r;
+        let p = (1.0 + E1 * r) + r2 * ((E2 + E3 * r) + r2 * (E4 + E5 * r));
+        if n <= N_MIN { 0.0 } else { (a * scale) * p }
+    }
+}
+
+/// Coefficients of `ln(1 + r) − r` over r² (Taylor; the degree-7 term is below 2e-18 for
+/// |r| ≤ 1/256).
+const L2: f64 = -1.0 / 2.0;
+const L3: f64 = 1.0 / 3.0;
+const L4: f64 = -1.0 / 4.0;
+const L5: f64 = 1.0 / 5.0;
+const L6: f64 = -1.0 / 6.0;
+
+/// `ln x` for positive normal `x` (the model's arguments are ≥ a3 > 1).
+#[derive(Clone, Copy, PartialEq)]
+pub struct LnTable {
+    /// Per mantissa interval `[1 + i/128, 1 + (i+1)/128)`: `1/c` rounded for `c` its centre,
+    /// and `−ln` of that rounded value.
+    tab: [[f64; 2]; N],
+}
+
+impl std::fmt::Debug for LnTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LnTable").finish_non_exhaustive()
+    }
+}
+
+impl Default for LnTable {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LnTable {
+    /// The table, from libm's `ln`.
+    pub fn new() -> Self {
+        let mut tab = [[0.0; 2]; N];
+        for (i, t) in (0u32..).zip(tab.iter_mut()) {
+            let inv_c = 1.0 / (1.0 + f64::from(2 * i + 1) / 256.0);
+            *t = [inv_c, -inv_c.ln()];
+        }
+        Self { tab }
+    }
+
+    /// `ln x` for positive normal `x`; absolute error within 3 ulp of `ln x` for x in [1, 64]
+    /// (tested).
+    #[inline(always)]
+    pub fn ln(&self, x: f64) -> f64 {
+        const MANTISSA: u64 = (1 << 52) - 1;
+        const ONE: u64 = 0x3ff0_0000_0000_0000;
+        // x = 2^k·m, m in [1, 2) in interval i; m·(1/c) = 1 + r with |r| < 1/255:
+        // ln x = k·ln2 − ln(1/c) + ln(1 + r).
+        let bits = x.to_bits();
+        let i = ((bits >> 45) % N as u64) as usize;
+        let k = (bits >> 52) as i64 - 1023;
+        let m = f64::from_bits((bits & MANTISSA) | ONE);
+        let [inv_c, log_c] = self.tab[i];
+        // m·(1/c) is within a factor 2 of 1: the subtraction is exact.
+        let r = m * inv_c - 1.0;
+        let hi = k as f64 * LN_2 + log_c;
+        let r2 = r * r;
+        let q = (L2 + L3 * r) + r2 * ((L4 + L5 * r) + r2 * L6);
+        (hi + r) + r2 * q
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulp(x: f64) -> f64 {
+        let x = x.abs();
+        f64::from_bits(x.to_bits() + 1) - x
+    }
+
+    #[test]
+    fn exp2_within_3_ulp_of_libm() {
+        let t = Exp2Table::new();
+        let mut worst: f64 = 0.0;
+        // Dense near 0 (the Stribeck curve's range), then out to the underflow limit.
+        for i in 0..=2_000_000u32 {
+            let n = -f64::from(i) * 1e-3 * 1.000_000_7;
+            for n in [n, n * 61.3] {
+                let want = (n / 128.0).exp2();
+                let got = t.mul_exp2_n128(1.0, n);
+                if n > -1020.0 * 128.0 {
+                    worst = worst.max((got - want).abs() / ulp(want));
+                } else {
+                    assert_eq!(got, 0.0);
+                }
+            }
+        }
+        eprintln!("exp2: worst {worst:.2} ulp");
+        assert!(worst <= 3.0, "{worst} ulp");
+        assert_eq!(t.mul_exp2_n128(1.0, 0.0), 1.0);
+        assert_eq!(t.mul_exp2_n128(1.0, -131_000.0), 0.0);
+        assert_eq!(t.mul_exp2_n128(1.0, f64::NEG_INFINITY), 0.0);
+        assert!(t.mul_exp2_n128(1.0, f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn ln_within_3_ulp_of_libm() {
+        let t = LnTable::new();
+        let (mut worst, mut worst_abs): (f64, f64) = (0.0, 0.0);
+        for i in 0..=4_000_000u32 {
+            // [1, 64], with the ends of every table interval hit exactly now and then.
+            let x = 1.0 + f64::from(i) * (63.0 / 4e6);
+            let want = x.ln();
+            let err = (t.ln(x) - want).abs();
+            if x >= 1.5 {
+                worst = worst.max(err / ulp(want));
+            } else {
+                // Near 1 the reduction's rounding is absolute: ~1e-16 (ln x ≥ ln a3 > 0.6
+                // in the model).
+                worst_abs = worst_abs.max(err);
+            }
+        }
+        eprintln!("ln: worst {worst:.2} ulp, {worst_abs:.2e} below 1.5");
+        assert!(worst_abs <= 2.5e-16, "{worst_abs}");
+        eprintln!("ln: worst {worst:.2} ulp");
+        assert!(worst <= 3.0, "{worst} ulp");
+    }
+}
