@@ -164,6 +164,9 @@ struct OpSample {
     state_age_s: f64,
     link_ok: bool,
     device_fault: bool,
+    /// The loop's last command (deadman released) after its last tick: published and
+    /// recorded, not a tick of the trace.
+    farewell: bool,
 }
 
 /// What the operator (UI keys) asks of the loop.
@@ -401,11 +404,16 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                             }
                         }
                     }
+                    if let Some(r) = io_rec.as_ref() {
+                        r.send(RecItem::Msg { topic: topics::OPERATOR_CMD, t_ns: s.cmd.sent_ns, msg: Message::Command(s.cmd) });
+                    }
+                    if s.farewell {
+                        continue;
+                    }
                     if let Some(t) = trace.as_mut() {
                         t.row(&s);
                     }
                     if let Some(r) = io_rec.as_ref() {
-                        r.send(RecItem::Msg { topic: topics::OPERATOR_CMD, t_ns: s.cmd.sent_ns, msg: Message::Command(s.cmd) });
                         r.send(RecItem::Json { topic: topics::OPERATOR_TRACE, t_ns: s.cmd.sent_ns, value: trace_json(&s) });
                     }
                     max_force = max_force.max(s.force_hand_n.abs());
@@ -709,6 +717,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     state_age_s,
                     link_ok,
                     device_fault,
+                    farewell: false,
                 };
                 last_sample = Some(sample);
                 let _ = tx.push(sample);
@@ -730,7 +739,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 last.cmd.deadman = false;
                 last.cmd.stop_request = true;
                 last.sp.deadman = false;
-                last.force_hand_n = 0.0;
+                last.farewell = true;
                 let _ = tx.push(last);
                 wake.unpark();
             }

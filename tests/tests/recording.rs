@@ -79,9 +79,12 @@ fn both_stations_record_a_run() {
     assert_eq!(r.info.station.as_deref(), Some("robot"));
     assert_eq!(o.info.station.as_deref(), Some("operator"));
     assert!(armed_recorded, "the robot's arming is in its recording");
-    // Nothing lost on a clean run: every command sent and every tick's trace is recorded.
-    assert_eq!(count(&o, topics::OPERATOR_CMD), sent);
-    assert_eq!(count(&o, topics::OPERATOR_TRACE), sent);
+    // Nothing lost on a clean run: every command (sent, or skipped after a stall of the
+    // publisher) and every tick's trace is recorded; the last command, the deadman released
+    // after the last tick, is not a tick.
+    let superseded = num(&op_sum, "/commands_superseded").unwrap() as usize;
+    assert_eq!(count(&o, topics::OPERATOR_CMD), sent + superseded);
+    assert_eq!(count(&o, topics::OPERATOR_TRACE), sent + superseded - 1);
     // The robot publishes a state per tick while the operator runs (5 s) and after it.
     assert!(
         count(&r, topics::ROBOT_STATE) > 4500,
