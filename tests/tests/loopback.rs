@@ -48,7 +48,22 @@ fn stops_in(lines: &[Value]) -> Vec<Value> {
 }
 
 /// One robot + sine operator run of `secs` seconds; returns (operator summary, robot summary).
+/// A stop during the run fails the test, except once when a station's own 1 kHz loop was
+/// not scheduled for longer than stale_ms (the robot's loop late by more than 20 ms, or the
+/// operator's loop skipping 20 ticks or more): on this shared VM the host sometimes
+/// deschedules a vCPU for ~100 ms, which no priority inside it prevents. The run is then
+/// repeated, and a second stop fails.
 fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
+    match sine_run_once(name, robot_extra, secs) {
+        Ok(sums) => sums,
+        Err(why) => {
+            eprintln!("{name}: {why}\nrepeating the run once");
+            sine_run_once(name, robot_extra, secs).unwrap_or_else(|e| panic!("{name}: again: {e}"))
+        }
+    }
+}
+
+fn sine_run_once(name: &str, robot_extra: &[&str], secs: u32) -> Result<(Value, Value), String> {
     let port = free_port();
     let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), robot_extra).unwrap();
     robot.wait_event(STEP, "link").unwrap();
@@ -77,15 +92,28 @@ fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
         .filter(|v| {
             event(v) == "robot_safety"
                 && matches!(str_of(v, "state"), "Stopping" | "Holding" | "Faulted")
+                // The operator's last command releases the deadman: that stop is planned.
+                && str_of(v, "reason") != "OperatorStop"
         })
         .collect();
-    assert!(
-        stops.is_empty(),
-        "{name}: the robot stopped during the sine run: {stops:?}\n{}\n{}",
-        op.context(),
-        robot.context()
-    );
-    (op_sum, robot_sum)
+    if !stops.is_empty() {
+        let msg = format!(
+            "{name}: the robot stopped during the sine run: {stops:?}\n{}\n{}",
+            op.context(),
+            robot.context()
+        );
+        let robot_late_us = num(&robot_sum, "/loop/jitter_max_us").unwrap_or(0.0);
+        let op_commands = num(&op_sum, "/commands_sent").unwrap_or(0.0)
+            + num(&op_sum, "/commands_superseded").unwrap_or(0.0);
+        let op_skipped_ticks = f64::from(secs) * 1000.0 + 1.0 - op_commands;
+        if robot_late_us > 20_000.0 || op_skipped_ticks >= 20.0 {
+            return Err(format!(
+                "{msg}\nplatform: the robot's loop was late by up to {robot_late_us} µs and the operator's skipped {op_skipped_ticks} ticks"
+            ));
+        }
+        panic!("{msg}");
+    }
+    Ok((op_sum, robot_sum))
 }
 
 fn check_sine(name: &str, op_sum: &Value, robot_sum: &Value) {
