@@ -363,35 +363,11 @@ impl ReportData {
             0.0
         });
         self.loop_offset_s = offset;
-        for mut w in b.windows {
-            w.t0_s += offset;
-            self.windows.push(w);
-        }
+        self.windows = shifted(b.windows, offset, |w| &mut w.t0_s);
         self.tuning = b.tuning.into_iter().map(|t| (t.t_s + offset, t)).collect();
-        self.decisions = b
-            .decisions
-            .into_iter()
-            .map(|mut x| {
-                x.t_s += offset;
-                x
-            })
-            .collect();
-        self.safety = b
-            .safety
-            .into_iter()
-            .map(|mut x| {
-                x.t_s += offset;
-                x
-            })
-            .collect();
-        self.stops = b
-            .stops
-            .into_iter()
-            .map(|mut x| {
-                x.t_stop_s += offset;
-                x
-            })
-            .collect();
+        self.decisions = shifted(b.decisions, offset, |x| &mut x.t_s);
+        self.safety = shifted(b.safety, offset, |x| &mut x.t_s);
+        self.stops = shifted(b.stops, offset, |x| &mut x.t_stop_s);
         self.events
             .extend(b.events.into_iter().map(|(t, e)| (t, "robot", e)));
         self.robot = Some(SourceInfo {
@@ -471,20 +447,8 @@ impl ReportData {
         let shift = offset.unwrap_or(0.0);
         self.operator_offset_s = offset;
         self.rtt_us = rtts;
-        self.hand = hand
-            .into_iter()
-            .map(|mut h| {
-                h.t_s -= shift;
-                h
-            })
-            .collect();
-        self.operator_link = links
-            .into_iter()
-            .map(|mut l| {
-                l.t_s -= shift;
-                l
-            })
-            .collect();
+        self.hand = shifted(hand, -shift, |h| &mut h.t_s);
+        self.operator_link = shifted(links, -shift, |l| &mut l.t_s);
         self.events
             .extend(events.into_iter().map(|(t, e)| (t - shift, "operator", e)));
         self.events.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -513,6 +477,14 @@ impl ReportData {
         }
         Ok(())
     }
+}
+
+/// `items` with the time `at` picks moved by `offset_s` onto the report's axis.
+fn shifted<T>(mut items: Vec<T>, offset_s: f64, at: impl Fn(&mut T) -> &mut f64) -> Vec<T> {
+    for x in &mut items {
+        *at(x) += offset_s;
+    }
+    items
 }
 
 fn state_point(t_s: f64, st: &RobotState) -> StatePoint {
