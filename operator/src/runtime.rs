@@ -738,7 +738,6 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 last.cmd.sent_ns = clock.elapsed().as_nanos() as u64;
                 last.cmd.deadman = false;
                 last.cmd.stop_request = true;
-                last.sp.deadman = false;
                 last.farewell = true;
                 let _ = tx.push(last);
                 wake.unpark();

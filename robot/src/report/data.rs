@@ -370,20 +370,7 @@ impl ReportData {
         self.stops = shifted(b.stops, offset, |x| &mut x.t_stop_s);
         self.events
             .extend(b.events.into_iter().map(|(t, e)| (t, "robot", e)));
-        self.robot = Some(SourceInfo {
-            path: path.to_owned(),
-            messages: info.messages,
-            skipped: info.skipped,
-            unreadable,
-            truncated: info.truncated,
-            last_s,
-        });
-        if info.truncated {
-            self.notes.push(format!(
-                "{} was cut off (the robot station did not finish it): read up to its last complete chunk",
-                path.display()
-            ));
-        }
+        self.robot = Some(self.source("robot", path, &info, unreadable, last_s));
         Ok(())
     }
 
@@ -461,21 +448,35 @@ impl ReportData {
                 .map(|(_, st)| state_point(st.t_ns as f64 * 1e-9, st))
                 .collect();
         }
-        self.operator = Some(SourceInfo {
+        self.operator = Some(self.source("operator", path, &info, unreadable, last_s));
+        Ok(())
+    }
+}
+
+impl ReportData {
+    /// What a recording said about itself; notes a cut-off file.
+    fn source(
+        &mut self,
+        station: &str,
+        path: &Path,
+        info: &telemetry::RecordingInfo,
+        unreadable: u64,
+        last_s: f64,
+    ) -> SourceInfo {
+        if info.truncated {
+            self.notes.push(format!(
+                "{} was cut off (the {station} station did not finish it): read up to its last complete chunk",
+                path.display()
+            ));
+        }
+        SourceInfo {
             path: path.to_owned(),
             messages: info.messages,
             skipped: info.skipped,
             unreadable,
             truncated: info.truncated,
             last_s,
-        });
-        if info.truncated {
-            self.notes.push(format!(
-                "{} was cut off (the operator station did not finish it): read up to its last complete chunk",
-                path.display()
-            ));
         }
-        Ok(())
     }
 }
 
