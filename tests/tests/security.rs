@@ -1,5 +1,11 @@
 //! Security of the link (issue 6, item 5): Zenoh TLS with client certificates (mTLS) and the
-//! access control (ACL) of `deploy/zenoh/tls-*.json5`, on loopback.
+//! access control (ACL) of `deploy/zenoh/quic-*.json5`, on loopback.
+//!
+//! The transport is Zenoh's `quic/` link: TLS 1.3 inside QUIC, with the same certificates,
+//! mTLS settings and ACL as the `tls/` link (TLS over TCP) of `deploy/zenoh/tls-*.json5`, which
+//! Zenoh 1.10.2 implements unsoundly (eclipse-zenoh/zenoh#2557: the stations aborted under
+//! 1 kHz traffic). Every secured test runs over both: `secured::*_quic` in CI, `*_tls`
+//! ignored (run them with `--ignored` to check a Zenoh upgrade).
 //!
 //! The certificates come from `deploy/certs/make-test-ca.sh`, run into a scratch directory (the
 //! tests skip, saying so, only when openssl is missing). The Zenoh configurations are the
@@ -12,7 +18,7 @@
 //! both directions, keyed by the identity at the other end (the CN of the certificate the
 //! other end presented). So peer-to-peer the robot (the listening peer) enforces it, and in the
 //! router topology the router does; the router here is an in-process Zenoh runtime in router
-//! mode opened from `tls-zenohd.json5` (zenohd is that runtime plus plugins, which these
+//! mode opened from `quic-zenohd.json5` (zenohd is that runtime plus plugins, which these
 //! files do not use; zenohd itself is not installed here).
 //!
 //! An ACL stops an identity's publication in one of two places, and the ACL checks tell which
@@ -147,7 +153,8 @@ fn shipped(name: &str, certs: &Path) -> String {
     let text = std::fs::read_to_string(&path)
         .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
     assert!(
-        text.contains("deploy/certs/out/") || !name.starts_with("tls-"),
+        text.contains("deploy/certs/out/")
+            || !(name.starts_with("tls-") || name.starts_with("quic-")),
         "{name} does not name deploy/certs/out/"
     );
     text.replace("deploy/certs/out/", &format!("{}/", certs.display()))
@@ -168,13 +175,48 @@ fn set(c: &mut Config, key: &str, value: &str) {
         .unwrap_or_else(|e| panic!("{key} = {value}: {e}"));
 }
 
+/// The secured transport a test runs on: `quic/` (TLS 1.3 inside QUIC, the shipped
+/// `quic-*.json5`) or `tls/` (TLS over TCP, `tls-*.json5`; its tests are ignored while Zenoh's
+/// tls/ link is unsound, eclipse-zenoh/zenoh#2557). Both read the same certificates and the
+/// same `transport/link/tls` section.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sec {
+    Quic,
+    Tls,
+}
+
+impl Sec {
+    /// The endpoint scheme, which is also the prefix of the shipped files.
+    fn proto(self) -> &'static str {
+        match self {
+            Sec::Quic => "quic",
+            Sec::Tls => "tls",
+        }
+    }
+
+    /// The shipped file `<proto>-<base>`.
+    fn file(self, base: &str) -> String {
+        format!("{}-{base}", self.proto())
+    }
+
+    /// Of a shipped file's name.
+    fn of(file: &str) -> Sec {
+        if file.starts_with("quic-") {
+            Sec::Quic
+        } else {
+            assert!(file.starts_with("tls-"), "{file} is not a secured file");
+            Sec::Tls
+        }
+    }
+}
+
 /// A listening node (robot peer or router) from a shipped file, on `port`.
 fn listener(file: &str, certs: &Path, port: u16) -> Config {
     let mut c = parse(&shipped(file, certs), file);
     set(
         &mut c,
         "listen/endpoints",
-        &format!(r#"["tls/127.0.0.1:{port}"]"#),
+        &format!(r#"["{}/127.0.0.1:{port}"]"#, Sec::of(file).proto()),
     );
     c
 }
@@ -191,7 +233,7 @@ fn connector(file: &str, own: &str, certs: &Path, id: Option<&str>, port: u16) -
     set(
         &mut c,
         "connect/endpoints",
-        &format!(r#"["tls/127.0.0.1:{port}"]"#),
+        &format!(r#"["{}/127.0.0.1:{port}"]"#, Sec::of(file).proto()),
     );
     set(&mut c, "connect/timeout_ms", "0");
     set(&mut c, "connect/exit_on_failure", "true");
@@ -360,27 +402,36 @@ fn every_deploy_zenoh_file_loads() {
         "tls-zenohd.json5",
         "tls-router-robot.json5",
         "tls-router-operator.json5",
+        "quic-robot.json5",
+        "quic-operator.json5",
+        "quic-zenohd.json5",
+        "quic-router-robot.json5",
+        "quic-router-operator.json5",
     ] {
         assert!(names.iter().any(|n| n == expected), "{expected} is missing");
     }
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
-fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one() {
+fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one(sec: Sec) {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
-    let name = "mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one";
-    let keys = Keys::new("sec-mtls").unwrap();
+    let name = &format!(
+        "mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one[{}]",
+        sec.proto()
+    );
+    let keys = Keys::new(&format!("sec-mtls-{}", sec.proto())).unwrap();
     let port = free_port();
-    let robot = open(listener("tls-robot.json5", certs, port), "the robot peer");
+    let robot = open(
+        listener(&sec.file("robot.json5"), certs, port),
+        "the robot peer",
+    );
     let (_cmd, cmd_rx) = collect(&robot, &keys.operator_cmd);
 
     // The operator's certificate: a session, and its commands arrive.
     let t0 = Instant::now();
     let op = open(
         connector(
-            "tls-operator.json5",
+            &sec.file("operator.json5"),
             "operator",
             certs,
             Some("operator"),
@@ -407,7 +458,7 @@ fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one() {
     // No client certificate (same CA trusted, same endpoint): the TLS handshake is refused.
     let t1 = Instant::now();
     let nocert = try_open(connector(
-        "tls-operator.json5",
+        &sec.file("operator.json5"),
         "operator",
         certs,
         None,
@@ -639,16 +690,20 @@ fn check_acl(name: &str, r: &AclRun) {
     );
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
-fn acl_on_the_robot_peer_admits_only_the_operator_identity() {
+fn acl_on_the_robot_peer_admits_only_the_operator_identity(sec: Sec) {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
-    let name = "acl_on_the_robot_peer_admits_only_the_operator_identity";
-    let keys = Keys::new("sec-acl-p2p").unwrap();
+    let name = &format!(
+        "acl_on_the_robot_peer_admits_only_the_operator_identity[{}]",
+        sec.proto()
+    );
+    let keys = Keys::new(&format!("sec-acl-p2p-{}", sec.proto())).unwrap();
     let port = free_port();
-    let robot = open(listener("tls-robot.json5", certs, port), "the robot peer");
-    let file = "tls-operator.json5";
+    let robot = open(
+        listener(&sec.file("robot.json5"), certs, port),
+        "the robot peer",
+    );
+    let file = &sec.file("operator.json5");
     let intruder = open(
         connector(file, "operator", certs, Some("intruder"), port),
         "intruder",
@@ -677,24 +732,25 @@ fn acl_on_the_robot_peer_admits_only_the_operator_identity() {
     close(&[&op, &wrong, &intruder, &robot]);
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
-fn control_without_the_robot_acl_the_intruder_commands_arrive() {
+fn control_without_the_robot_acl_the_intruder_commands_arrive(sec: Sec) {
     // The control of the test above: the same intruder session against the same robot file
     // with only `access_control/enabled` turned off gets its commands through. So what stops
     // it above is the ACL, not TLS or the intruder's own configuration.
     let _g = exclusive();
     let Some(certs) = certs() else { return };
-    let name = "control_without_the_robot_acl_the_intruder_commands_arrive";
-    let keys = Keys::new("sec-acl-control").unwrap();
+    let name = &format!(
+        "control_without_the_robot_acl_the_intruder_commands_arrive[{}]",
+        sec.proto()
+    );
+    let keys = Keys::new(&format!("sec-acl-control-{}", sec.proto())).unwrap();
     let port = free_port();
-    let mut config = listener("tls-robot.json5", certs, port);
+    let mut config = listener(&sec.file("robot.json5"), certs, port);
     set(&mut config, "access_control/enabled", "false");
     let robot = open(config, "the robot peer without ACL");
     let (_cmd, cmd_rx) = collect(&robot, &keys.operator_cmd);
     let intruder = open(
         connector(
-            "tls-operator.json5",
+            &sec.file("operator.json5"),
             "operator",
             certs,
             Some("intruder"),
@@ -720,18 +776,22 @@ fn control_without_the_robot_acl_the_intruder_commands_arrive() {
     close(&[&intruder, &robot]);
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
-fn acl_on_the_router_admits_only_the_station_identities() {
+fn acl_on_the_router_admits_only_the_station_identities(sec: Sec) {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
-    let name = "acl_on_the_router_admits_only_the_station_identities";
-    let keys = Keys::new("sec-acl-router").unwrap();
+    let name = &format!(
+        "acl_on_the_router_admits_only_the_station_identities[{}]",
+        sec.proto()
+    );
+    let keys = Keys::new(&format!("sec-acl-router-{}", sec.proto())).unwrap();
     let port = free_port();
-    let router = open(listener("tls-zenohd.json5", certs, port), "the router");
+    let router = open(
+        listener(&sec.file("zenohd.json5"), certs, port),
+        "the router",
+    );
     let robot = open(
         connector(
-            "tls-router-robot.json5",
+            &sec.file("router-robot.json5"),
             "robot",
             certs,
             Some("robot"),
@@ -739,7 +799,7 @@ fn acl_on_the_router_admits_only_the_station_identities() {
         ),
         "robot client",
     );
-    let file = "tls-router-operator.json5";
+    let file = &sec.file("router-operator.json5");
     let intruder = open(
         connector(file, "operator", certs, Some("intruder"), port),
         "intruder",
@@ -940,22 +1000,26 @@ fn arms(robot: &mut Station, op: &mut Station, t0: Instant) -> String {
     )
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557): it crashed the test process (SIGILL) in CI; run with --ignored"]
-fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls() {
+fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(sec: Sec) {
     // teleop-robot with tls-robot.json5, and the operator station with tls-operator.json5 but
     // the intruder's certificate: TLS admits it (a certificate of the CA), the robot's ACL
     // gives it nothing. (Little traffic flows, so Zenoh's TLS defect is not exercised here.)
     let _g = exclusive();
     let Some(certs) = certs() else { return };
-    let name = "binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls";
-    let keys = Keys::new("sec-e2e-intruder").unwrap();
+    let name = &format!(
+        "binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls[{}]",
+        sec.proto()
+    );
+    let keys = Keys::new(&format!("sec-e2e-intruder-{}", sec.proto())).unwrap();
     let port = free_port();
-    let ep = format!("tls/127.0.0.1:{port}");
-    let robot_cfg = write_scratch("tls-robot.json5", &shipped("tls-robot.json5", certs));
-    let op_text = shipped("tls-operator.json5", certs);
+    let ep = format!("{}/127.0.0.1:{port}", sec.proto());
+    let robot_cfg = write_scratch(
+        &sec.file("robot.json5"),
+        &shipped(&sec.file("robot.json5"), certs),
+    );
+    let op_text = shipped(&sec.file("operator.json5"), certs);
     let intruder_cfg = write_scratch(
-        "tls-intruder.json5",
+        &sec.file("intruder.json5"),
         &as_identity(&op_text, "operator", "intruder"),
     );
     let mut robot = spawn_robot("sec-robot", &robot_cfg, "--listen", &ep, &keys.rig);
@@ -964,7 +1028,7 @@ fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls() {
     // The intruder's identity does get a session with the robot station...
     let probe = open(
         connector(
-            "tls-operator.json5",
+            &sec.file("operator.json5"),
             "operator",
             certs,
             Some("intruder"),
@@ -1046,18 +1110,24 @@ fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls() {
     );
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-fn binaries_link_up_over_mtls() {
+fn binaries_link_up_over_mtls(sec: Sec) {
     let _g = exclusive();
     let Some(certs) = certs() else { return };
-    let name = "binaries_link_up_over_mtls";
-    eprintln!("{name}: {TLS_UNSOUND}");
-    let rig = "sec-e2e-mtls";
+    let name = &format!("binaries_link_up_over_mtls[{}]", sec.proto());
+    if sec == Sec::Tls {
+        eprintln!("{name}: {TLS_UNSOUND}");
+    }
+    let rig = &format!("sec-e2e-mtls-{}", sec.proto());
     let port = free_port();
-    let ep = format!("tls/127.0.0.1:{port}");
-    let robot_cfg = write_scratch("tls-robot.json5", &shipped("tls-robot.json5", certs));
-    let op_cfg = write_scratch("tls-operator.json5", &shipped("tls-operator.json5", certs));
+    let ep = format!("{}/127.0.0.1:{port}", sec.proto());
+    let robot_cfg = write_scratch(
+        &sec.file("robot.json5"),
+        &shipped(&sec.file("robot.json5"), certs),
+    );
+    let op_cfg = write_scratch(
+        &sec.file("operator.json5"),
+        &shipped(&sec.file("operator.json5"), certs),
+    );
     let mut robot = spawn_robot("sec-robot", &robot_cfg, "--listen", &ep, rig);
     robot.wait_event(STEP, "link").unwrap();
     let t0 = Instant::now();
@@ -1067,18 +1137,18 @@ fn binaries_link_up_over_mtls() {
 }
 
 /// Both binaries as clients of a router opened in this process (zenohd is that runtime plus
-/// plugins; it is not installed here), from the shipped router and station files: `tls`
-/// selects tls-zenohd.json5 + tls-router-*.json5 (certificates from the script), otherwise
-/// zenohd.json5 + router-*.json5. Returns the figures line.
-fn through_a_router(name: &str, rig: &str, tls: bool) -> String {
+/// plugins; it is not installed here), from the shipped router and station files: `Some(sec)`
+/// selects <proto>-zenohd.json5 + <proto>-router-*.json5 (certificates from the script),
+/// `None` zenohd.json5 + router-*.json5. Returns the figures line.
+fn through_a_router(name: &str, rig: &str, secured: Option<Sec>) -> String {
     let port = free_port();
-    let (router_cfg, robot_text, op_text, ep) = if tls {
+    let (router_cfg, robot_text, op_text, ep) = if let Some(sec) = secured {
         let certs = certs().expect("checked by the caller");
         (
-            listener("tls-zenohd.json5", certs, port),
-            shipped("tls-router-robot.json5", certs),
-            shipped("tls-router-operator.json5", certs),
-            format!("tls/127.0.0.1:{port}"),
+            listener(&sec.file("zenohd.json5"), certs, port),
+            shipped(&sec.file("router-robot.json5"), certs),
+            shipped(&sec.file("router-operator.json5"), certs),
+            format!("{}/127.0.0.1:{port}", sec.proto()),
         )
     } else {
         let file = |f: &str| std::fs::read_to_string(root().join("deploy/zenoh").join(f)).unwrap();
@@ -1108,17 +1178,99 @@ fn through_a_router(name: &str, rig: &str, tls: bool) -> String {
 fn binaries_link_up_through_a_router() {
     let _g = exclusive();
     let name = "binaries_link_up_through_a_router";
-    let figures = through_a_router(name, "sec-e2e-router", false);
+    let figures = through_a_router(name, "sec-e2e-router", None);
     eprintln!("FIGURES {name}: {figures}");
 }
 
-#[test]
-#[ignore = "Zenoh 1.10.2's TLS link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-fn binaries_link_up_through_a_tls_router() {
+fn binaries_link_up_through_a_secured_router(sec: Sec) {
     let _g = exclusive();
     let Some(_) = certs() else { return };
-    let name = "binaries_link_up_through_a_tls_router";
-    eprintln!("{name}: {TLS_UNSOUND}");
-    let figures = through_a_router(name, "sec-e2e-tls-router", true);
+    let name = &format!("binaries_link_up_through_a_secured_router[{}]", sec.proto());
+    if sec == Sec::Tls {
+        eprintln!("{name}: {TLS_UNSOUND}");
+    }
+    let figures = through_a_router(name, &format!("sec-e2e-{}-router", sec.proto()), Some(sec));
     eprintln!("FIGURES {name}: {figures}");
+}
+
+/// The secured tests, over quic/ (run) and over tls/ (ignored until Zenoh's tls/ link is fixed).
+mod secured {
+    use super::*;
+
+    #[test]
+    fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one_quic() {
+        super::mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one_tls() {
+        super::mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one(Sec::Tls);
+    }
+
+    #[test]
+    fn acl_on_the_robot_peer_admits_only_the_operator_identity_quic() {
+        super::acl_on_the_robot_peer_admits_only_the_operator_identity(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn acl_on_the_robot_peer_admits_only_the_operator_identity_tls() {
+        super::acl_on_the_robot_peer_admits_only_the_operator_identity(Sec::Tls);
+    }
+
+    #[test]
+    fn control_without_the_robot_acl_the_intruder_commands_arrive_quic() {
+        super::control_without_the_robot_acl_the_intruder_commands_arrive(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn control_without_the_robot_acl_the_intruder_commands_arrive_tls() {
+        super::control_without_the_robot_acl_the_intruder_commands_arrive(Sec::Tls);
+    }
+
+    #[test]
+    fn acl_on_the_router_admits_only_the_station_identities_quic() {
+        super::acl_on_the_router_admits_only_the_station_identities(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn acl_on_the_router_admits_only_the_station_identities_tls() {
+        super::acl_on_the_router_admits_only_the_station_identities(Sec::Tls);
+    }
+
+    #[test]
+    fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls_quic() {
+        super::binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls_tls() {
+        super::binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(Sec::Tls);
+    }
+
+    #[test]
+    fn binaries_link_up_over_mtls_quic() {
+        super::binaries_link_up_over_mtls(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn binaries_link_up_over_mtls_tls() {
+        super::binaries_link_up_over_mtls(Sec::Tls);
+    }
+
+    #[test]
+    fn binaries_link_up_through_a_secured_router_quic() {
+        super::binaries_link_up_through_a_secured_router(Sec::Quic);
+    }
+
+    #[test]
+    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+    fn binaries_link_up_through_a_secured_router_tls() {
+        super::binaries_link_up_through_a_secured_router(Sec::Tls);
+    }
 }
