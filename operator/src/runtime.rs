@@ -364,6 +364,9 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut sent = 0u64;
             let mut superseded = 0u64;
             let mut errors = 0u64;
+            // Loop → publisher hand-off latency (µs): the station's own part of a command's
+            // way out, outside the link RTT (see below); in the summary.
+            let mut handoff_us = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).ok();
             let mut max_force = 0.0f64;
             let mut pc_active_ticks = 0u64;
             let mut messages: Vec<String> = Vec::new();
@@ -386,7 +389,21 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             loop {
                 std::thread::park_timeout(Duration::from_millis(1));
                 let finished = io_done.load(Ordering::Acquire);
-                while let Ok(s) = rx.pop() {
+                while let Ok(mut s) = rx.pop() {
+                    // The send time is stamped at the hand-off to Zenoh, and the time since the
+                    // loop built the command (the rest of its tick, this thread's wake-up) is
+                    // added to the echoed hold: it is this station's own latency, like the
+                    // robot's hold time, not the link's. (The trace keeps the loop's time.)
+                    let now_ns = clock.elapsed().as_nanos() as u64;
+                    let built_ns = s.cmd.sent_ns;
+                    let queued_ns = now_ns.saturating_sub(built_ns);
+                    s.cmd.sent_ns = now_ns;
+                    if let Some(h) = handoff_us.as_mut() {
+                        let _ = h.record((queued_ns / 1000).max(1));
+                    }
+                    if s.cmd.echo_seq != 0 {
+                        s.cmd.echo_hold_ns = s.cmd.echo_hold_ns.saturating_add(queued_ns);
+                    }
                     setpoints[(s.cmd.seq % 4096) as usize] = (s.cmd.seq, s.cmd.setpoint_pos_m);
                     // After a stall of this thread the queue holds a backlog: the robot keeps
                     // only the newest command, so send the last few and skip the rest (still
@@ -414,7 +431,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         t.row(&s);
                     }
                     if let Some(r) = io_rec.as_ref() {
-                        r.send(RecItem::Json { topic: topics::OPERATOR_TRACE, t_ns: s.cmd.sent_ns, value: trace_json(&s) });
+                        r.send(RecItem::Json { topic: topics::OPERATOR_TRACE, t_ns: built_ns, value: trace_json(&s) });
                     }
                     max_force = max_force.max(s.force_hand_n.abs());
                     if s.pc.damping_n_s_per_m > 0.0 {
@@ -554,6 +571,8 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         "event": "summary", "station": "operator", "commands_sent": sent, "commands_superseded": superseded, "publish_errors": errors,
                         "rtt_p50_us": st.map(|s| s.rtt_p50_us), "rtt_p99_us": st.map(|s| s.rtt_p99_us), "rtt_p999_us": st.map(|s| s.rtt_p999_us),
                         "rtt_total_p50_us": rtt_total.map(|t| t.0), "rtt_total_p99_us": rtt_total.map(|t| t.1),
+                        "handoff_p50_us": handoff_us.as_ref().filter(|h| !h.is_empty()).map(|h| h.value_at_quantile(0.5)),
+                        "handoff_p99_us": handoff_us.as_ref().filter(|h| !h.is_empty()).map(|h| h.value_at_quantile(0.99)),
                         "loss_frac": st.map(|s| s.loss_frac), "received": st.map(|s| s.received), "lost": st.map(|s| s.lost),
                         "link": st.map(|s| format!("{:?}", s.state)),
                         "tracking": {"samples": tracking.n, "rms_m": opt(rms), "max_abs_m": tracking.max_abs},

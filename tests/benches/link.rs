@@ -5,6 +5,14 @@
 //! `cargo bench -p teleop-tests --bench link [-- --seconds S] [--no-tuner]` (default 60 s of
 //! teleop, live tuner on).
 //! Loopback only; both legs use TCP on 127.0.0.1 with the loopback Zenoh configurations.
+//!
+//! Where the clocks are read: the raw ping stamps, then puts, and reads the clock in its
+//! reply's callback. The teleop path does the same at both stations: the operator stamps a
+//! command's send time in its publisher thread just before the put (the loop → publisher
+//! hand-off before it is printed separately), the robot stamps a command's arrival in its
+//! subscriber callback and its state's send time just before the put, and the operator reads
+//! the clock in the state's callback; the network RTT is the total minus the robot's hold
+//! (arrival → state sent), which the state carries.
 
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // a bench fails loudly
 
@@ -193,8 +201,11 @@ fn main() {
         f(&op_sum["rtt_p999_us"]),
     );
     println!(
-        "teleop path ({seconds} s, network RTT = total - robot hold): p50 {t50:.0} us, p99 {t99:.0} us, p99.9 {t999:.0} us; total incl. hold p50 {} us, p99 {} us",
-        op_sum["rtt_total_p50_us"], op_sum["rtt_total_p99_us"]
+        "teleop path ({seconds} s, network RTT = total - robot hold, both stamped at the hand-off to Zenoh): p50 {t50:.0} us, p99 {t99:.0} us, p99.9 {t999:.0} us; total incl. hold p50 {} us, p99 {} us; operator loop -> publisher hand-off (outside the RTT) p50 {} us, p99 {} us",
+        op_sum["rtt_total_p50_us"],
+        op_sum["rtt_total_p99_us"],
+        op_sum["handoff_p50_us"],
+        op_sum["handoff_p99_us"]
     );
     println!(
         "ratio teleop/raw: p50 {:.2}, p99 {:.2}, p99.9 {:.2}",

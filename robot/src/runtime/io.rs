@@ -146,8 +146,10 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
             }
             if let Some(s) = fresh {
                 newest = Some(s);
-                let now_ns = p.clock.elapsed().as_nanos() as u64;
                 let authority = p.intake.lock().map(|g| g.authority.holder()).unwrap_or(0);
+                // Stamped just before the hand-off to Zenoh (the record goes after it), so the
+                // hold time the operator subtracts is all of this station's latency.
+                let now_ns = p.clock.elapsed().as_nanos() as u64;
                 state_seq += 1;
                 let st = RobotState {
                     seq: state_seq,
@@ -169,12 +171,12 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                     safety_reason: s.reason,
                     authority_session_id: authority,
                 };
-                if let Some(r) = p.rec.as_ref() {
-                    r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: now_ns, msg: Message::State(st) });
-                }
                 match p.publishers.state.send(&Message::State(st)) {
                     Ok(()) => report.published += 1,
                     Err(_) => report.publish_errors += 1,
+                }
+                if let Some(r) = p.rec.as_ref() {
+                    r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: now_ns, msg: Message::State(st) });
                 }
             }
 
