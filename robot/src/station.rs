@@ -7,6 +7,7 @@ use teleop_common::link::monitor::MonitorConfig;
 use crate::control::PidConfig;
 use crate::control::damping::DampingConfig;
 use crate::control::safety::SafetyConfig;
+use crate::control::servo::StopServoConfig;
 
 /// Settings of the 1 kHz loop.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -97,6 +98,8 @@ pub struct RobotConfig {
     pub pid: PidConfig,
     /// Pressure feedback during the stop and the hold.
     pub damping: DampingConfig,
+    /// The stop servo: hold gains and feed-forward while Stopping and Holding.
+    pub stop_servo: StopServoConfig,
     /// Live tuner.
     pub tuner: LiveTuner,
 }
@@ -112,6 +115,7 @@ impl Default for RobotConfig {
             monitor: MonitorConfig::default(),
             pid: PidConfig::default(),
             damping: DampingConfig::default(),
+            stop_servo: StopServoConfig::default(),
             tuner: LiveTuner::default(),
         }
     }
@@ -138,6 +142,14 @@ impl Validate for RobotConfig {
         teleop_common::config::non_negative("damping.gain_v_per_n", d.gain_v_per_n)?;
         positive("damping.tau_s", d.tau_s)?;
         teleop_common::config::non_negative("damping.max_v", d.max_v)?;
+        let g = self.stop_servo.hold_gains;
+        for (key, v) in [
+            ("stop_servo.hold_gains.k1", g.k1),
+            ("stop_servo.hold_gains.k2", g.k2),
+            ("stop_servo.hold_gains.k3", g.k3),
+        ] {
+            teleop_common::config::non_negative(key, v)?;
+        }
         let t = &self.tuner;
         if !["bfpso", "pso", "bfo", "none"].contains(&t.algo.as_str()) {
             return Err(Invalid::new(
@@ -182,6 +194,11 @@ mod tests {
             ("[tuner]\nalgo = 'ga'\n", "tuner.algo"),
             ("[tuner]\nthreads = 0\n", "tuner.threads"),
             ("[monitor]\nlost_stale_ms = nan\n", "monitor.lost_stale_ms"),
+            ("[safety]\nshaper_ms = [30.0, -1.0]\n", "safety.shaper_ms"),
+            (
+                "[stop_servo]\nhold_gains = { k1 = -1.0, k2 = 0.3, k3 = 0.1 }\n",
+                "stop_servo.hold_gains.k1",
+            ),
         ] {
             let e = parse_toml::<RobotConfig>(t, "x").unwrap_err().to_string();
             assert!(e.contains(key), "{t}: {e}");

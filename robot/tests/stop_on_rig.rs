@@ -8,13 +8,16 @@ use teleop_robot::control::damping::DampingConfig;
 use teleop_robot::control::safety::{
     CommandView, LinkState, SafetyConfig, SafetyInput, SafetyState, SafetySupervisor,
 };
-use teleop_robot::control::servo::Servo;
+use teleop_robot::control::servo::{Servo, StopServoConfig};
 use teleop_robot::control::stop_report::StopObserver;
 use teleop_robot::control::{Gains, PidConfig};
 use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
 use teleop_robot::plant::{EmulatedRig, Plant, RigConfig, Scenario};
 
-fn run(gains: Gains, stop_at_s: f64) -> (f64, teleop_robot::control::stop_report::StopFigures) {
+fn run(
+    gains: Gains,
+    stop_at_s: f64,
+) -> (f64, f64, teleop_robot::control::stop_report::StopFigures) {
     let sc = Scenario::load("sine").unwrap();
     let mut rig = EmulatedRig::new(
         &HydraulicParams::default(),
@@ -29,12 +32,14 @@ fn run(gains: Gains, stop_at_s: f64) -> (f64, teleop_robot::control::stop_report
     let mut servo = Servo::new(
         PidConfig::default(),
         DampingConfig::default(),
+        StopServoConfig::default(),
         (p.a1_m2, p.a2_m2),
     );
     let mut obs = StopObserver::new(0.002, 0.05, 0.6);
     let mut last_cmd_s = 0.0;
     let mut hold = None;
     let mut detect_ms = f64::NAN;
+    let mut x0_m = f64::NAN;
     let dt = 1e-3;
     for k in 0..((stop_at_s + 1.0) / dt) as usize {
         let t = k as f64 * dt;
@@ -72,13 +77,16 @@ fn run(gains: Gains, stop_at_s: f64) -> (f64, teleop_robot::control::stop_report
             if to == SafetyState::Stopping {
                 detect_ms = (t - last_cmd_s) * 1e3;
                 obs.start(t, truth.x_m(), truth.v_mps(), detect_ms);
+                x0_m = truth.x_m();
             }
             if to == SafetyState::Holding {
                 hold = Some(out.setpoint_m);
             }
         }
         if let Some(f) = obs.update(t, truth.x_m(), truth.v_mps(), hold) {
-            return (detect_ms, f);
+            // Distance from where the piston was when the stop began to the farthest point.
+            let dist_m = (f.hold_m - x0_m).abs() + f.past_hold_m;
+            return (detect_ms, dist_m, f);
         }
         let u = servo.update(&gains, &out, &m, dt);
         rig.step(u, dt).unwrap();
@@ -98,22 +106,27 @@ fn stale_command_stop_on_the_emulated_rig() {
             k3: 0.5,
         },
     ] {
-        for stop_at in [3.0, 3.5, 4.02] {
-            let (detect_ms, f) = run(gains, stop_at);
+        for stop_at in [3.0, 3.25, 3.5, 3.75, 4.02] {
+            let (detect_ms, dist_m, f) = run(gains, stop_at);
             eprintln!(
-                "{gains} stop at {stop_at} s: detect {detect_ms:.0} ms, standstill {:.0} ms, past hold {:.2} mm",
+                "{gains} stop at {stop_at} s: detect {detect_ms:.0} ms, standstill {:.0} ms, past hold {:.2} mm, stopping distance {:.1} mm",
                 f.standstill_ms,
-                f.past_hold_m * 1e3
+                f.past_hold_m * 1e3,
+                dist_m * 1e3
             );
             assert!(detect_ms <= 20.0 + 1.0 + 1e-9, "detection {detect_ms} ms");
-            // The issue's target is 200 ms; this rig's hydraulic mode (damping ratio ≈ 0.02)
-            // rings for longer even with the stop's pressure feedback: 130–480 ms measured.
-            // This bound guards against regressions; the gap is reported in the issue note.
+            // The issue's target is 200 ms; measured 166–258 ms with the shaped stop and the
+            // stop servo (the creep of the chamber pressures settling and the closed loop's
+            // ~12 Hz residual keep |v| above 2 mm/s past 200 ms in most cases). This bound
+            // guards against regressions; the gap is reported in the issue note.
             assert!(
-                f.standstill_ms <= 600.0,
+                f.standstill_ms <= 300.0,
                 "standstill after {} ms",
                 f.standstill_ms
             );
+            // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 15.0 mm from 0.31 m/s on the
+            // setpoint, plus the piston's lag: 18.8 mm measured at most.
+            assert!(dist_m <= 0.025, "stopping distance {} mm", dist_m * 1e3);
             assert!(
                 f.past_hold_m <= 0.002,
                 "{} mm past the hold point",

@@ -4,6 +4,7 @@
 pub mod pid;
 pub mod safety;
 pub mod servo;
+pub mod stop_profile;
 pub mod stop_report;
 
 pub use pid::{Gains, Pid, PidConfig, PidOutput};

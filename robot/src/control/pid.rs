@@ -192,6 +192,13 @@ impl Pid {
         self.e_prev_m = None;
     }
 
+    /// The reference was moved so that the error is now `e_m`: keeps the integral, forgets
+    /// the derivative history, so the jump of the error gives no derivative kick.
+    pub fn rebase(&mut self, e_m: f64) {
+        self.d_filt_m_s = 0.0;
+        self.e_prev_m = e_m.is_finite().then_some(e_m);
+    }
+
     /// One control period: error `e_m` (reference − position), period `dt_s`.
     ///
     /// A non-finite error or gain gives a centred valve (0 V) and leaves the state untouched:
@@ -230,6 +237,31 @@ impl Pid {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn rebase_keeps_the_integral_and_takes_no_derivative_kick() {
+        let g = Gains {
+            k1: 10.0,
+            k2: 2.0,
+            k3: 0.5,
+        };
+        let mut pid = Pid::new(PidConfig::default());
+        for k in 0..100 {
+            pid.update(&g, 0.02 + 1e-4 * k as f64, 1e-3);
+        }
+        let i = pid.integral_v();
+        // The reference jumps: error 0.03 m -> 0.001 m.
+        pid.rebase(0.001);
+        let u = pid.update(&g, 0.001, 1e-3).u_v;
+        let want = 10.0 * 0.001 + i; // the integral grows after the output is formed
+        assert!((u - want).abs() < 1e-12, "{u} vs {want}");
+        let mut kicked = pid.clone();
+        kicked.rebase(0.03);
+        assert!(
+            kicked.update(&g, 0.001, 1e-3).u_v < u - 1.0,
+            "without rebase: a kick"
+        );
+    }
 
     #[test]
     fn proportional_only() {

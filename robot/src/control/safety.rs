@@ -14,8 +14,10 @@
 //!   the velocity may change at once (e.g. Armed → SpeedLimited drops it to the lower
 //!   limit). The command's `setpoint_vel_mps` is only checked for finiteness.
 //! * **Stopping** (category 2): the setpoint velocity ramps from the value it had to zero
-//!   at `decel_mps2` (exact trapezoidal integration: distance `v²/(2a)`); the tick after
-//!   it reached zero the state becomes **Holding** at that position. Commands are ignored.
+//!   at `decel_mps2`, smoothed by the moving averages of `shaper_ms` (an S-curve that does
+//!   not ring the hydraulic mode; [`StopProfile`], in closed form: distance
+//!   `|v|·(|v|/(2a) + (T1 + T2)/2)`); the tick after it reached zero the state becomes
+//!   **Holding** at that position. Commands are ignored.
 //!
 //! # Rules, in priority order each tick
 //! 1. `!sensors_ok` (SensorFault), non-finite `x_m` or non-finite command values
@@ -54,6 +56,8 @@
 
 use serde::{Deserialize, Serialize};
 pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
+
+use super::stop_profile::StopProfile;
 use thiserror::Error;
 
 /// Longest tick the motion integrates over (s); a longer `dt_s` is capped to this.
@@ -70,6 +74,10 @@ pub struct SafetyConfig {
     pub stale_ms: f64,
     /// Deceleration of the setpoint in a category-2 stop (m/s²).
     pub decel_mps2: f64,
+    /// Lengths of the two moving averages that smooth the stop's ramp [ms] (0 = none):
+    /// near the hydraulic mode's period (55–77 ms here) they keep the stop from ringing it,
+    /// at the price of `|v|·(T1 + T2)/2` more stopping distance.
+    pub shaper_ms: [f64; 2],
     /// Setpoint rate limit when Armed (m/s).
     pub max_speed_mps: f64,
     /// Setpoint rate limit when SpeedLimited (m/s), at most `max_speed_mps`.
@@ -90,7 +98,8 @@ impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
             stale_ms: 20.0,
-            decel_mps2: 4.0,
+            decel_mps2: 8.0,
+            shaper_ms: [30.0, 45.0],
             max_speed_mps: 0.5,
             degraded_speed_mps: 0.05,
             rearm_healthy_ms: 500.0,
@@ -120,6 +129,10 @@ fn nonneg_fin(v: f64) -> bool {
     v.is_finite() && v >= 0.0
 }
 
+fn shaper_ok(v: f64) -> bool {
+    nonneg_fin(v) && v <= 1000.0
+}
+
 impl SafetyConfig {
     /// Checks every field; the error names the first field out of range.
     pub fn validate(&self) -> Result<(), SafetyConfigError> {
@@ -129,6 +142,12 @@ impl SafetyConfig {
         }
         if !pos_fin(self.decel_mps2) {
             return err("decel_mps2", "must be finite and > 0");
+        }
+        if !self.shaper_ms.iter().all(|&t| shaper_ok(t)) {
+            return err(
+                "shaper_ms",
+                "must be two values, each finite and in [0, 1000]",
+            );
         }
         if !pos_fin(self.max_speed_mps) {
             return err("max_speed_mps", "must be finite and > 0");
@@ -164,6 +183,9 @@ impl SafetyConfig {
         let fix = |v: f64, ok: fn(f64) -> bool, dv: f64| if ok(v) { v } else { dv };
         c.stale_ms = fix(c.stale_ms, pos_fin, d.stale_ms);
         c.decel_mps2 = fix(c.decel_mps2, pos_fin, d.decel_mps2);
+        for (v, dv) in c.shaper_ms.iter_mut().zip(d.shaper_ms) {
+            *v = fix(*v, shaper_ok, dv);
+        }
         c.max_speed_mps = fix(c.max_speed_mps, pos_fin, d.max_speed_mps);
         c.degraded_speed_mps = fix(c.degraded_speed_mps, nonneg_fin, d.degraded_speed_mps);
         c.degraded_speed_mps = c.degraded_speed_mps.min(c.max_speed_mps);
@@ -255,6 +277,8 @@ pub struct SafetySupervisor {
     reason: SafetyReason,
     setpoint_m: f64,
     vel_mps: f64,
+    /// The stop in progress: its profile, the position it started from, time into it.
+    stop: Option<(StopProfile, f64, f64)>,
     hold_m: f64,
     holding_since_s: f64,
     rearm: Rearm,
@@ -271,6 +295,7 @@ impl SafetySupervisor {
             reason: SafetyReason::NotArmed,
             setpoint_m: cfg.stroke_min_m,
             vel_mps: 0.0,
+            stop: None,
             hold_m: cfg.stroke_min_m,
             holding_since_s: f64::NEG_INFINITY,
             rearm: Rearm::default(),
@@ -376,20 +401,30 @@ impl SafetySupervisor {
             && !cmd.stop_request
     }
 
-    /// One step of the category-2 ramp: velocity toward zero at `decel`, position
-    /// integrated exactly (trapezoid), clamped to the stroke.
+    /// Starts a category-2 stop at the current setpoint from velocity `v_mps`.
+    fn begin_stop(&mut self, v_mps: f64) {
+        let shaper_s = self.cfg.shaper_ms.map(|t| t * 1e-3);
+        let profile = StopProfile::new(v_mps, self.cfg.decel_mps2, shaper_s);
+        self.stop = Some((profile, self.setpoint_m, 0.0));
+        self.vel_mps = v_mps;
+    }
+
+    /// One step of the stop: the profile `dt_s` further on (closed form, so the tick does
+    /// not matter), clamped to the stroke (reaching an end stops the setpoint there).
     fn ramp(&mut self, dt_s: f64) {
-        let v = self.vel_mps;
-        let dv = self.cfg.decel_mps2 * dt_s;
-        let v_new = if v > 0.0 {
-            (v - dv).max(0.0)
-        } else {
-            (v + dv).min(0.0)
+        let Some((profile, x0_m, t_s)) = self.stop.as_mut() else {
+            self.vel_mps = 0.0;
+            return;
         };
-        let x = self.setpoint_m + 0.5 * (v + v_new) * dt_s;
+        *t_s += dt_s;
+        let (d_m, v_mps) = profile.at(*t_s);
+        let x = *x0_m + d_m;
         let xc = self.clamp_stroke(x).unwrap_or(self.setpoint_m);
-        self.vel_mps = if xc == x { v_new } else { 0.0 };
+        self.vel_mps = if xc == x { v_mps } else { 0.0 };
         self.setpoint_m = xc;
+        if self.vel_mps == 0.0 {
+            self.stop = None;
+        }
     }
 
     fn follow(&mut self, dt_s: f64, target_m: f64, limit_mps: f64) {
@@ -425,6 +460,7 @@ impl SafetySupervisor {
             }
             self.rearm = Rearm::default();
             self.vel_mps = 0.0;
+            self.stop = None;
             if let Some(x) = self.clamp_stroke(input.x_m)
                 && input.x_m.is_finite()
             {
@@ -447,7 +483,7 @@ impl SafetySupervisor {
                         } else {
                             0.0
                         };
-                        self.vel_mps = v.clamp(-self.cfg.max_speed_mps, self.cfg.max_speed_mps);
+                        self.begin_stop(v.clamp(-self.cfg.max_speed_mps, self.cfg.max_speed_mps));
                         self.ramp(dt);
                     } else {
                         let (st, reason, limit) = if input.link == LinkState::Degraded {
@@ -739,6 +775,7 @@ mod tests {
         let mut x_at_stop_start = 0.0;
         let mut entry_v = 0.0;
         let decel = r.sup.config().decel_mps2;
+        let profile = StopProfile::new(0.5, decel, r.sup.config().shaper_ms.map(|t| t * 1e-3));
         let mut prev = r.last.unwrap();
         assert!((prev.setpoint_vel_mps - 0.5).abs() < 1e-9);
         for _ in 0..100 {
@@ -747,7 +784,7 @@ mod tests {
                 stop_tick = Some(r.tick - 1);
                 x_at_stop_start = prev.setpoint_m;
                 // The ramp starts from the measured velocity (the rig's plant is perfect).
-                assert!((out.setpoint_vel_mps - (0.5 - decel * DT)).abs() < 1e-12);
+                assert!((out.setpoint_vel_mps - profile.at(DT).1).abs() < 1e-12);
                 entry_v = out.setpoint_vel_mps;
                 assert_eq!(
                     out.transition,
@@ -763,7 +800,7 @@ mod tests {
         }
         // First tick with age > 20 ms is age = 21 ms.
         assert_eq!(stop_tick, Some(last_cmd_tick + 21));
-        // Ramp: velocity decreases by decel*dt per tick, until Holding.
+        // Ramp: velocity decreases by at most decel*dt per tick, until Holding.
         let mut prev_v = entry_v;
         let mut holding = None;
         for _ in 0..1000 {
@@ -780,7 +817,7 @@ mod tests {
         let h = holding.unwrap();
         assert_eq!(h.reason, SafetyReason::StaleCommand);
         let dist = h.setpoint_m - x_at_stop_start;
-        assert!((dist - 0.5 * 0.5 / (2.0 * decel)).abs() < 1e-3, "{dist}");
+        assert!((dist - profile.distance_m()).abs() < 1e-3, "{dist}");
         // Latched: fresh commands with the deadman held do not resume.
         let out = r.run_cmd(2000, cmd(0.9, true));
         assert_eq!(out.state, SafetyState::Holding);

@@ -1,31 +1,94 @@
 //! The valve command of one tick, from the safety supervisor's output: the paper's PID on the
-//! setpoint, plus pressure feedback while stopping or holding, or the valve centred in a
+//! setpoint, or while stopping and holding the stop servo, or the valve centred in a
 //! category-0 fault. Pure; the 1 kHz loop and the tests share it.
+//!
+//! The stop servo (Stopping and Holding) is the same PID state (its integral carries the
+//! valve's offset) with gains of its own, `hold_gains` (the tracking gains are whatever the
+//! tuner last switched to; a stop must not depend on them), plus:
+//! - a velocity feed-forward of the stop's setpoint velocity, scaled by the valve-to-velocity
+//!   ratio observed at the stop's first tick (`(u − integral) / v` of the tick before), so
+//!   the valve closes along the stop's S-curve instead of at once when the error is re-based
+//!   to zero (the supervisor restarts the setpoint at the measured position);
+//! - no derivative kick at that re-basing;
+//! - the high-passed load-pressure feedback of [`PressureDamper`].
+//!
+//! Measured on the emulated rig (`tests/stop_on_rig.rs`, 3 gain sets × 5 stop instants of a
+//! 0.31 m/s sine): standstill (< 2 mm/s for 50 ms) 166–258 ms after the stop began, at most
+//! 1.0 mm past the hold point, stopping distance at most 18.8 mm; with the paper's PID alone
+//! and a plain 4 m/s² ramp: 132–481 ms and one case never still within 600 ms, 0.5 mm,
+//! 12.7 mm.
+
+use serde::{Deserialize, Serialize};
 
 use super::damping::{DampingConfig, PressureDamper};
 use super::safety::{SafetyOutput, SafetyState};
 use super::{Gains, Pid, PidConfig};
 use crate::plant::Measurement;
 
-/// PID and stop damping, with the piston areas for the load force.
+/// The stop servo's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StopServoConfig {
+    /// PID gains while Stopping and Holding.
+    pub hold_gains: Gains,
+    /// Velocity feed-forward of the stop's setpoint velocity (observed valve gain).
+    pub feed_forward: bool,
+}
+
+impl Default for StopServoConfig {
+    fn default() -> Self {
+        Self {
+            hold_gains: Gains {
+                k1: 90.0,
+                k2: 0.3,
+                k3: 0.1,
+            },
+            feed_forward: true,
+        }
+    }
+}
+
+/// Largest feed-forward gain taken from the observed valve-to-velocity ratio [V·s/m]
+/// (about 3× the nominal 1/Kq of the slower, retracting direction).
+const MAX_FF_V_S_PER_M: f64 = 40.0;
+/// Below this measured speed at the stop's start there is no ratio to observe [m/s].
+const MIN_FF_SPEED_MPS: f64 = 0.01;
+
+/// PID and stop servo, with the piston areas for the load force.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Servo {
     pid: Pid,
     damper: PressureDamper,
+    stop: StopServoConfig,
     a1_m2: f64,
     a2_m2: f64,
     u_max_v: f64,
+    /// The last valve command [V].
+    u_last_v: f64,
+    /// Whether the last tick was Stopping or Holding.
+    was_stopping: bool,
+    /// Feed-forward gain of the stop in progress [V·s/m].
+    ff_v_s_per_m: f64,
 }
 
 impl Servo {
     /// A servo at rest; `areas_m2` = (A1, A2).
-    pub fn new(pid: PidConfig, damping: DampingConfig, areas_m2: (f64, f64)) -> Self {
+    pub fn new(
+        pid: PidConfig,
+        damping: DampingConfig,
+        stop: StopServoConfig,
+        areas_m2: (f64, f64),
+    ) -> Self {
         Self {
             u_max_v: pid.u_max_v,
             pid: Pid::new(pid),
             damper: PressureDamper::new(damping),
+            stop,
             a1_m2: areas_m2.0,
             a2_m2: areas_m2.1,
+            u_last_v: 0.0,
+            was_stopping: false,
+            ff_v_s_per_m: 0.0,
         }
     }
 
@@ -43,6 +106,24 @@ impl Servo {
         dt_s: f64,
     ) -> f64 {
         let stopping = matches!(out.state, SafetyState::Stopping | SafetyState::Holding);
+        let e_m = out.setpoint_m - meas.x_m;
+        if stopping && !self.was_stopping {
+            // The stop began this tick: the supervisor re-based the setpoint on the measured
+            // position. Observe the valve-to-velocity ratio of the motion being stopped.
+            let drive_v = self.u_last_v - self.pid.integral_v();
+            let v = meas.v_mps;
+            self.ff_v_s_per_m = if self.stop.feed_forward
+                && v.is_finite()
+                && v.abs() >= MIN_FF_SPEED_MPS
+                && drive_v * v > 0.0
+            {
+                (drive_v / v).min(MAX_FF_V_S_PER_M)
+            } else {
+                0.0
+            };
+            self.pid.rebase(e_m);
+        }
+        self.was_stopping = stopping;
         let u_damp = if stopping {
             self.damper
                 .update(meas.p1_pa * self.a1_m2 - meas.p2_pa * self.a2_m2, dt_s)
@@ -52,9 +133,21 @@ impl Servo {
         };
         if out.valve_centre {
             self.pid.reset();
+            self.u_last_v = 0.0;
             return 0.0;
         }
-        let u = self.pid.update(gains, out.setpoint_m - meas.x_m, dt_s).u_v + u_damp;
-        u.clamp(-self.u_max_v, self.u_max_v)
+        let u = if stopping {
+            let u_ff = self.ff_v_s_per_m * out.setpoint_vel_mps;
+            self.pid.update(&self.stop.hold_gains, e_m, dt_s).u_v + u_ff + u_damp
+        } else {
+            self.pid.update(gains, e_m, dt_s).u_v
+        };
+        let u = if u.is_finite() {
+            u.clamp(-self.u_max_v, self.u_max_v)
+        } else {
+            0.0
+        };
+        self.u_last_v = u;
+        u
     }
 }

@@ -209,6 +209,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
             switch,
             clock,
             damping: cfg.damping,
+            stop_servo: cfg.stop_servo,
             areas_m2: (r.nominal.cylinder.a1_m2, r.nominal.cylinder.a2_m2),
         },
         LoopIo {

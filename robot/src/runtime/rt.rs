@@ -17,7 +17,7 @@ use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
 
 use crate::control::damping::DampingConfig;
 use crate::control::safety::{CommandView, SafetyConfig, SafetyInput, SafetySupervisor};
-use crate::control::servo::Servo;
+use crate::control::servo::{Servo, StopServoConfig};
 use crate::control::{Gains, Pid, PidConfig};
 use crate::plant::{Measurement, Plant};
 use crate::tuning::switch::IntelligentSwitch;
@@ -186,6 +186,8 @@ pub struct LoopParts {
     pub clock: MonotonicClock,
     /// Pressure feedback of the stop and the hold.
     pub damping: DampingConfig,
+    /// The stop servo (hold gains, feed-forward).
+    pub stop_servo: StopServoConfig,
     /// Piston areas (A1, A2) for the load force [m²].
     pub areas_m2: (f64, f64),
 }
@@ -242,7 +244,7 @@ fn run_loop(
     let dt = cfg.period_s;
     let first = parts.plant.measure();
     let mut safety = SafetySupervisor::new(parts.safety, first.x_m);
-    let mut servo = Servo::new(parts.pid, parts.damping, parts.areas_m2);
+    let mut servo = Servo::new(parts.pid, parts.damping, parts.stop_servo, parts.areas_m2);
     let mut jitter = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
     let mut overruns = 0u64;
     let mut max_late_us = 0u64;
