@@ -124,7 +124,7 @@ fn stale_command_stop_on_the_emulated_rig() {
                 "standstill after {} ms",
                 f.standstill_ms
             );
-            // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 15.0 mm from 0.31 m/s on the
+            // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 17.6 mm from 0.31 m/s on the
             // setpoint, plus the piston's lag: 18.8 mm measured at most.
             assert!(dist_m <= 0.025, "stopping distance {} mm", dist_m * 1e3);
             assert!(

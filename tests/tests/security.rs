@@ -4,8 +4,8 @@
 //! The transport is Zenoh's `quic/` link: TLS 1.3 inside QUIC, with the same certificates,
 //! mTLS settings and ACL as the `tls/` link (TLS over TCP) of `deploy/zenoh/tls-*.json5`, which
 //! Zenoh 1.10.2 implements unsoundly (eclipse-zenoh/zenoh#2557: the stations aborted under
-//! 1 kHz traffic). Every secured test runs over both: `secured::*_quic` in CI, `*_tls`
-//! ignored (run them with `--ignored` to check a Zenoh upgrade).
+//! 1 kHz traffic). Every secured test runs over both: `secured::<test>::quic` in CI,
+//! `secured::<test>::tls` ignored (run them with `--ignored` to check a Zenoh upgrade).
 //!
 //! The certificates come from `deploy/certs/make-test-ca.sh`, run into a scratch directory (the
 //! tests skip, saying so, only when openssl is missing). The Zenoh configurations are the
@@ -1193,84 +1193,35 @@ fn binaries_link_up_through_a_secured_router(sec: Sec) {
     eprintln!("FIGURES {name}: {figures}");
 }
 
-/// The secured tests, over quic/ (run) and over tls/ (ignored until Zenoh's tls/ link is fixed).
-mod secured {
-    use super::*;
+/// Each secured test runs over quic/ (`secured::<test>::quic`) and over tls/
+/// (`secured::<test>::tls`, ignored until Zenoh's tls/ link is fixed).
+macro_rules! over_both_transports {
+    ($($test:ident),* $(,)?) => {
+        mod secured {
+            $(
+                mod $test {
+                    #[test]
+                    fn quic() {
+                        super::super::$test(super::super::Sec::Quic);
+                    }
 
-    #[test]
-    fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one_quic() {
-        super::mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one_tls() {
-        super::mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one(Sec::Tls);
-    }
-
-    #[test]
-    fn acl_on_the_robot_peer_admits_only_the_operator_identity_quic() {
-        super::acl_on_the_robot_peer_admits_only_the_operator_identity(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn acl_on_the_robot_peer_admits_only_the_operator_identity_tls() {
-        super::acl_on_the_robot_peer_admits_only_the_operator_identity(Sec::Tls);
-    }
-
-    #[test]
-    fn control_without_the_robot_acl_the_intruder_commands_arrive_quic() {
-        super::control_without_the_robot_acl_the_intruder_commands_arrive(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn control_without_the_robot_acl_the_intruder_commands_arrive_tls() {
-        super::control_without_the_robot_acl_the_intruder_commands_arrive(Sec::Tls);
-    }
-
-    #[test]
-    fn acl_on_the_router_admits_only_the_station_identities_quic() {
-        super::acl_on_the_router_admits_only_the_station_identities(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn acl_on_the_router_admits_only_the_station_identities_tls() {
-        super::acl_on_the_router_admits_only_the_station_identities(Sec::Tls);
-    }
-
-    #[test]
-    fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls_quic() {
-        super::binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls_tls() {
-        super::binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(Sec::Tls);
-    }
-
-    #[test]
-    fn binaries_link_up_over_mtls_quic() {
-        super::binaries_link_up_over_mtls(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn binaries_link_up_over_mtls_tls() {
-        super::binaries_link_up_over_mtls(Sec::Tls);
-    }
-
-    #[test]
-    fn binaries_link_up_through_a_secured_router_quic() {
-        super::binaries_link_up_through_a_secured_router(Sec::Quic);
-    }
-
-    #[test]
-    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
-    fn binaries_link_up_through_a_secured_router_tls() {
-        super::binaries_link_up_through_a_secured_router(Sec::Tls);
-    }
+                    #[test]
+                    #[ignore = "Zenoh 1.10.2's tls/ link is unsound (eclipse-zenoh/zenoh#2557); see TLS_UNSOUND"]
+                    fn tls() {
+                        super::super::$test(super::super::Sec::Tls);
+                    }
+                }
+            )*
+        }
+    };
 }
+
+over_both_transports!(
+    mtls_admits_a_certificate_of_the_ca_and_refuses_a_session_without_one,
+    acl_on_the_robot_peer_admits_only_the_operator_identity,
+    control_without_the_robot_acl_the_intruder_commands_arrive,
+    acl_on_the_router_admits_only_the_station_identities,
+    binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls,
+    binaries_link_up_over_mtls,
+    binaries_link_up_through_a_secured_router,
+);
