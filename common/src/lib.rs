@@ -6,6 +6,7 @@
 //! - [`link`]: the link monitor (pure), the latest-value slot, and the Zenoh session (the only
 //!   module that imports zenoh; feature `zenoh`).
 //! - [`clock`], [`config`]: time as an input; TOML configuration with checked values.
+//! - [`sched`]: asking for a real-time scheduling class for the calling thread.
 
 pub mod clock;
 pub mod codec;
@@ -13,4 +14,5 @@ pub mod config;
 pub mod keys;
 pub mod link;
 pub mod msg;
+pub mod sched;
 pub mod telemetry;

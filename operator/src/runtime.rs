@@ -611,7 +611,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         .name("operator-loop".into())
         .spawn(move || {
             if lp_cfg.rt_priority > 0 {
-                let granted = make_realtime(lp_cfg.rt_priority);
+                let granted = teleop_common::sched::make_realtime(lp_cfg.rt_priority);
                 lp_realtime.store(granted, Ordering::Release);
                 if !granted {
                     tracing::warn!(
@@ -835,22 +835,4 @@ fn run_ui(
         }
     }
     Ok(())
-}
-
-/// Asks for SCHED_FIFO at `priority` (1..=99) for the calling thread; returns whether it was
-/// granted.
-fn make_realtime(priority: u8) -> bool {
-    use thread_priority::{
-        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let Ok(p) = ThreadPriority::try_from(priority.min(99)) else {
-        return false;
-    };
-    set_thread_priority_and_policy(
-        thread_native_id(),
-        p,
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-    )
-    .is_ok()
 }

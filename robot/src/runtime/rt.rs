@@ -192,23 +192,6 @@ pub struct LoopParts {
     pub areas_m2: (f64, f64),
 }
 
-/// Asks for SCHED_FIFO at `priority` (1..=99, Crossplatform scale); returns whether it was granted.
-fn make_realtime(priority: u8) -> bool {
-    use thread_priority::{
-        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let Ok(p) = ThreadPriority::try_from(priority.min(99)) else {
-        return false;
-    };
-    set_thread_priority_and_policy(
-        thread_native_id(),
-        p,
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-    )
-    .is_ok()
-}
-
 /// Locks the process's memory (no page faults in the loop); returns whether it worked.
 pub fn lock_memory() -> bool {
     use nix::sys::mman::{MlockAllFlags, mlockall};
@@ -223,7 +206,7 @@ pub fn spawn(
     memory_locked: bool,
 ) -> std::io::Result<JoinHandle<LoopReport>> {
     std::thread::Builder::new().name("rt-loop".into()).spawn(move || {
-        let realtime = cfg.rt_priority.is_some_and(make_realtime);
+        let realtime = cfg.rt_priority.is_some_and(teleop_common::sched::make_realtime);
         if cfg.rt_priority.is_some() && !realtime {
             tracing::warn!(
                 "SCHED_FIFO refused (needs CAP_SYS_NICE or an rtprio limit): the 1 kHz loop runs with normal scheduling and its jitter is not bounded"
