@@ -56,9 +56,9 @@
 
 use serde::{Deserialize, Serialize};
 pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
+use thiserror::Error;
 
 use super::stop_profile::StopProfile;
-use thiserror::Error;
 
 /// Longest tick the motion integrates over (s); a longer `dt_s` is capped to this.
 pub const MAX_DT_S: f64 = 0.1;
@@ -269,6 +269,16 @@ struct Rearm {
     edge: bool,
 }
 
+/// A category-2 stop in progress.
+#[derive(Debug, Clone, Copy)]
+struct ActiveStop {
+    profile: StopProfile,
+    /// Setpoint when the stop began [m].
+    x0_m: f64,
+    /// Time into the stop [s].
+    t_s: f64,
+}
+
 /// The safe-stop supervisor; see the module docs for the rules.
 #[derive(Debug, Clone)]
 pub struct SafetySupervisor {
@@ -277,8 +287,8 @@ pub struct SafetySupervisor {
     reason: SafetyReason,
     setpoint_m: f64,
     vel_mps: f64,
-    /// The stop in progress: its profile, the position it started from, time into it.
-    stop: Option<(StopProfile, f64, f64)>,
+    /// The stop in progress.
+    stop: Option<ActiveStop>,
     hold_m: f64,
     holding_since_s: f64,
     rearm: Rearm,
@@ -405,20 +415,24 @@ impl SafetySupervisor {
     fn begin_stop(&mut self, v_mps: f64) {
         let shaper_s = self.cfg.shaper_ms.map(|t| t * 1e-3);
         let profile = StopProfile::new(v_mps, self.cfg.decel_mps2, shaper_s);
-        self.stop = Some((profile, self.setpoint_m, 0.0));
+        self.stop = Some(ActiveStop {
+            profile,
+            x0_m: self.setpoint_m,
+            t_s: 0.0,
+        });
         self.vel_mps = v_mps;
     }
 
     /// One step of the stop: the profile `dt_s` further on (closed form, so the tick does
     /// not matter), clamped to the stroke (reaching an end stops the setpoint there).
     fn ramp(&mut self, dt_s: f64) {
-        let Some((profile, x0_m, t_s)) = self.stop.as_mut() else {
+        let Some(stop) = self.stop.as_mut() else {
             self.vel_mps = 0.0;
             return;
         };
-        *t_s += dt_s;
-        let (d_m, v_mps) = profile.at(*t_s);
-        let x = *x0_m + d_m;
+        stop.t_s += dt_s;
+        let (d_m, v_mps) = stop.profile.at(stop.t_s);
+        let x = stop.x0_m + d_m;
         let xc = self.clamp_stroke(x).unwrap_or(self.setpoint_m);
         self.vel_mps = if xc == x { v_mps } else { 0.0 };
         self.setpoint_m = xc;

@@ -65,8 +65,6 @@ pub struct Servo {
     u_max_v: f64,
     /// The last valve command [V].
     u_last_v: f64,
-    /// Whether the last tick was Stopping or Holding.
-    was_stopping: bool,
     /// Feed-forward gain of the stop in progress [V·s/m].
     ff_v_s_per_m: f64,
 }
@@ -87,7 +85,6 @@ impl Servo {
             a1_m2: areas_m2.0,
             a2_m2: areas_m2.1,
             u_last_v: 0.0,
-            was_stopping: false,
             ff_v_s_per_m: 0.0,
         }
     }
@@ -107,7 +104,7 @@ impl Servo {
     ) -> f64 {
         let stopping = matches!(out.state, SafetyState::Stopping | SafetyState::Holding);
         let e_m = out.setpoint_m - meas.x_m;
-        if stopping && !self.was_stopping {
+        if matches!(out.transition, Some((_, SafetyState::Stopping, _))) {
             // The stop began this tick: the supervisor re-based the setpoint on the measured
             // position. Observe the valve-to-velocity ratio of the motion being stopped.
             let drive_v = self.u_last_v - self.pid.integral_v();
@@ -123,7 +120,6 @@ impl Servo {
             };
             self.pid.rebase(e_m);
         }
-        self.was_stopping = stopping;
         let u_damp = if stopping {
             self.damper
                 .update(meas.p1_pa * self.a1_m2 - meas.p2_pa * self.a2_m2, dt_s)

@@ -130,24 +130,27 @@ mod tests {
             );
         }
         let r = DutyLimited::new(ThreadedRunner::new(2), 1.0);
-        let mut out = vec![
-            Evaluation {
-                ise_m2s: -1.0,
-                cut_short: false,
-                rejection: None
-            };
-            5
-        ];
-        r.run(&mut out, &|i| Evaluation {
-            ise_m2s: (i * i) as f64,
-            cut_short: false,
-            rejection: None,
-        });
+        let mut out = unset(5);
+        r.run(&mut out, &|i| done((i * i) as f64));
         assert!(
             out.iter()
                 .enumerate()
                 .all(|(i, e)| e.ise_m2s == (i * i) as f64)
         );
+    }
+
+    /// A completed evaluation with ISE `ise_m2s`.
+    fn done(ise_m2s: f64) -> Evaluation {
+        Evaluation {
+            ise_m2s,
+            cut_short: false,
+            rejection: None,
+        }
+    }
+
+    /// `n` slots not yet written (ISE −1).
+    fn unset(n: usize) -> Vec<Evaluation> {
+        vec![done(-1.0); n]
     }
 
     /// Only for `rest_after`, which does not run anything.
@@ -158,19 +161,8 @@ mod tests {
     fn fills_every_slot_in_order() {
         for threads in 1..4 {
             let r = ThreadedRunner::new(threads);
-            let mut out = vec![
-                Evaluation {
-                    ise_m2s: -1.0,
-                    cut_short: false,
-                    rejection: None
-                };
-                7
-            ];
-            r.run(&mut out, &|i| Evaluation {
-                ise_m2s: i as f64,
-                cut_short: false,
-                rejection: None,
-            });
+            let mut out = unset(7);
+            r.run(&mut out, &|i| done(i as f64));
             for (i, e) in out.iter().enumerate() {
                 assert_eq!(e.ise_m2s, i as f64);
             }
