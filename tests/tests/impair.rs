@@ -204,6 +204,15 @@ async fn check_tcp_delay(delay_ms: f64) {
     let mut s = connect(proxy.local_addr()).await;
     let rtt = tcp_median_rtt_ms(&mut s).await;
     assert_rtt(&format!("tcp delay {delay_ms} ms"), rtt, 2.0 * delay_ms);
+    // A direction's task counts a chunk after its write returns, and the echo can reach the
+    // client before that: wait (bounded) until both directions have counted what the client
+    // saw, then check the exact totals.
+    let want = 16 * RTT_SAMPLES as u64;
+    wait_stats("byte counters", &proxy, |st| {
+        st.client_to_upstream.bytes_forwarded >= want
+            && st.upstream_to_client.bytes_forwarded >= want
+    })
+    .await;
     let st = proxy.stats();
     assert_eq!(st.connections_accepted, 1);
     assert_eq!(
