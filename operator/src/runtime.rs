@@ -698,6 +698,9 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 let state_age_s = state.as_ref().map_or(f64::INFINITY, |(_, a)| now_s - a);
                 let link_ok = lp_link_ok.load(Ordering::Acquire);
                 let robot_force_n = state.as_ref().map_or(0.0, |(s, _)| s.force_n);
+                device.observe_robot(state.as_ref().is_some_and(|(s, _)| {
+                    matches!(s.safety, SafetyState::Armed | SafetyState::SpeedLimited)
+                }));
                 let f = force.step(dt, robot_force_n, state_age_s, link_ok);
                 let pc = passivity.step(dt, sp.device_m, f.force_n * sign, limit_n);
                 let mut dev_force = [0.0; 3];

@@ -437,6 +437,13 @@ impl Station {
             .clone()
     }
 
+    /// Everything the process wrote to stderr so far (lossy UTF-8; empty if unreadable).
+    pub fn stderr_text(&self) -> String {
+        std::fs::read(&self.stderr_path)
+            .map(|b| String::from_utf8_lossy(&b).into_owned())
+            .unwrap_or_default()
+    }
+
     /// The last stdout lines and the stderr tail, for error messages.
     pub fn context(&self) -> String {
         let all = self.all_lines();

@@ -18,7 +18,8 @@ const STALE_MS: f64 = 20.0;
 const TICK_MS: f64 = 1.0;
 /// Scheduling slack allowed on top of `stale_ms + 1 tick` for the detection time.
 const DETECT_SLACK_MS: f64 = 5.0;
-/// Arming: link Healthy 500 ms + deadman at 0.7 s + Zenoh session set-up; generous.
+/// Arming: link Healthy 500 ms + deadman at 0.7 s (the simulated operator presses again every
+/// 1.8 s while the robot does not arm) + Zenoh session set-up; generous.
 const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 /// Any single state change expected "soon".
 const STEP: Duration = Duration::from_secs(3);
@@ -166,6 +167,47 @@ fn tracks_a_sine_and_reports_rtt() {
     check_sine("tracks_a_sine_tuner", &op, &robot);
     let (op, robot) = sine_run("tracks_a_sine_notuner", &["--no-tuner"], 8);
     check_sine("tracks_a_sine_notuner", &op, &robot);
+}
+
+/// The operator starts first and presses the deadman before the robot exists: that press
+/// cannot arm it (the robot counts an edge only after its link has been healthy). The
+/// simulated operator, seeing the robot not armed, releases and presses again; the robot then
+/// arms on that deliberate press, not on its own.
+#[test]
+fn a_lost_first_press_is_repeated_by_the_simulated_operator() {
+    let _g = exclusive();
+    let name = "a_lost_first_press_is_repeated";
+    let port = free_port();
+    let op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &tcp(port),
+        &["--intent", "hold", "--deadman", "0.2"],
+    )
+    .unwrap();
+    // The press at 0.2 s happens with no robot to see it: the operator reports the deadman
+    // pressed before the robot starts.
+    op.wait_for(STEP, |v| {
+        event(v) == "status" && v.get("deadman").and_then(Value::as_bool) == Some(true)
+    })
+    .unwrap();
+    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
+    let armed = robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    let armed_after_ms = robot.started.elapsed().as_secs_f64() * 1e3;
+    let robot_started_s = robot.started.duration_since(op.started).as_secs_f64();
+    let log = op.stderr_text();
+    let retries = log.matches("pressing again").count();
+    assert!(
+        retries >= 1,
+        "armed without a second press ({armed}):\n{}",
+        op.context()
+    );
+    eprintln!(
+        "FIGURES {name}: robot started {robot_started_s:.2} s after the operator (its press at \
+         0.2 s of its loop already reported); armed {armed_after_ms:.0} ms after its start, after {retries} re-press(es)"
+    );
 }
 
 #[test]

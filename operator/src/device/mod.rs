@@ -103,6 +103,15 @@ pub trait HapticDevice: Send {
     /// The force to render from now on, in the device frame [N]. The device clamps its
     /// magnitude to [`DeviceLimits::max_force_n`]; non-finite components count as zero.
     fn command_force(&mut self, force_n: [f64; 3]) -> Result<(), DeviceError>;
+    /// What the station's display shows the operator, once per tick after [`read`]
+    /// (`robot_armed`: the newest robot state is Armed or SpeedLimited). A real device ignores
+    /// it (the default); the simulated hand reacts to it as an operator watching the display
+    /// would (see `sim::Intent::rearm_retry_s`).
+    ///
+    /// [`read`]: HapticDevice::read
+    fn observe_robot(&mut self, robot_armed: bool) {
+        let _ = robot_armed;
+    }
 }
 
 /// Clamps a force vector's magnitude to `max_n`, with non-finite components taken as zero.

@@ -178,7 +178,25 @@ pub struct Intent {
     /// `[from_s, to_s]` intervals during which the clutch button ([`BUTTON_2`]) is held
     /// (`from_s ≤ t < to_s`).
     pub clutch: Vec<[f64; 2]>,
+    /// A patient operator (with [`Deadman::PressAt`] only): when the robot has not armed
+    /// `rearm_retry_s` after the press, release the deadman for [`RETRY_RELEASE_S`] and press
+    /// again, at most [`MAX_RETRIES`] times, and only until the robot is first seen armed
+    /// (see [`HapticDevice::observe_robot`]). The robot counts a press only after its link has
+    /// been healthy for a while, so a press made during a start-up hiccup of the link is
+    /// dropped; an operator watching the display would press again. `None`: press once.
+    pub rearm_retry_s: Option<f64>,
 }
+
+/// How long the patient operator of [`Intent::rearm_retry_s`] releases the deadman before
+/// pressing it again [s] (longer than a command period, shorter than the robot's 500 ms
+/// healthy period so that a retry never waits for it twice).
+pub const RETRY_RELEASE_S: f64 = 0.3;
+
+/// Most re-presses of [`Intent::rearm_retry_s`].
+pub const MAX_RETRIES: u32 = 10;
+
+/// Re-arm retry in built-in intents [s].
+pub const BUILTIN_RETRY_S: f64 = 1.5;
 
 /// The deadman modes without a time, as written in an intent file.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -198,6 +216,8 @@ struct IntentFile {
     deadman: Option<DeadmanMode>,
     #[serde(default)]
     clutch: Vec<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rearm_retry_s: Option<f64>,
     motion: Script,
 }
 
@@ -222,6 +242,7 @@ impl TryFrom<IntentFile> for Intent {
             motion: f.motion,
             deadman,
             clutch: f.clutch,
+            rearm_retry_s: f.rearm_retry_s,
         };
         intent.validate()?;
         Ok(intent)
@@ -239,6 +260,7 @@ impl From<Intent> for IntentFile {
             deadman_at_s,
             deadman,
             clutch: i.clutch,
+            rearm_retry_s: i.rearm_retry_s,
             motion: i.motion,
         }
     }
@@ -249,11 +271,13 @@ impl Intent {
     pub const BUILTIN: [&'static str; 4] = ["hold", "sine", "contact-slow", "contact-fast"];
 
     /// An intent file: top-level `deadman_at_s` (press time [s]) or `deadman` (`"held-throughout"`
-    /// or `"never"`), optional `clutch` intervals, and a `[motion]` table in the form of
+    /// or `"never"`), optional `clutch` intervals, optional `rearm_retry_s` (see
+    /// [`Intent::rearm_retry_s`]; absent: press once), and a `[motion]` table in the form of
     /// [`Script`] (`kind` = `hold` / `sine` / `waypoints`). Unknown keys are refused.
     pub const EXAMPLE_TOML: &'static str = r#"# intent: the operator's hand, metres on the device axis from the device centre
 deadman_at_s = 0.7
 clutch = [[4.0, 5.0]]
+rearm_retry_s = 1.5
 [motion]
 kind = "waypoints"
 points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
@@ -266,7 +290,8 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
     /// - `hold`: stay at 0.
     ///
     /// The deadman is pressed at `max(start_s − 0.8, 0.2)` (so the robot arms before the motion
-    /// starts), the clutch is never held.
+    /// starts) and pressed again after [`BUILTIN_RETRY_S`] while the robot does not arm; the
+    /// clutch is never held.
     pub fn builtin(name: &str, start_s: f64) -> Option<Intent> {
         let wp = |pts: &[[f64; 2]]| Script::Waypoints {
             points: pts.iter().map(|p| [p[0] + start_s, p[1]]).collect(),
@@ -287,6 +312,7 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
             motion,
             deadman: Deadman::PressAt((start_s - 0.8).max(0.2)),
             clutch: Vec::new(),
+            rearm_retry_s: Some(BUILTIN_RETRY_S),
         })
     }
 
@@ -312,7 +338,8 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
     }
 
     /// Checks that every time and position is finite, waypoint times increase, sine frequency
-    /// ≥ 0, and clutch intervals have `from_s ≤ to_s`; the error names the key.
+    /// ≥ 0, clutch intervals have `from_s ≤ to_s` and `rearm_retry_s` is > 0; the error names
+    /// the key.
     pub fn validate(&self) -> Result<(), String> {
         let fin = |key: &str, v: f64| {
             if v.is_finite() {
@@ -326,6 +353,13 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
             .map_err(|e| format!("intent: {e}"))?;
         if let Deadman::PressAt(t) = self.deadman {
             fin("deadman_at_s", t)?;
+        }
+        if let Some(r) = self.rearm_retry_s
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(format!(
+                "intent: rearm_retry_s must be finite and > 0 (got {r})"
+            ));
         }
         for (i, c) in self.clutch.iter().enumerate() {
             if !(c[0].is_finite() && c[1].is_finite() && c[0] <= c[1]) {
@@ -387,6 +421,20 @@ pub struct SimPhantom {
     hand_force_n: [f64; 3],
     rng: ChaCha8Rng,
     reading: DeviceReading,
+    retry: Retry,
+}
+
+/// The patient operator's re-press state ([`Intent::rearm_retry_s`]).
+#[derive(Debug, Clone, Copy)]
+struct Retry {
+    /// The robot was seen armed: no more retries.
+    armed_seen: bool,
+    /// Since when the deadman has been held without the robot arming [s].
+    pressed_since_s: Option<f64>,
+    /// The deadman is let go until then [s].
+    release_until_s: f64,
+    /// Re-presses so far.
+    count: u32,
 }
 
 impl SimPhantom {
@@ -412,6 +460,12 @@ impl SimPhantom {
                 pos_mm: [0.0; 3],
                 buttons: 0,
             },
+            retry: Retry {
+                armed_seen: false,
+                pressed_since_s: None,
+                release_until_s: f64::NEG_INFINITY,
+                count: 0,
+            },
         };
         dev.clamp_to_box();
         dev.update_reading();
@@ -426,6 +480,22 @@ impl SimPhantom {
     /// The intent the hand follows.
     pub fn intent(&self) -> &Intent {
         &self.intent
+    }
+
+    /// How many times the patient operator pressed the deadman again
+    /// ([`Intent::rearm_retry_s`]).
+    pub fn deadman_retries(&self) -> u32 {
+        self.retry.count
+    }
+
+    /// The buttons at the model time: the intent's, with the deadman let go during a retry.
+    fn buttons(&self) -> u32 {
+        let b = self.intent.buttons_at(self.t_s);
+        if self.t_s < self.retry.release_until_s {
+            b & !BUTTON_1
+        } else {
+            b
+        }
     }
 
     /// The model's state.
@@ -536,7 +606,7 @@ impl SimPhantom {
         }
         self.reading = DeviceReading {
             pos_mm,
-            buttons: self.intent.buttons_at(self.t_s),
+            buttons: self.buttons(),
         };
     }
 }
@@ -574,6 +644,41 @@ impl HapticDevice for SimPhantom {
         self.force_n = clamp_force(force_n, self.limits.max_force_n);
         Ok(())
     }
+
+    /// The patient operator of [`Intent::rearm_retry_s`]: at the model time of the last
+    /// `read`, a deadman held `rearm_retry_s` without the robot arming is let go for
+    /// [`RETRY_RELEASE_S`] (from the next reading on).
+    fn observe_robot(&mut self, robot_armed: bool) {
+        let r = &mut self.retry;
+        if robot_armed {
+            r.armed_seen = true;
+        }
+        let Some(retry_s) = self.intent.rearm_retry_s else {
+            return;
+        };
+        if r.armed_seen
+            || r.count >= MAX_RETRIES
+            || !matches!(self.intent.deadman, Deadman::PressAt(_))
+        {
+            return;
+        }
+        if self.reading.buttons & BUTTON_1 == 0 {
+            r.pressed_since_s = None;
+            return;
+        }
+        let since_s = *r.pressed_since_s.get_or_insert(self.t_s);
+        if self.t_s - since_s >= retry_s {
+            r.release_until_s = self.t_s + RETRY_RELEASE_S;
+            r.pressed_since_s = None;
+            r.count += 1;
+            tracing::warn!(
+                retry = r.count,
+                t_s = self.t_s,
+                "simulated operator: the robot did not arm {retry_s} s after the deadman press; \
+                 releasing it for {RETRY_RELEASE_S} s and pressing again"
+            );
+        }
+    }
 }
 
 #[cfg(test)]
@@ -592,6 +697,7 @@ mod tests {
             motion: Script::Hold { pos_m },
             deadman: Deadman::Never,
             clutch: vec![],
+            rearm_retry_s: None,
         }
     }
 
@@ -786,6 +892,7 @@ mod tests {
         for name in Intent::BUILTIN {
             let i = Intent::builtin(name, 1.5).unwrap();
             assert_eq!(i.deadman, Deadman::PressAt(0.7));
+            assert_eq!(i.rearm_retry_s, Some(BUILTIN_RETRY_S));
             assert_eq!(i.buttons_at(0.69), 0);
             assert_eq!(i.buttons_at(0.7), BUTTON_1);
             assert_eq!(
@@ -808,6 +915,91 @@ mod tests {
             ..hold(0.0)
         };
         assert_eq!(held.buttons_at(0.0), BUTTON_1);
+    }
+
+    /// Reads at 1 kHz from `from_s` to `to_s` showing the robot not armed; returns the
+    /// instants [s] where the deadman bit changes.
+    fn deadman_edges(d: &mut SimPhantom, from_s: f64, to_s: f64, armed: bool) -> Vec<(f64, bool)> {
+        let mut out = Vec::new();
+        let mut last = None;
+        let n = ((to_s - from_s) / DT_S).round() as u64;
+        for k in 0..=n {
+            let t = from_s + k as f64 * DT_S;
+            let pressed = d.read(t).unwrap().buttons & BUTTON_1 != 0;
+            if last != Some(pressed) {
+                out.push(((t * 1e3).round() / 1e3, pressed));
+                last = Some(pressed);
+            }
+            d.observe_robot(armed);
+        }
+        out
+    }
+
+    #[test]
+    fn patient_operator_presses_again_until_the_robot_arms() {
+        let intent = Intent {
+            deadman: Deadman::PressAt(0.7),
+            rearm_retry_s: Some(1.5),
+            ..hold(0.0)
+        };
+        let mut d = dev(SimConfig::default(), intent.clone());
+        // Not armed: pressed at 0.7; seen held 1.5 s at 2.2, let go from the next reading
+        // until 2.5; again at 4.0.
+        let e = deadman_edges(&mut d, 0.0, 4.4, false);
+        assert_eq!(
+            e,
+            vec![
+                (0.0, false),
+                (0.7, true),
+                (2.201, false),
+                (2.5, true),
+                (4.001, false),
+                (4.3, true)
+            ]
+        );
+        assert_eq!(d.deadman_retries(), 2);
+        // Armed from then on: held, no more retries, even if the robot disarms later
+        // (a latched robot re-arms only on the operator's decision, not a script's).
+        assert_eq!(deadman_edges(&mut d, 4.401, 5.0, true), vec![(4.401, true)]);
+        assert_eq!(
+            deadman_edges(&mut d, 5.001, 20.0, false),
+            vec![(5.001, true)]
+        );
+        assert_eq!(d.deadman_retries(), 2);
+        // At most MAX_RETRIES.
+        let mut d = dev(SimConfig::default(), intent.clone());
+        let e = deadman_edges(&mut d, 0.0, 60.0, false);
+        assert_eq!(d.deadman_retries(), MAX_RETRIES);
+        // Each cycle: held 1.5 s (to the millisecond tick), let go 0.3 s.
+        let &(last_s, last_pressed) = e.last().unwrap();
+        let expect_s = 0.7 + 1.8 * f64::from(MAX_RETRIES);
+        assert!(last_pressed && (last_s - expect_s).abs() <= 0.011, "{e:?}");
+        // No retry without the option, nor for a deadman held throughout or never pressed.
+        for (deadman, retry) in [
+            (Deadman::PressAt(0.7), None),
+            (Deadman::HeldThroughout, Some(1.5)),
+            (Deadman::Never, Some(1.5)),
+        ] {
+            let mut d = dev(
+                SimConfig::default(),
+                Intent {
+                    deadman,
+                    rearm_retry_s: retry,
+                    ..hold(0.0)
+                },
+            );
+            let e = deadman_edges(&mut d, 0.0, 10.0, false);
+            assert!(e.len() <= 2, "{deadman:?} {retry:?}: {e:?}");
+            assert_eq!(d.deadman_retries(), 0);
+        }
+        // Bad values are refused.
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let i = Intent {
+                rearm_retry_s: Some(bad),
+                ..intent.clone()
+            };
+            assert!(i.validate().unwrap_err().contains("rearm_retry_s"));
+        }
     }
 
     #[test]
@@ -909,6 +1101,7 @@ mod tests {
                 },
                 deadman: Deadman::PressAt(0.7),
                 clutch: vec![[4.0, 5.0]],
+                rearm_retry_s: Some(1.5),
             }
         );
         let text = i.to_toml().unwrap();
