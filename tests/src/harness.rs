@@ -520,6 +520,18 @@ impl Station {
         ))
     }
 
+    /// Freezes the process for `d` (SIGSTOP, then SIGCONT), as a host that deschedules the
+    /// machine would; the sleep is the freeze being made, not a wait for anything.
+    pub fn freeze(&self, d: Duration) -> Result<(), String> {
+        let Some(child) = self.child.as_ref() else {
+            return Err(format!("{}: no process", self.label));
+        };
+        let pid = Pid::from_raw(i32::try_from(child.id()).unwrap_or(i32::MAX));
+        kill(pid, Signal::SIGSTOP).map_err(|e| format!("SIGSTOP to {}: {e}", self.label))?;
+        std::thread::sleep(d);
+        kill(pid, Signal::SIGCONT).map_err(|e| format!("SIGCONT to {}: {e}", self.label))
+    }
+
     /// SIGKILL and reap; returns the instant the signal was sent.
     pub fn kill9(&mut self) -> Instant {
         let t = Instant::now();

@@ -210,6 +210,65 @@ fn a_lost_first_press_is_repeated_by_the_simulated_operator() {
     );
 }
 
+/// The robot process is frozen (SIGSTOP … SIGCONT) for 60 ms five times while armed: the
+/// loop's own stall is not the link's silence, so the robot must not stop (before the command
+/// age discounted the loop's stalls it usually did: on resuming, the loop ran before its I/O
+/// thread had handed over the waiting commands). A link that stays silent still stops it, as
+/// the kill -9 and blackout tests show.
+#[test]
+fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
+    let _g = exclusive();
+    let name = "a_frozen_robot_process";
+    let extra: Vec<String> = std::env::var("TELEOP_FREEZE_ROBOT_ARGS")
+        .map(|v| v.split_whitespace().map(str::to_owned).collect())
+        .unwrap_or_default();
+    let mut robot_args = vec!["--no-tuner"];
+    robot_args.extend(extra.iter().map(String::as_str));
+    let port = free_port();
+    let mut robot =
+        Station::robot(&format!("{name}-robot"), name, &tcp(port), &robot_args).unwrap();
+    robot.wait_event(STEP, "link").unwrap();
+    let mut op = Station::operator(
+        &format!("{name}-operator"),
+        name,
+        &tcp(port),
+        &["--intent", "hold"],
+    )
+    .unwrap();
+    robot
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .unwrap();
+    for _ in 0..5 {
+        robot.freeze(Duration::from_millis(60)).unwrap();
+        // One status line (1 Hz) between freezes: the robot is running again.
+        robot.wait_event(STEP, "status").unwrap();
+    }
+    op.terminate().unwrap();
+    robot.terminate().unwrap();
+    let sum = robot.wait_for(STEP, |v| event(v) == "summary").unwrap();
+    let stops: Vec<Value> = robot
+        .all_lines()
+        .into_iter()
+        .filter(|v| is_safety_to(v, "Stopping") && str_of(v, "reason") != "OperatorStop")
+        .collect();
+    let stalls = num(&sum, "/loop/stalls").unwrap_or(0.0);
+    let longest_ms = num(&sum, "/loop/longest_stall_ms").unwrap_or(0.0);
+    eprintln!(
+        "FIGURES {name}: 5 freezes of 60 ms: loop stalls {stalls}, longest {longest_ms:.1} ms, \
+         stops {}",
+        stops.len()
+    );
+    assert!(
+        stalls >= 5.0 && longest_ms >= 55.0,
+        "the freezes did not show as stalls: {sum}"
+    );
+    assert!(
+        stops.is_empty(),
+        "stopped for its own stall: {stops:?}\n{}",
+        robot.context()
+    );
+}
+
 #[test]
 fn kill9_operator_puts_robot_in_safe_hold() {
     let _g = exclusive();

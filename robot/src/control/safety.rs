@@ -72,6 +72,10 @@ const AGE_TOL_MS: f64 = 1e-9;
 pub struct SafetyConfig {
     /// A command older than this (ms) stops the axis.
     pub stale_ms: f64,
+    /// The robot loop's own stalls (a wake-up more than 2 ms late on the previous one) are
+    /// not counted in a command's age, up to this much per command [ms] (0: plain wall-clock
+    /// age). See [`crate::control::command_age`]; used by the loop, not the supervisor.
+    pub stall_discount_max_ms: f64,
     /// Deceleration of the setpoint in a category-2 stop (m/s²).
     pub decel_mps2: f64,
     /// Lengths of the two moving averages that smooth the stop's ramp [ms] (0 = none):
@@ -98,6 +102,7 @@ impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
             stale_ms: 20.0,
+            stall_discount_max_ms: 100.0,
             decel_mps2: 8.0,
             shaper_ms: [30.0, 45.0],
             max_speed_mps: 0.5,
@@ -139,6 +144,9 @@ impl SafetyConfig {
         let err = |field, reason| Err(SafetyConfigError { field, reason });
         if !pos_fin(self.stale_ms) {
             return err("stale_ms", "must be finite and > 0");
+        }
+        if !(nonneg_fin(self.stall_discount_max_ms) && self.stall_discount_max_ms <= 1000.0) {
+            return err("stall_discount_max_ms", "must be finite and in [0, 1000]");
         }
         if !pos_fin(self.decel_mps2) {
             return err("decel_mps2", "must be finite and > 0");
@@ -182,6 +190,11 @@ impl SafetyConfig {
         let mut c = *self;
         let fix = |v: f64, ok: fn(f64) -> bool, dv: f64| if ok(v) { v } else { dv };
         c.stale_ms = fix(c.stale_ms, pos_fin, d.stale_ms);
+        c.stall_discount_max_ms = fix(
+            c.stall_discount_max_ms,
+            |v| nonneg_fin(v) && v <= 1000.0,
+            d.stall_discount_max_ms,
+        );
         c.decel_mps2 = fix(c.decel_mps2, pos_fin, d.decel_mps2);
         for (v, dv) in c.shaper_ms.iter_mut().zip(d.shaper_ms) {
             *v = fix(*v, shaper_ok, dv);
@@ -688,6 +701,13 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(c.validate().unwrap_err().field, "stroke_max_m");
+        for bad in [-1.0, 1000.5, f64::NAN] {
+            let c = SafetyConfig {
+                stall_discount_max_ms: bad,
+                ..Default::default()
+            };
+            assert_eq!(c.validate().unwrap_err().field, "stall_discount_max_ms");
+        }
         let s = SafetySupervisor::new(
             SafetyConfig {
                 decel_mps2: f64::NAN,

@@ -15,6 +15,7 @@ use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::link::slot::SlotReader;
 use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
 
+use crate::control::command_age::CommandAge;
 use crate::control::damping::DampingConfig;
 use crate::control::safety::{CommandView, SafetyConfig, SafetyInput, SafetySupervisor};
 use crate::control::servo::{Servo, StopServoConfig};
@@ -169,6 +170,11 @@ pub struct LoopReport {
     pub realtime: bool,
     /// Whether memory was locked.
     pub memory_locked: bool,
+    /// Stalls of the loop (wake-ups more than 2 ms late on the previous one), which the
+    /// command watchdog does not count against the link ([`CommandAge`]).
+    pub stalls: u64,
+    /// The longest stall [ms].
+    pub longest_stall_ms: f64,
 }
 
 /// Everything the loop owns.
@@ -227,6 +233,7 @@ fn run_loop(
     let dt = cfg.period_s;
     let first = parts.plant.measure();
     let mut safety = SafetySupervisor::new(parts.safety, first.x_m);
+    let mut command_age = CommandAge::new(dt, parts.safety.stall_discount_max_ms * 1e-3);
     let mut servo = Servo::new(parts.pid, parts.damping, parts.stop_servo, parts.areas_m2);
     let mut jitter = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
     let mut overruns = 0u64;
@@ -276,9 +283,7 @@ fn run_loop(
                 deadman: s.value.deadman,
                 stop_request: s.value.stop_request,
             }),
-            command_age_s: stamped
-                .as_ref()
-                .map_or(f64::INFINITY, |s| (now_s - s.arrival_s).max(0.0)),
+            command_age_s: command_age.step(now_s, stamped.as_ref().map(|s| s.arrival_s)),
             link: link_from_u8(io.link_state.load(Ordering::Acquire)),
             peer_alive: io.peer_alive.load(Ordering::Acquire),
             x_m: meas.x_m,
@@ -360,5 +365,7 @@ fn run_loop(
         jitter_max_us: max_late_us,
         realtime,
         memory_locked,
+        stalls: command_age.stalls(),
+        longest_stall_ms: command_age.longest_stall_s() * 1e3,
     }
 }
