@@ -191,17 +191,24 @@ fn main() {
                 && *t < op_end
                 && armed.is_some_and(|a| *t > a)
         })
-        .map(|(_, l)| format!("t={} s reason={}", l["t_s"], l["reason"]))
+        .map(|(_, l)| {
+            format!(
+                "t={} s reason={} command age {} ms (I/O clock), {} ms (watchdog, loop running time)",
+                l["t_s"], l["reason"], l["command_age_ms"], l["watchdog_age_ms"]
+            )
+        })
         .collect();
     let lp = &rs["loop"];
     println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
     println!(
-        "robot loop: {} ticks, overruns {}, jitter p50 {} us p99 {} us max {} us, SCHED_FIFO {}; tuner searches {}",
+        "robot loop: {} ticks, overruns {}, jitter p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; tuner searches {}",
         lp["ticks"],
         lp["overruns"],
         lp["jitter_p50_us"],
         lp["jitter_p99_us"],
         lp["jitter_max_us"],
+        lp["stalls"],
+        lp["longest_stall_ms"],
         lp["realtime"],
         rs["searches"]
     );
@@ -213,6 +220,10 @@ fn main() {
         os["loss_frac"],
         os["lost"],
         os["received"]
+    );
+    println!(
+        "operator: commands sent {}, superseded {} (the publisher fell behind), publish errors {}",
+        os["commands_sent"], os["commands_superseded"], os["publish_errors"]
     );
     println!("unplanned stops: {} {:?}", unplanned.len(), unplanned);
     for (t, r, o) in &rss {

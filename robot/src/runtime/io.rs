@@ -120,6 +120,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         "event": "safety", "t_s": s.t_s, "from": safety_name(from), "to": safety_name(to),
                         "reason": format!("{reason:?}"), "x_m": x, "setpoint_m": s.setpoint_m,
                         "command_age_ms": if age_ms.is_finite() { Some(age_ms) } else { None },
+                        "watchdog_age_ms": if s.watchdog_age_s.is_finite() { Some(s.watchdog_age_s * 1e3) } else { None },
                     }));
                     tracing::info!(?from, ?to, ?reason, t_s = s.t_s, "safety transition");
                     let ev = Message::Event(Event {

@@ -45,6 +45,9 @@ pub struct StateSample {
     pub t_s: f64,
     /// The newest command used, if any.
     pub cmd: Option<CmdEcho>,
+    /// The command's age the watchdog judged this tick: its age in the loop's running time
+    /// ([`CommandAge`]) [s] (∞ without a command).
+    pub watchdog_age_s: f64,
     /// The sensors.
     pub meas: Measurement,
     /// True position of an emulated plant [m].
@@ -274,6 +277,7 @@ fn run_loop(
         let stamped = io.cmd.latest().cloned();
         let meas = parts.plant.measure();
         let sensors_ok = meas.is_finite();
+        let watchdog_age_s = command_age.step(now_s, stamped.as_ref().map(|s| s.arrival_s));
         let input = SafetyInput {
             now_s,
             command: stamped.as_ref().map(|s| CommandView {
@@ -283,7 +287,7 @@ fn run_loop(
                 deadman: s.value.deadman,
                 stop_request: s.value.stop_request,
             }),
-            command_age_s: command_age.step(now_s, stamped.as_ref().map(|s| s.arrival_s)),
+            command_age_s: watchdog_age_s,
             link: link_from_u8(io.link_state.load(Ordering::Acquire)),
             peer_alive: io.peer_alive.load(Ordering::Acquire),
             x_m: meas.x_m,
@@ -302,6 +306,7 @@ fn run_loop(
         let sample = StateSample {
             tick,
             t_s,
+            watchdog_age_s,
             cmd: stamped.map(|s| CmdEcho {
                 session_id: s.value.session_id,
                 seq: s.value.seq,
