@@ -150,6 +150,12 @@ impl Validate for RobotConfig {
         ] {
             teleop_common::config::non_negative(key, v)?;
         }
+        in_range(
+            "stop_servo.ff_lead_s",
+            self.stop_servo.ff_lead_s,
+            0.0,
+            crate::control::servo::MAX_FF_LEAD_S,
+        )?;
         let t = &self.tuner;
         if !["bfpso", "pso", "bfo", "none"].contains(&t.algo.as_str()) {
             return Err(Invalid::new(
@@ -199,6 +205,7 @@ mod tests {
                 "[stop_servo]\nhold_gains = { k1 = -1.0, k2 = 0.3, k3 = 0.1 }\n",
                 "stop_servo.hold_gains.k1",
             ),
+            ("[stop_servo]\nff_lead_s = 0.5\n", "stop_servo.ff_lead_s"),
         ] {
             let e = parse_toml::<RobotConfig>(t, "x").unwrap_err().to_string();
             assert!(e.contains(key), "{t}: {e}");

@@ -15,10 +15,11 @@ use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
 use teleop_robot::plant::{EmulatedRig, Plant, RigConfig, Scenario};
 
 fn run(
+    scenario: &str,
     gains: Gains,
     stop_at_s: f64,
 ) -> (f64, f64, teleop_robot::control::stop_report::StopFigures) {
-    let sc = Scenario::load("sine").unwrap();
+    let sc = Scenario::load(scenario).unwrap();
     let mut rig = EmulatedRig::new(
         &HydraulicParams::default(),
         RigConfig::default(),
@@ -94,44 +95,62 @@ fn run(
     panic!("no stop observed");
 }
 
-#[test]
-fn stale_command_stop_on_the_emulated_rig() {
-    // Stop at the sine's zero crossing (fastest motion, 0.31 m/s) and near its peak.
-    for gains in [
-        Gains::PAPER_A,
-        Gains::PAPER_G,
-        Gains {
-            k1: 200.0,
-            k2: 0.0,
-            k3: 0.5,
-        },
-    ] {
-        for stop_at in [3.0, 3.25, 3.5, 3.75, 4.02] {
-            let (detect_ms, dist_m, f) = run(gains, stop_at);
+/// The tracking gains the stop must work after: the paper's A and G and a stiff set.
+const GAINS: [Gains; 3] = [
+    Gains::PAPER_A,
+    Gains::PAPER_G,
+    Gains {
+        k1: 200.0,
+        k2: 0.0,
+        k3: 0.5,
+    },
+];
+
+/// Stop instants over a period of the 0.31 m/s sine (zero crossings, peaks and between).
+const STOP_AT_S: [f64; 13] = [
+    3.0, 3.1, 3.15, 3.25, 3.4, 3.5, 3.6, 3.65, 3.75, 3.9, 4.02, 4.2, 4.4,
+];
+
+/// Runs every gain set × stop instant on `scenario`; checks detection, distance and the
+/// overrun past the hold point, returns the longest standstill time [ms].
+fn worst_standstill_ms(scenario: &str) -> f64 {
+    let mut worst_ms: f64 = 0.0;
+    for gains in GAINS {
+        for stop_at in STOP_AT_S {
+            let (detect_ms, dist_m, f) = run(scenario, gains, stop_at);
             eprintln!(
-                "{gains} stop at {stop_at} s: detect {detect_ms:.0} ms, standstill {:.0} ms, past hold {:.2} mm, stopping distance {:.1} mm",
+                "{scenario} {gains} stop at {stop_at} s: detect {detect_ms:.0} ms, standstill {:.0} ms, past hold {:.2} mm, stopping distance {:.1} mm",
                 f.standstill_ms,
                 f.past_hold_m * 1e3,
                 dist_m * 1e3
             );
             assert!(detect_ms <= 20.0 + 1.0 + 1e-9, "detection {detect_ms} ms");
-            // The issue's target is 200 ms; measured 166–258 ms with the shaped stop and the
-            // stop servo (the creep of the chamber pressures settling and the closed loop's
-            // ~12 Hz residual keep |v| above 2 mm/s past 200 ms in most cases). This bound
-            // guards against regressions; the gap is reported in the issue note.
-            assert!(
-                f.standstill_ms <= 300.0,
-                "standstill after {} ms",
-                f.standstill_ms
-            );
             // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 17.6 mm from 0.31 m/s on the
-            // setpoint, plus the piston's lag: 18.8 mm measured at most.
-            assert!(dist_m <= 0.025, "stopping distance {} mm", dist_m * 1e3);
+            // setpoint, plus the piston's lag: 18.6 mm measured at most.
+            assert!(dist_m <= 0.022, "stopping distance {} mm", dist_m * 1e3);
             assert!(
                 f.past_hold_m <= 0.002,
                 "{} mm past the hold point",
                 f.past_hold_m * 1e3
             );
+            assert!(!f.standstill_ms.is_nan(), "never still within 600 ms");
+            worst_ms = worst_ms.max(f.standstill_ms);
         }
     }
+    worst_ms
+}
+
+#[test]
+fn stale_command_stop_on_the_emulated_rig() {
+    // Nominal supply: the issue's bound, standstill within 200 ms (measured 73–193 ms).
+    let nominal_ms = worst_standstill_ms("sine");
+    assert!(nominal_ms <= 200.0, "standstill after {nominal_ms} ms");
+}
+
+#[test]
+fn stale_command_stop_at_half_supply_pressure() {
+    // The supply falls to 50 % at 2 s (paper 5.2): the valve gives √2 less flow, the stop
+    // settles more slowly (measured at most 257 ms); a regression bound.
+    let half_ms = worst_standstill_ms("pressure-drop");
+    assert!(half_ms <= 300.0, "standstill after {half_ms} ms");
 }

@@ -26,8 +26,8 @@ pub struct DampingConfig {
 impl Default for DampingConfig {
     fn default() -> Self {
         Self {
-            gain_v_per_n: 3e-4,
-            tau_s: 0.02,
+            gain_v_per_n: 4e-4,
+            tau_s: 0.12,
             max_v: 3.0,
         }
     }
@@ -82,7 +82,9 @@ mod tests {
         let u = d.update(1100.0, 1e-3);
         assert!(u < 0.0, "rising load force: negative correction, {u}");
         let mut last = u;
-        for _ in 0..500 {
+        // 20 time constants later it has vanished.
+        let ticks = (20.0 * DampingConfig::default().tau_s / 1e-3) as usize;
+        for _ in 0..ticks {
             last = d.update(1100.0, 1e-3);
         }
         assert!(last.abs() < 1e-6, "{last}");
