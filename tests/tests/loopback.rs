@@ -332,9 +332,10 @@ fn kill9_operator_puts_robot_in_safe_hold() {
         "detection: command_age_ms {age} > stale_ms + 1 tick + {DETECT_SLACK_MS} ms slack"
     );
     assert!(past <= 0.002, "moved {past} m past the hold point (> 2 mm)");
-    if let Some(s) = standstill {
-        assert!(s <= 600.0, "standstill after {s} ms (> 600 ms)");
-    }
+    // The emulated rig runs in loop time, so the figure does not depend on this machine's
+    // scheduling (the rig test shows 73–193 ms over a whole sine period).
+    let s = standstill.expect("no standstill figure: the piston never stood still within 0.5 s");
+    assert!(s <= 200.0, "standstill after {s} ms (> 200 ms)");
     // Latched: no re-arm while nothing is connected.
     robot
         .expect_none(Duration::from_millis(1500), "re-arm", |v| {
