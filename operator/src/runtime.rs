@@ -324,8 +324,10 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let link_ok = Arc::new(AtomicBool::new(false));
     let done = Arc::new(AtomicBool::new(false));
     let loop_overruns = Arc::new(AtomicU64::new(0));
+    let loop_longest_late_us = Arc::new(AtomicU64::new(0));
     let loop_realtime = Arc::new(AtomicBool::new(false));
     let io_overruns = Arc::clone(&loop_overruns);
+    let io_longest_late_us = Arc::clone(&loop_longest_late_us);
     let io_realtime = Arc::clone(&loop_realtime);
     let controls = Arc::new(Controls {
         enabled: AtomicBool::new(!r.ui || r.enabled_at_start),
@@ -580,6 +582,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                         "passivity_active_ticks": pc_active_ticks,
                         "passivity_energy_j": newest.map(|s| s.pc.energy_j),
                         "loop_overruns": io_overruns.load(Ordering::Acquire),
+                        "loop_longest_late_ms": io_longest_late_us.load(Ordering::Acquire) as f64 * 1e-3,
                         "loop_realtime": io_realtime.load(Ordering::Acquire),
                         "recording": io_rec.as_ref().map(|r| json!({"failed": r.failed(), "dropped": r.dropped()})),
                     });
@@ -604,6 +607,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let lp_controls = Arc::clone(&controls);
     let lp_done = Arc::new(AtomicBool::new(false));
     let lp_overruns = Arc::clone(&loop_overruns);
+    let lp_longest_late_us = Arc::clone(&loop_longest_late_us);
     let lp_realtime = Arc::clone(&loop_realtime);
     let lp_done_flag = Arc::clone(&lp_done);
     let mut slot_r: SlotReader<RobotState> = slot_r;
@@ -646,13 +650,18 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let stop_ticks = (0.1 / dt).ceil() as u64;
             let mut gate = DeadmanGate::default();
             let mut overruns = 0u64;
+            // Largest lateness of a tick's start [µs] (how long the loop was not scheduled).
+            let mut longest_late_us = 0u64;
             let mut last_sample: Option<OpSample> = None;
             while !stop.load(Ordering::Acquire) && max_ticks.is_none_or(|m| tick < m) {
                 let deadline = start + period.mul_f64(tick as f64);
                 let now = Instant::now();
                 if deadline > now {
                     std::thread::sleep(deadline - now);
-                } else if now - deadline > period {
+                } else {
+                    longest_late_us = longest_late_us.max((now - deadline).as_micros() as u64);
+                }
+                if now > deadline && now - deadline > period {
                     // Late by more than a period (the thread was not scheduled): skip the
                     // missed ticks instead of running them back to back (which would step the
                     // rate-limited force and replay stale setpoints), and count it.
@@ -769,6 +778,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                 tracing::warn!("haptic device: zeroing the force at exit: {e}");
             }
             lp_overruns.store(overruns, Ordering::Release);
+            lp_longest_late_us.store(longest_late_us, Ordering::Release);
             lp_done_flag.store(true, Ordering::Release);
         })
         .map_err(|e| OperatorError::Thread("loop", e.to_string()))?;

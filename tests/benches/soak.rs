@@ -222,8 +222,12 @@ fn main() {
         os["received"]
     );
     println!(
-        "operator: commands sent {}, superseded {} (the publisher fell behind), publish errors {}",
-        os["commands_sent"], os["commands_superseded"], os["publish_errors"]
+        "operator: commands sent {}, superseded {} (the publisher fell behind), publish errors {}; loop overruns {}, longest late {} ms",
+        os["commands_sent"],
+        os["commands_superseded"],
+        os["publish_errors"],
+        os["loop_overruns"],
+        os["loop_longest_late_ms"]
     );
     println!("unplanned stops: {} {:?}", unplanned.len(), unplanned);
     for (t, r, o) in &rss {
