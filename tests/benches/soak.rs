@@ -1,8 +1,8 @@
 //! Soak (issue 6, item 6; prints figures): both stations on loopback at 1 kHz for a long run
 //! (default 10 minutes) with the live tuner: robot loop overruns and jitter, RTT percentiles,
-//! unplanned stops (safety transitions to Stopping while the operator is still running:
-//! target 0) and the resident memory of both processes at the start and the end (target:
-//! flat), sampled every minute from /proc.
+//! unplanned stops (safety transitions to Stopping while the operator is still running, except
+//! its farewell OperatorStop as it ends: target 0) and the resident memory of both processes at
+//! the start and the end (target: flat), sampled every minute from /proc.
 //!
 //! `cargo bench -p teleop-tests --bench soak [-- --seconds S]`
 
@@ -186,10 +186,15 @@ fn main() {
     let unplanned: Vec<String> = robot_all
         .iter()
         .filter(|(t, l)| {
+            // The operator's last command releases the deadman as it ends: that OperatorStop,
+            // within a second of the operator's exit, is planned.
+            let farewell =
+                l["reason"] == "OperatorStop" && op_end.saturating_duration_since(*t) < Duration::from_secs(1);
             l["event"] == "safety"
                 && l["to"] == "Stopping"
                 && *t < op_end
                 && armed.is_some_and(|a| *t > a)
+                && !farewell
         })
         .map(|(_, l)| {
             format!(
