@@ -6,9 +6,10 @@
 //! valve's offset) with gains of its own, `hold_gains` (the tracking gains are whatever the
 //! tuner last switched to; a stop must not depend on them), plus:
 //! - a velocity feed-forward of the stop's setpoint velocity (taken `ff_lead_s` ahead),
-//!   scaled by the valve-to-velocity ratio observed at the stop's first tick (`(u − integral) / v` of the tick before), so
-//!   the valve closes along the stop's S-curve instead of at once when the error is re-based
-//!   to zero (the supervisor restarts the setpoint at the measured position);
+//!   scaled by the valve-to-velocity ratio observed at the stop's first tick
+//!   (`(u − integral) / v` of the tick before), so the valve closes along the stop's S-curve
+//!   instead of at once when the error is re-based to zero (the supervisor restarts the
+//!   setpoint at the measured position);
 //! - no derivative kick at that re-basing;
 //! - the high-passed load-pressure feedback of [`PressureDamper`].
 //!
