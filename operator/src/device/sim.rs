@@ -1164,6 +1164,7 @@ mod tests {
         assert!((at(14.5) - (-0.09 + 0.08)).abs() < 1e-12, "{}", at(14.5));
         assert!((at(15.5) - (-0.09 - 0.08)).abs() < 1e-12, "{}", at(15.5));
         assert!(i.deadman.pressed(0.7) && !i.deadman.pressed(0.6));
+        assert_eq!(i.rearm_retry_s, Some(1.5));
         // It round-trips through the file format.
         assert_eq!(Intent::from_toml(&i.to_toml().unwrap()).unwrap(), i);
         let bad = |motion: &str| {
