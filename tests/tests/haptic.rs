@@ -15,6 +15,8 @@ use teleop_tests::impair::{self, Impairment, Protocol, ProxyConfig};
 /// Arming: link Healthy 500 ms + deadman + Zenoh session set-up; generous.
 const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 const STEP: Duration = Duration::from_secs(3);
+/// Runs of a paper test until one stays on a healthy link ([`paper_test`]).
+const HEALTHY_ATTEMPTS: u32 = 3;
 /// The ball's surface on the slider (robot/scenarios/contact-slow.toml) [m].
 const BALL_SURFACE_M: f64 = 0.51;
 
@@ -93,8 +95,27 @@ struct HapticRun<'a> {
     delay_ms: Option<f64>,
 }
 
-/// Runs robot (ball scenario, no tuner) + operator to the end; returns the operator's trace.
-fn haptic_run(r: &HapticRun<'_>) -> Vec<Row> {
+/// One run's outcome: the operator's trace and the robot's safety transitions, each as
+/// (to, reason).
+struct RunOutcome {
+    rows: Vec<Row>,
+    transitions: Vec<(String, String)>,
+}
+
+impl RunOutcome {
+    /// Did the robot leave Armed for anything but the operator's farewell stop? (The
+    /// monitor's Degraded → speed limit, or a stop.)
+    fn left_armed(&self) -> Option<&(String, String)> {
+        self.transitions
+            .iter()
+            .skip_while(|(to, _)| to != "Armed")
+            .take_while(|(_, reason)| reason != "OperatorStop")
+            .find(|(to, _)| to != "Armed")
+    }
+}
+
+/// Runs robot (ball scenario, no tuner) + operator to the end.
+fn haptic_run(r: &HapticRun<'_>) -> RunOutcome {
     let port = free_port();
     let mut robot_args = vec!["--scenario", r.scenario, "--no-tuner"];
     robot_args.extend_from_slice(r.robot_extra);
@@ -151,18 +172,25 @@ fn haptic_run(r: &HapticRun<'_>) -> Vec<Row> {
     if let Some(p) = proxy {
         rt.block_on(p.shutdown());
     }
-    let safety: Vec<String> = robot
-        .all_lines()
-        .iter()
-        .filter(|v| v["event"] == "safety")
-        .map(|v| format!("{}→{} ({})", v["from"], v["to"], v["reason"]))
-        .collect();
+    let lines = robot.all_lines();
+    let safety: Vec<&serde_json::Value> = lines.iter().filter(|v| v["event"] == "safety").collect();
     eprintln!(
         "{}: robot safety transitions: {}",
         r.name,
-        safety.join(", ")
+        safety
+            .iter()
+            .map(|v| format!("{}→{} ({})", v["from"], v["to"], v["reason"]))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
-    read_trace(&trace)
+    let text = |v: &serde_json::Value| v.as_str().unwrap_or_default().to_string();
+    RunOutcome {
+        rows: read_trace(&trace),
+        transitions: safety
+            .iter()
+            .map(|v| (text(&v["to"]), text(&v["reason"])))
+            .collect(),
+    }
 }
 
 /// Squeeze (penetration rising) against release (falling) in penetration bins: the number
@@ -212,16 +240,38 @@ fn hysteresis(rows: &[Row], bins: usize) -> (usize, usize, Vec<(f64, f64, f64)>)
 
 /// Item 5 for one intent: tracking (slider vs PHANTOM), hysteresis, force in the hand.
 /// Returns the tracking RMS and max error [m] and the p99 of |hand − sensed/35| [N].
+///
+/// The figures are those of a run on a healthy link: a run in which the robot's link monitor
+/// went Degraded (on this shared VM a stall of either station's process can do that) puts the
+/// robot under its speed limit, by design, and the slider then lags the hand for reasons
+/// that are not the tracking's. Such a run is reported and repeated, at most
+/// `HEALTHY_ATTEMPTS` times in all; if none stays healthy the test fails.
 fn paper_test(name: &str, intent: &str, duration_s: f64) -> (f64, f64, f64) {
-    let rows = haptic_run(&HapticRun {
-        name,
-        intent,
-        duration_s,
-        scenario: "contact-slow",
-        robot_extra: &[],
-        operator_extra: &[],
-        delay_ms: None,
-    });
+    let mut attempt = 0;
+    let rows = loop {
+        attempt += 1;
+        let run = haptic_run(&HapticRun {
+            name,
+            intent,
+            duration_s,
+            scenario: "contact-slow",
+            robot_extra: &[],
+            operator_extra: &[],
+            delay_ms: None,
+        });
+        match run.left_armed() {
+            None => break run.rows,
+            Some((to, reason)) => {
+                eprintln!(
+                    "{name}: attempt {attempt}: the robot went {to} ({reason}) during the run"
+                );
+                assert!(
+                    attempt < HEALTHY_ATTEMPTS,
+                    "{name}: the robot left Armed in each of {attempt} runs (last: {to}, {reason})"
+                );
+            }
+        }
+    };
     let armed: Vec<&Row> = rows.iter().filter(|r| r.armed).collect();
     assert!(
         armed.len() as f64 > (duration_s - 3.0) * 1000.0 * 0.9,
@@ -425,7 +475,8 @@ fn passivity_keeps_a_delayed_contact_bounded() {
             robot_extra: &["--config", robot_s.as_str(), "--stale-ms", "60"],
             operator_extra: &op_extra,
             delay_ms: Some(50.0),
-        });
+        })
+        .rows;
         let armed = rows.iter().filter(|r| r.armed).count();
         let (x_p2p, f_p2p, e_end, pc_ticks) = settle(&rows, 3.0);
         let f_max = rows
@@ -457,5 +508,43 @@ fn passivity_keeps_a_delayed_contact_bounded() {
     assert!(
         x_p2p < 0.0005 && f_p2p < 0.5,
         "with passivity: not settled ({x_p2p} m, {f_p2p} N peak-to-peak)"
+    );
+}
+
+#[test]
+fn a_run_is_healthy_unless_the_robot_leaves_armed_before_the_farewell_stop() {
+    let run = |t: &[(&str, &str)]| RunOutcome {
+        rows: Vec::new(),
+        transitions: t
+            .iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect(),
+    };
+    let healthy = run(&[
+        ("Armed", "None"),
+        ("Stopping", "OperatorStop"),
+        ("Holding", "None"),
+    ]);
+    assert_eq!(healthy.left_armed(), None);
+    // The CI run of 2026-12-13: the link went Degraded after arming.
+    let degraded = run(&[
+        ("Armed", "None"),
+        ("SpeedLimited", "LinkDegraded"),
+        ("Armed", "None"),
+        ("Stopping", "OperatorStop"),
+    ]);
+    assert_eq!(
+        degraded.left_armed(),
+        Some(&("SpeedLimited".to_string(), "LinkDegraded".to_string()))
+    );
+    let stopped = run(&[("Armed", "None"), ("Stopping", "StaleCommand")]);
+    assert_eq!(
+        stopped.left_armed().map(|t| t.1.as_str()),
+        Some("StaleCommand")
+    );
+    // Before arming nothing counts (the robot starts Disarmed).
+    assert_eq!(
+        run(&[("SpeedLimited", "LinkDegraded"), ("Armed", "None")]).left_armed(),
+        None
     );
 }
