@@ -206,7 +206,7 @@ fn main() {
     let lp = &rs["loop"];
     println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
     println!(
-        "robot loop: {} ticks, overruns {}, jitter p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; tuner searches {}",
+        "robot loop: {} ticks, overruns {}, jitter p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; publisher stalls {} (longest {} ms); tuner searches {}",
         lp["ticks"],
         lp["overruns"],
         lp["jitter_p50_us"],
@@ -215,6 +215,8 @@ fn main() {
         lp["stalls"],
         lp["longest_stall_ms"],
         lp["realtime"],
+        rs["io_stalls"],
+        rs["io_longest_stall_ms"],
         rs["searches"]
     );
     println!(

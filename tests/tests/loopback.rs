@@ -210,11 +210,14 @@ fn a_lost_first_press_is_repeated_by_the_simulated_operator() {
     );
 }
 
-/// The robot process is frozen (SIGSTOP … SIGCONT) for 60 ms five times while armed: the
-/// loop's own stall is not the link's silence, so the robot must not stop (before the command
-/// age discounted the loop's stalls it usually did: on resuming, the loop ran before its I/O
-/// thread had handed over the waiting commands). A link that stays silent still stops it, as
-/// the kill -9 and blackout tests show.
+/// The robot process is frozen (SIGSTOP … SIGCONT) for 60 ms five times while armed, then for
+/// 102 ms five times: the station's own stall is not the link's silence, so the robot must
+/// not stop. 60 ms is past the loop's 20 ms command watchdog (before the command age
+/// discounted the loop's stalls it usually stopped: on resuming, the loop ran before its I/O
+/// thread had handed over the waiting commands); 102 ms is past the link monitor's 100 ms
+/// Lost (before the monitor discounted the publisher thread's stalls, a poll on resuming
+/// before the waiting commands were delivered made the link Lost, and the robot stopped for
+/// it). A link that stays silent still stops it, as the kill -9 and blackout tests show.
 #[test]
 fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
     let _g = exclusive();
@@ -238,8 +241,9 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
     robot
         .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
         .unwrap();
-    for _ in 0..5 {
-        robot.freeze(Duration::from_millis(60)).unwrap();
+    let armed_at = robot.all_lines().len();
+    for freeze_ms in [60, 60, 60, 60, 60, 102, 102, 102, 102, 102] {
+        robot.freeze(Duration::from_millis(freeze_ms)).unwrap();
         // One status line (1 Hz) between freezes: the robot is running again.
         robot.wait_event(STEP, "status").unwrap();
     }
@@ -251,16 +255,30 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
         .into_iter()
         .filter(|v| is_safety_to(v, "Stopping") && str_of(v, "reason") != "OperatorStop")
         .collect();
+    let lost: Vec<Value> = robot.all_lines()[armed_at..]
+        .iter()
+        .filter(|v| is_link(v, "Lost"))
+        .cloned()
+        .collect();
     let stalls = num(&sum, "/loop/stalls").unwrap_or(0.0);
     let longest_ms = num(&sum, "/loop/longest_stall_ms").unwrap_or(0.0);
+    let io_stalls = num(&sum, "/io_stalls").unwrap_or(0.0);
+    let io_longest_ms = num(&sum, "/io_longest_stall_ms").unwrap_or(0.0);
     eprintln!(
-        "FIGURES {name}: 5 freezes of 60 ms: loop stalls {stalls}, longest {longest_ms:.1} ms, \
-         stops {}",
+        "FIGURES {name}: 5 freezes of 60 ms and 5 of 102 ms: loop stalls {stalls}, longest \
+         {longest_ms:.1} ms; publisher stalls {io_stalls}, longest {io_longest_ms:.1} ms; robot link \
+         Lost {} times, stops {}",
+        lost.len(),
         stops.len()
     );
     assert!(
-        stalls >= 5.0 && longest_ms >= 55.0,
+        stalls >= 10.0 && longest_ms >= 95.0 && io_stalls >= 10.0 && io_longest_ms >= 95.0,
         "the freezes did not show as stalls: {sum}"
+    );
+    assert!(
+        lost.is_empty(),
+        "the robot's monitor judged its own stall a lost link: {lost:?}\n{}",
+        robot.context()
     );
     assert!(
         stops.is_empty(),

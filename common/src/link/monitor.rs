@@ -20,7 +20,11 @@
 //!   consecutive valid RTT samples, in microseconds.
 //! * **Loss** is the fraction of the last `loss_window` expected sequence numbers (from
 //!   the highest seen backwards) that have not arrived.
-//! * **Staleness** is `now - last arrival`.
+//! * **Staleness** is `now - last arrival`, less the station's own stalls since that
+//!   arrival when the caller reports them ([`LinkMonitor::own_stall`]) and has allowed a
+//!   discount ([`LinkMonitor::with_stall_discount_ms`]; none by default): a station whose
+//!   process was not scheduled did not hear its peer because it did not run, not because
+//!   the link was silent. At most the discount per silence is taken off.
 //!
 //! Invalid RTT samples (NaN, infinite, negative) are ignored for every metric and counted
 //! in [`LinkStats::rtt_invalid`]. Valid samples above 60 s saturate in the histogram.
@@ -353,6 +357,11 @@ pub struct LinkMonitor {
     reordered: u64,
     seq_resets: u64,
     rtt_invalid: u64,
+    /// Most of the station's own stalls discounted from one silence [s] (0: none).
+    stall_discount_max_s: f64,
+    /// The station's own stalls since the last arrival [s] (uncapped).
+    stall_discount_s: f64,
+    own_stalls: u64,
 }
 
 impl LinkMonitor {
@@ -377,7 +386,47 @@ impl LinkMonitor {
             reordered: 0,
             seq_resets: 0,
             rtt_invalid: 0,
+            stall_discount_max_s: 0.0,
+            stall_discount_s: 0.0,
+            own_stalls: 0,
         }
+    }
+
+    /// Lets up to `max_ms` of the station's own stalls ([`own_stall`](Self::own_stall)) per
+    /// silence not count as silence (0, negative or non-finite: none, the default).
+    pub fn with_stall_discount_ms(mut self, max_ms: f64) -> Self {
+        self.stall_discount_max_s = if max_ms.is_finite() && max_ms > 0.0 {
+            max_ms * 1e-3
+        } else {
+            0.0
+        };
+        self
+    }
+
+    /// The station's own thread that polls this monitor did not run from `from_s` to
+    /// `to_s` (a [`StallDetector`](crate::clock::StallDetector) says so at its wake-up,
+    /// before it polls). The part after the last arrival is not counted in the staleness,
+    /// up to the configured discount per silence in all (a longer stall is counted in full
+    /// beyond it, so a long freeze still makes the link Lost). Intervals that are not
+    /// finite or not forward are ignored.
+    pub fn own_stall(&mut self, from_s: f64, to_s: f64) {
+        if !(from_s.is_finite() && to_s.is_finite() && to_s > from_s) {
+            return;
+        }
+        self.own_stalls = self.own_stalls.saturating_add(1);
+        if let Some(t) = self.last_receive_s {
+            self.stall_discount_s += (to_s - from_s.max(t)).max(0.0);
+        }
+    }
+
+    /// Stalls reported through [`own_stall`](Self::own_stall).
+    pub fn own_stalls(&self) -> u64 {
+        self.own_stalls
+    }
+
+    /// The discount that applies to the current silence [ms].
+    fn discount_ms(&self) -> f64 {
+        self.stall_discount_s.min(self.stall_discount_max_s) * 1000.0
     }
 
     /// The (sanitized) configuration in use.
@@ -409,7 +458,9 @@ impl LinkMonitor {
             self.on_rtt(r);
         }
         if now_s.is_finite() {
-            let gap_ms = self.last_receive_s.map(|t| (now_s - t) * 1000.0);
+            let gap_ms = self
+                .last_receive_s
+                .map(|t| (now_s - t) * 1000.0 - self.discount_ms());
             let flow_broken = match gap_ms {
                 None => true,
                 Some(g) => g > self.cfg.lost_stale_ms,
@@ -418,6 +469,7 @@ impl LinkMonitor {
                 self.flowing_since_s = Some(now_s);
             }
             self.last_receive_s = Some(now_s);
+            self.stall_discount_s = 0.0;
         }
     }
 
@@ -442,13 +494,14 @@ impl LinkMonitor {
         self.rtt_last_us = Some(us);
     }
 
-    /// Staleness at `now_s` in ms: `INFINITY` if nothing heard or `now_s` is not finite,
-    /// 0 if `now_s` is before the last arrival.
+    /// Staleness at `now_s` in ms, less the station's own stalls since the last arrival
+    /// (up to the discount): `INFINITY` if nothing heard or `now_s` is not finite, 0 if
+    /// `now_s` is before the last arrival.
     fn stale_ms_at(&self, now_s: f64) -> f64 {
         match self.last_receive_s {
             _ if !now_s.is_finite() => f64::INFINITY,
             None => f64::INFINITY,
-            Some(t) => ((now_s - t) * 1000.0).max(0.0),
+            Some(t) => ((now_s - t) * 1000.0 - self.discount_ms()).max(0.0),
         }
     }
 
@@ -822,6 +875,89 @@ mod tests {
                 assert_eq!(s, LinkState::Healthy, "{i}");
             }
         }
+    }
+
+    /// A healthy 1 kHz stream up to 0.999 s, then the polling thread stalls from 1.0 s to
+    /// `to_s` (the whole process frozen: no arrival either) and reports it at its wake-up.
+    fn frozen_until(discount_ms: f64, to_s: f64) -> LinkMonitor {
+        let mut m = LinkMonitor::new(MonitorConfig::default()).with_stall_discount_ms(discount_ms);
+        stream(&mut m, 0.0, 0, 1000, 0.001, |_| false);
+        assert_eq!(m.poll(0.999), LinkState::Healthy);
+        m.own_stall(1.0, to_s);
+        m
+    }
+
+    #[test]
+    fn the_stations_own_stall_is_not_silence_of_the_link() {
+        // Frozen 150 ms: 151 ms since the last arrival, 150 of them the station's own
+        // stall, capped at 100 → 51 ms of silence: still Healthy.
+        let mut m = frozen_until(100.0, 1.150);
+        assert_eq!(m.poll(1.150), LinkState::Healthy);
+        assert!((m.stats(1.150).stale_ms - 51.0).abs() < 1e-6);
+        assert_eq!(m.own_stalls(), 1);
+        // The commands queued in the socket arrive; the flow was not broken.
+        let t = stream(&mut m, 1.151, 1000, 10, 0.001, |_| false);
+        assert_eq!(m.poll(t), LinkState::Healthy);
+        // Without the discount (the default) the same freeze is a lost link.
+        let mut m = frozen_until(0.0, 1.150);
+        assert_eq!(m.poll(1.150), LinkState::Lost);
+    }
+
+    #[test]
+    fn a_freeze_longer_than_the_discount_still_loses_the_link() {
+        // 251 ms since the last arrival, 100 discounted: 151 > 100 → Lost.
+        let mut m = frozen_until(100.0, 1.250);
+        assert_eq!(m.poll(1.250), LinkState::Lost);
+        assert!((m.stats(1.250).stale_ms - 151.0).abs() < 1e-6);
+        // Exactly at the edge: 199 ms, 100 discounted = 99 ms; 1 ms later 101 → Lost (the
+        // station is running again, so silence counts in full).
+        let mut m = frozen_until(100.0, 1.198);
+        assert_eq!(m.poll(1.198), LinkState::Healthy);
+        assert_eq!(m.poll(1.200), LinkState::Lost);
+    }
+
+    #[test]
+    fn silence_while_the_station_runs_is_judged_as_before() {
+        let mut m = LinkMonitor::new(MonitorConfig::default()).with_stall_discount_ms(100.0);
+        stream(&mut m, 0.0, 0, 1000, 0.001, |_| false);
+        // A stall that ended before the last arrival discounts nothing.
+        m.own_stall(0.9, 0.95);
+        assert_eq!(m.poll(0.999 + 0.099), LinkState::Healthy);
+        assert_eq!(m.poll(0.999 + 0.101), LinkState::Lost);
+        // A stall that began before the last arrival counts from the arrival on: arrival at
+        // 2.0, stall 1.99..2.05 → 50 ms discounted; silence to 2.151 is 151 − 50 = 101 → Lost.
+        let mut m = LinkMonitor::new(MonitorConfig::default()).with_stall_discount_ms(100.0);
+        let t = stream(&mut m, 1.4, 0, 601, 0.001, |_| false);
+        assert!((t - 2.001).abs() < 1e-9);
+        m.own_stall(1.99, 2.05);
+        assert_eq!(m.poll(2.149), LinkState::Healthy);
+        assert_eq!(m.poll(2.151), LinkState::Lost);
+    }
+
+    #[test]
+    fn the_discount_belongs_to_one_silence() {
+        // A discounted freeze, then arrivals: the next silence gets no credit from it.
+        let mut m = frozen_until(100.0, 1.090);
+        assert_eq!(m.poll(1.090), LinkState::Healthy);
+        let t = stream(&mut m, 1.091, 1000, 10, 0.001, |_| false);
+        let last = t - 0.001;
+        assert_eq!(m.poll(last + 0.099), LinkState::Healthy);
+        assert_eq!(m.poll(last + 0.101), LinkState::Lost);
+        // Several stalls in one silence add up against the same cap: 4 × 40 ms = 160,
+        // capped at 100; 251 ms of silence − 100 = 151 → Lost.
+        let mut m = frozen_until(100.0, 1.040);
+        for k in 1..4 {
+            let from = 1.040 + f64::from(k) * 0.050;
+            m.own_stall(from - 0.040, from);
+        }
+        assert_eq!(m.poll(1.190), LinkState::Healthy, "190 − 100 = 90 ms");
+        assert_eq!(m.poll(1.250), LinkState::Lost);
+        // Garbage intervals are ignored.
+        let mut m = frozen_until(100.0, 1.0);
+        m.own_stall(f64::NAN, 2.0);
+        m.own_stall(1.0, f64::INFINITY);
+        m.own_stall(1.05, 1.01);
+        assert_eq!(m.poll(1.101), LinkState::Lost);
     }
 
     #[test]

@@ -18,37 +18,32 @@
 //! within one tick); the stall itself is the loop's overrun, counted and reported. Times are
 //! arguments (seconds on the station's monotonic clock); no clock is read here.
 
-/// A gap between wake-ups longer than the period by more than this is a stall [s]. Well above
-/// the loop's wake-up jitter (p99 ≈ 0.15 ms on the development VM), so ordinary jitter never
-/// loosens the watchdog.
-pub const STALL_MIN_S: f64 = 0.002;
+pub use teleop_common::clock::STALL_MIN_S;
+use teleop_common::clock::StallDetector;
 
 /// Tracks the loop's wake-ups and the newest command's arrival; see the [module docs](self).
 #[derive(Debug, Clone)]
 pub struct CommandAge {
-    period_s: f64,
+    wakes: StallDetector,
     max_discount_s: f64,
-    last_wake_s: Option<f64>,
     /// Arrival of the command the discount belongs to (NaN: none yet).
     arrival_s: f64,
     discount_s: f64,
-    stalls: u64,
-    longest_stall_s: f64,
 }
 
 impl CommandAge {
     /// A tracker for a loop of period `period_s` that discounts at most `max_discount_s` of
     /// its own stalls from a command's age (0: none; non-finite or negative count as 0).
     pub fn new(period_s: f64, max_discount_s: f64) -> CommandAge {
-        let fin0 = |v: f64| if v.is_finite() && v > 0.0 { v } else { 0.0 };
         CommandAge {
-            period_s: fin0(period_s),
-            max_discount_s: fin0(max_discount_s),
-            last_wake_s: None,
+            wakes: StallDetector::new(period_s),
+            max_discount_s: if max_discount_s.is_finite() && max_discount_s > 0.0 {
+                max_discount_s
+            } else {
+                0.0
+            },
             arrival_s: f64::NAN,
             discount_s: 0.0,
-            stalls: 0,
-            longest_stall_s: 0.0,
         }
     }
 
@@ -59,16 +54,7 @@ impl CommandAge {
         if !now_s.is_finite() {
             return f64::INFINITY;
         }
-        let stall = match self.last_wake_s {
-            Some(prev) if now_s - prev > self.period_s + STALL_MIN_S => {
-                let from_s = prev + self.period_s;
-                self.stalls += 1;
-                self.longest_stall_s = self.longest_stall_s.max(now_s - from_s);
-                Some(from_s)
-            }
-            _ => None,
-        };
-        self.last_wake_s = Some(now_s);
+        let stall = self.wakes.wake(now_s);
         let Some(a) = arrival_s.filter(|a| a.is_finite()) else {
             return f64::INFINITY;
         };
@@ -76,7 +62,7 @@ impl CommandAge {
             self.arrival_s = a;
             self.discount_s = 0.0;
         }
-        if let Some(from_s) = stall {
+        if let Some((from_s, _)) = stall {
             self.discount_s += (now_s - from_s.max(a)).max(0.0);
         }
         let age_s = (now_s - a).max(0.0);
@@ -85,12 +71,12 @@ impl CommandAge {
 
     /// Stalls seen so far.
     pub fn stalls(&self) -> u64 {
-        self.stalls
+        self.wakes.stalls()
     }
 
     /// The longest stall so far [s].
     pub fn longest_stall_s(&self) -> f64 {
-        self.longest_stall_s
+        self.wakes.longest_stall_s()
     }
 }
 

@@ -74,7 +74,9 @@ pub struct SafetyConfig {
     pub stale_ms: f64,
     /// The robot loop's own stalls (a wake-up more than 2 ms late on the previous one) are
     /// not counted in a command's age, up to this much per command [ms] (0: plain wall-clock
-    /// age). See [`crate::control::command_age`]; used by the loop, not the supervisor.
+    /// age). See [`crate::control::command_age`]; used by the loop, not the supervisor. The
+    /// robot's link monitor takes the publisher thread's own stalls off its staleness
+    /// (Lost after 100 ms) by the same amount per silence.
     pub stall_discount_max_ms: f64,
     /// Deceleration of the setpoint in a category-2 stop (m/s²).
     pub decel_mps2: f64,

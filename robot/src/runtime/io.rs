@@ -10,7 +10,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use serde_json::json;
-use teleop_common::clock::{Clock, MonotonicClock};
+use teleop_common::clock::{Clock, MonotonicClock, StallDetector};
 use teleop_common::link::session::Publisher;
 use teleop_common::msg::{Event, EventKind, Message, RobotState, SafetyState, Station};
 use teleop_common::telemetry::{RecItem, RecordSink, topics};
@@ -60,6 +60,10 @@ pub struct IoParts {
     pub rec: Option<RecordSink>,
 }
 
+/// The publisher's wake-up period when the loop does not wake it earlier (it unparks this
+/// thread after every tick).
+const IO_PERIOD: Duration = Duration::from_millis(1);
+
 /// Figures the publisher gathered.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct IoReport {
@@ -69,6 +73,10 @@ pub struct IoReport {
     pub publish_errors: u64,
     /// Samples drained from the loop.
     pub samples: u64,
+    /// This thread's own stalls (a wake-up more than 2 ms late), reported to the link monitor.
+    pub stalls: u64,
+    /// The longest of them [s].
+    pub longest_stall_s: f64,
 }
 
 /// Writes an event line on stdout and records it.
@@ -105,8 +113,17 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
         let mut state_seq = 0u64;
         let mut last_link = None;
         let mut newest: Option<StateSample> = None;
+        let mut wakes = StallDetector::new(IO_PERIOD.as_secs_f64());
         loop {
-            std::thread::park_timeout(Duration::from_millis(1));
+            std::thread::park_timeout(IO_PERIOD);
+            // Reported before this wake-up's poll, so that a poll never judges our own
+            // stall as the link's silence (the commands queued meanwhile may not have been
+            // delivered yet).
+            if let Some((from_s, to_s)) = wakes.wake(p.clock.now_s())
+                && let Ok(mut g) = p.intake.lock()
+            {
+                g.monitor.own_stall(from_s, to_s);
+            }
             let finished = p.done.load(Ordering::Acquire);
             let mut fresh = None;
             while let Ok(s) = p.state_rx.pop() {
@@ -278,6 +295,8 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 break;
             }
         }
+        report.stalls = wakes.stalls();
+        report.longest_stall_s = wakes.longest_stall_s();
         report
     })
 }

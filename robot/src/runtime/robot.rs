@@ -108,7 +108,9 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     let (slot_w, slot_r) = latest_slot::<Command>();
     let intake = Arc::new(Mutex::new(CommandIntake::new(
         slot_w,
-        LinkMonitor::new(cfg.monitor),
+        // The publisher thread reports its own stalls to the monitor (the same discount as
+        // the loop's command watchdog): a frozen process is not a lost link.
+        LinkMonitor::new(cfg.monitor).with_stall_discount_ms(cfg.safety.stall_discount_max_ms),
         Authority::new(cfg.authority_timeout_s),
     )));
     let (ev_tx, ev_rx) = mpsc::channel();
@@ -259,6 +261,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
                          "realtime": loop_report.realtime, "memory_locked": loop_report.memory_locked,
                          "stalls": loop_report.stalls, "longest_stall_ms": loop_report.longest_stall_ms},
                 "published": io_report.published, "publish_errors": io_report.publish_errors,
+                "io_stalls": io_report.stalls, "io_longest_stall_ms": io_report.longest_stall_s * 1e3,
                 "rtt_p50_us": rtt.map(|s| s.rtt_p50_us), "rtt_p99_us": rtt.map(|s| s.rtt_p99_us),
                 "received": rtt.map(|s| s.received), "lost": rtt.map(|s| s.lost),
                 "refused": refused, "decode_errors": decode_errors, "searches": searches,
