@@ -203,6 +203,19 @@ fn main() {
             )
         })
         .collect();
+    // The robot's link-state changes while armed (Degraded puts it under its speed limit,
+    // Lost stops it): what the stalls did to the monitor.
+    let link_changes = |state: &str| {
+        robot_all
+            .iter()
+            .filter(|(t, l)| {
+                l["event"] == "link"
+                    && l["state"] == state
+                    && *t < op_end
+                    && armed.is_some_and(|a| *t > a)
+            })
+            .count()
+    };
     let lp = &rs["loop"];
     println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
     println!(
@@ -218,6 +231,11 @@ fn main() {
         rs["io_stalls"],
         rs["io_longest_stall_ms"],
         rs["searches"]
+    );
+    println!(
+        "robot link while armed: to Degraded {} times, to Lost {} times",
+        link_changes("Degraded"),
+        link_changes("Lost")
     );
     println!(
         "RTT (operator, network): p50 {} us, p99 {} us, p99.9 {} us; loss {} ({} lost of {})",
