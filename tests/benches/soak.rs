@@ -204,18 +204,21 @@ fn main() {
         })
         .collect();
     // The robot's link-state changes while armed (Degraded puts it under its speed limit,
-    // Lost stops it): what the stalls did to the monitor.
-    let link_changes = |state: &str| {
-        robot_all
-            .iter()
-            .filter(|(t, l)| {
-                l["event"] == "link"
-                    && l["state"] == state
-                    && *t < op_end
-                    && armed.is_some_and(|a| *t > a)
-            })
-            .count()
-    };
+    // Lost stops it): what the stalls did to the monitor. Each with its time since the start
+    // and before the operator's exit was seen (the bench polls it every 200 ms; the link goes
+    // Lost after the operator's last command, its farewell).
+    let link_changes: Vec<String> = robot_all
+        .iter()
+        .filter(|(t, l)| l["event"] == "link" && *t < op_end && armed.is_some_and(|a| *t > a))
+        .map(|(t, l)| {
+            format!(
+                "{} at {:.3} s ({:.3} s before the operator's exit was seen)",
+                l["state"].as_str().unwrap_or("?"),
+                t.duration_since(t0).as_secs_f64(),
+                op_end.duration_since(*t).as_secs_f64()
+            )
+        })
+        .collect();
     let lp = &rs["loop"];
     println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
     println!(
@@ -233,9 +236,8 @@ fn main() {
         rs["searches"]
     );
     println!(
-        "robot link while armed: to Degraded {} times, to Lost {} times",
-        link_changes("Degraded"),
-        link_changes("Lost")
+        "robot link changes while armed: {} {link_changes:?}",
+        link_changes.len()
     );
     println!(
         "RTT (operator, network): p50 {} us, p99 {} us, p99.9 {} us; loss {} ({} lost of {})",
