@@ -325,9 +325,11 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let done = Arc::new(AtomicBool::new(false));
     let loop_overruns = Arc::new(AtomicU64::new(0));
     let loop_longest_late_us = Arc::new(AtomicU64::new(0));
+    let loop_late_p99_us = Arc::new(AtomicU64::new(0));
     let loop_realtime = Arc::new(AtomicBool::new(false));
     let io_overruns = Arc::clone(&loop_overruns);
     let io_longest_late_us = Arc::clone(&loop_longest_late_us);
+    let io_late_p99_us = Arc::clone(&loop_late_p99_us);
     let io_realtime = Arc::clone(&loop_realtime);
     let controls = Arc::new(Controls {
         enabled: AtomicBool::new(!r.ui || r.enabled_at_start),
@@ -491,7 +493,14 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     }
                     if now_s >= next_link_s {
                         next_link_s = now_s + 0.1;
-                        let lr = st.to_report(Station::Operator, clock.elapsed().as_nanos() as u64, decode_errors, 0, 0.0, 0.0);
+                        let lr = st.to_report(
+                            Station::Operator,
+                            clock.elapsed().as_nanos() as u64,
+                            decode_errors,
+                            io_overruns.load(Ordering::Relaxed),
+                            io_late_p99_us.load(Ordering::Relaxed) as f64,
+                            io_longest_late_us.load(Ordering::Relaxed) as f64,
+                        );
                         if let Some(r) = io_rec.as_ref() {
                             r.send(RecItem::Msg { topic: topics::OPERATOR_LINK, t_ns: lr.t_ns, msg: Message::Link(lr) });
                         }
@@ -608,6 +617,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let lp_done = Arc::new(AtomicBool::new(false));
     let lp_overruns = Arc::clone(&loop_overruns);
     let lp_longest_late_us = Arc::clone(&loop_longest_late_us);
+    let lp_late_p99_us = Arc::clone(&loop_late_p99_us);
     let lp_realtime = Arc::clone(&loop_realtime);
     let lp_done_flag = Arc::clone(&lp_done);
     let mut slot_r: SlotReader<RobotState> = slot_r;
@@ -652,15 +662,22 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             let mut overruns = 0u64;
             // Largest lateness of a tick's start [µs] (how long the loop was not scheduled).
             let mut longest_late_us = 0u64;
+            // Bounds are constants: `None` does not happen; without it p99 is reported as 0.
+            let mut late_hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
             let mut last_sample: Option<OpSample> = None;
             while !stop.load(Ordering::Acquire) && max_ticks.is_none_or(|m| tick < m) {
                 let deadline = start + period.mul_f64(tick as f64);
                 let now = Instant::now();
                 if deadline > now {
                     std::thread::sleep(deadline - now);
-                } else {
-                    longest_late_us = longest_late_us.max((now - deadline).as_micros() as u64);
                 }
+                // Lateness of the tick's start (the wake-up against its deadline), as the
+                // robot's loop measures it.
+                let late_us = Instant::now().saturating_duration_since(deadline).as_micros() as u64;
+                if let Some(h) = late_hist.as_mut() {
+                    let _ = h.record(late_us.max(1));
+                }
+                longest_late_us = longest_late_us.max(late_us);
                 if now > deadline && now - deadline > period {
                     // Late by more than a period (the thread was not scheduled): skip the
                     // missed ticks instead of running them back to back (which would step the
@@ -760,6 +777,14 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
                     tracing::warn!(force_n = f.force_n, "rendered force at the device limit");
                 }
                 tick += 1;
+                if tick.is_multiple_of(100) {
+                    // Live figures for the 10 Hz link report.
+                    lp_overruns.store(overruns, Ordering::Relaxed);
+                    lp_longest_late_us.store(longest_late_us, Ordering::Relaxed);
+                    if let Some(h) = late_hist.as_ref() {
+                        lp_late_p99_us.store(h.value_at_quantile(0.99), Ordering::Relaxed);
+                    }
+                }
             }
             // Leaving: a last command with the deadman released and a stop request, so the
             // robot stops because the operator let go (OperatorStop), not because the stream

@@ -93,6 +93,19 @@ fn both_stations_record_a_run() {
     );
     assert!(count(&o, topics::ROBOT_STATE) > 4000);
     assert!(count(&r, topics::ROBOT_LINK) >= 40 && count(&o, topics::OPERATOR_LINK) >= 40);
+    // Both stations' link reports carry their loop's lateness (the operator's were zeros).
+    for (rec, topic) in [(&r, topics::ROBOT_LINK), (&o, topics::OPERATOR_LINK)] {
+        let last = rec
+            .messages
+            .iter()
+            .rev()
+            .find(|m| m.topic == topic)
+            .unwrap();
+        let p99 = last.value["loop_jitter_p99_us"].as_f64().unwrap();
+        let max = last.value["loop_jitter_max_us"].as_f64().unwrap();
+        eprintln!("FIGURES {name}: {topic}: loop lateness p99 {p99} us, max {max} us");
+        assert!(p99 >= 1.0 && max >= 1.0, "{topic}: {}", last.value);
+    }
     // Log times increase.
     assert!(r.messages.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
 }
