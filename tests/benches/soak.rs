@@ -41,6 +41,27 @@ fn rss_kib(pid: u32) -> Option<u64> {
         .and_then(|v| v.parse().ok())
 }
 
+/// CPU time the host took from this virtual machine (the `steal` column of /proc/stat, all
+/// CPUs) [s]; `None` where the kernel does not report it.
+fn steal_s() -> Option<f64> {
+    let ticks_per_s = nix::unistd::sysconf(nix::unistd::SysconfVar::CLK_TCK).ok()??;
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let steal: f64 = cpu.split_whitespace().nth(8)?.parse().ok()?;
+    Some(steal / ticks_per_s as f64)
+}
+
+/// Host steal [ms] in the second before `t` (from samples taken every ~200 ms).
+fn steal_before_ms(samples: &[(Instant, Option<f64>)], t: Instant) -> Option<f64> {
+    let after = samples.iter().find(|(ts, _)| *ts >= t)?.1?;
+    let before = samples
+        .iter()
+        .rev()
+        .find(|(ts, _)| *ts + Duration::from_secs(1) <= t)?
+        .1?;
+    Some((after - before) * 1e3)
+}
+
 /// Reads JSON lines from `out` on a thread; each line with the instant it arrived.
 fn lines(out: impl std::io::Read + Send + 'static) -> mpsc::Receiver<(Instant, serde_json::Value)> {
     let (tx, rx) = mpsc::channel();
@@ -145,11 +166,13 @@ fn main() {
     let t0 = Instant::now();
     let mut rss: Vec<(f64, Option<u64>, Option<u64>)> = Vec::new();
     let mut next_sample_s = 10.0;
+    let mut steal: Vec<(Instant, Option<f64>)> = vec![(t0, steal_s())];
     let op_end = loop {
         if let Some(st) = op.0.try_wait().unwrap() {
             assert!(st.success(), "operator exited with {st}");
             break Instant::now();
         }
+        steal.push((Instant::now(), steal_s()));
         let t = t0.elapsed().as_secs_f64();
         if t >= next_sample_s && t < seconds - 1.0 {
             rss.push((t, rss_kib(rpid), rss_kib(opid)));
@@ -196,10 +219,15 @@ fn main() {
                 && armed.is_some_and(|a| *t > a)
                 && !farewell
         })
-        .map(|(_, l)| {
+        .map(|(t, l)| {
             format!(
-                "t={} s reason={} command age {} ms (I/O clock), {} ms (watchdog, loop running time)",
-                l["t_s"], l["reason"], l["command_age_ms"], l["watchdog_age_ms"]
+                "t={} s reason={} command age {} ms (I/O clock), {} ms (watchdog, loop running time); \
+                 host steal in the second before: {} ms",
+                l["t_s"],
+                l["reason"],
+                l["command_age_ms"],
+                l["watchdog_age_ms"],
+                steal_before_ms(&steal, *t).map_or("unknown".into(), |v| format!("{v:.0}"))
             )
         })
         .collect();
@@ -235,6 +263,14 @@ fn main() {
         rs["io_longest_stall_ms"],
         rs["searches"]
     );
+    let run_steal = match (
+        steal.first().and_then(|x| x.1),
+        steal.last().and_then(|x| x.1),
+    ) {
+        (Some(a), Some(b)) => format!("{:.2} s of CPU time over the run", b - a),
+        _ => "not reported by this kernel".into(),
+    };
+    println!("host steal (CPU time the hypervisor took from this VM, all vCPUs): {run_steal}");
     println!(
         "robot link changes while armed: {} {link_changes:?}",
         link_changes.len()
