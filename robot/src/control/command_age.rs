@@ -8,7 +8,8 @@
 //! waiting in the socket: a stop caused by the robot's own stall, blamed on the link. So the
 //! age counts the time the loop ran:
 //!
-//! * a wake-up more than `period + STALL_MIN_S` after the previous one is a **stall**, from
+//! * a wake-up more than `period + STALL_MIN_S` after the previous one is a **stall**
+//!   ([`StallDetector`], [`teleop_common::clock::STALL_MIN_S`]), from
 //!   one period after the previous wake-up to this one;
 //! * the part of a stall after the command's arrival is not counted in its age, up to
 //!   `max_discount_s` per command in all. A stall longer than that is judged in full (the
@@ -18,7 +19,6 @@
 //! within one tick); the stall itself is the loop's overrun, counted and reported. Times are
 //! arguments (seconds on the station's monotonic clock); no clock is read here.
 
-pub use teleop_common::clock::STALL_MIN_S;
 use teleop_common::clock::StallDetector;
 
 /// Tracks the loop's wake-ups and the newest command's arrival; see the [module docs](self).
