@@ -2,7 +2,9 @@
 //! (default 10 minutes) with the live tuner: robot loop overruns and jitter, RTT percentiles,
 //! unplanned stops (safety transitions to Stopping while the operator is still running, except
 //! its farewell OperatorStop as it ends: target 0) and the resident memory of both processes at
-//! the start and the end (target: flat), sampled every minute from /proc.
+//! the start and the end (target: flat), sampled every minute from /proc. Beside each
+//! unplanned stop it prints the host's steal time and how long a CPU could not run a
+//! real-time thread (a pinned SCHED_FIFO-1 probe per CPU, `teleop_tests::cpu_probe`).
 //!
 //! `cargo bench -p teleop-tests --bench soak [-- --seconds S]`
 
@@ -13,6 +15,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+
+use teleop_tests::cpu_probe::{CpuLateness, CpuProbe, unavailable_union_s};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -164,6 +168,9 @@ fn main() {
     let op_lines = lines(op.0.stdout.take().unwrap());
     let (rpid, opid) = (robot.0.id(), op.0.id());
     let t0 = Instant::now();
+    // One SCHED_FIFO-1 thread per CPU, waking every 1 ms: how long each CPU could not run a
+    // real-time thread (see teleop_tests::cpu_probe), to set beside the stops.
+    let probe = CpuProbe::start(t0, Duration::from_millis(1)).expect("cpu probe");
     let mut rss: Vec<(f64, Option<u64>, Option<u64>)> = Vec::new();
     let mut next_sample_s = 10.0;
     let mut steal: Vec<(Instant, Option<f64>)> = vec![(t0, steal_s())];
@@ -192,6 +199,7 @@ fn main() {
         assert!(Instant::now() < deadline, "robot did not finish");
         std::thread::sleep(Duration::from_millis(100));
     }
+    let probed = probe.stop();
     let robot_all: Vec<(Instant, serde_json::Value)> = robot_lines.try_iter().collect();
     let op_all: Vec<(Instant, serde_json::Value)> = op_lines.try_iter().collect();
     let summary = |v: &[(Instant, serde_json::Value)]| {
@@ -206,7 +214,10 @@ fn main() {
         .iter()
         .find(|(_, l)| l["event"] == "safety" && l["to"] == "Armed")
         .map(|(t, _)| *t);
-    let unplanned: Vec<String> = robot_all
+    // The robot's default `stale_ms`: CPUs unavailable for longer than this just before a
+    // stop for a stale command can explain it.
+    const STALE_S: f64 = 0.020;
+    let unplanned: Vec<(String, bool)> = robot_all
         .iter()
         .filter(|(t, l)| {
             // The operator's last command releases the deadman as it ends: that OperatorStop,
@@ -220,15 +231,34 @@ fn main() {
                 && !farewell
         })
         .map(|(t, l)| {
-            format!(
+            // The stale command's whole age, and 200 ms more, before the line arrived.
+            let to_s = t.duration_since(t0).as_secs_f64();
+            let from_s = to_s - l["command_age_ms"].as_f64().unwrap_or(0.0) * 1e-3 - 0.2;
+            let worst: Vec<(usize, f64)> = probed
+                .iter()
+                .map(|p| (p.lateness.cpu, p.lateness.worst_overlapping(from_s, to_s)))
+                .collect();
+            let lateness: Vec<&CpuLateness> = probed.iter().map(|p| &p.lateness).collect();
+            let union_s = unavailable_union_s(&lateness, from_s, to_s);
+            let host_stalled = union_s > STALE_S;
+            let unavailable: Vec<String> = worst
+                .iter()
+                .map(|&(cpu, w)| format!("cpu{cpu} {:.1} ms", w * 1e3))
+                .collect();
+            let line = format!(
                 "t={} s reason={} command age {} ms (I/O clock), {} ms (watchdog, loop running time); \
-                 host steal in the second before: {} ms",
+                 host steal in the second before: {} ms; longest a CPU could not run a real-time \
+                 thread in the command's age + 200 ms before: {} (at least one CPU unavailable: \
+                 {:.1} ms of it)",
                 l["t_s"],
                 l["reason"],
                 l["command_age_ms"],
                 l["watchdog_age_ms"],
-                steal_before_ms(&steal, *t).map_or("unknown".into(), |v| format!("{v:.0}"))
-            )
+                steal_before_ms(&steal, *t).map_or("unknown".into(), |v| format!("{v:.0}")),
+                unavailable.join(", "),
+                union_s * 1e3
+            );
+            (line, host_stalled)
         })
         .collect();
     // The robot's link-state changes while armed (Degraded puts it under its speed limit,
@@ -271,6 +301,22 @@ fn main() {
         _ => "not reported by this kernel".into(),
     };
     println!("host steal (CPU time the hypervisor took from this VM, all vCPUs): {run_steal}");
+    for p in &probed {
+        let c = &p.lateness;
+        println!(
+            "cpu{} availability (probe: SCHED_FIFO 1 {}, pinned {}, 1 ms grid): {} wake-ups, late p50 {} us p99 {} us p99.9 {} us max {:.1} ms; late > 5 ms {}, > 20 ms {}",
+            c.cpu,
+            p.realtime,
+            p.pinned,
+            c.wakeups(),
+            c.quantile_us(0.5),
+            c.quantile_us(0.99),
+            c.quantile_us(0.999),
+            c.max_late_s() * 1e3,
+            c.count_later_than(0.005),
+            c.count_later_than(0.020)
+        );
+    }
     println!(
         "robot link changes while armed: {} {link_changes:?}",
         link_changes.len()
@@ -292,7 +338,14 @@ fn main() {
         os["loop_overruns"],
         os["loop_longest_late_ms"]
     );
-    println!("unplanned stops: {} {:?}", unplanned.len(), unplanned);
+    let beside_stall = unplanned.iter().filter(|(_, h)| *h).count();
+    println!(
+        "unplanned stops: {} ({} beside CPUs unavailable to real-time threads for more than {} ms in all) {:?}",
+        unplanned.len(),
+        beside_stall,
+        STALE_S * 1e3,
+        unplanned.iter().map(|(l, _)| l).collect::<Vec<_>>()
+    );
     for (t, r, o) in &rss {
         println!("rss at {t:>5.0} s: robot {:?} KiB, operator {:?} KiB", r, o);
     }
