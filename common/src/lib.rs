@@ -11,6 +11,7 @@
 pub mod clock;
 pub mod codec;
 pub mod config;
+pub mod cpu_probe;
 pub mod keys;
 pub mod link;
 pub mod msg;

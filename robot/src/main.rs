@@ -58,6 +58,15 @@ enum Command {
     /// histogram, link and safety timeline; summary.txt lists the switches (like the paper's
     /// Table 3), latency percentiles and safety events. Prints the summary.
     Report(ReportArgs),
+    /// Qualify this host for the 1 kHz loop: one thread per CPU, pinned to it at the lowest
+    /// SCHED_FIFO priority, wakes every --period-ms for --seconds and records how late it
+    /// woke, i.e. how long each CPU could not run a real-time thread (a virtual CPU the
+    /// hypervisor stalled, whether or not it counts as steal; a long non-preemptible kernel
+    /// section). Prints per-CPU percentiles and a verdict; exits 3 if any CPU was unavailable
+    /// for longer than --limit-ms (default 20, the robot's stale_ms: a stall that long on the
+    /// commands' path stops the robot), 1 on an error, 0 if the host is fit. Run it under the load the station will carry, as root
+    /// or with an rtprio limit (without SCHED_FIFO the figures include normal scheduling).
+    CheckHost(CheckHostArgs),
 }
 
 /// Where the scenario, parameters and tuner settings come from.
@@ -246,6 +255,95 @@ fn parse_gains(s: &str) -> Result<Gains, String> {
     s.parse::<Gains>().map_err(|e| e.to_string())
 }
 
+#[derive(Debug, Args)]
+struct CheckHostArgs {
+    /// How long to probe [s].
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// Wake-up period of each CPU's probe thread [ms].
+    #[arg(long, default_value_t = 1.0)]
+    period_ms: f64,
+    /// A CPU unavailable for longer than this makes the host unfit [ms].
+    #[arg(long, default_value_t = 20.0)]
+    limit_ms: f64,
+}
+
+/// `check-host`'s exit status for a host that is not fit (1 is an error, 2 a usage error).
+const NOT_FIT: u8 = 3;
+
+fn check_host(a: CheckHostArgs) -> Result<std::process::ExitCode> {
+    use teleop_common::cpu_probe::{CpuLateness, CpuProbe, verdict};
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.seconds <= 86_400.0) {
+        bail!("--seconds must be in (0, 86400], got {}", a.seconds);
+    }
+    if !(a.period_ms.is_finite() && (0.1..=1000.0).contains(&a.period_ms)) {
+        bail!("--period-ms must be in [0.1, 1000], got {}", a.period_ms);
+    }
+    if !(a.limit_ms.is_finite() && a.limit_ms > 0.0) {
+        bail!("--limit-ms must be positive, got {}", a.limit_ms);
+    }
+    let t0 = Instant::now();
+    let probe = CpuProbe::start(t0, std::time::Duration::from_secs_f64(a.period_ms * 1e-3))
+        .context("starting the probe threads")?;
+    eprintln!(
+        "probing every CPU for {} s ({} ms grid)...",
+        a.seconds, a.period_ms
+    );
+    std::thread::sleep(std::time::Duration::from_secs_f64(a.seconds));
+    let results = probe.stop();
+    let mut out = std::io::stdout().lock();
+    for r in &results {
+        let c = &r.lateness;
+        writeln!(
+            out,
+            "cpu{}: {} wake-ups (SCHED_FIFO {}, pinned {}); late p50 {} us, p99 {} us, p99.9 {} us, max {:.1} ms; later than 5 ms: {}, than {} ms: {}",
+            c.cpu,
+            c.wakeups(),
+            if r.realtime { "yes" } else { "REFUSED" },
+            if r.pinned { "yes" } else { "no" },
+            c.quantile_us(0.5),
+            c.quantile_us(0.99),
+            c.quantile_us(0.999),
+            c.max_late_s() * 1e3,
+            c.count_later_than(0.005),
+            a.limit_ms,
+            c.count_later_than(a.limit_ms * 1e-3)
+        )?;
+    }
+    let cpus: Vec<&CpuLateness> = results.iter().map(|r| &r.lateness).collect();
+    let v = verdict(&cpus, a.limit_ms * 1e-3);
+    if v.fit {
+        writeln!(
+            out,
+            "verdict: fit: no CPU was unavailable to real-time threads for more than {} ms in {} s (longest {:.1} ms)",
+            a.limit_ms,
+            a.seconds,
+            v.worst_s * 1e3
+        )?;
+    } else {
+        writeln!(
+            out,
+            "verdict: NOT FIT: CPUs were unavailable to real-time threads for more than {} ms {} times in {} s (longest {:.1} ms); with stale_ms = {} such a stall on the commands' path stops the robot",
+            a.limit_ms,
+            v.over_limit,
+            a.seconds,
+            v.worst_s * 1e3,
+            a.limit_ms
+        )?;
+    }
+    if results.iter().any(|r| !r.realtime) {
+        writeln!(
+            out,
+            "note: SCHED_FIFO was refused (needs CAP_SYS_NICE or an rtprio limit): the figures include normal scheduling"
+        )?;
+    }
+    Ok(if v.fit {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::from(NOT_FIT)
+    })
+}
+
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -254,8 +352,12 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+    let result = match cli.command {
+        Command::CheckHost(a) => check_host(a),
+        command => run(command).map(|()| std::process::ExitCode::SUCCESS),
+    };
+    match result {
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
@@ -263,8 +365,8 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(cli: Cli) -> Result<()> {
-    match cli.command {
+fn run(command: Command) -> Result<()> {
+    match command {
         Command::Scenarios => {
             let mut out = std::io::stdout().lock();
             for (name, _) in BUILTIN {
@@ -280,6 +382,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Optimize(args) => tune::optimize(args),
         Command::Export(args) => export(args),
         Command::Report(args) => report(args),
+        // Dispatched in `main` (it has its own exit status).
+        Command::CheckHost(args) => check_host(args).map(|_| ()),
     }
 }
 

@@ -4,7 +4,8 @@
 //! its farewell OperatorStop as it ends: target 0) and the resident memory of both processes at
 //! the start and the end (target: flat), sampled every minute from /proc. Beside each
 //! unplanned stop it prints the host's steal time and how long a CPU could not run a
-//! real-time thread (a pinned SCHED_FIFO-1 probe per CPU, `teleop_tests::cpu_probe`).
+//! real-time thread (a pinned SCHED_FIFO-1 probe per CPU, `teleop_common::cpu_probe`; `teleop-robot check-host`
+//! runs it alone).
 //!
 //! `cargo bench -p teleop-tests --bench soak [-- --seconds S]`
 
@@ -16,7 +17,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use teleop_tests::cpu_probe::{CpuLateness, CpuProbe, unavailable_union_s};
+use teleop_common::cpu_probe::{CpuLateness, CpuProbe, unavailable_union_s};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -169,7 +170,7 @@ fn main() {
     let (rpid, opid) = (robot.0.id(), op.0.id());
     let t0 = Instant::now();
     // One SCHED_FIFO-1 thread per CPU, waking every 1 ms: how long each CPU could not run a
-    // real-time thread (see teleop_tests::cpu_probe), to set beside the stops.
+    // real-time thread (see teleop_common::cpu_probe), to set beside the stops.
     let probe = CpuProbe::start(t0, Duration::from_millis(1)).expect("cpu probe");
     let mut rss: Vec<(f64, Option<u64>, Option<u64>)> = Vec::new();
     let mut next_sample_s = 10.0;

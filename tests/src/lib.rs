@@ -1,6 +1,5 @@
 //! `teleop-tests`: end-to-end tests that start the binaries (see `tests/`).
 
-pub mod cpu_probe;
 pub mod harness;
 pub mod impair;
 pub mod pingpong;

@@ -12,8 +12,10 @@
 //! non-preemptible section that long. Either way the host, not the stations, lost the time, and
 //! the soak prints the probe's figure next to each unplanned stop.
 //!
-//! The accounting ([`CpuLateness`]) is pure (it takes times, it reads no clock) and is
-//! unit-tested with made-up times; [`CpuProbe`] is the thin driver with the threads.
+//! The accounting ([`CpuLateness`], [`unavailable_union_s`], [`verdict`]) is pure (it takes
+//! times, it reads no clock) and is unit-tested with made-up times; [`CpuProbe`] is the thin
+//! driver with the threads. `teleop-robot check-host` runs the probe alone to qualify a host;
+//! the soak bench runs it beside both stations.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -128,6 +130,28 @@ pub fn unavailable_union_s(cpus: &[&CpuLateness], from_s: f64, to_s: f64) -> f64
     total + open.map_or(0.0, |(a, b)| b - a)
 }
 
+/// Whether a host kept its CPUs available to real-time threads during a probe.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    /// No CPU was unavailable for longer than the limit.
+    pub fit: bool,
+    /// The longest any CPU was unavailable [s] (0 if never more than [`KEEP_LATE_S`]).
+    pub worst_s: f64,
+    /// Wake-ups later than the limit, all CPUs.
+    pub over_limit: usize,
+}
+
+/// Judges probe records against `limit_s` (for the robot: its `stale_ms`, since a stall that
+/// long on the commands' path stops it).
+pub fn verdict(cpus: &[&CpuLateness], limit_s: f64) -> Verdict {
+    let over_limit = cpus.iter().map(|c| c.count_later_than(limit_s)).sum();
+    Verdict {
+        fit: over_limit == 0,
+        worst_s: cpus.iter().map(|c| c.max_late_s()).fold(0.0, f64::max),
+        over_limit,
+    }
+}
+
 /// What one probe thread measured, and whether it got what it asked for.
 #[derive(Debug, Clone)]
 pub struct ProbeResult {
@@ -178,7 +202,7 @@ impl CpuProbe {
                     .name(format!("cpu-probe-{cpu}"))
                     .spawn(move || {
                         let pinned = pin_to(cpu);
-                        let realtime = teleop_common::sched::make_realtime(1);
+                        let realtime = crate::sched::make_realtime(1);
                         let mut lateness = CpuLateness::new(cpu);
                         let mut deadline = Instant::now() + period;
                         while !stop.load(Ordering::Relaxed) {
@@ -276,6 +300,25 @@ mod tests {
         assert!((unavailable_union_s(&[&a, &b], 1.005, 1.033) - 0.023).abs() < 1e-9);
         assert_eq!(unavailable_union_s(&[&a, &b], 2.0, 3.0), 0.0);
         assert_eq!(unavailable_union_s(&[], 0.0, 3.0), 0.0);
+    }
+
+    #[test]
+    fn a_host_is_fit_only_if_no_cpu_was_unavailable_past_the_limit() {
+        let mut a = CpuLateness::new(0);
+        let mut b = CpuLateness::new(1);
+        a.record(1.0, 1.004);
+        b.record(1.0, 1.019);
+        let v = verdict(&[&a, &b], 0.020);
+        assert!(v.fit);
+        assert_eq!(v.over_limit, 0);
+        assert!((v.worst_s - 0.019).abs() < 1e-9);
+        b.record(2.0, 2.021);
+        a.record(3.0, 3.063);
+        let v = verdict(&[&a, &b], 0.020);
+        assert!(!v.fit);
+        assert_eq!(v.over_limit, 2);
+        assert!((v.worst_s - 0.063).abs() < 1e-9);
+        assert!(verdict(&[], 0.020).fit);
     }
 
     #[test]
