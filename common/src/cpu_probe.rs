@@ -80,7 +80,7 @@ impl CpuLateness {
         }
     }
 
-    /// The latest wake-up's lateness [s] (0 with none later than [`KEEP_LATE_S`]).
+    /// The largest lateness [s] (0 with no wake-up later than [`KEEP_LATE_S`]).
     pub fn max_late_s(&self) -> f64 {
         self.late.iter().map(|&(_, l)| l).fold(0.0, f64::max)
     }

@@ -64,8 +64,9 @@ enum Command {
     /// hypervisor stalled, whether or not it counts as steal; a long non-preemptible kernel
     /// section). Prints per-CPU percentiles and a verdict; exits 3 if any CPU was unavailable
     /// for longer than --limit-ms (default 20, the robot's stale_ms: a stall that long on the
-    /// commands' path stops the robot), 1 on an error, 0 if the host is fit. Run it under the load the station will carry, as root
-    /// or with an rtprio limit (without SCHED_FIFO the figures include normal scheduling).
+    /// commands' path stops the robot), 1 on an error, 0 if the host is fit. Run it under the
+    /// load the station will carry, as root or with an rtprio limit (without SCHED_FIFO the
+    /// figures include normal scheduling).
     CheckHost(CheckHostArgs),
 }
 
@@ -352,11 +353,7 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let result = match cli.command {
-        Command::CheckHost(a) => check_host(a),
-        command => run(command).map(|()| std::process::ExitCode::SUCCESS),
-    };
-    match result {
+    match run(cli.command) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -365,16 +362,11 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(command: Command) -> Result<()> {
-    match command {
-        Command::Scenarios => {
-            let mut out = std::io::stdout().lock();
-            for (name, _) in BUILTIN {
-                let s = Scenario::load(name)?;
-                writeln!(out, "{name:<14} {:>6.1} s  {}", s.duration_s, s.description)?;
-            }
-            Ok(())
-        }
+/// Runs one subcommand; its exit status (only `check-host` has one besides success).
+fn run(command: Command) -> Result<std::process::ExitCode> {
+    let done = match command {
+        Command::CheckHost(args) => return check_host(args),
+        Command::Scenarios => scenarios(),
         Command::Simulate(args) => simulate(args),
         Command::Tune(args) => tune::tune(args),
         Command::Run(args) => run_station(args),
@@ -382,9 +374,17 @@ fn run(command: Command) -> Result<()> {
         Command::Optimize(args) => tune::optimize(args),
         Command::Export(args) => export(args),
         Command::Report(args) => report(args),
-        // Dispatched in `main` (it has its own exit status).
-        Command::CheckHost(args) => check_host(args).map(|_| ()),
+    };
+    done.map(|()| std::process::ExitCode::SUCCESS)
+}
+
+fn scenarios() -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    for (name, _) in BUILTIN {
+        let s = Scenario::load(name)?;
+        writeln!(out, "{name:<14} {:>6.1} s  {}", s.duration_s, s.description)?;
     }
+    Ok(())
 }
 
 #[derive(Debug, Args)]
