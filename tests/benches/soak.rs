@@ -4,8 +4,8 @@
 //! its farewell OperatorStop as it ends: target 0) and the resident memory of both processes at
 //! the start and the end (target: flat), sampled every minute from /proc. Beside each
 //! unplanned stop it prints the host's steal time and how long a CPU could not run a
-//! real-time thread (a pinned SCHED_FIFO-1 probe per CPU, `teleop_common::cpu_probe`; `teleop-robot check-host`
-//! runs it alone).
+//! real-time thread (a pinned SCHED_FIFO-1 probe per CPU, `teleop_common::cpu_probe`;
+//! `teleop-robot check-host` runs it alone).
 //!
 //! `cargo bench -p teleop-tests --bench soak [-- --seconds S]`
 
@@ -218,6 +218,7 @@ fn main() {
     // The robot's default `stale_ms`: CPUs unavailable for longer than this just before a
     // stop for a stale command can explain it.
     const STALE_S: f64 = 0.020;
+    let lateness: Vec<&CpuLateness> = probed.iter().map(|p| &p.lateness).collect();
     let unplanned: Vec<(String, bool)> = robot_all
         .iter()
         .filter(|(t, l)| {
@@ -239,7 +240,6 @@ fn main() {
                 .iter()
                 .map(|p| (p.lateness.cpu, p.lateness.worst_overlapping(from_s, to_s)))
                 .collect();
-            let lateness: Vec<&CpuLateness> = probed.iter().map(|p| &p.lateness).collect();
             let union_s = unavailable_union_s(&lateness, from_s, to_s);
             let host_stalled = union_s > STALE_S;
             let unavailable: Vec<String> = worst
