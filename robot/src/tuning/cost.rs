@@ -1,6 +1,8 @@
 //! The cost: ISE over a window with reset (the paper's forgetting factor), and the
 //! adapter that lets an optimiser search gains on the shadow simulator.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use super::filtration::Filtration;
 use super::optim::Cost;
 use super::shadow::{BatchRunner, Evaluation, Shadow, WindowData};
@@ -88,6 +90,8 @@ pub struct ShadowCost<'a> {
     window: &'a WindowData,
     runner: &'a dyn BatchRunner,
     filtration: Filtration,
+    /// Set by the caller to end the search (between evaluations).
+    cancel: Option<&'a AtomicBool>,
 }
 
 impl std::fmt::Debug for ShadowCost<'_> {
@@ -112,7 +116,15 @@ impl<'a> ShadowCost<'a> {
             window,
             runner,
             filtration,
+            cancel: None,
         }
+    }
+
+    /// The same cost, cancelled once `cancel` is set: evaluations not yet started are
+    /// skipped and the optimiser ends its run ([`Cost::cancelled`]).
+    pub fn with_cancel(mut self, cancel: &'a AtomicBool) -> Self {
+        self.cancel = Some(cancel);
+        self
     }
 
     /// The filtration's record.
@@ -148,8 +160,16 @@ impl Cost for ShadowCost<'_> {
             };
             gains.len()
         ];
-        let (shadow, window) = (self.shadow, self.window);
+        let (shadow, window, cancel) = (self.shadow, self.window, self.cancel);
         self.runner.run(&mut evals, &|i| {
+            if cancel.is_some_and(|c| c.load(Ordering::Acquire)) {
+                // Skipped: the run is being cancelled and this value is not kept.
+                return Evaluation {
+                    ise_m2s: f64::INFINITY,
+                    cut_short: true,
+                    rejection: None,
+                };
+            }
             let cutoff = bounds.get(i).copied().unwrap_or(f64::INFINITY);
             shadow.evaluate(
                 window,
@@ -161,10 +181,19 @@ impl Cost for ShadowCost<'_> {
                 },
             )
         });
+        if self.cancelled() {
+            // Some evaluations were skipped: nothing of this batch goes on record.
+            out.fill(f64::INFINITY);
+            return;
+        }
         for ((g, e), o) in gains.iter().zip(&evals).zip(out.iter_mut()) {
             self.filtration.observe(*g, e);
             *o = e.cost();
         }
+    }
+
+    fn cancelled(&self) -> bool {
+        self.cancel.is_some_and(|c| c.load(Ordering::Acquire))
     }
 }
 

@@ -1,14 +1,13 @@
 //! Plain bacterial foraging optimisation (Passino 2002; paper section 2.2).
 
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::cache::{Evaluator, Exhausted};
+use super::cache::{Evaluator, Halt};
 use super::error::{check_at_least, check_fraction, check_probability};
 use super::forage::{chemotactic_step, disperse, init_colony, reproduce};
 use super::space::{Space, random_unit_vector};
-use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, StopReason, check_run_inputs};
+use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, run_search};
 
 /// Parameters of [`Bfo`]. Fractions are of each dimension's range (`hi - lo`).
 ///
@@ -89,7 +88,7 @@ impl Bfo {
         space: &Space,
         rng: &mut ChaCha8Rng,
         ev: &mut Evaluator<'_>,
-    ) -> Result<(), Exhausted> {
+    ) -> Result<(), Halt> {
         let p = &self.params;
         let mut colony = init_colony(p.s, None, space, rng, ev)?;
         for ell in 0..p.ned {
@@ -125,14 +124,8 @@ impl Optimizer for Bfo {
         seed: u64,
     ) -> Result<OptimResult, OptimError> {
         self.params.validate()?;
-        check_run_inputs(&*cost, bounds, budget_evals)?;
-        let space = Space::new(bounds);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut ev = Evaluator::new(cost, bounds, budget_evals);
-        let stop = match self.search(&space, &mut rng, &mut ev) {
-            Ok(()) => StopReason::Completed,
-            Err(Exhausted) => StopReason::BudgetExhausted,
-        };
-        Ok(ev.finish(stop))
+        run_search(cost, bounds, budget_evals, seed, |space, rng, ev| {
+            self.search(space, rng, ev)
+        })
     }
 }

@@ -1,14 +1,14 @@
 //! BF-PSO: bacterial foraging oriented by particle swarm optimisation (Korani et al. 2008).
 
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::cache::{Evaluator, Exhausted};
+use super::cache::{Evaluator, Halt};
 use super::error::{check_at_least, check_fraction, check_probability, check_range};
 use super::forage::{Bacterium, chemotactic_step, disperse, init_colony, reproduce};
 use super::space::{Space, argmin, lerp, unit_or_random};
-use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, StopReason, check_run_inputs};
+use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, run_search};
 
 /// Parameters of [`BfPso`]. Fractions are of each dimension's range (`hi - lo`).
 ///
@@ -124,7 +124,7 @@ impl BfPso {
         space: &Space,
         rng: &mut ChaCha8Rng,
         ev: &mut Evaluator<'_>,
-    ) -> Result<(), Exhausted> {
+    ) -> Result<(), Halt> {
         let p = &self.params;
         let total_steps = p.chemotactic_steps().max(1);
         let mut colony = init_colony(p.s, Some(p.v_max_frac), space, rng, ev)?;
@@ -224,14 +224,8 @@ impl Optimizer for BfPso {
         seed: u64,
     ) -> Result<OptimResult, OptimError> {
         self.params.validate()?;
-        check_run_inputs(&*cost, bounds, budget_evals)?;
-        let space = Space::new(bounds);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut ev = Evaluator::new(cost, bounds, budget_evals);
-        let stop = match self.search(&space, &mut rng, &mut ev) {
-            Ok(()) => StopReason::Completed,
-            Err(Exhausted) => StopReason::BudgetExhausted,
-        };
-        Ok(ev.finish(stop))
+        run_search(cost, bounds, budget_evals, seed, |space, rng, ev| {
+            self.search(space, rng, ev)
+        })
     }
 }

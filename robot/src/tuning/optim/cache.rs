@@ -5,9 +5,14 @@ use std::collections::HashMap;
 use super::space::clamp_real;
 use super::{Bounds, Cost, OptimResult, StopReason};
 
-/// The budget of real evaluations is spent: the run has to stop.
+/// Why the run has to stop before its natural end.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) struct Exhausted;
+pub(super) enum Halt {
+    /// The budget of real evaluations is spent.
+    Budget,
+    /// The cost was cancelled ([`Cost::cancelled`]).
+    Cancelled,
+}
 
 /// What is known about the cost at one position.
 #[derive(Debug, Clone, Copy)]
@@ -80,7 +85,7 @@ impl<'a> Evaluator<'a> {
     }
 
     /// Evaluate `xs` exactly (no cut-off).
-    pub(super) fn eval_exact(&mut self, xs: &[Vec<f64>]) -> Result<Vec<f64>, Exhausted> {
+    pub(super) fn eval_exact(&mut self, xs: &[Vec<f64>]) -> Result<Vec<f64>, Halt> {
         let cutoffs = vec![f64::INFINITY; xs.len()];
         self.eval(xs, &cutoffs)
     }
@@ -91,9 +96,15 @@ impl<'a> Evaluator<'a> {
     /// Returns one cost per position: exact, or any value `> cutoffs[i]` when cut short. Positions
     /// are clamped to the bounds first; positions already known are answered from the memo, and a
     /// position occurring several times in the batch is sent to the cost once (with the largest
-    /// of its cut-offs). Returns `Err(Exhausted)` if the budget cannot cover every new position:
-    /// as many as the budget allows are still evaluated (in order) and count for the best.
-    pub(super) fn eval(&mut self, xs: &[Vec<f64>], cutoffs: &[f64]) -> Result<Vec<f64>, Exhausted> {
+    /// of its cut-offs). Returns `Err(Halt::Budget)` if the budget cannot cover every new
+    /// position: as many as the budget allows are still evaluated (in order) and count for the
+    /// best. Returns `Err(Halt::Cancelled)` without evaluating anything once the cost says it
+    /// is cancelled, and also when it was cancelled during this batch (its values may then be
+    /// cut short and are not kept).
+    pub(super) fn eval(&mut self, xs: &[Vec<f64>], cutoffs: &[f64]) -> Result<Vec<f64>, Halt> {
+        if self.cost.cancelled() {
+            return Err(Halt::Cancelled);
+        }
         let mut answers: Vec<Option<f64>> = vec![None; xs.len()];
         let mut pending_points: Vec<Vec<f64>> = Vec::new();
         let mut pending_keys: Vec<Vec<u64>> = Vec::new();
@@ -137,6 +148,9 @@ impl<'a> Evaluator<'a> {
                 &mut values,
             );
             self.evaluations += allowed;
+            if self.cost.cancelled() {
+                return Err(Halt::Cancelled);
+            }
         }
         for p in 0..allowed {
             let v = sanitize(values[p]);
@@ -170,7 +184,7 @@ impl<'a> Evaluator<'a> {
         answers
             .into_iter()
             .collect::<Option<Vec<f64>>>()
-            .ok_or(Exhausted)
+            .ok_or(Halt::Budget)
     }
 
     /// The result of the run so far.

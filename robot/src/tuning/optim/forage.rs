@@ -4,7 +4,7 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::cache::{Evaluator, Exhausted};
+use super::cache::{Evaluator, Halt};
 use super::space::{Space, moved, mutate};
 
 /// One bacterium. Coordinates are normalised (unit cube, see `space`).
@@ -32,7 +32,7 @@ pub(super) fn init_colony(
     space: &Space,
     rng: &mut ChaCha8Rng,
     ev: &mut Evaluator<'_>,
-) -> Result<Vec<Bacterium>, Exhausted> {
+) -> Result<Vec<Bacterium>, Halt> {
     let mut zs = Vec::with_capacity(s);
     let mut vs = Vec::with_capacity(s);
     for _ in 0..s {
@@ -74,7 +74,7 @@ pub(super) fn chemotactic_step(
     space: &Space,
     rng: &mut ChaCha8Rng,
     ev: &mut Evaluator<'_>,
-) -> Result<(), Exhausted> {
+) -> Result<(), Halt> {
     let mut targets: Vec<Vec<f64>> = colony
         .iter()
         .zip(dirs)
@@ -148,7 +148,7 @@ pub(super) fn disperse(
     space: &Space,
     rng: &mut ChaCha8Rng,
     ev: &mut Evaluator<'_>,
-) -> Result<(), Exhausted> {
+) -> Result<(), Halt> {
     let mut idx = Vec::new();
     for (i, b) in colony.iter_mut().enumerate() {
         if rng.random::<f64>() < ped {

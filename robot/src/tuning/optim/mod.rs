@@ -74,7 +74,12 @@ mod tests;
 use std::fmt;
 use std::str::FromStr;
 
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+use self::cache::{Evaluator, Halt};
+use self::space::Space;
 
 pub use self::bfo::{Bfo, BfoParams};
 pub use self::bfpso::{BfPso, BfPsoParams};
@@ -98,6 +103,13 @@ pub trait Cost {
     /// above a finite cut-off is treated as cut short (a lower bound), never as exact. A
     /// non-finite cost means "rejected" (diverged / filtered).
     fn evaluate_batch(&mut self, xs: &[Vec<f64>], bounds: &[f64], out: &mut [f64]);
+
+    /// Whether the search must end now (its caller is shutting down). Checked before and
+    /// after every batch: a cancelled run ends with [`StopReason::Cancelled`] and the best
+    /// exact cost seen before it. Never cancelled by default.
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// A [`Cost`] from a closure evaluated one candidate at a time (cut-offs ignored).
@@ -190,6 +202,8 @@ pub enum StopReason {
     Completed,
     /// The evaluation budget was spent.
     BudgetExhausted,
+    /// The cost was cancelled ([`Cost::cancelled`]).
+    Cancelled,
 }
 
 /// The outcome of a run.
@@ -323,6 +337,27 @@ impl AlgoParams {
             Self::Bfo(p) => Box::new(Bfo::new(p)?),
         })
     }
+}
+
+/// The body every optimiser's `run` shares: the checks, the seeded generator, the
+/// evaluator, and why the search ended.
+fn run_search(
+    cost: &mut dyn Cost,
+    bounds: &Bounds,
+    budget_evals: usize,
+    seed: u64,
+    search: impl FnOnce(&Space, &mut ChaCha8Rng, &mut Evaluator<'_>) -> Result<(), Halt>,
+) -> Result<OptimResult, OptimError> {
+    check_run_inputs(&*cost, bounds, budget_evals)?;
+    let space = Space::new(bounds);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut ev = Evaluator::new(cost, bounds, budget_evals);
+    let stop = match search(&space, &mut rng, &mut ev) {
+        Ok(()) => StopReason::Completed,
+        Err(Halt::Budget) => StopReason::BudgetExhausted,
+        Err(Halt::Cancelled) => StopReason::Cancelled,
+    };
+    Ok(ev.finish(stop))
 }
 
 /// Checks shared by every `run`: valid bounds of the cost's dimension, non-zero budget.

@@ -1,13 +1,13 @@
 //! Plain global-best PSO with inertia weight (Eberhart & Kennedy; paper section 2.1).
 
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::cache::{Evaluator, Exhausted};
+use super::cache::{Evaluator, Halt};
 use super::error::{check_at_least, check_fraction, check_probability, check_range};
 use super::space::{Space, argmin, clamp_real, lerp, mutate};
-use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, StopReason, check_run_inputs};
+use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, run_search};
 
 /// Parameters of [`Pso`]. Fractions are of each dimension's range (`hi - lo`).
 ///
@@ -93,7 +93,7 @@ impl Pso {
         space: &Space,
         rng: &mut ChaCha8Rng,
         ev: &mut Evaluator<'_>,
-    ) -> Result<(), Exhausted> {
+    ) -> Result<(), Halt> {
         let p = &self.params;
         let mut swarm: Vec<Particle> = (0..p.n_particles)
             .map(|_| {
@@ -168,14 +168,8 @@ impl Optimizer for Pso {
         seed: u64,
     ) -> Result<OptimResult, OptimError> {
         self.params.validate()?;
-        check_run_inputs(&*cost, bounds, budget_evals)?;
-        let space = Space::new(bounds);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut ev = Evaluator::new(cost, bounds, budget_evals);
-        let stop = match self.search(&space, &mut rng, &mut ev) {
-            Ok(()) => StopReason::Completed,
-            Err(Exhausted) => StopReason::BudgetExhausted,
-        };
-        Ok(ev.finish(stop))
+        run_search(cost, bounds, budget_evals, seed, |space, rng, ev| {
+            self.search(space, rng, ev)
+        })
     }
 }

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::cache::{Evaluator, Exhausted};
+use super::cache::{Evaluator, Halt};
 use super::forage::{Bacterium, disperse};
 use super::space::Space;
 use super::*;
@@ -438,7 +438,7 @@ fn evaluator_partial_batch_at_budget() {
     let xs: Vec<Vec<f64>> = (0..5).map(|i| vec![5.0 - i as f64, 0.0, 0.0]).collect();
     {
         let mut ev = Evaluator::new(&mut rec, &b, 3);
-        assert_eq!(ev.eval_exact(&xs), Err(Exhausted));
+        assert_eq!(ev.eval_exact(&xs), Err(Halt::Budget));
         let r = ev.finish(StopReason::BudgetExhausted);
         assert_eq!(r.evaluations, 3);
         assert_eq!(r.best_cost, 9.0); // the best of the three evaluated
@@ -767,4 +767,61 @@ fn params_deserialize_with_defaults_and_deny_unknown_fields() {
     assert!(PsoParams::deserialize(unknown).is_err());
     let unknown = MapDeserializer::<_, Error>::new([("bogus", 1u64)].into_iter());
     assert!(BfoParams::deserialize(unknown).is_err());
+}
+
+// ---------------------------------------------------------------- cancellation
+
+/// A sphere that cancels itself after `after` evaluations.
+struct Cancelling {
+    evaluations: usize,
+    after: usize,
+}
+
+impl Cost for Cancelling {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn evaluate_batch(&mut self, xs: &[Vec<f64>], _bounds: &[f64], out: &mut [f64]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = sphere(x);
+        }
+        self.evaluations += xs.len();
+    }
+
+    fn cancelled(&self) -> bool {
+        self.evaluations >= self.after
+    }
+}
+
+#[test]
+fn a_cancelled_cost_ends_every_algorithm_at_the_next_batch() {
+    for algo in Algo::ALL {
+        let mut cost = Cancelling {
+            evaluations: 0,
+            after: 25,
+        };
+        let mut opt = algo.build_default().unwrap();
+        let r = opt.run(&mut cost, &sphere_box(), 100_000, 7).unwrap();
+        assert_eq!(r.stop_reason, StopReason::Cancelled, "{algo}");
+        // It stops at the first batch boundary after the cancel: at most one batch more.
+        assert!(
+            r.evaluations >= 25 && r.evaluations <= 25 + 20,
+            "{algo}: {}",
+            r.evaluations
+        );
+        assert_eq!(cost.evaluations, r.evaluations, "{algo}");
+        // Cancelled before it starts: nothing is evaluated.
+        let mut cost = Cancelling {
+            evaluations: 0,
+            after: 0,
+        };
+        let r = opt.run(&mut cost, &sphere_box(), 100_000, 7).unwrap();
+        assert_eq!(
+            (r.stop_reason, r.evaluations),
+            (StopReason::Cancelled, 0),
+            "{algo}"
+        );
+        assert!(r.best_cost.is_infinite());
+    }
 }
