@@ -495,6 +495,7 @@ mod tests {
             Just(SafetyReason::HoldFailure),
             Just(SafetyReason::OperatorStop),
             Just(SafetyReason::NotArmed),
+            Just(SafetyReason::ShutdownStop),
         ]
     }
 
@@ -638,8 +639,10 @@ mod tests {
         assert_eq!(decode(b"TO"), Err(DecodeError::Truncated { len: 2 }));
         assert_eq!(decode(b"TO\x01"), Err(DecodeError::Truncated { len: 3 }));
         // Header only: the body is missing.
+        let mut header = b"TO".to_vec();
+        header.extend_from_slice(&WIRE_VERSION.to_le_bytes());
         assert_eq!(
-            decode(b"TO\x01\x00").map_err(|e| e.kind()),
+            decode(&header).map_err(|e| e.kind()),
             Err(DecodeErrorKind::Malformed)
         );
     }
@@ -657,7 +660,7 @@ mod tests {
 
     #[test]
     fn other_versions_are_reported_before_the_body() {
-        for got in [0u16, 2, u16::MAX] {
+        for got in [0u16, WIRE_VERSION - 1, WIRE_VERSION + 1, u16::MAX] {
             let f = raw_frame(got, &command().into());
             assert_eq!(
                 decode(&f),
@@ -674,8 +677,9 @@ mod tests {
                 Err(DecodeErrorKind::Version)
             );
         }
-        let err = decode(&raw_frame(2, &command().into())).unwrap_err();
-        assert!(err.to_string().contains("version 2"), "{err}");
+        let err = decode(&raw_frame(WIRE_VERSION + 1, &command().into())).unwrap_err();
+        let named = format!("version {}", WIRE_VERSION + 1);
+        assert!(err.to_string().contains(&named), "{err}");
     }
 
     #[test]
@@ -897,7 +901,7 @@ mod tests {
         st.record(&decode(&good));
         st.record(&decode(&[]));
         st.record(&decode(b"XXXXXXXX"));
-        st.record(&decode(&raw_frame(2, &command().into())));
+        st.record(&decode(&raw_frame(WIRE_VERSION + 1, &command().into())));
         assert_eq!(st.ok(), 2);
         assert_eq!(st.count(DecodeErrorKind::Truncated), 1);
         assert_eq!(st.count(DecodeErrorKind::BadMagic), 1);

@@ -7,6 +7,7 @@
 //!   module that imports zenoh; feature `zenoh`).
 //! - [`clock`], [`config`]: time as an input; TOML configuration with checked values.
 //! - [`sched`]: asking for a real-time scheduling class for the calling thread.
+//! - [`shutdown`]: stop requests (signals, duration, quit, a panicked thread) and their count.
 
 pub mod clock;
 pub mod codec;
@@ -16,4 +17,5 @@ pub mod keys;
 pub mod link;
 pub mod msg;
 pub mod sched;
+pub mod shutdown;
 pub mod telemetry;

@@ -16,7 +16,7 @@ use crate::codec::DecodeError;
 /// Version of the wire format (frame header and message layout). Bump it on
 /// any change to these types; a peer with another version is refused with
 /// [`DecodeError::Version`].
-pub const WIRE_VERSION: u16 = 1;
+pub const WIRE_VERSION: u16 = 2;
 
 /// Largest accepted |position| (m), for every `*_pos_m` field.
 pub const MAX_ABS_POS_M: f64 = 10.0;
@@ -91,6 +91,9 @@ pub enum SafetyReason {
     OperatorStop,
     /// A command arrived while not armed.
     NotArmed,
+    /// The station was asked to end (a signal, its run time, the operator's quit): a
+    /// controlled stop, then the valve centred.
+    ShutdownStop,
 }
 
 /// Result of one gain-switch decision of the online tuner.

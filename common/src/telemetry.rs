@@ -1918,22 +1918,41 @@ pub fn spawn_recorder(
 }
 
 /// Ends a recording started by [`spawn_recorder`]: drops the station's last sink (the thread
-/// then drains its queue and finishes the file), joins the thread and logs the outcome. Every
-/// other clone of the sink must already be dropped, or this waits for it.
+/// then drains its queue and finishes the file), waits for the thread until `deadline` and
+/// logs the outcome; returns whether the file was finished. Every other clone of the sink
+/// must already be dropped, or the thread waits for it (and the deadline passes). A file not
+/// finished in time is read like a crash-cut one: up to its last complete chunk.
 pub fn finish_recorder(
     sink: RecordSink,
     handle: std::thread::JoinHandle<Result<RecordStats, RecordError>>,
-) {
+    deadline: std::time::Instant,
+) -> bool {
+    use crate::shutdown::{Joined, join_until};
     let dropped = sink.dropped();
     drop(sink);
-    match handle.join() {
-        Ok(Ok(stats)) => tracing::info!(
-            messages = stats.messages,
-            bytes = stats.bytes,
-            dropped,
-            "recording finished"
-        ),
-        Ok(Err(e)) => tracing::error!(dropped, "recording: {e}"),
-        Err(_) => tracing::error!("the recorder thread panicked"),
+    match join_until(handle, deadline) {
+        Joined::Done(Ok(stats)) => {
+            tracing::info!(
+                messages = stats.messages,
+                bytes = stats.bytes,
+                dropped,
+                "recording finished"
+            );
+            true
+        }
+        Joined::Done(Err(e)) => {
+            tracing::error!(dropped, "recording: {e}");
+            false
+        }
+        Joined::Panicked => {
+            tracing::error!("the recorder thread panicked");
+            false
+        }
+        Joined::TimedOut => {
+            tracing::error!(
+                "the recording did not finish in time: the file ends at its last complete chunk"
+            );
+            false
+        }
     }
 }

@@ -2,13 +2,12 @@
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use teleop_common::config;
 use teleop_common::link::session::SessionConfig;
+use teleop_common::shutdown::StopRequests;
 use teleop_operator::device::HapticDevice;
 use teleop_operator::device::hd::HdDevice;
 use teleop_operator::device::sim::{Intent, SimPhantom};
@@ -31,7 +30,9 @@ struct Cli {
 enum Cmd {
     /// Run the station: the terminal UI (keys: a arm, s stop, q quit) or, with --headless,
     /// JSON lines on stdout and logs on stderr. Stops on q, Ctrl-C / SIGTERM or after
-    /// --duration-s.
+    /// --duration-s: its last command releases the deadman (the robot makes a controlled
+    /// stop, OperatorStop), the force in the hand goes to zero, the terminal is restored and
+    /// the station exits within `exit_ms` (500 ms) of the request.
     Run(Box<RunArgs>),
     /// List the simulated hand's built-in intents.
     Intents,
@@ -242,11 +243,10 @@ fn run(a: RunArgs) -> Result<()> {
         }
     };
     tracing::info!(device = device.name(), "haptic device ready");
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+    let requests = StopRequests::new();
+    requests
+        .install_signals()
+        .context("installing the signal handler")?;
     runtime::run(OperatorRun {
         config: cfg,
         session: SessionConfig {
@@ -258,7 +258,7 @@ fn run(a: RunArgs) -> Result<()> {
         device,
         session_id,
         duration_s: a.duration_s,
-        stop,
+        requests,
         ui: !a.headless,
         enabled_at_start: a.enabled,
         trace_csv: a.trace_csv,

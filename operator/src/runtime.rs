@@ -20,6 +20,7 @@ use teleop_common::link::slot::{SlotReader, SlotWriter, latest_slot};
 use teleop_common::msg::{
     Command, LinkState, Message, RobotState, SafetyState, Station, SwitchOutcome, TuningReport,
 };
+use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
 use teleop_common::telemetry::{RecItem, spawn_recorder, topics};
 
 use crate::device::{DeviceReading, HapticDevice};
@@ -64,8 +65,9 @@ pub struct OperatorRun {
     pub session_id: u64,
     /// Stop after this long [s].
     pub duration_s: Option<f64>,
-    /// Set (e.g. by a signal) to stop.
-    pub stop: Arc<AtomicBool>,
+    /// The station's stop requests (signals; the UI's quit and the run time's end are added
+    /// here, and a panicking thread's).
+    pub requests: StopRequests,
     /// The operator's enable is on from the start (the deadman alone arms the robot);
     /// otherwise the UI's arm key turns it on. Headless runs always start enabled.
     pub enabled_at_start: bool,
@@ -298,7 +300,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         rtt_total: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
     }));
     let sub_intake = Arc::clone(&intake);
-    let _state_sub = session.subscribe(&keys.robot_state, move |decoded| {
+    let state_sub = session.subscribe(&keys.robot_state, move |decoded| {
         let now_s = clock.now_s();
         let now_ns = clock.elapsed().as_nanos() as u64;
         if let Ok(mut g) = sub_intake.lock() {
@@ -307,7 +309,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     })?;
     let tuning: Arc<Mutex<Option<TuningReport>>> = Arc::new(Mutex::new(None));
     let sub_tuning = Arc::clone(&tuning);
-    let _tuning_sub = session.subscribe(&keys.robot_tuning, move |decoded| {
+    let tuning_sub = session.subscribe(&keys.robot_tuning, move |decoded| {
         if let Ok(Message::Tuning(t)) = decoded
             && let Ok(mut g) = sub_tuning.lock()
         {
@@ -315,8 +317,8 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         }
     })?;
     let robot_alive = Arc::new(AtomicBool::new(false));
-    let _alive_sub = session.watch_alive(&keys.alive_robot, Arc::clone(&robot_alive))?;
-    let _token = session.declare_alive(&keys.alive_operator)?;
+    let alive_sub = session.watch_alive(&keys.alive_robot, Arc::clone(&robot_alive))?;
+    let token = session.declare_alive(&keys.alive_operator)?;
     let mut cmd_pub = session.control_publisher(&keys.operator_cmd)?;
     let mut link_pub = session.report_publisher(&keys.operator_link)?;
 
@@ -343,6 +345,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         ..UiView::default()
     }));
     let headless = !r.ui;
+    let io_requests = r.requests.clone();
 
     // The publisher thread.
     let io_intake = Arc::clone(&intake);
@@ -355,6 +358,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let io = std::thread::Builder::new()
         .name("operator-io".into())
         .spawn(move || {
+            let _guard = io_requests.panic_guard("operator-io");
             let mut setpoints = vec![(0u64, 0.0f64); 4096];
             let mut tracking = Tracking::default();
             let mut last_state_seq = 0u64;
@@ -610,7 +614,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let lp_cfg = cfg.clone();
     let mut device = r.device;
     let session_id = r.session_id;
-    let stop = Arc::clone(&r.stop);
+    let requests = r.requests.clone();
     let duration_s = r.duration_s;
     let lp_link_ok = Arc::clone(&link_ok);
     let lp_controls = Arc::clone(&controls);
@@ -665,7 +669,8 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             // Bounds are constants: `None` does not happen; without it p99 is reported as 0.
             let mut late_hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
             let mut last_sample: Option<OpSample> = None;
-            while !stop.load(Ordering::Acquire) && max_ticks.is_none_or(|m| tick < m) {
+            let _guard = requests.panic_guard("operator-loop");
+            while !requests.requested() && max_ticks.is_none_or(|m| tick < m) {
                 let deadline = start + period.mul_f64(tick as f64);
                 let now = Instant::now();
                 if deadline > now {
@@ -809,27 +814,53 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         .map_err(|e| OperatorError::Thread("loop", e.to_string()))?;
 
     let ui_result = if r.ui {
-        run_ui(&view, &controls, &r.stop, &lp_done)
+        // The terminal is restored when the UI's guard drops, before the teardown below.
+        run_ui(&view, &controls, &r.requests, &lp_done)
     } else {
         Ok(())
     };
     if ui_result.is_err() {
-        r.stop.store(true, Ordering::Release);
+        r.requests.request(StopCause::Error);
     }
-    lp.join()
-        .map_err(|_| OperatorError::Thread("loop", "panicked".into()))?;
+    // The loop ends at the first request (or at its run time's end) and hands its last
+    // command, deadman released, to the publisher; from here every wait ends by the deadline.
+    let lp_result = lp.join();
+    let deadline = Instant::now() + Duration::from_secs_f64(cfg.exit_ms * 1e-3 * TEARDOWN_SHARE);
     done.store(true, Ordering::Release);
     io.thread().unpark();
-    io.join()
-        .map_err(|_| OperatorError::Thread("publisher", "panicked".into()))?;
-    if let Err(e) = session.close() {
-        tracing::warn!("closing the zenoh session: {e}");
+    let io_ok = match join_until(io, deadline) {
+        Joined::Done(()) => true,
+        Joined::Panicked => {
+            tracing::error!("the publisher thread panicked");
+            false
+        }
+        Joined::TimedOut => {
+            tracing::warn!("the publisher did not end in time: left to the exit");
+            false
+        }
+    };
+    let left = deadline.saturating_duration_since(Instant::now());
+    match session.close_within(left) {
+        Ok(true) => drop((state_sub, tuning_sub, alive_sub, token)),
+        Ok(false) => {
+            tracing::warn!("the zenoh session did not close in time: left to the exit");
+            // Undeclaring them would wait on the session that did not close.
+            std::mem::forget((state_sub, tuning_sub, alive_sub, token));
+        }
+        Err(e) => tracing::warn!("closing the zenoh session: {e}"),
     }
     if let Some((sink, handle)) = recorder {
-        teleop_common::telemetry::finish_recorder(sink, handle);
+        teleop_common::telemetry::finish_recorder(sink, handle, deadline);
+    }
+    lp_result.map_err(|_| OperatorError::Thread("loop", "panicked".into()))?;
+    if !io_ok {
+        return Err(OperatorError::Thread("publisher", "did not finish".into()));
     }
     ui_result
 }
+
+/// The share of `exit_ms` the teardown's waits may take; the rest is the process's own exit.
+const TEARDOWN_SHARE: f64 = 0.8;
 
 /// The per-tick trace as JSON (the same fields as the trace CSV).
 fn trace_json(s: &OpSample) -> serde_json::Value {
@@ -851,11 +882,11 @@ fn trace_json(s: &OpSample) -> serde_json::Value {
 fn run_ui(
     view: &Mutex<UiView>,
     controls: &Controls,
-    stop: &AtomicBool,
+    requests: &StopRequests,
     loop_done: &AtomicBool,
 ) -> Result<(), OperatorError> {
     let mut tui = TerminalUi::start().map_err(|e| OperatorError::Ui(e.to_string()))?;
-    while !loop_done.load(Ordering::Acquire) && !stop.load(Ordering::Acquire) {
+    while !loop_done.load(Ordering::Acquire) && !requests.requested() {
         let snapshot = view.lock().map(|v| v.clone()).unwrap_or_default();
         tui.draw(&snapshot)
             .map_err(|e| OperatorError::Ui(e.to_string()))?;
@@ -868,7 +899,9 @@ fn run_ui(
                 controls.enabled.store(false, Ordering::Release);
                 controls.stops.fetch_add(1, Ordering::AcqRel);
             }
-            Some(UiAction::Quit) => stop.store(true, Ordering::Release),
+            Some(UiAction::Quit) => {
+                requests.request(StopCause::OperatorQuit);
+            }
             None => {}
         }
     }

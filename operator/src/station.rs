@@ -55,6 +55,10 @@ pub struct OperatorConfig {
     pub rt_priority: u8,
     /// Status line period on stdout [s].
     pub status_period_s: f64,
+    /// Most time from a stop request to the exit [ms]: the loop's last command (deadman
+    /// released) goes out at once, then the threads, the recording and the Zenoh session get
+    /// this long, and the station exits without what has not finished.
+    pub exit_ms: f64,
     /// The haptic device.
     pub device: DeviceSection,
     /// Device → slider mapping.
@@ -74,6 +78,7 @@ impl Default for OperatorConfig {
             period_ms: 1.0,
             rt_priority: 70,
             status_period_s: 1.0,
+            exit_ms: 500.0,
             device: DeviceSection::default(),
             mapping: MappingConfig::default(),
             force: ForceConfig::default(),
@@ -92,6 +97,7 @@ impl Validate for OperatorConfig {
             return Err(Invalid::new("rt_priority", "must be 0 (normal) to 99"));
         }
         positive("status_period_s", self.status_period_s)?;
+        in_range("exit_ms", self.exit_ms, 50.0, 60_000.0)?;
         let f = &self.force;
         positive("force.scale_down", f.scale_down)?;
         positive("force.limit_n", f.limit_n)?;

@@ -43,7 +43,10 @@ enum Command {
     /// Run the robot station: the 1 kHz servo loop on the emulated rig, the shadow simulator,
     /// the BF-PSO tuner and the intelligent switch, linked to the operator station by Zenoh,
     /// with the safe stop. Machine-readable events (JSON lines) on stdout, logs on stderr.
-    /// Stops on Ctrl-C / SIGTERM or after --duration-s.
+    /// Ctrl-C, SIGTERM or the end of --duration-s make a controlled stop: an armed piston
+    /// stops along the stop profile (ShutdownStop) and holds, the valve is centred once it
+    /// stands still (at the latest after [shutdown] max_stop_ms), then the station exits
+    /// within [shutdown] exit_ms. A second Ctrl-C/SIGTERM centres the valve at once.
     Run(RunArgs),
     /// Run one optimiser on one scenario window with at most N evaluations and print the best
     /// gains (last line: `best k1=… k2=… k3=… ise=… evals=…`).
@@ -444,9 +447,8 @@ fn report(a: ReportArgs) -> Result<()> {
 }
 
 fn run_station(a: RunArgs) -> Result<()> {
-    use std::sync::Arc;
-    use std::sync::atomic::AtomicBool;
     use teleop_common::link::session::SessionConfig;
+    use teleop_common::shutdown::StopRequests;
     use teleop_robot::plant::{EmulatedRig, scenario::Reference};
     use teleop_robot::runtime::robot::{self, RobotRun};
     use teleop_robot::station::RobotConfig;
@@ -512,11 +514,10 @@ fn run_station(a: RunArgs) -> Result<()> {
         PlantKind::Emulated => rig,
     };
     let plant = EmulatedRig::new(&params, rig_cfg, ModelOptions::default(), &scenario, a.seed);
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+    let requests = StopRequests::new();
+    requests
+        .install_signals()
+        .context("installing the signal handler")?;
     let summary = robot::run(RobotRun {
         config: cfg,
         session: SessionConfig {
@@ -529,7 +530,7 @@ fn run_station(a: RunArgs) -> Result<()> {
         nominal: params,
         plant: Box::new(plant),
         duration_s: a.duration_s,
-        stop,
+        requests,
         record: a.record,
     })?;
     tracing::info!(
@@ -538,6 +539,7 @@ fn run_station(a: RunArgs) -> Result<()> {
         jitter_p99_us = summary.loop_report.jitter_p99_us,
         jitter_max_us = summary.loop_report.jitter_max_us,
         searches = summary.searches,
+        teardown_ms = summary.teardown_ms,
         "robot station stopped"
     );
     Ok(())

@@ -8,6 +8,7 @@ use crate::control::PidConfig;
 use crate::control::damping::DampingConfig;
 use crate::control::safety::SafetyConfig;
 use crate::control::servo::StopServoConfig;
+use crate::control::shutdown::ShutdownConfig;
 
 /// Settings of the 1 kHz loop.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -100,6 +101,8 @@ pub struct RobotConfig {
     pub damping: DampingConfig,
     /// The stop servo: hold gains and feed-forward while Stopping and Holding.
     pub stop_servo: StopServoConfig,
+    /// The end of control at a stop request.
+    pub shutdown: ShutdownConfig,
     /// Live tuner.
     pub tuner: LiveTuner,
 }
@@ -116,6 +119,7 @@ impl Default for RobotConfig {
             pid: PidConfig::default(),
             damping: DampingConfig::default(),
             stop_servo: StopServoConfig::default(),
+            shutdown: ShutdownConfig::default(),
             tuner: LiveTuner::default(),
         }
     }
@@ -156,6 +160,9 @@ impl Validate for RobotConfig {
             0.0,
             crate::control::servo::MAX_FF_LEAD_S,
         )?;
+        self.shutdown
+            .validate()
+            .map_err(|e| e.prefixed("shutdown"))?;
         let t = &self.tuner;
         if !["bfpso", "pso", "bfo", "none"].contains(&t.algo.as_str()) {
             return Err(Invalid::new(
@@ -206,6 +213,7 @@ mod tests {
                 "stop_servo.hold_gains.k1",
             ),
             ("[stop_servo]\nff_lead_s = 0.5\n", "stop_servo.ff_lead_s"),
+            ("[shutdown]\nmax_stop_ms = 5.0\n", "shutdown.max_stop_ms"),
         ] {
             let e = parse_toml::<RobotConfig>(t, "x").unwrap_err().to_string();
             assert!(e.contains(key), "{t}: {e}");

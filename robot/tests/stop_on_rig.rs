@@ -1,96 +1,208 @@
 #![allow(clippy::unwrap_used, clippy::panic)] // a test harness: failing loudly is the point
-//! The controlled stop on the emulated rig, without a network: the supervisor, the PID and
-//! the plant ticked at 1 kHz in simulated time. The command stream stops mid-motion; the
-//! robot must detect it within stale_ms + one tick, stand still within 200 ms and not move
-//! past the hold point by more than 2 mm.
+//! The controlled stops on the emulated rig, without a network: the loop's own tick
+//! ([`RobotTick::step`], the function the 1 kHz loop calls) and the plant, ticked at 1 kHz
+//! in simulated time.
+//!
+//! - A stale command: the command stream stops mid-motion; the robot must detect it within
+//!   stale_ms + one tick, stand still within 200 ms and not move past the hold point by more
+//!   than 2 mm.
+//! - A stop request (the loop's shutdown path): mid-motion the station is asked to end; the
+//!   axis must stop (ShutdownStop) and stand still within the same 200 ms, then the loop's
+//!   [`Shutdown`] ends control and the valve is centred (`Plant::safe_state`); a second
+//!   request during the stop centres the valve at once.
 
+use teleop_common::shutdown::StopCause;
 use teleop_robot::control::damping::DampingConfig;
 use teleop_robot::control::safety::{
-    CommandView, LinkState, SafetyConfig, SafetyInput, SafetyState, SafetySupervisor,
+    CommandView, LinkState, SafetyConfig, SafetyReason, SafetyState,
 };
-use teleop_robot::control::servo::{Servo, StopServoConfig};
-use teleop_robot::control::stop_report::StopObserver;
+use teleop_robot::control::servo::StopServoConfig;
+use teleop_robot::control::shutdown::{
+    Shutdown, ShutdownConfig, ShutdownFigures, ShutdownInput, ShutdownOutcome,
+};
+use teleop_robot::control::stop_report::{StopFigures, StopObserver};
+use teleop_robot::control::tick::{RobotTick, TickConfig, TickInput};
 use teleop_robot::control::{Gains, PidConfig};
 use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
 use teleop_robot::plant::{EmulatedRig, Plant, RigConfig, Scenario};
 
-fn run(
-    scenario: &str,
-    gains: Gains,
-    stop_at_s: f64,
-) -> (f64, f64, teleop_robot::control::stop_report::StopFigures) {
-    let sc = Scenario::load(scenario).unwrap();
-    let mut rig = EmulatedRig::new(
+const DT: f64 = 1e-3;
+/// The loop's settle window (`shutdown.settle_ms`, 50 ms) in ticks.
+const SETTLE_TICKS: usize = 50;
+
+/// How the run is ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum End {
+    /// The command stream stops at this time.
+    StaleAt(f64),
+    /// A stop request at this time (and a second one this much later, if any).
+    RequestAt(f64, Option<f64>),
+}
+
+/// What a run saw.
+#[derive(Debug)]
+struct Run {
+    /// Reason of the transition to Stopping.
+    reason: SafetyReason,
+    /// From the end of the stream (or the request) to Stopping [ms].
+    detect_ms: f64,
+    /// Distance from where the piston was when the stop began to the farthest point [m].
+    dist_m: f64,
+    /// The stop figures on the rig's true motion (its excursion and distance up to the end
+    /// of control, when there was one: after it the centred valve lets the piston drift by
+    /// leakage, which the test after_the_end_of_control_… measures).
+    figures: StopFigures,
+    /// The loop's end of control (requests only).
+    shutdown: Option<ShutdownFigures>,
+    /// The largest true speed (over 10 ms) in the settle window before the valve was
+    /// centred [m/s].
+    v_settle_max_mps: f64,
+    /// The rig after the loop ended.
+    rig: EmulatedRig,
+}
+
+fn rig(scenario: &str) -> EmulatedRig {
+    EmulatedRig::new(
         &HydraulicParams::default(),
         RigConfig::default(),
         ModelOptions::default(),
-        &sc,
+        &Scenario::load(scenario).unwrap(),
         3,
-    );
-    let cfg = SafetyConfig::default();
-    let mut sup = SafetySupervisor::new(cfg, 0.5);
+    )
+}
+
+fn tick_config() -> TickConfig {
     let p = HydraulicParams::default().cylinder;
-    let mut servo = Servo::new(
-        PidConfig::default(),
-        DampingConfig::default(),
-        StopServoConfig::default(),
-        (p.a1_m2, p.a2_m2),
-    );
+    TickConfig {
+        period_s: DT,
+        safety: SafetyConfig::default(),
+        pid: PidConfig::default(),
+        damping: DampingConfig::default(),
+        stop_servo: StopServoConfig::default(),
+        areas_m2: (p.a1_m2, p.a2_m2),
+    }
+}
+
+/// The operator's hand: mid-stroke, then a 0.1 m, 0.5 Hz sine from 1 s (0.31 m/s at its
+/// zero crossings); the deadman pressed from 0.6 s.
+fn intent(t: f64) -> (f64, f64, bool) {
+    let w = std::f64::consts::TAU * 0.5;
+    let (pos, vel) = if t < 1.0 {
+        (0.5, 0.0)
+    } else {
+        (
+            0.5 + 0.1 * (w * (t - 1.0)).sin(),
+            0.1 * w * (w * (t - 1.0)).cos(),
+        )
+    };
+    (pos, vel, t > 0.6)
+}
+
+fn run(scenario: &str, gains: Gains, end: End) -> Run {
+    let mut rig = rig(scenario);
+    let mut tick = RobotTick::new(&tick_config(), 0.5);
+    let mut shutdown = Shutdown::new(ShutdownConfig::default(), DT);
     let mut obs = StopObserver::new(0.002, 0.05, 0.6);
     let mut last_cmd_s = 0.0;
+    let mut cmd = None;
     let mut hold = None;
-    let mut detect_ms = f64::NAN;
-    let mut x0_m = f64::NAN;
-    let dt = 1e-3;
-    for k in 0..((stop_at_s + 1.0) / dt) as usize {
-        let t = k as f64 * dt;
-        let streaming = t < stop_at_s;
-        if streaming {
+    let mut stopping = None;
+    let mut ended = None;
+    let mut at_safe = None;
+    let mut recent_x = std::collections::VecDeque::with_capacity(SETTLE_TICKS + 1);
+    let mut v_settle_max_mps = f64::NAN;
+    let (end_at, second_at) = match end {
+        End::StaleAt(t) => (t, None),
+        End::RequestAt(t, second) => (t, second.map(|d| t + d)),
+    };
+    for k in 0..((end_at + 1.5) / DT) as usize {
+        let t = k as f64 * DT;
+        if matches!(end, End::RequestAt(..)) || t < end_at {
+            let (pos, vel, deadman) = intent(t);
             last_cmd_s = t;
+            cmd = Some(CommandView {
+                seq: k as u64,
+                setpoint_pos_m: pos,
+                setpoint_vel_mps: vel,
+                deadman,
+                stop_request: false,
+            });
         }
-        let pos = if t < 1.0 {
-            0.5
-        } else {
-            0.5 + 0.1 * (std::f64::consts::TAU * 0.5 * (t - 1.0)).sin()
+        let requests = match end {
+            End::RequestAt(..) if second_at.is_some_and(|s| t >= s - 1e-9) => 2,
+            End::RequestAt(..) if t >= end_at - 1e-9 => 1,
+            _ => 0,
         };
         let m = rig.measure();
-        let out = sup.step(
-            dt,
-            &SafetyInput {
+        let state_before = tick.safety_state();
+        let out = tick.step(
+            &TickInput {
                 now_s: t,
-                command: Some(CommandView {
-                    seq: k as u64,
-                    setpoint_pos_m: pos,
-                    setpoint_vel_mps: 0.0,
-                    deadman: t > 0.6,
-                    stop_request: false,
-                }),
-                command_age_s: t - last_cmd_s,
+                command: cmd.map(|c| (c, last_cmd_s)),
                 link: LinkState::Healthy,
                 peer_alive: true,
-                x_m: m.x_m,
-                v_mps: m.v_mps,
-                sensors_ok: m.is_finite(),
+                shutdown: requests > 0,
             },
+            &m,
+            &gains,
         );
         let truth = rig.truth().unwrap().state;
-        if let Some((_, to, _)) = out.transition {
+        if let Some((_, to, reason)) = out.safety.transition {
             if to == SafetyState::Stopping {
-                detect_ms = (t - last_cmd_s) * 1e3;
+                let detect_ms = (t - end_at) * 1e3;
                 obs.start(t, truth.x_m(), truth.v_mps(), detect_ms);
-                x0_m = truth.x_m();
+                stopping = Some((reason, detect_ms, truth.x_m()));
             }
             if to == SafetyState::Holding {
-                hold = Some(out.setpoint_m);
+                hold = Some(out.safety.setpoint_m);
             }
         }
-        if let Some(f) = obs.update(t, truth.x_m(), truth.v_mps(), hold) {
-            // Distance from where the piston was when the stop began to the farthest point.
-            let dist_m = (f.hold_m - x0_m).abs() + f.past_hold_m;
-            return (detect_ms, dist_m, f);
+        let f = obs.update(t, truth.x_m(), truth.v_mps(), hold);
+        if ended.is_none() {
+            if recent_x.len() == SETTLE_TICKS + 1 {
+                recent_x.pop_front();
+            }
+            recent_x.push_back(truth.x_m());
         }
-        let u = servo.update(&gains, &out, &m, dt);
-        rig.step(u, dt).unwrap();
+        if ended.is_none() {
+            ended = shutdown.step(&ShutdownInput {
+                t_s: t,
+                requests,
+                cause: StopCause::Sigterm,
+                state_before,
+                state: out.safety.state,
+                x_m: m.x_m,
+                v_mps: m.v_mps,
+            });
+            if ended.is_some() {
+                rig.safe_state().unwrap();
+                at_safe = obs.snapshot();
+                // The true speed over 10 ms, as the loop smooths the measured one.
+                v_settle_max_mps = (10..recent_x.len())
+                    .map(|i| (recent_x[i] - recent_x[i - 10]).abs() / (10.0 * DT))
+                    .fold(0.0, f64::max);
+            }
+        }
+        if let Some(mut figures) = f {
+            let (reason, detect_ms, x0_m) = stopping.unwrap();
+            if let Some(s) = at_safe {
+                // Judged up to the end of control: the loop must not centre the valve
+                // before the piston stands still.
+                figures = s;
+            }
+            return Run {
+                reason,
+                detect_ms,
+                dist_m: (figures.hold_m - x0_m).abs() + figures.past_hold_m,
+                figures,
+                shutdown: ended,
+                v_settle_max_mps,
+                rig,
+            };
+        }
+        // After the end of control the loop is gone; the rig, stepped on with whatever
+        // command, keeps its valve centred.
+        rig.step(out.u_v, DT).unwrap();
     }
     panic!("no stop observed");
 }
@@ -111,30 +223,70 @@ const STOP_AT_S: [f64; 13] = [
     3.0, 3.1, 3.15, 3.25, 3.4, 3.5, 3.6, 3.65, 3.75, 3.9, 4.02, 4.2, 4.4,
 ];
 
-/// Runs every gain set × stop instant on `scenario`; checks detection, distance and the
-/// overrun past the hold point, returns the longest standstill time [ms].
-fn worst_standstill_ms(scenario: &str) -> f64 {
+/// Checks detection, distance and the overrun past the hold point of one stop.
+fn check_stop(label: &str, r: &Run) {
+    let f = &r.figures;
+    eprintln!(
+        "{label}: {:?} detect {:.0} ms, standstill {:.0} ms, past hold {:.2} mm, stopping distance {:.1} mm",
+        r.reason,
+        r.detect_ms,
+        f.standstill_ms,
+        f.past_hold_m * 1e3,
+        r.dist_m * 1e3
+    );
+    // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 17.6 mm from 0.31 m/s on the
+    // setpoint, plus the piston's lag: 18.6 mm measured at most.
+    assert!(r.dist_m <= 0.022, "stopping distance {} mm", r.dist_m * 1e3);
+    assert!(
+        f.past_hold_m <= 0.002,
+        "{} mm past the hold point",
+        f.past_hold_m * 1e3
+    );
+}
+
+/// Runs every gain set × stop instant on `scenario` ending with `end(stop_at)`; returns the
+/// longest standstill time [ms].
+fn worst_standstill_ms(scenario: &str, end: impl Fn(f64) -> End) -> f64 {
     let mut worst_ms: f64 = 0.0;
     for gains in GAINS {
         for stop_at in STOP_AT_S {
-            let (detect_ms, dist_m, f) = run(scenario, gains, stop_at);
-            eprintln!(
-                "{scenario} {gains} stop at {stop_at} s: detect {detect_ms:.0} ms, standstill {:.0} ms, past hold {:.2} mm, stopping distance {:.1} mm",
-                f.standstill_ms,
-                f.past_hold_m * 1e3,
-                dist_m * 1e3
-            );
-            assert!(detect_ms <= 20.0 + 1.0 + 1e-9, "detection {detect_ms} ms");
-            // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 17.6 mm from 0.31 m/s on the
-            // setpoint, plus the piston's lag: 18.6 mm measured at most.
-            assert!(dist_m <= 0.022, "stopping distance {} mm", dist_m * 1e3);
-            assert!(
-                f.past_hold_m <= 0.002,
-                "{} mm past the hold point",
-                f.past_hold_m * 1e3
-            );
-            assert!(!f.standstill_ms.is_nan(), "never still within 600 ms");
-            worst_ms = worst_ms.max(f.standstill_ms);
+            let r = run(scenario, gains, end(stop_at));
+            check_stop(&format!("{scenario} {gains} stop at {stop_at} s"), &r);
+            let standstill_ms = match end(stop_at) {
+                End::StaleAt(_) => {
+                    assert_eq!(r.reason, SafetyReason::StaleCommand);
+                    assert!(
+                        r.detect_ms <= 20.0 + 1.0 + 1e-9,
+                        "detection {} ms",
+                        r.detect_ms
+                    );
+                    assert!(
+                        !r.figures.standstill_ms.is_nan(),
+                        "never still within 600 ms"
+                    );
+                    r.figures.standstill_ms
+                }
+                End::RequestAt(..) => {
+                    assert_eq!(r.reason, SafetyReason::ShutdownStop);
+                    // The request is seen on its own tick.
+                    assert!(r.detect_ms.abs() < 1e-6, "detection {} ms", r.detect_ms);
+                    let s = r.shutdown.unwrap();
+                    assert_eq!(s.outcome, ShutdownOutcome::Controlled, "{s:?}");
+                    assert_eq!(s.state_at_request, SafetyState::Armed);
+                    // The loop judged the standstill on the measured position (its speed
+                    // over 10 ms); over that settle window the true speed over 10 ms stayed
+                    // below the 2 mm/s threshold (+0.5 mm/s: the sensor's noise).
+                    assert!(
+                        r.v_settle_max_mps <= 0.0025,
+                        "true speed up to {} mm/s in the settle window: {s:?}",
+                        r.v_settle_max_mps * 1e3
+                    );
+                    assert!(r.rig.is_safe());
+                    assert_eq!(r.rig.applied_u_v(), 0.0);
+                    s.standstill_ms.unwrap()
+                }
+            };
+            worst_ms = worst_ms.max(standstill_ms);
         }
     }
     worst_ms
@@ -143,7 +295,7 @@ fn worst_standstill_ms(scenario: &str) -> f64 {
 #[test]
 fn stale_command_stop_on_the_emulated_rig() {
     // Nominal supply: the bound, standstill within 200 ms (measured 73–193 ms).
-    let nominal_ms = worst_standstill_ms("sine");
+    let nominal_ms = worst_standstill_ms("sine", End::StaleAt);
     assert!(nominal_ms <= 200.0, "standstill after {nominal_ms} ms");
 }
 
@@ -151,6 +303,51 @@ fn stale_command_stop_on_the_emulated_rig() {
 fn stale_command_stop_at_half_supply_pressure() {
     // The supply falls to 50 % at 2 s (paper 5.2): the valve gives √2 less flow, the stop
     // settles more slowly (measured at most 257 ms); a regression bound.
-    let half_ms = worst_standstill_ms("pressure-drop");
+    let half_ms = worst_standstill_ms("pressure-drop", End::StaleAt);
     assert!(half_ms <= 300.0, "standstill after {half_ms} ms");
+}
+
+#[test]
+fn stop_request_is_a_controlled_stop_then_the_valve_centred() {
+    // The same bound as for a lost link: standstill within 200 ms of the request.
+    let ms = worst_standstill_ms("sine", |t| End::RequestAt(t, None));
+    assert!(ms <= 200.0, "standstill after {ms} ms");
+}
+
+#[test]
+fn after_the_end_of_control_the_valve_stays_centred_and_the_piston_still() {
+    let r = run("sine", Gains::PAPER_A, End::RequestAt(3.25, None));
+    let s = r.shutdown.unwrap();
+    assert!(s.v_at_request_mps.abs() > 0.2, "{s:?}");
+    let mut rig = r.rig;
+    let x0 = rig.truth().unwrap().state.x_m();
+    // Stepped on for a second with a full-opening command: the safe state ignores it.
+    for _ in 0..1000 {
+        rig.step(10.0, DT).unwrap();
+        assert_eq!(rig.applied_u_v(), 0.0);
+    }
+    let st = rig.truth().unwrap().state;
+    assert!(st.us_v().abs() < 0.01, "spool at {} V", st.us_v());
+    // A centred, critically lapped valve holds the piston but for leakage: the emulated rig
+    // has no load-holding valve, so it drifts (a hardware plant closes its own in
+    // safe_state). Measured about 1.1 mm in the first second; well under the standstill
+    // speed of 2 mm/s.
+    let drift_m = (st.x_m() - x0).abs();
+    eprintln!(
+        "drift with the valve centred: {:.3} mm in 1 s",
+        drift_m * 1e3
+    );
+    assert!(drift_m < 2e-3, "drifted {} mm", drift_m * 1e3);
+}
+
+#[test]
+fn a_second_request_centres_the_valve_at_once() {
+    // At the sine's zero crossing (fastest), a second request 30 ms into the stop.
+    let r = run("sine", Gains::PAPER_G, End::RequestAt(3.5, Some(0.03)));
+    let s = r.shutdown.unwrap();
+    assert_eq!(s.outcome, ShutdownOutcome::Forced);
+    assert_eq!(s.requests, 2);
+    assert!((s.stop_ms - 30.0).abs() < 1.5, "{s:?}");
+    assert!(r.rig.is_safe());
+    assert_eq!(r.rig.applied_u_v(), 0.0);
 }

@@ -25,8 +25,11 @@ use serde_json::Value;
 
 /// Upper bound for the one build of both binaries.
 pub const BUILD_TIMEOUT: Duration = Duration::from_secs(15 * 60);
-/// How long [`Station::terminate`] waits after SIGTERM before it kills.
-pub const TERM_TIMEOUT: Duration = Duration::from_secs(5);
+/// On top of a station's own exit bound, how long [`Station::terminate`] waits before it
+/// kills: the stations bound their exit themselves (`[shutdown]` of robot.toml, `exit_ms` of
+/// operator.toml); this only covers the signal's delivery and the process's own end on a
+/// loaded machine, and a station that needs it is late (the shutdown tests assert the bound).
+pub const TERM_GRACE: Duration = Duration::from_secs(3);
 /// How many stdout lines an error message quotes.
 const TAIL_LINES: usize = 20;
 /// How many bytes of a child's stderr an error message quotes.
@@ -123,6 +126,56 @@ fn build() -> Result<Bins, String> {
         t0.elapsed().as_secs_f64()
     );
     Ok(bins)
+}
+
+/// The stations' own bounds on their end after a stop request, read from the shipped
+/// `deploy/config/robot.toml` (`[shutdown] max_stop_ms`, `exit_ms`) and
+/// `deploy/config/operator.toml` (`exit_ms`): what the harness waits for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExitBounds {
+    /// Robot: most time from a request to the valve centred.
+    pub robot_stop: Duration,
+    /// Robot: most time from the valve centred to the exit.
+    pub robot_exit: Duration,
+    /// Operator: most time from a request to the exit.
+    pub operator_exit: Duration,
+}
+
+impl ExitBounds {
+    /// The robot's bound from a request to its exit.
+    pub fn robot_total(&self) -> Duration {
+        self.robot_stop + self.robot_exit
+    }
+}
+
+/// The shipped bounds (read once; the defaults the stations run with in these tests).
+pub fn exit_bounds() -> Result<ExitBounds, String> {
+    static BOUNDS: OnceLock<Result<ExitBounds, String>> = OnceLock::new();
+    BOUNDS
+        .get_or_init(|| {
+            let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .parent()
+                .ok_or("CARGO_MANIFEST_DIR has no parent")?;
+            let ms = |file: &str, pointer: &[&str]| -> Result<Duration, String> {
+                let path = root.join("deploy/config").join(file);
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|e| format!("reading {}: {e}", path.display()))?;
+                let doc: toml::Value =
+                    toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+                let v = pointer
+                    .iter()
+                    .try_fold(&doc, |v, k| v.get(k))
+                    .and_then(toml::Value::as_float)
+                    .ok_or_else(|| format!("{}: no {}", path.display(), pointer.join(".")))?;
+                Ok(Duration::from_secs_f64(v * 1e-3))
+            };
+            Ok(ExitBounds {
+                robot_stop: ms("robot.toml", &["shutdown", "max_stop_ms"])?,
+                robot_exit: ms("robot.toml", &["shutdown", "exit_ms"])?,
+                operator_exit: ms("operator.toml", &["exit_ms"])?,
+            })
+        })
+        .clone()
 }
 
 /// Variables cargo sets for the crate it runs (not user configuration).
@@ -240,10 +293,22 @@ enum WaitFail {
     Closed,
 }
 
+/// Which binary a [`Station`] runs (for its exit bound).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// `teleop-robot`.
+    Robot,
+    /// `teleop-operator`.
+    Operator,
+    /// Anything else (no bound of its own: the grace only).
+    Other,
+}
+
 /// One running binary: its process, its stdout lines as JSON, its stderr in a file.
 #[derive(Debug)]
 pub struct Station {
     label: String,
+    kind: Kind,
     child: Option<Child>,
     status: Option<ExitStatus>,
     /// Lines not yet consumed by a wait, in order.
@@ -307,6 +372,7 @@ impl Station {
         );
         Ok(Self {
             label: label.to_owned(),
+            kind: Kind::Other,
             child: Some(child),
             status: None,
             lines,
@@ -333,7 +399,9 @@ impl Station {
         .map(|s| (*s).to_owned())
         .collect();
         args.extend(extra.iter().map(|s| (*s).to_owned()));
-        Self::spawn(label, &b.robot, &b.root, &args)
+        let mut st = Self::spawn(label, &b.robot, &b.root, &args)?;
+        st.kind = Kind::Robot;
+        Ok(st)
     }
 
     /// Starts `teleop-operator run` connecting to `connect` with the loopback Zenoh file
@@ -355,7 +423,34 @@ impl Station {
         .map(|s| (*s).to_owned())
         .collect();
         args.extend(extra.iter().map(|s| (*s).to_owned()));
-        Self::spawn(label, &b.operator, &b.root, &args)
+        let mut st = Self::spawn(label, &b.operator, &b.root, &args)?;
+        st.kind = Kind::Operator;
+        Ok(st)
+    }
+
+    /// How long after a stop request this station may take to exit by its own bound.
+    pub fn exit_bound(&self) -> Duration {
+        let b = exit_bounds().unwrap_or(ExitBounds {
+            robot_stop: Duration::ZERO,
+            robot_exit: Duration::ZERO,
+            operator_exit: Duration::ZERO,
+        });
+        match self.kind {
+            Kind::Robot => b.robot_total(),
+            Kind::Operator => b.operator_exit,
+            Kind::Other => Duration::ZERO,
+        }
+    }
+
+    /// Sends `sig`; returns when it was sent.
+    pub fn signal(&self, sig: Signal) -> Result<Instant, String> {
+        let Some(child) = self.child.as_ref() else {
+            return Err(format!("{}: no process", self.label));
+        };
+        let pid = Pid::from_raw(i32::try_from(child.id()).unwrap_or(i32::MAX));
+        let t = Instant::now();
+        kill(pid, sig).map_err(|e| format!("{sig} to {}: {e}", self.label))?;
+        Ok(t)
     }
 
     /// The label given at start.
@@ -493,8 +588,8 @@ impl Station {
         }
     }
 
-    /// SIGTERM, then waits up to [`TERM_TIMEOUT`]; kills if it is still running.
-    /// Returns the exit status, or an error if it had to be killed.
+    /// SIGTERM, then waits up to the station's exit bound + [`TERM_GRACE`]; kills if it is
+    /// still running. Returns the exit status, or an error if it had to be killed.
     pub fn terminate(&mut self) -> Result<ExitStatus, String> {
         if let Some(s) = self.status {
             return Ok(s);
@@ -506,7 +601,11 @@ impl Station {
         if let Err(e) = kill(pid, Signal::SIGTERM) {
             eprintln!("harness: SIGTERM to {} failed: {e}", self.label);
         }
-        if let Some(s) = wait_deadline(child, Instant::now() + TERM_TIMEOUT) {
+        let limit = self.exit_bound() + TERM_GRACE;
+        let Some(child) = self.child.as_mut() else {
+            return Err(format!("{}: no process", self.label));
+        };
+        if let Some(s) = wait_deadline(child, Instant::now() + limit) {
             self.status = Some(s);
             return Ok(s);
         }
@@ -514,7 +613,7 @@ impl Station {
         let s = child.wait().ok();
         self.status = s;
         Err(format!(
-            "{}: did not exit within {TERM_TIMEOUT:?} of SIGTERM (killed)\n{}",
+            "{}: did not exit within {limit:?} of SIGTERM (killed)\n{}",
             self.label,
             self.context()
         ))

@@ -190,9 +190,11 @@ fn zping_zpong_through_proxy_with_10ms_delay() {
     rt.block_on(async { tokio::time::timeout(STEP_TIMEOUT, proxy.shutdown()).await })
         .unwrap();
     assert!(s.samples >= 450, "only {} of 500 pongs", s.samples);
+    // The delay is applied once each way: at least 2 × 10 ms, and well short of a delay
+    // applied twice (40 ms); the rest is this machine's own latency, not asserted.
     assert!(
-        (20_000..=22_500).contains(&s.p50_us),
-        "p50 {} us not in [20, 22.5] ms",
+        (20_000..=30_000).contains(&s.p50_us),
+        "p50 {} us not in [20, 30] ms",
         s.p50_us
     );
 }

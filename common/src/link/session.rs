@@ -241,6 +241,28 @@ impl LinkSession {
             .wait()
             .map_err(|e| LinkError::Open(e.to_string()))
     }
+
+    /// Closes the session, waiting at most `timeout`: the close runs on a thread of its own,
+    /// and if it has not finished by then the caller goes on without it (the process exit
+    /// ends the rest). Returns whether it finished in time.
+    pub fn close_within(&self, timeout: std::time::Duration) -> Result<bool, LinkError> {
+        let session = self.session.clone();
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        std::thread::Builder::new()
+            .name("zenoh-close".into())
+            .spawn(move || {
+                let r = session
+                    .close()
+                    .wait()
+                    .map_err(|e| LinkError::Open(e.to_string()));
+                let _ = tx.send(r);
+            })
+            .map_err(|e| LinkError::Open(format!("starting the close thread: {e}")))?;
+        match rx.recv_timeout(timeout) {
+            Ok(r) => r.map(|()| true),
+            Err(_) => Ok(false),
+        }
+    }
 }
 
 /// A declared publisher with a reusable encode buffer.

@@ -1,12 +1,15 @@
-//! Control: the paper's linear controller (PID), the safe-stop supervisor and the stop
+//! Control: the paper's linear controller (PID), the safe-stop supervisor, the servo, one
+//! tick of the loop (`tick`), the end of control at a stop request (`shutdown`) and the stop
 //! figures. All pure: time and inputs are arguments.
 
 pub mod command_age;
 pub mod pid;
 pub mod safety;
 pub mod servo;
+pub mod shutdown;
 pub mod stop_profile;
 pub mod stop_report;
+pub mod tick;
 
 pub use pid::{Gains, Pid, PidConfig, PidOutput};
 pub mod damping;

@@ -9,10 +9,12 @@
 //! * **Disarmed** (start) and **Holding** hold a constant setpoint; **Faulted** centres the
 //!   valve. These three are the only states that can (re-)arm.
 //! * **Armed** / **SpeedLimited** follow the command: the setpoint moves toward
-//!   `setpoint_pos_m` clamped to the stroke, at most `max_speed_mps` (Armed) or
-//!   `degraded_speed_mps` (SpeedLimited, link Degraded) per second. Position never steps;
-//!   the velocity may change at once (e.g. Armed → SpeedLimited drops it to the lower
-//!   limit). The command's `setpoint_vel_mps` is only checked for finiteness.
+//!   `setpoint_pos_m + setpoint_vel_mps · age` (a first-order hold: between commands, and
+//!   through a dropout shorter than `stale_ms`, the target goes on at the commanded velocity
+//!   instead of stopping dead, which made the stop that follows ring the axis), clamped to
+//!   the stroke, at most `max_speed_mps` (Armed) or `degraded_speed_mps` (SpeedLimited, link
+//!   Degraded) per second. Position never steps; the velocity may change at once (e.g. Armed
+//!   → SpeedLimited drops it to the lower limit).
 //! * **Stopping** (category 2): the setpoint velocity ramps from the value it had to zero
 //!   at `decel_mps2`, smoothed by the moving averages of `shaper_ms` (an S-curve that does
 //!   not ring the hydraulic mode; [`StopProfile`], in closed form: distance
@@ -22,7 +24,8 @@
 //! # Rules, in priority order each tick
 //! 1. `!sensors_ok` (SensorFault), non-finite `x_m` or non-finite command values
 //!    (NonFinite) → **Faulted**, latched, from any state. The first fault's reason is kept.
-//! 2. Armed/SpeedLimited: no command or `command_age_s > stale_ms` (StaleCommand), then
+//! 2. Armed/SpeedLimited: the station asked to end (`shutdown`: ShutdownStop), then no
+//!    command or `command_age_s > stale_ms` (StaleCommand), then
 //!    `!peer_alive` (LivelinessLost), then link Lost (LinkLost), then `stop_request` or
 //!    deadman released (OperatorStop) → **Stopping**. Otherwise link Degraded →
 //!    SpeedLimited(LinkDegraded), Healthy → Armed.
@@ -30,7 +33,8 @@
 //!    check this: the hold position at start-up is the caller's `x0_m`.)
 //! 4. Re-arm from Disarmed, Holding **or Faulted** (policy: a Faulted axis may re-arm by
 //!    the same deliberate procedure, once the fault cause is gone; any tick with a fault
-//!    cause re-latches Faulted and restarts the procedure). All of:
+//!    cause re-latches Faulted and restarts the procedure). Never once `shutdown` is set.
+//!    All of:
 //!    * link Healthy **and** peer alive continuously for `rearm_healthy_ms`, the period
 //!      starting no earlier than the entry into the current state;
 //!    * a deadman release → press edge seen in fresh commands during that period (a
@@ -229,7 +233,7 @@ pub struct CommandView {
     pub seq: u64,
     /// Desired axis position (m).
     pub setpoint_pos_m: f64,
-    /// Desired axis velocity (m/s); only checked for finiteness.
+    /// Desired axis velocity (m/s): extrapolates the position over the command's age.
     pub setpoint_vel_mps: f64,
     /// Deadman pressed.
     pub deadman: bool,
@@ -257,6 +261,8 @@ pub struct SafetyInput {
     pub v_mps: f64,
     /// No sensor fault flag and sensor values finite.
     pub sensors_ok: bool,
+    /// The station was asked to end: stop (ShutdownStop) and never re-arm.
+    pub shutdown: bool,
 }
 
 /// What the supervisor decided this tick.
@@ -375,6 +381,9 @@ impl SafetySupervisor {
     }
 
     fn stop_cause(&self, input: &SafetyInput) -> Option<SafetyReason> {
+        if input.shutdown {
+            return Some(SafetyReason::ShutdownStop);
+        }
         let Some(cmd) = self.fresh_command(input) else {
             return Some(SafetyReason::StaleCommand);
         };
@@ -393,7 +402,10 @@ impl SafetySupervisor {
     /// Updates the re-arm procedure; returns true when every re-arm condition holds.
     fn track_rearm(&mut self, input: &SafetyInput) -> bool {
         let now = input.now_s;
-        let healthy = input.link == LinkState::Healthy && input.peer_alive && now.is_finite();
+        let healthy = input.link == LinkState::Healthy
+            && input.peer_alive
+            && now.is_finite()
+            && !input.shutdown;
         if !healthy {
             self.rearm = Rearm::default();
             return false;
@@ -531,7 +543,15 @@ impl SafetySupervisor {
                         self.enter(st, reason);
                         // stop_cause returned None, so a fresh command exists.
                         if let Some(cmd) = self.fresh_command(input) {
-                            self.follow(dt, cmd.setpoint_pos_m, limit);
+                            // First-order hold: between commands (and while a dropout is
+                            // shorter than stale_ms) the target moves on at the command's
+                            // own velocity, instead of stopping dead at its position.
+                            let age_s = input.command_age_s.clamp(0.0, self.cfg.stale_ms * 1e-3);
+                            self.follow(
+                                dt,
+                                cmd.setpoint_pos_m + cmd.setpoint_vel_mps * age_s,
+                                limit,
+                            );
                         }
                     }
                 }
@@ -618,6 +638,7 @@ mod tests {
         peer_alive: bool,
         x_override: Option<f64>,
         sensors_ok: bool,
+        shutdown: bool,
         last: Option<SafetyOutput>,
     }
 
@@ -632,6 +653,7 @@ mod tests {
                 peer_alive: true,
                 x_override: None,
                 sensors_ok: true,
+                shutdown: false,
                 last: None,
             }
         }
@@ -663,6 +685,7 @@ mod tests {
                 x_m: x,
                 v_mps: self.last.map_or(0.0, |o| o.setpoint_vel_mps),
                 sensors_ok: self.sensors_ok,
+                shutdown: self.shutdown,
             };
             let out = self.sup.step(DT, &input);
             assert!(out.setpoint_m.is_finite());
@@ -1017,6 +1040,80 @@ mod tests {
     }
 
     #[test]
+    fn a_dropout_shorter_than_stale_ms_continues_the_commanded_motion() {
+        // First-order hold: commands moving at 0.1 m/s, then 15 ms without one: the target
+        // goes on at the command's velocity (no dead stop that rings the axis), then the
+        // stream resumes without a jump.
+        let mut r = Rig::new(0.5);
+        r.arm(0.5);
+        let moving = |k: u64| CommandView {
+            setpoint_vel_mps: 0.1,
+            ..cmd(0.5 + 0.1 * k as f64 * DT, true)
+        };
+        for k in 0..200 {
+            r.run_cmd(1, moving(k));
+        }
+        let before = r.last.unwrap().setpoint_m;
+        let mut out = r.last.unwrap();
+        for _ in 0..15 {
+            out = r.step();
+        }
+        assert_eq!(out.state, SafetyState::Armed);
+        assert!(
+            (out.setpoint_m - before - 0.1 * 0.015).abs() < 1e-9,
+            "moved {} mm in the dropout",
+            (out.setpoint_m - before) * 1e3
+        );
+        let resumed = r.run_cmd(1, moving(215));
+        assert!((resumed.setpoint_m - out.setpoint_m - 0.1 * DT).abs() < 1e-9);
+        // Past stale_ms the hold ends in a stop, as before.
+        for _ in 0..25 {
+            out = r.step();
+        }
+        assert_eq!(out.reason, SafetyReason::StaleCommand);
+    }
+
+    #[test]
+    fn shutdown_stops_an_armed_axis_first_and_never_re_arms() {
+        // While armed and moving: Stopping for ShutdownStop, even with the link lost at the
+        // same tick (the request is why the axis stops).
+        let mut r = Rig::new(0.3);
+        r.arm(0.3);
+        r.run_cmd(100, cmd(0.6, true));
+        r.shutdown = true;
+        r.link = LinkState::Lost;
+        let out = r.run_cmd(1, cmd(0.6, true));
+        assert_eq!(
+            out.transition,
+            Some((
+                SafetyState::Armed,
+                SafetyState::Stopping,
+                SafetyReason::ShutdownStop
+            ))
+        );
+        r.link = LinkState::Healthy;
+        let mut state = out.state;
+        for _ in 0..2000 {
+            state = r.run_cmd(1, cmd(0.6, true)).state;
+            if state == SafetyState::Holding {
+                break;
+            }
+        }
+        assert_eq!(state, SafetyState::Holding);
+        assert_eq!(r.sup.reason(), SafetyReason::ShutdownStop);
+        // The full re-arm procedure (healthy, release, press) does nothing any more.
+        r.run_cmd(600, cmd(0.6, false));
+        let out = r.run_cmd(200, cmd(0.6, true));
+        assert_eq!(out.state, SafetyState::Holding);
+        // Disarmed at the request: stays Disarmed through a re-arm procedure.
+        let mut r = Rig::new(0.5);
+        r.shutdown = true;
+        r.run_cmd(600, cmd(0.5, false));
+        let out = r.run_cmd(200, cmd(0.5, true));
+        assert_eq!(out.state, SafetyState::Disarmed);
+    }
+
+    #[test]
     fn bad_dt_and_time_do_not_move_or_panic() {
         let mut s = SafetySupervisor::new(SafetyConfig::default(), 0.5);
         let mut input = SafetyInput {
@@ -1028,6 +1125,7 @@ mod tests {
             x_m: 0.5,
             v_mps: 0.0,
             sensors_ok: true,
+            shutdown: false,
         };
         for dt in [0.0, f64::NAN, -1.0, f64::INFINITY, 1e300] {
             let out = s.step(dt, &input);
@@ -1074,8 +1172,9 @@ mod tests {
             prop::bool::weighted(0.95),
             arb_f64(),
             prop::bool::weighted(0.97),
+            prop::bool::weighted(0.02),
         )
-            .prop_map(|(dt_s, now_s, c, age, link, peer_alive, x_m, sensors_ok)| Tick {
+            .prop_map(|(dt_s, now_s, c, age, link, peer_alive, x_m, sensors_ok, shutdown)| Tick {
                 dt_s,
                 input: SafetyInput {
                     now_s,
@@ -1092,6 +1191,7 @@ mod tests {
                     x_m,
                     v_mps: 0.0,
                     sensors_ok,
+                    shutdown,
                 },
             })
     }

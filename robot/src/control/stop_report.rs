@@ -70,6 +70,11 @@ impl StopObserver {
         self.active.is_some()
     }
 
+    /// The figures of the stop being observed, so far (the observation goes on).
+    pub fn snapshot(&self) -> Option<StopFigures> {
+        self.active.as_ref().map(Active::figures)
+    }
+
     /// One tick: position, velocity, and the hold point once Holding began. Returns the
     /// figures when the observation ends.
     pub fn update(
@@ -97,14 +102,21 @@ impl StopObserver {
         if t_s - a.t0_s < self.observe_s {
             return None;
         }
-        let a = self.active.take()?;
-        Some(StopFigures {
-            t_stop_s: a.t0_s,
-            command_age_ms: a.age_ms,
-            standstill_ms: a.standstill_at_s.map_or(f64::NAN, |s| (s - a.t0_s) * 1e3),
-            hold_m: a.hold_m.unwrap_or(a.x0_m),
-            past_hold_m: a.past_m,
-        })
+        self.active.take().map(|a| a.figures())
+    }
+}
+
+impl Active {
+    fn figures(&self) -> StopFigures {
+        StopFigures {
+            t_stop_s: self.t0_s,
+            command_age_ms: self.age_ms,
+            standstill_ms: self
+                .standstill_at_s
+                .map_or(f64::NAN, |s| (s - self.t0_s) * 1e3),
+            hold_m: self.hold_m.unwrap_or(self.x0_m),
+            past_hold_m: self.past_m,
+        }
     }
 }
 
@@ -136,6 +148,12 @@ mod tests {
             let hold = (t >= 1.1).then_some(0.51);
             if let Some(f) = o.update(t, x, v, hold) {
                 fig = Some(f);
+            }
+            if k == 50 {
+                // Half-way through the deceleration: no standstill yet, no excursion.
+                let s = o.snapshot().unwrap();
+                assert!(s.standstill_ms.is_nan() && s.past_hold_m == 0.0, "{s:?}");
+                assert!(o.is_active());
             }
         }
         let f = fig.unwrap();

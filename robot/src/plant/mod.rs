@@ -94,6 +94,18 @@ pub trait Plant: std::fmt::Debug {
     /// The plant's time since start [s].
     fn time_s(&self) -> f64;
 
+    /// Puts the plant in its safe state: the valve centred (0 V to the servo amplifier) and
+    /// kept there, so that every later [`Plant::step`] centres the valve whatever it is
+    /// given. The loop calls it whenever it ends control of the plant: after the controlled
+    /// stop of a stop request, on a second request at once, and when the loop thread
+    /// unwinds. A hardware plant must implement it on its own output path (and may also
+    /// close its isolation valve or dump the supply there); an error means the plant could
+    /// not be told, and the caller reports it.
+    fn safe_state(&mut self) -> Result<(), PlantFault>;
+
+    /// Whether [`Plant::safe_state`] has been entered.
+    fn is_safe(&self) -> bool;
+
     /// The true state, for an emulated plant; `None` for hardware.
     fn truth(&self) -> Option<Truth>;
 }

@@ -144,6 +144,10 @@ pub struct EmulatedRig {
     contact: Option<HuntCrossley>,
     rng: ChaCha8Rng,
     fault: Option<PlantFault>,
+    /// In the safe state: the valve is commanded to centre whatever `step` is given.
+    safe: bool,
+    /// The valve command applied by the last step [V].
+    applied_u_v: f64,
 }
 
 impl EmulatedRig {
@@ -174,6 +178,8 @@ impl EmulatedRig {
             contact: scenario.contact.map(HuntCrossley),
             rng: ChaCha8Rng::seed_from_u64(seed),
             fault: None,
+            safe: false,
+            applied_u_v: 0.0,
         }
     }
 
@@ -195,6 +201,11 @@ impl EmulatedRig {
     /// The latched fault, if any.
     pub fn fault(&self) -> Option<PlantFault> {
         self.fault
+    }
+
+    /// The valve command the last step applied [V] (0 once in the safe state).
+    pub fn applied_u_v(&self) -> f64 {
+        self.applied_u_v
     }
 
     fn inputs(&self, u_v: f64) -> Inputs {
@@ -230,11 +241,14 @@ impl Plant for EmulatedRig {
         if let Some(f) = self.fault {
             return Err(f);
         }
-        let (u, bad) = if u_v.is_finite() {
+        let (u, bad) = if self.safe {
+            (0.0, false)
+        } else if u_v.is_finite() {
             (u_v, false)
         } else {
             (0.0, true)
         };
+        self.applied_u_v = u;
         let inp = self.inputs(u);
         self.model
             .advance(&mut self.state, &inp, &self.contact, dt_s);
@@ -252,6 +266,18 @@ impl Plant for EmulatedRig {
 
     fn time_s(&self) -> f64 {
         self.t_s
+    }
+
+    fn safe_state(&mut self) -> Result<(), PlantFault> {
+        // The emulated amplifier's output goes to 0 V at once; the spool then closes at its
+        // own dynamics if the emulation is stepped on.
+        self.safe = true;
+        self.applied_u_v = 0.0;
+        Ok(())
+    }
+
+    fn is_safe(&self) -> bool {
+        self.safe
     }
 
     fn truth(&self) -> Option<Truth> {

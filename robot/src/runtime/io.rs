@@ -13,11 +13,12 @@ use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock, StallDetector};
 use teleop_common::link::session::Publisher;
 use teleop_common::msg::{Event, EventKind, Message, RobotState, SafetyState, Station};
+use teleop_common::shutdown::StopRequests;
 use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
 use super::intake::{CommandIntake, IntakeEvent};
 use super::rt::{LoopCounters, StateSample, link_to_u8};
-use super::tuner::TunerOutput;
+use super::tuner::{TunerOutput, TunerStatus};
 use crate::control::stop_report::StopObserver;
 
 /// The publishers of the robot station.
@@ -58,6 +59,10 @@ pub struct IoParts {
     pub status_period_s: f64,
     /// The recorder, if recording.
     pub rec: Option<RecordSink>,
+    /// What the tuner is doing (None: no tuner).
+    pub tuner_status: Option<Arc<TunerStatus>>,
+    /// A panic of this thread asks the station to stop.
+    pub requests: StopRequests,
 }
 
 /// The publisher's wake-up period when the loop does not wake it earlier (it unparks this
@@ -80,7 +85,7 @@ pub struct IoReport {
 }
 
 /// Writes an event line on stdout and records it.
-fn emit_rec(rec: Option<&RecordSink>, clock: &MonotonicClock, v: serde_json::Value) {
+pub(super) fn emit_rec(rec: Option<&RecordSink>, clock: &MonotonicClock, v: serde_json::Value) {
     if let Some(r) = rec {
         r.send(RecItem::Json {
             topic: topics::ROBOT_EVENTS,
@@ -105,6 +110,7 @@ fn safety_name(s: SafetyState) -> String {
 /// Starts the publisher thread.
 pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
     std::thread::Builder::new().name("robot-io".into()).spawn(move || {
+        let _guard = p.requests.panic_guard("robot-io");
         let mut report = IoReport::default();
         let mut stops = StopObserver::new(0.002, 0.05, 0.5);
         let mut hold_m: Option<f64> = None;
@@ -282,6 +288,10 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                             "loop": {"ticks": c.ticks.load(Ordering::Relaxed), "overruns": c.overruns.load(Ordering::Relaxed),
                                      "jitter_p99_us": c.jitter_p99_us.load(Ordering::Relaxed), "jitter_max_us": c.jitter_max_us.load(Ordering::Relaxed),
                                      "state_drops": c.state_drops.load(Ordering::Relaxed), "tuner_drops": c.tuner_drops.load(Ordering::Relaxed)},
+                            "tuner": p.tuner_status.as_ref().map(|t| json!({
+                                "searching": t.searching.load(Ordering::Acquire),
+                                "searches": t.searches.load(Ordering::Acquire),
+                                "cancelled": t.cancelled.load(Ordering::Acquire)})),
                         }));
                         tracing::info!(
                             safety = ?s.safety, x_m = s.meas.x_m, setpoint_m = s.setpoint_m, link = ?st.state,

@@ -3,6 +3,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
 
 use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock};
@@ -11,11 +12,13 @@ use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::latest_slot;
 use teleop_common::msg::{Command, LinkState};
+use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
 
 use super::intake::{Authority, CommandIntake};
 use super::io::{self, IoParts, Publishers};
 use super::rt::{self, LoopConfig, LoopCounters, LoopIo, LoopParts, LoopReport, link_to_u8};
-use super::tuner::{self, TunerParts, TunerSettings};
+use super::tuner::{self, TunerParts, TunerSettings, TunerStatus};
+use crate::control::shutdown::{ShutdownFigures, ShutdownOutcome};
 use crate::hydraulics::{HydraulicModel, HydraulicParams};
 use crate::plant::Plant;
 use crate::station::RobotConfig;
@@ -50,12 +53,14 @@ pub enum StationError {
 /// What a run produced.
 #[derive(Debug, Clone, Copy)]
 pub struct RobotSummary {
-    /// The loop's figures.
+    /// The loop's figures, with how control ended.
     pub loop_report: LoopReport,
-    /// The publisher's figures.
-    pub io: io::IoReport,
-    /// Searches the tuner ran.
-    pub searches: u64,
+    /// The publisher's figures (None: it did not end in time).
+    pub io: Option<io::IoReport>,
+    /// Searches the tuner finished (None: it did not end in time).
+    pub searches: Option<u64>,
+    /// From the valve centred to the end of the teardown (threads, Zenoh, recording) [ms].
+    pub teardown_ms: f64,
 }
 
 /// Everything the station needs.
@@ -71,10 +76,11 @@ pub struct RobotRun {
     pub nominal: HydraulicParams,
     /// The plant to drive.
     pub plant: Box<dyn Plant + Send>,
-    /// Stop after this long [s].
+    /// Ask to stop after this long [s].
     pub duration_s: Option<f64>,
-    /// Set (e.g. by a signal) to stop.
-    pub stop: Arc<AtomicBool>,
+    /// The station's stop requests (signals; the loop adds its run time's end, threads their
+    /// panics).
+    pub requests: StopRequests,
     /// Record the station's streams and events into this MCAP file.
     pub record: Option<std::path::PathBuf>,
 }
@@ -115,7 +121,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     )));
     let (ev_tx, ev_rx) = mpsc::channel();
     let sub_intake = Arc::clone(&intake);
-    let _cmd_sub = session.subscribe(&keys.operator_cmd, move |decoded| {
+    let cmd_sub = session.subscribe(&keys.operator_cmd, move |decoded| {
         let now_s = clock.now_s();
         let now_ns = clock.elapsed().as_nanos() as u64;
         let ev = match sub_intake.lock() {
@@ -127,8 +133,8 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
         }
     })?;
     let peer_alive = Arc::new(AtomicBool::new(false));
-    let _alive_sub = session.watch_alive(&keys.alive_operator, Arc::clone(&peer_alive))?;
-    let _token = session.declare_alive(&keys.alive_robot)?;
+    let alive_sub = session.watch_alive(&keys.alive_operator, Arc::clone(&peer_alive))?;
+    let token = session.declare_alive(&keys.alive_robot)?;
     let publishers = Publishers {
         state: session.control_publisher(&keys.robot_state)?,
         link: session.report_publisher(&keys.robot_link)?,
@@ -142,6 +148,8 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     let counters = Arc::new(LoopCounters::default());
     let done = Arc::new(AtomicBool::new(false));
     let switch = IntelligentSwitch::new(r.search.switch);
+    let tuner_cancel = Arc::new(AtomicBool::new(false));
+    let tuner_status = Arc::new(TunerStatus::default());
 
     // Tuner.
     let tuner_on = cfg.tuner.enabled;
@@ -176,7 +184,9 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
                 seed: cfg.tuner.seed,
                 dt_s: cfg.loop_.period_ms * 1e-3,
             },
-            stop: Arc::clone(&done),
+            stop: Arc::clone(&tuner_cancel),
+            status: Arc::clone(&tuner_status),
+            requests: r.requests.clone(),
         };
         Some(tuner::spawn(parts).map_err(|e| StationError::Thread("tuner", e))?)
     } else {
@@ -195,6 +205,8 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
         done: Arc::clone(&done),
         status_period_s: cfg.status_period_s,
         rec: recorder.as_ref().map(|(s, _)| s.clone()),
+        tuner_status: tuner_on.then(|| Arc::clone(&tuner_status)),
+        requests: r.requests.clone(),
     })
     .map_err(|e| StationError::Thread("publisher", e))?;
 
@@ -203,6 +215,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
             period_s: cfg.loop_.period_ms * 1e-3,
             rt_priority: (cfg.loop_.rt_priority > 0).then_some(cfg.loop_.rt_priority),
             duration_s: r.duration_s,
+            shutdown: cfg.shutdown,
         },
         LoopParts {
             plant: r.plant,
@@ -221,7 +234,8 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
             state_tx,
             tuner_tx: tuner_on.then_some(tuner_tx),
             switch_rx: tuner_on.then_some(switch_rx),
-            stop: Arc::clone(&r.stop),
+            requests: r.requests.clone(),
+            tuner_cancel: Arc::clone(&tuner_cancel),
             wake: Some(io_handle.thread().clone()),
             counters,
         },
@@ -229,18 +243,34 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     )
     .map_err(|e| StationError::Thread("loop", e))?;
 
-    let loop_report = loop_handle
-        .join()
-        .map_err(|_| StationError::Panicked("loop"))?;
+    // Control ends only through the loop's own end (valve centred), or its panic (the
+    // loop's parts centre the valve as they drop).
+    let loop_report = loop_handle.join().map_err(|_| {
+        r.requests.request(StopCause::ThreadPanicked);
+        StationError::Panicked("loop")
+    })?;
+    let centred_at = Instant::now();
+    let fig = loop_report.shutdown;
+    announce_shutdown(&fig, loop_report.valve_centred);
+    let shutdown_event = json!({
+        "event": "shutdown", "figures": fig, "valve_centred": loop_report.valve_centred,
+    });
+    io::emit_rec(recorder.as_ref().map(|(s, _)| s), &clock, shutdown_event);
+
+    // The teardown: every wait ends by the exit deadline; what is not done by then is left
+    // to the process exit.
+    let teardown = Duration::from_secs_f64(cfg.shutdown.exit_ms * 1e-3 * TEARDOWN_SHARE);
+    let deadline = centred_at + teardown;
     done.store(true, Ordering::Release);
+    tuner_cancel.store(true, Ordering::Release);
+    if let Some(h) = tuner_handle.as_ref() {
+        tuner::hasten(h);
+    }
     io_handle.thread().unpark();
-    let io_report = io_handle
-        .join()
-        .map_err(|_| StationError::Panicked("publisher"))?;
-    let searches = match tuner_handle {
-        Some(h) => h.join().map_err(|_| StationError::Panicked("tuner"))?,
-        None => 0,
-    };
+    // The publisher first (it holds a recording sink and the last states to send), then
+    // Zenoh and the recording; the tuner last: its search was cancelled and nothing it could
+    // still produce is used, and at SCHED_IDLE on a busy machine it may not run at all.
+    let io_report = joined("publisher", join_until(io_handle, deadline));
     let (rtt, refused, decode_errors) = match intake.lock() {
         Ok(g) => (
             Some(g.monitor.stats(clock.now_s())),
@@ -249,6 +279,32 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
         ),
         Err(_) => (None, 0, 0),
     };
+    let left = deadline.saturating_duration_since(Instant::now());
+    let closed = match session.close_within(left) {
+        Ok(true) => true,
+        Ok(false) => {
+            tracing::warn!("the zenoh session did not close in time: left to the exit");
+            false
+        }
+        Err(e) => {
+            tracing::warn!("closing the zenoh session: {e}");
+            false
+        }
+    };
+    if closed {
+        drop((cmd_sub, alive_sub, token));
+    } else {
+        // Undeclaring them would wait on the session that did not close.
+        std::mem::forget((cmd_sub, alive_sub, token));
+    }
+    let recording_finished = recorder
+        .as_ref()
+        .map(|(r, _)| json!({"failed": r.failed(), "dropped": r.dropped()}));
+    if let Some((sink, handle)) = recorder {
+        teleop_common::telemetry::finish_recorder(sink, handle, deadline);
+    }
+    let searches = tuner_handle.and_then(|h| joined("tuner", join_until(h, deadline)));
+    let teardown_ms = centred_at.elapsed().as_secs_f64() * 1e3;
     let mut out = std::io::stdout().lock();
     let _ = std::io::Write::write_all(
         &mut out,
@@ -260,26 +316,81 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
                          "jitter_p99_us": loop_report.jitter_p99_us, "jitter_max_us": loop_report.jitter_max_us,
                          "realtime": loop_report.realtime, "memory_locked": loop_report.memory_locked,
                          "stalls": loop_report.stalls, "longest_stall_ms": loop_report.longest_stall_ms},
-                "published": io_report.published, "publish_errors": io_report.publish_errors,
-                "io_stalls": io_report.stalls, "io_longest_stall_ms": io_report.longest_stall_s * 1e3,
+                "published": io_report.map(|r| r.published), "publish_errors": io_report.map(|r| r.publish_errors),
+                "io_stalls": io_report.map(|r| r.stalls), "io_longest_stall_ms": io_report.map(|r| r.longest_stall_s * 1e3),
                 "rtt_p50_us": rtt.map(|s| s.rtt_p50_us), "rtt_p99_us": rtt.map(|s| s.rtt_p99_us),
                 "received": rtt.map(|s| s.received), "lost": rtt.map(|s| s.lost),
                 "refused": refused, "decode_errors": decode_errors, "searches": searches,
-                "recording": recorder.as_ref().map(|(r, _)| json!({"failed": r.failed(), "dropped": r.dropped()})),
+                "searches_cancelled": tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
+                "recording": recording_finished,
+                "shutdown": fig, "valve_centred": loop_report.valve_centred,
+                "teardown_ms": teardown_ms, "zenoh_closed": closed,
             })
         )
         .as_bytes(),
     );
+    let _ = std::io::Write::flush(&mut out);
     drop(out);
-    if let Err(e) = session.close() {
-        tracing::warn!("closing the zenoh session: {e}");
-    }
-    if let Some((sink, handle)) = recorder {
-        teleop_common::telemetry::finish_recorder(sink, handle);
-    }
     Ok(RobotSummary {
         loop_report,
         io: io_report,
         searches,
+        teardown_ms,
     })
+}
+
+/// The share of `shutdown.exit_ms` the teardown's waits may take; the rest is the process's
+/// own exit.
+const TEARDOWN_SHARE: f64 = 0.8;
+
+/// A thread's value if it ended in time, with a log line if not.
+fn joined<T>(name: &str, j: Joined<T>) -> Option<T> {
+    match j {
+        Joined::Done(v) => Some(v),
+        Joined::Panicked => {
+            tracing::error!(thread = name, "the thread panicked");
+            None
+        }
+        Joined::TimedOut => {
+            tracing::warn!(
+                thread = name,
+                "the thread did not end in time: left to the exit"
+            );
+            None
+        }
+    }
+}
+
+/// Says how control ended, in the log.
+fn announce_shutdown(f: &ShutdownFigures, valve_centred: bool) {
+    let valve = if valve_centred {
+        "valve centred"
+    } else {
+        "CENTRING THE VALVE FAILED"
+    };
+    match f.outcome {
+        ShutdownOutcome::Controlled => tracing::info!(
+            cause = %f.cause,
+            from = ?f.state_at_request,
+            v_at_request_mps = f.v_at_request_mps,
+            standstill_ms = f.standstill_ms,
+            stop_ms = f.stop_ms,
+            "controlled stop for shutdown (ShutdownStop): piston at standstill, {valve}"
+        ),
+        ShutdownOutcome::Forced => tracing::warn!(
+            cause = %f.cause,
+            requests = f.requests,
+            stop_ms = f.stop_ms,
+            "second stop request during the shutdown stop: {valve} at once"
+        ),
+        ShutdownOutcome::Faulted => tracing::warn!(
+            cause = %f.cause,
+            "shutdown while Faulted: the valve was centred by the fault stop; {valve}"
+        ),
+        ShutdownOutcome::NoStandstill => tracing::error!(
+            cause = %f.cause,
+            stop_ms = f.stop_ms,
+            "no standstill within the shutdown bound: {valve} anyway"
+        ),
+    }
 }

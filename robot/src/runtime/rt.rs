@@ -1,7 +1,11 @@
 //! The 1 kHz real-time loop, on its own thread.
 //!
-//! Each tick: newest command from the latest-value slot → safety supervisor → PID with the
-//! switch's (blended) gains → plant → samples out through wait-free queues. The loop never
+//! Each tick: newest command from the latest-value slot → [`RobotTick::step`] (watchdog,
+//! safety supervisor, PID with the switch's blended gains or the stop servo) → plant →
+//! samples out through wait-free queues. A stop request is a controlled stop first: the
+//! loop runs on through the supervisor's ShutdownStop until [`Shutdown`] says the piston
+//! stands still (or a second request, or the bound), then centres the valve
+//! (`Plant::safe_state`) and only then ends. The loop never
 //! waits on the network, the tuner, the disk or a lock held by another thread; it allocates
 //! nothing after start-up; it counts every overrun. Deadlines are absolute (tick k is due at
 //! start + k·period), so timing errors never accumulate.
@@ -14,11 +18,13 @@ use std::time::{Duration, Instant};
 use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::link::slot::SlotReader;
 use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
+use teleop_common::shutdown::{StopCause, StopRequests};
 
-use crate::control::command_age::CommandAge;
 use crate::control::damping::DampingConfig;
-use crate::control::safety::{CommandView, SafetyConfig, SafetyInput, SafetySupervisor};
-use crate::control::servo::{Servo, StopServoConfig};
+use crate::control::safety::{CommandView, SafetyConfig};
+use crate::control::servo::StopServoConfig;
+use crate::control::shutdown::{Shutdown, ShutdownConfig, ShutdownFigures, ShutdownInput};
+use crate::control::tick::{RobotTick, TickConfig, TickInput};
 use crate::control::{Gains, Pid, PidConfig};
 use crate::plant::{Measurement, Plant};
 use crate::tuning::switch::IntelligentSwitch;
@@ -129,8 +135,10 @@ pub struct LoopConfig {
     pub period_s: f64,
     /// SCHED_FIFO priority to request (None: normal scheduling).
     pub rt_priority: Option<u8>,
-    /// Stop after this long (None: until told to stop) [s].
+    /// Ask to stop after this long (None: until a stop request) [s].
     pub duration_s: Option<f64>,
+    /// The end of control at a stop request.
+    pub shutdown: ShutdownConfig,
 }
 
 /// The loop's connections to the rest of the station.
@@ -148,8 +156,11 @@ pub struct LoopIo {
     pub tuner_tx: Option<rtrb::Producer<TunerSample>>,
     /// New switch states from the tuner.
     pub switch_rx: Option<rtrb::Consumer<IntelligentSwitch>>,
-    /// Set to stop the loop.
-    pub stop: Arc<AtomicBool>,
+    /// The station's stop requests: the first starts the controlled stop, a second centres
+    /// the valve at once.
+    pub requests: StopRequests,
+    /// Set by the loop at the first stop request: the tuner cancels its search and ends.
+    pub tuner_cancel: Arc<AtomicBool>,
     /// The publisher thread, woken after each sample.
     pub wake: Option<std::thread::Thread>,
     /// Counters for the link report.
@@ -174,18 +185,23 @@ pub struct LoopReport {
     /// Whether memory was locked.
     pub memory_locked: bool,
     /// Stalls of the loop (wake-ups more than 2 ms late on the previous one), which the
-    /// command watchdog does not count against the link ([`CommandAge`]).
+    /// command watchdog does not count against the link ([`CommandAge`](crate::control::command_age::CommandAge)).
     pub stalls: u64,
     /// The longest stall [ms].
     pub longest_stall_ms: f64,
+    /// How control ended.
+    pub shutdown: ShutdownFigures,
+    /// Whether the plant accepted its safe state (valve centred).
+    pub valve_centred: bool,
 }
 
-/// Everything the loop owns.
+/// Everything the loop owns. Dropping it without the loop's own end of control (the loop
+/// thread unwinding from a panic) still centres the valve.
 #[derive(Debug)]
 pub struct LoopParts {
     /// The plant.
     pub plant: Box<dyn Plant + Send>,
-    /// Safety settings.
+    /// Safe stop.
     pub safety: SafetyConfig,
     /// Controller settings.
     pub pid: PidConfig,
@@ -199,6 +215,21 @@ pub struct LoopParts {
     pub stop_servo: StopServoConfig,
     /// Piston areas (A1, A2) for the load force [m²].
     pub areas_m2: (f64, f64),
+}
+
+impl Drop for LoopParts {
+    fn drop(&mut self) {
+        if !self.plant.is_safe() {
+            match self.plant.safe_state() {
+                Ok(()) => tracing::error!(
+                    "the loop ended without its controlled stop (a panic?): valve centred"
+                ),
+                Err(e) => tracing::error!(
+                    "the loop ended without its controlled stop, and centring the valve failed: {e}"
+                ),
+            }
+        }
+    }
 }
 
 /// Locks the process's memory (no page faults in the loop); returns whether it worked.
@@ -235,19 +266,25 @@ fn run_loop(
     let period = Duration::from_secs_f64(cfg.period_s);
     let dt = cfg.period_s;
     let first = parts.plant.measure();
-    let mut safety = SafetySupervisor::new(parts.safety, first.x_m);
-    let mut command_age = CommandAge::new(dt, parts.safety.stall_discount_max_ms * 1e-3);
-    let mut servo = Servo::new(parts.pid, parts.damping, parts.stop_servo, parts.areas_m2);
+    let mut tick_state = RobotTick::new(
+        &TickConfig {
+            period_s: dt,
+            safety: parts.safety,
+            pid: parts.pid,
+            damping: parts.damping,
+            stop_servo: parts.stop_servo,
+            areas_m2: parts.areas_m2,
+        },
+        first.x_m,
+    );
+    let mut shutdown = Shutdown::new(cfg.shutdown, dt);
     let mut jitter = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
     let mut overruns = 0u64;
     let mut max_late_us = 0u64;
     let start = Instant::now();
     let max_ticks = cfg.duration_s.map(|d| (d / dt).round() as u64);
     let mut tick: u64 = 0;
-    loop {
-        if io.stop.load(Ordering::Acquire) || max_ticks.is_some_and(|m| tick >= m) {
-            break;
-        }
+    let figures = loop {
         // Absolute deadline of this tick.
         let deadline = start + period.mul_f64(tick as f64);
         let now = Instant::now();
@@ -267,6 +304,14 @@ fn run_loop(
         }
 
         let t_s = tick as f64 * dt;
+        if max_ticks == Some(tick) {
+            io.requests.request(StopCause::Duration);
+        }
+        let requests = io.requests.count();
+        if requests > 0 && !shutdown.requested() {
+            // Cancel the search now: it then ends while the piston stops.
+            io.tuner_cancel.store(true, Ordering::Release);
+        }
         let now_s = parts.clock.now_s();
         // Newest gains schedule from the tuner, if any.
         if let Some(rx) = io.switch_rx.as_mut() {
@@ -276,37 +321,52 @@ fn run_loop(
         }
         let stamped = io.cmd.latest().cloned();
         let meas = parts.plant.measure();
-        let sensors_ok = meas.is_finite();
-        let watchdog_age_s = command_age.step(now_s, stamped.as_ref().map(|s| s.arrival_s));
-        let input = SafetyInput {
+        let input = TickInput {
             now_s,
-            command: stamped.as_ref().map(|s| CommandView {
-                seq: s.value.seq,
-                setpoint_pos_m: s.value.setpoint_pos_m,
-                setpoint_vel_mps: s.value.setpoint_vel_mps,
-                deadman: s.value.deadman,
-                stop_request: s.value.stop_request,
+            command: stamped.as_ref().map(|s| {
+                (
+                    CommandView {
+                        seq: s.value.seq,
+                        setpoint_pos_m: s.value.setpoint_pos_m,
+                        setpoint_vel_mps: s.value.setpoint_vel_mps,
+                        deadman: s.value.deadman,
+                        stop_request: s.value.stop_request,
+                    },
+                    s.arrival_s,
+                )
             }),
-            command_age_s: watchdog_age_s,
             link: link_from_u8(io.link_state.load(Ordering::Acquire)),
             peer_alive: io.peer_alive.load(Ordering::Acquire),
+            shutdown: requests > 0,
+        };
+        let gains = parts.switch.gains_at(t_s);
+        let state_before = tick_state.safety_state();
+        let out = tick_state.step(&input, &meas, &gains);
+        let truth = parts.plant.truth();
+        let end = shutdown.step(&ShutdownInput {
+            t_s,
+            requests,
+            cause: io.requests.first_cause().unwrap_or(StopCause::Error),
+            state_before,
+            state: out.safety.state,
             x_m: meas.x_m,
             v_mps: meas.v_mps,
-            sensors_ok,
+        });
+        let u_v = if end.is_some() {
+            // Control ends this tick: the valve goes to centre instead of this command.
+            0.0
+        } else {
+            // A plant fault (non-finite state) is latched in the plant and shows up as a
+            // sensor fault on the next tick: the supervisor then centres the valve.
+            let _ = parts.plant.step(out.u_v, dt);
+            out.u_v
         };
-        let out = safety.step(dt, &input);
-        let gains = parts.switch.gains_at(t_s);
-        let pid_before = servo.pid().clone();
-        let u_v = servo.update(&gains, &out, &meas, dt);
-        let truth = parts.plant.truth();
-        // A plant fault (non-finite state) is latched in the plant and shows up as a
-        // sensor fault on the next tick: the supervisor then centres the valve.
-        let _ = parts.plant.step(u_v, dt);
+        let valve_centred = end.is_some() && parts.plant.safe_state().is_ok();
 
         let sample = StateSample {
             tick,
             t_s,
-            watchdog_age_s,
+            watchdog_age_s: out.watchdog_age_s,
             cmd: stamped.map(|s| CmdEcho {
                 session_id: s.value.session_id,
                 seq: s.value.seq,
@@ -316,12 +376,12 @@ fn run_loop(
             meas,
             true_x_m: truth.map(|t| t.state.x_m()),
             true_v_mps: truth.map(|t| t.state.v_mps()),
-            setpoint_m: out.setpoint_m,
+            setpoint_m: out.safety.setpoint_m,
             u_v,
             gains,
-            safety: out.state,
-            reason: out.reason,
-            transition: out.transition,
+            safety: out.safety.state,
+            reason: out.safety.reason,
+            transition: out.safety.transition,
         };
         if io.state_tx.push(sample).is_err() {
             io.counters.state_drops.fetch_add(1, Ordering::Relaxed);
@@ -332,11 +392,11 @@ fn run_loop(
         if let Some(tx) = io.tuner_tx.as_mut() {
             let ts = TunerSample {
                 t_s,
-                ref_m: out.setpoint_m,
+                ref_m: out.safety.setpoint_m,
                 meas,
                 u_v,
-                pid: pid_before,
-                tracking: matches!(out.state, SafetyState::Armed | SafetyState::SpeedLimited),
+                tracking: out.tracking(),
+                pid: out.pid_before,
                 gains,
             };
             if tx.push(ts).is_err() {
@@ -355,7 +415,11 @@ fn run_loop(
                 .jitter_max_us
                 .store(max_late_us, Ordering::Relaxed);
         }
-    }
+        if let Some(f) = end {
+            break (f, valve_centred);
+        }
+    };
+    io.tuner_cancel.store(true, Ordering::Release);
     if let Some(w) = io.wake.as_ref() {
         w.unpark();
     }
@@ -370,7 +434,9 @@ fn run_loop(
         jitter_max_us: max_late_us,
         realtime,
         memory_locked,
-        stalls: command_age.stalls(),
-        longest_stall_ms: command_age.longest_stall_s() * 1e3,
+        stalls: tick_state.stalls(),
+        longest_stall_ms: tick_state.longest_stall_s() * 1e3,
+        shutdown: figures.0,
+        valve_centred: figures.1,
     }
 }

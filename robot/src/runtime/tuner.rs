@@ -5,19 +5,20 @@
 //! skipped but the newest (newest wins).
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use teleop_common::msg::{SwitchOutcome, TuningReport};
+use teleop_common::shutdown::StopRequests;
 
 use super::pool::{DutyLimited, ThreadedRunner};
 use super::rt::TunerSample;
 use crate::control::Gains;
 use crate::tuning::cost::{GainBounds, ShadowCost};
 use crate::tuning::filtration::Filtration;
-use crate::tuning::optim::{AlgoParams, Bounds};
+use crate::tuning::optim::{AlgoParams, Bounds, StopReason};
 use crate::tuning::shadow::{Shadow, StateObserver, WindowData};
 use crate::tuning::switch::{IntelligentSwitch, LedgerEntry, Outcome, WindowReport};
 
@@ -59,8 +60,24 @@ pub struct TunerParts {
     pub observer: StateObserver,
     /// Settings.
     pub settings: TunerSettings,
-    /// Set to stop.
+    /// Set to stop: a search in progress is cancelled between evaluations and the thread
+    /// ends.
     pub stop: Arc<AtomicBool>,
+    /// What the tuner is doing, for the station's status.
+    pub status: Arc<TunerStatus>,
+    /// A panic of this thread asks the station to stop.
+    pub requests: StopRequests,
+}
+
+/// What the tuner is doing (written by the tuner thread, read anywhere).
+#[derive(Debug, Default)]
+pub struct TunerStatus {
+    /// A search is running.
+    pub searching: AtomicBool,
+    /// Searches finished.
+    pub searches: AtomicU64,
+    /// Searches cancelled by a stop request.
+    pub cancelled: AtomicU64,
 }
 
 /// Every how many ticks [`WindowTrace`] keeps a sample (5: 200 Hz at a 1 kHz loop).
@@ -124,11 +141,12 @@ struct Recorder {
 /// measured positions.
 type Finished = (WindowData, f64, bool, Option<Gains>, Vec<f64>);
 
-/// Starts the tuner thread.
+/// Starts the tuner thread; it returns the number of searches it finished.
 pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
     std::thread::Builder::new()
         .name("tuner".into())
         .spawn(move || {
+            let _guard = p.requests.panic_guard("tuner");
             // The search must not compete with the loop, Zenoh's threads and the publisher
             // for the cores: SCHED_IDLE (runs only when a core has nothing else to do, and
             // any other thread that wakes preempts it at once), else nice 19. Its batch
@@ -160,13 +178,21 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                     // gains: a window with a blend (or a decision not yet applied) in it says
                     // nothing about either gain set.
                     if tracking && gains == Some(p.switch.target()) {
+                        p.status.searching.store(true, Ordering::Release);
                         let found = search(&p, &runner, &window);
+                        p.status.searching.store(false, Ordering::Release);
+                        if found.cancelled {
+                            // The station is ending: no decision on a cut search.
+                            p.status.cancelled.fetch_add(1, Ordering::AcqRel);
+                            break;
+                        }
                         // The search took wall time: the loop has moved on. Catch up with the
                         // samples that arrived meanwhile (they belong to the next window), so the
                         // blend starts now, not in the past.
                         let (next, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
                         decide(&mut p, &window, real_ise, &real_m, found, latest_t_s);
                         searches += 1;
+                        p.status.searches.store(searches, Ordering::Release);
                         let _ = next; // a window that finished during the search is stale: skip it
                     }
                 }
@@ -176,6 +202,26 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             }
             searches
         })
+}
+
+/// Puts the tuner thread back on normal scheduling, for the station's end: at SCHED_IDLE on a
+/// busy machine it may not run for seconds, and a process does not end before each of its
+/// threads has run its own exit. Needs the right to raise a thread's policy (CAP_SYS_NICE,
+/// which the stations have for SCHED_FIFO); without it the exit may wait for the tuner.
+pub fn hasten(handle: &JoinHandle<u64>) {
+    use std::os::unix::thread::JoinHandleExt;
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadPriorityOsValue, ThreadSchedulePolicy,
+        set_thread_priority_and_policy,
+    };
+    // Nice 0 (the value is also applied to the calling thread, which is at nice 0).
+    if let Err(e) = set_thread_priority_and_policy(
+        handle.as_pthread_t(),
+        ThreadPriority::Os(ThreadPriorityOsValue::default()),
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    ) {
+        tracing::debug!("raising the tuner's priority for the exit was refused ({e:?})");
+    }
 }
 
 /// SCHED_IDLE for the calling thread, or the lowest nice level when that is refused.
@@ -275,6 +321,8 @@ struct Found {
     current_shadow_m2s: f64,
     current_shadow_m: Vec<f64>,
     convergence: Vec<[f64; 2]>,
+    /// The search was cancelled (the station is ending).
+    cancelled: bool,
 }
 
 fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowData) -> Found {
@@ -299,6 +347,7 @@ fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowD
         current_shadow_m2s,
         current_shadow_m,
         convergence: Vec::new(),
+        cancelled: false,
     };
     let Some(algo) = &p.settings.algo else {
         return found;
@@ -317,9 +366,11 @@ fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowD
             return found;
         }
     };
-    let mut cost = ShadowCost::new(&p.shadow, window, runner, Filtration::new());
+    let mut cost =
+        ShadowCost::new(&p.shadow, window, runner, Filtration::new()).with_cancel(&p.stop);
     let seed = p.settings.seed.wrapping_add(window.index);
     match opt.run(&mut cost, &bounds, p.settings.budget_evals, seed) {
+        Ok(r) if r.stop_reason == StopReason::Cancelled => found.cancelled = true,
         Ok(r) => {
             let f = cost.filtration();
             found.best = f.best();
