@@ -247,6 +247,10 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
         // One status line (1 Hz) between freezes: the robot is running again.
         robot.wait_event(STEP, "status").unwrap();
     }
+    // What the robot said up to here is about the freezes; after it, the operator leaves (its
+    // farewell stops the robot, and the robot, still running its own shutdown stop, may see
+    // the link go Lost, as it should).
+    let op_gone_at = robot.all_lines().len();
     op.terminate().unwrap();
     robot.terminate().unwrap();
     let sum = robot.wait_for(STEP, |v| event(v) == "summary").unwrap();
@@ -254,8 +258,9 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
         .all_lines()
         .into_iter()
         .filter(|v| is_safety_to(v, "Stopping") && str_of(v, "reason") != "OperatorStop")
+        .filter(|v| str_of(v, "reason") != "ShutdownStop")
         .collect();
-    let lost: Vec<Value> = robot.all_lines()[armed_at..]
+    let lost: Vec<Value> = robot.all_lines()[armed_at..op_gone_at]
         .iter()
         .filter(|v| is_link(v, "Lost"))
         .cloned()
