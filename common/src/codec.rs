@@ -17,7 +17,7 @@
 //! ever carry finite, in-range values. Nothing here panics on any input.
 //!
 //! For counting and logging failures on a 1 kHz stream without flooding the
-//! log: [`DecodeStats`] and [`RateLimitedLog`].
+//! log: [`DecodeStats`] (and `link::ratelog::RateLimitedLog`).
 
 use thiserror::Error;
 
@@ -297,44 +297,6 @@ impl DecodeStats {
     }
 }
 
-/// Answers whether to log a decode error now: at most once per kind per
-/// [`RateLimitedLog::INTERVAL_S`]. Pure: time is an argument (seconds of any
-/// monotonic clock, e.g. [`crate::clock::Clock::now_s`]).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct RateLimitedLog {
-    last_s: [Option<f64>; DecodeErrorKind::COUNT],
-}
-
-impl RateLimitedLog {
-    /// Minimum interval between two logs of the same kind (s).
-    pub const INTERVAL_S: f64 = 1.0;
-
-    /// Nothing logged yet.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// `true` if an error of kind `kind` at time `now_s` should be logged
-    /// (and records that it was): the first time, then once at least
-    /// [`Self::INTERVAL_S`] has passed since the last `true` for that kind.
-    /// If time goes backwards (another clock origin), it logs and restarts
-    /// from `now_s`. A non-finite `now_s` answers `false` and changes nothing.
-    pub fn should_log(&mut self, kind: DecodeErrorKind, now_s: f64) -> bool {
-        if !now_s.is_finite() {
-            return false;
-        }
-        let last = &mut self.last_s[kind.index()];
-        let due = match *last {
-            None => true,
-            Some(t) => now_s < t || now_s - t >= Self::INTERVAL_S,
-        };
-        if due {
-            *last = Some(now_s);
-        }
-        due
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -397,8 +359,8 @@ mod tests {
             lost: 100,
             decode_errors: 2,
             loop_overruns: 1,
-            loop_jitter_p99_us: 20.0,
-            loop_jitter_max_us: 80.0,
+            loop_late_p99_us: 20.0,
+            loop_late_max_us: 80.0,
         }
     }
 
@@ -532,7 +494,7 @@ mod tests {
                 station, t_ns, state, rtt_p50_us: f[0], rtt_p99_us: f[1], rtt_p999_us: f[2],
                 rtt_last_us: f[3], jitter_us: f[4], loss_frac, stale_ms: f[5],
                 received: counts[0], lost: counts[1], decode_errors: counts[2], loop_overruns: counts[3],
-                loop_jitter_p99_us: f[6], loop_jitter_max_us: f[7],
+                loop_late_p99_us: f[6], loop_late_max_us: f[7],
             }
         }
     }
@@ -916,43 +878,5 @@ mod tests {
             assert_eq!(k.index(), i);
             assert!(!k.name().is_empty());
         }
-    }
-
-    #[test]
-    fn rate_limited_log_once_per_kind_per_second() {
-        let mut log = RateLimitedLog::new();
-        let m = DecodeErrorKind::Malformed;
-        let v = DecodeErrorKind::Version;
-        assert!(log.should_log(m, 10.0));
-        assert!(!log.should_log(m, 10.0));
-        assert!(!log.should_log(m, 10.5));
-        assert!(!log.should_log(m, 10.999));
-        // Another kind has its own budget.
-        assert!(log.should_log(v, 10.5));
-        assert!(!log.should_log(v, 11.0));
-        assert!(log.should_log(m, 11.0));
-        assert!(!log.should_log(m, 11.9));
-        assert!(log.should_log(v, 11.5));
-        assert!(log.should_log(m, 100.0));
-        // At 1 kHz for 3 s: 3 logs.
-        let mut log = RateLimitedLog::new();
-        let n = (0..3000)
-            .filter(|&i| log.should_log(m, f64::from(i) * 1e-3))
-            .count();
-        assert_eq!(n, 3);
-    }
-
-    #[test]
-    fn rate_limited_log_odd_times() {
-        let mut log = RateLimitedLog::new();
-        let k = DecodeErrorKind::NonFinite;
-        assert!(!log.should_log(k, f64::NAN));
-        assert!(log.should_log(k, 5.0));
-        assert!(!log.should_log(k, f64::INFINITY));
-        assert!(!log.should_log(k, 5.5));
-        // Time went backwards: log and restart from there.
-        assert!(log.should_log(k, 1.0));
-        assert!(!log.should_log(k, 1.5));
-        assert!(log.should_log(k, 2.0));
     }
 }

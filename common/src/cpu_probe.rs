@@ -22,6 +22,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::clock::{AfterStall, Pacer};
+
 /// Wake-ups later than this are kept one by one with their time (for the stops' attribution);
 /// all are counted in the histogram [s].
 pub const KEEP_LATE_S: f64 = 0.002;
@@ -204,23 +206,16 @@ impl CpuProbe {
                         let pinned = pin_to(cpu);
                         let realtime = crate::sched::make_realtime(1);
                         let mut lateness = CpuLateness::new(cpu);
-                        let mut deadline = Instant::now() + period;
+                        // After a stall, one late wake-up tells its length; the missed
+                        // deadlines are skipped, not counted again.
+                        let mut pacer =
+                            Pacer::starting_at(Instant::now() + period, period, AfterStall::Skip);
                         while !stop.load(Ordering::Relaxed) {
-                            let now = Instant::now();
-                            if deadline > now {
-                                std::thread::sleep(deadline - now);
-                            }
-                            let woke = Instant::now();
+                            let w = pacer.wait();
                             lateness.record(
-                                deadline.duration_since(t0).as_secs_f64(),
-                                woke.duration_since(t0).as_secs_f64(),
+                                w.deadline.duration_since(t0).as_secs_f64(),
+                                w.woke.duration_since(t0).as_secs_f64(),
                             );
-                            deadline += period;
-                            // After a stall, one late wake-up tells its length; the missed
-                            // deadlines are not counted again.
-                            if deadline <= woke {
-                                deadline = woke + period;
-                            }
                         }
                         ProbeResult {
                             lateness,

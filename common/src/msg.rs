@@ -194,7 +194,9 @@ pub struct LinkReport {
     pub rtt_p999_us: f64,
     /// Latest RTT (µs), >= 0.
     pub rtt_last_us: f64,
-    /// Inter-arrival jitter (µs), >= 0.
+    /// RTT jitter (µs), >= 0: RFC 3550's estimator `J += (|D| − J)/16` applied to the
+    /// difference `D` between successive round-trip times (not to one-way transit times,
+    /// which need synchronised clocks).
     pub jitter_us: f64,
     /// Fraction of messages lost, in `[0, 1]`.
     pub loss_frac: f64,
@@ -208,10 +210,12 @@ pub struct LinkReport {
     pub decode_errors: u64,
     /// Control-loop periods that overran.
     pub loop_overruns: u64,
-    /// Control-loop wake-up jitter, 99th percentile (µs), >= 0.
-    pub loop_jitter_p99_us: f64,
-    /// Control-loop wake-up jitter, maximum (µs), >= 0.
-    pub loop_jitter_max_us: f64,
+    /// Control-loop wake-up lateness, 99th percentile (µs), >= 0.
+    #[serde(alias = "loop_jitter_p99_us")]
+    pub loop_late_p99_us: f64,
+    /// Control-loop wake-up lateness, maximum (µs), >= 0.
+    #[serde(alias = "loop_jitter_max_us")]
+    pub loop_late_max_us: f64,
 }
 
 /// Online tuner report, one per evaluation window (robot → operator).
@@ -385,8 +389,8 @@ impl LinkReport {
         non_negative("link.jitter_us", self.jitter_us)?;
         in_range("link.loss_frac", self.loss_frac, 0.0, 1.0)?;
         non_negative("link.stale_ms", self.stale_ms)?;
-        non_negative("link.loop_jitter_p99_us", self.loop_jitter_p99_us)?;
-        non_negative("link.loop_jitter_max_us", self.loop_jitter_max_us)
+        non_negative("link.loop_late_p99_us", self.loop_late_p99_us)?;
+        non_negative("link.loop_late_max_us", self.loop_late_max_us)
     }
 }
 

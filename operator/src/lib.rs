@@ -10,6 +10,9 @@
 //! - [`passivity`]: time-domain passivity observer and controller on the device port (pure);
 //! - [`script`]: scripted motions (the simulated hand's intents, and setpoint scripts);
 //! - [`station`]: the station's configuration file;
+//! - [`tick`]: one tick of the operator loop, pure (device sample → mapping → force →
+//!   passivity → deadman gate → command);
+//! - [`ui`]: the terminal UI (formatting, pure drawing, the terminal);
 //! - [`runtime`]: the 1 kHz operator loop and its publisher (the only code that starts threads).
 
 pub mod device;
@@ -19,4 +22,5 @@ pub mod passivity;
 pub mod runtime;
 pub mod script;
 pub mod station;
+pub mod tick;
 pub mod ui;

@@ -536,8 +536,8 @@ fn run_station(a: RunArgs) -> Result<()> {
     tracing::info!(
         ticks = summary.loop_report.ticks,
         overruns = summary.loop_report.overruns,
-        jitter_p99_us = summary.loop_report.jitter_p99_us,
-        jitter_max_us = summary.loop_report.jitter_max_us,
+        late_p99_us = summary.loop_report.late_p99_us,
+        late_max_us = summary.loop_report.late_max_us,
         searches = summary.searches,
         teardown_ms = summary.teardown_ms,
         "robot station stopped"

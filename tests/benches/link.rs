@@ -1,6 +1,6 @@
 //! Link figures (prints them): RTT percentiles of the full teleop path at 1 kHz against a raw
 //! Zenoh ping-pong with the same payload size and QoS, in the same run, as ratios; and the
-//! robot loop's tick jitter with the tuner running.
+//! robot loop's wake-up lateness with the tuner running.
 //!
 //! `cargo bench -p teleop-tests --bench link [-- --seconds S] [--no-tuner]` (default 60 s of
 //! teleop, live tuner on).
@@ -215,12 +215,12 @@ fn main() {
     );
     let lp = &robot_sum["loop"];
     println!(
-        "robot loop over {} ticks ({} tuner searches): jitter p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
+        "robot loop over {} ticks ({} tuner searches): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
         lp["ticks"],
         robot_sum["searches"],
-        lp["jitter_p50_us"],
-        lp["jitter_p99_us"],
-        lp["jitter_max_us"],
+        lp["late_p50_us"],
+        lp["late_p99_us"],
+        lp["late_max_us"],
         lp["overruns"],
         lp["realtime"]
     );

@@ -1,5 +1,5 @@
 //! Soak (issue 6, item 6; prints figures): both stations on loopback at 1 kHz for a long run
-//! (default 10 minutes) with the live tuner: robot loop overruns and jitter, RTT percentiles,
+//! (default 10 minutes) with the live tuner: robot loop overruns and lateness, RTT percentiles,
 //! unplanned stops (safety transitions to Stopping while the operator is still running, except
 //! its farewell OperatorStop as it ends: target 0) and the resident memory of both processes at
 //! the start and the end (target: flat), sampled every minute from /proc. Beside each
@@ -281,12 +281,12 @@ fn main() {
     let lp = &rs["loop"];
     println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
     println!(
-        "robot loop: {} ticks, overruns {}, jitter p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; publisher stalls {} (longest {} ms); tuner searches {}",
+        "robot loop: {} ticks, overruns {}, lateness p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; publisher stalls {} (longest {} ms); tuner searches {}",
         lp["ticks"],
         lp["overruns"],
-        lp["jitter_p50_us"],
-        lp["jitter_p99_us"],
-        lp["jitter_max_us"],
+        lp["late_p50_us"],
+        lp["late_p99_us"],
+        lp["late_max_us"],
         lp["stalls"],
         lp["longest_stall_ms"],
         lp["realtime"],

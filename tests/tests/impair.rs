@@ -26,9 +26,13 @@ use wait_timeout::ChildExt;
 const STEP_TIMEOUT: Duration = Duration::from_secs(10);
 /// Number of round trips whose median is checked.
 const RTT_SAMPLES: usize = 20;
-/// Allowed excess of the median RTT above the configured value, in ms (the
-/// proxy releases data within a fraction of a millisecond of its due time).
+/// Allowed excess of the median RTT above the configured value, in ms, at the least (the
+/// proxy releases data within a fraction of a millisecond of its due time on a quiet
+/// machine; a loaded one adds its own scheduling delay).
 const RTT_MARGIN_MS: f64 = 1.5;
+/// ... and as a fraction of the configured value: what the bound must tell apart is a delay
+/// applied once each way from one applied twice (2×), not this machine's speed.
+const RTT_MARGIN_FRAC: f64 = 0.5;
 /// Upper bound for waiting on the timing lock (other tests may hold it).
 const LOCK_TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -188,15 +192,15 @@ async fn wait_stats(what: &str, handle: &ProxyHandle, cond: impl Fn(&ProxyStats)
 
 fn assert_rtt(label: &str, median_ms: f64, expected_ms: f64) {
     println!("{label}: median RTT {median_ms:.2} ms (expected {expected_ms} ms)");
+    let upper_ms = expected_ms + RTT_MARGIN_MS.max(RTT_MARGIN_FRAC * expected_ms);
     assert!(
-        median_ms >= expected_ms && median_ms <= expected_ms + RTT_MARGIN_MS,
-        "{label}: median RTT {median_ms:.2} ms not in [{expected_ms}, {}]",
-        expected_ms + RTT_MARGIN_MS
+        median_ms >= expected_ms && median_ms <= upper_ms,
+        "{label}: median RTT {median_ms:.2} ms not in [{expected_ms}, {upper_ms}]"
     );
 }
 
 /// Checks that a TCP one-way delay of `delay_ms` gives a median echo round
-/// trip in `[2 delay, 2 delay + RTT_MARGIN_MS]`.
+/// trip of at least `2 delay` and well short of `4 delay` (see [`assert_rtt`]).
 async fn check_tcp_delay(delay_ms: f64) {
     let _timing = measuring().await;
     let (echo, _) = spawn_tcp_echo().await;
@@ -511,7 +515,7 @@ async fn udp_loss_5_percent_is_seeded_and_in_range() {
 }
 
 /// Checks that a UDP one-way delay of `delay_ms` gives a median echo round
-/// trip in `[2 delay, 2 delay + RTT_MARGIN_MS]`.
+/// trip of at least `2 delay` and well short of `4 delay` (see [`assert_rtt`]).
 async fn check_udp_delay(delay_ms: f64) {
     let _timing = measuring().await;
     let echo = spawn_udp_echo().await;

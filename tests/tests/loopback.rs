@@ -103,7 +103,7 @@ fn sine_run_once(name: &str, robot_extra: &[&str], secs: u32) -> Result<(Value, 
             op.context(),
             robot.context()
         );
-        let robot_late_us = num(&robot_sum, "/loop/jitter_max_us").unwrap_or(0.0);
+        let robot_late_us = num(&robot_sum, "/loop/late_max_us").unwrap_or(0.0);
         let op_commands = num(&op_sum, "/commands_sent").unwrap_or(0.0)
             + num(&op_sum, "/commands_superseded").unwrap_or(0.0);
         let op_skipped_ticks = f64::from(secs) * 1000.0 + 1.0 - op_commands;
@@ -127,14 +127,14 @@ fn check_sine(name: &str, op_sum: &Value, robot_sum: &Value) {
     let total_p50 = num(op_sum, "/rtt_total_p50_us").unwrap_or(f64::NAN);
     let ticks = num(robot_sum, "/loop/ticks").unwrap_or(0.0);
     let overruns = num(robot_sum, "/loop/overruns").unwrap_or(f64::NAN);
-    let jit_p99 = num(robot_sum, "/loop/jitter_p99_us").unwrap_or(f64::NAN);
-    let jit_max = num(robot_sum, "/loop/jitter_max_us").unwrap_or(f64::NAN);
+    let late_p99 = num(robot_sum, "/loop/late_p99_us").unwrap_or(f64::NAN);
+    let late_max = num(robot_sum, "/loop/late_max_us").unwrap_or(f64::NAN);
     let realtime = robot_sum.pointer("/loop/realtime").cloned();
     eprintln!(
         "FIGURES {name}: tracking samples={samples} rms={:.2} mm max_abs={:.2} mm; \
          operator rtt p50={p50} us p99={p99} us p99.9={p999} us total_p50={total_p50} us; \
          robot rtt p50={:?} us; loop ticks={ticks} overruns={overruns} ({:.2} %) \
-         jitter p99={jit_p99} us max={jit_max} us realtime={realtime:?}",
+         lateness p99={late_p99} us max={late_max} us realtime={realtime:?}",
         rms * 1e3,
         max_abs * 1e3,
         num(robot_sum, "/rtt_p50_us"),

@@ -101,8 +101,8 @@ fn both_stations_record_a_run() {
             .rev()
             .find(|m| m.topic == topic)
             .unwrap();
-        let p99 = last.value["loop_jitter_p99_us"].as_f64().unwrap();
-        let max = last.value["loop_jitter_max_us"].as_f64().unwrap();
+        let p99 = last.value["loop_late_p99_us"].as_f64().unwrap();
+        let max = last.value["loop_late_max_us"].as_f64().unwrap();
         eprintln!("FIGURES {name}: {topic}: loop lateness p99 {p99} us, max {max} us");
         assert!(p99 >= 1.0 && max >= 1.0, "{topic}: {}", last.value);
     }

@@ -195,7 +195,7 @@ pub struct LinkStats {
     pub rtt_last_us: f64,
     /// Smoothed RTT (us) the state machine uses; 0 before the first sample.
     pub rtt_smoothed_us: f64,
-    /// RFC 3550 jitter (us).
+    /// RTT jitter (us): RFC 3550's estimator over successive round-trip times.
     pub jitter_us: f64,
     /// Fraction of the loss window not received (0..1).
     pub loss_frac: f64,
@@ -633,8 +633,8 @@ impl LinkStats {
         t_ns: u64,
         decode_errors: u64,
         loop_overruns: u64,
-        loop_jitter_p99_us: f64,
-        loop_jitter_max_us: f64,
+        loop_late_p99_us: f64,
+        loop_late_max_us: f64,
     ) -> crate::msg::LinkReport {
         let fin = |v: f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
         crate::msg::LinkReport {
@@ -652,8 +652,8 @@ impl LinkStats {
             lost: self.lost,
             decode_errors,
             loop_overruns,
-            loop_jitter_p99_us: fin(loop_jitter_p99_us),
-            loop_jitter_max_us: fin(loop_jitter_max_us),
+            loop_late_p99_us: fin(loop_late_p99_us),
+            loop_late_max_us: fin(loop_late_max_us),
         }
     }
 }

@@ -1,7 +1,8 @@
-//! Control: the paper's linear controller (PID), the safe-stop supervisor, the servo, one
-//! tick of the loop (`tick`), the end of control at a stop request (`shutdown`) and the stop
-//! figures. All pure: time and inputs are arguments.
+//! Control: command authority, the paper's linear controller (PID), the safe-stop
+//! supervisor, the servo, one tick of the loop (`tick`), the end of control at a stop
+//! request (`shutdown`) and the stop figures. All pure: time and inputs are arguments.
 
+pub mod authority;
 pub mod command_age;
 pub mod pid;
 pub mod safety;

@@ -628,7 +628,7 @@ fn opt(v: Option<f64>, scale: f64, prec: usize) -> String {
 
 fn link_line(name: &str, l: &LinkReport) -> String {
     format!(
-        "  {name:<9} {:?}; RTT p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs; loss {:.3} % ({} lost of {}); decode errors {}; loop overruns {}, jitter p99 {:.0} µs, max {:.0} µs",
+        "  {name:<9} {:?}; RTT p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs; loss {:.3} % ({} lost of {}); decode errors {}; loop overruns {}, lateness p99 {:.0} µs, max {:.0} µs",
         l.state,
         l.rtt_p50_us,
         l.rtt_p99_us,
@@ -638,8 +638,8 @@ fn link_line(name: &str, l: &LinkReport) -> String {
         l.received + l.lost,
         l.decode_errors,
         l.loop_overruns,
-        l.loop_jitter_p99_us,
-        l.loop_jitter_max_us,
+        l.loop_late_p99_us,
+        l.loop_late_max_us,
     )
 }
 

@@ -70,8 +70,8 @@ fn link(station: Station, t_ns: u64, state: LinkState) -> LinkReport {
         lost: 0,
         decode_errors: 0,
         loop_overruns: 3,
-        loop_jitter_p99_us: 40.0,
-        loop_jitter_max_us: 300.0,
+        loop_late_p99_us: 40.0,
+        loop_late_max_us: 300.0,
     }
 }
 

@@ -265,8 +265,8 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         p.clock.elapsed().as_nanos() as u64,
                         decode_errors,
                         c.overruns.load(Ordering::Relaxed),
-                        c.jitter_p99_us.load(Ordering::Relaxed) as f64,
-                        c.jitter_max_us.load(Ordering::Relaxed) as f64,
+                        c.late_p99_us.load(Ordering::Relaxed) as f64,
+                        c.late_max_us.load(Ordering::Relaxed) as f64,
                     );
                     tracing::debug!(?lr, "link report");
                     if let Some(r) = p.rec.as_ref() {
@@ -286,7 +286,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                             "link": {"state": format!("{:?}", st.state), "rtt_p50_us": st.rtt_p50_us, "rtt_p99_us": st.rtt_p99_us,
                                      "loss_frac": st.loss_frac, "received": st.received, "lost": st.lost, "stale_ms": if st.stale_ms.is_finite() { Some(st.stale_ms) } else { None }},
                             "loop": {"ticks": c.ticks.load(Ordering::Relaxed), "overruns": c.overruns.load(Ordering::Relaxed),
-                                     "jitter_p99_us": c.jitter_p99_us.load(Ordering::Relaxed), "jitter_max_us": c.jitter_max_us.load(Ordering::Relaxed),
+                                     "late_p99_us": c.late_p99_us.load(Ordering::Relaxed), "late_max_us": c.late_max_us.load(Ordering::Relaxed),
                                      "state_drops": c.state_drops.load(Ordering::Relaxed), "tuner_drops": c.tuner_drops.load(Ordering::Relaxed)},
                             "tuner": p.tuner_status.as_ref().map(|t| json!({
                                 "searching": t.searching.load(Ordering::Acquire),

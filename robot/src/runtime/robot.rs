@@ -312,8 +312,8 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
             "{}\n",
             json!({
                 "event": "summary", "station": "robot",
-                "loop": {"ticks": loop_report.ticks, "overruns": loop_report.overruns, "jitter_p50_us": loop_report.jitter_p50_us,
-                         "jitter_p99_us": loop_report.jitter_p99_us, "jitter_max_us": loop_report.jitter_max_us,
+                "loop": {"ticks": loop_report.ticks, "overruns": loop_report.overruns, "late_p50_us": loop_report.late_p50_us,
+                         "late_p99_us": loop_report.late_p99_us, "late_max_us": loop_report.late_max_us,
                          "realtime": loop_report.realtime, "memory_locked": loop_report.memory_locked,
                          "stalls": loop_report.stalls, "longest_stall_ms": loop_report.longest_stall_ms},
                 "published": io_report.map(|r| r.published), "publish_errors": io_report.map(|r| r.publish_errors),

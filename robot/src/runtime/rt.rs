@@ -8,14 +8,15 @@
 //! (`Plant::safe_state`) and only then ends. The loop never
 //! waits on the network, the tuner, the disk or a lock held by another thread; it allocates
 //! nothing after start-up; it counts every overrun. Deadlines are absolute (tick k is due at
-//! start + k·period), so timing errors never accumulate.
+//! start + k·period, `clock::Pacer`), so timing errors never accumulate; after a stall the
+//! missed ticks run back to back (the emulated plant's time is the tick count).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use teleop_common::clock::{Clock, MonotonicClock};
+use teleop_common::clock::{AfterStall, Clock, MonotonicClock, Pacer};
 use teleop_common::link::slot::SlotReader;
 use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
 use teleop_common::shutdown::{StopCause, StopRequests};
@@ -101,9 +102,9 @@ pub struct LoopCounters {
     /// Ticks that started more than one period late.
     pub overruns: AtomicU64,
     /// 99th percentile of the wake-up lateness [µs].
-    pub jitter_p99_us: AtomicU64,
+    pub late_p99_us: AtomicU64,
     /// Largest wake-up lateness [µs].
-    pub jitter_max_us: AtomicU64,
+    pub late_max_us: AtomicU64,
     /// States dropped because the publisher's queue was full.
     pub state_drops: AtomicU64,
     /// Samples dropped because the tuner's queue was full.
@@ -174,12 +175,12 @@ pub struct LoopReport {
     pub ticks: u64,
     /// Overruns.
     pub overruns: u64,
-    /// Wake-up lateness percentiles [µs].
-    pub jitter_p50_us: u64,
+    /// Wake-up lateness, median [µs].
+    pub late_p50_us: u64,
     /// 99th percentile [µs].
-    pub jitter_p99_us: u64,
+    pub late_p99_us: u64,
     /// Largest [µs].
-    pub jitter_max_us: u64,
+    pub late_max_us: u64,
     /// Whether SCHED_FIFO was granted.
     pub realtime: bool,
     /// Whether memory was locked.
@@ -249,7 +250,7 @@ pub fn spawn(
         let realtime = cfg.rt_priority.is_some_and(teleop_common::sched::make_realtime);
         if cfg.rt_priority.is_some() && !realtime {
             tracing::warn!(
-                "SCHED_FIFO refused (needs CAP_SYS_NICE or an rtprio limit): the 1 kHz loop runs with normal scheduling and its jitter is not bounded"
+                "SCHED_FIFO refused (needs CAP_SYS_NICE or an rtprio limit): the 1 kHz loop runs with normal scheduling and its lateness is not bounded"
             );
         }
         run_loop(cfg, &mut parts, &mut io, realtime, memory_locked)
@@ -278,29 +279,16 @@ fn run_loop(
         first.x_m,
     );
     let mut shutdown = Shutdown::new(cfg.shutdown, dt);
-    let mut jitter = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).ok();
-    let mut overruns = 0u64;
-    let mut max_late_us = 0u64;
-    let start = Instant::now();
+    // Catch up after a stall: the emulated plant's time is the tick count.
+    let mut pacer = Pacer::new(period, AfterStall::CatchUp);
     let max_ticks = cfg.duration_s.map(|d| (d / dt).round() as u64);
-    let mut tick: u64 = 0;
     let figures = loop {
-        // Absolute deadline of this tick.
-        let deadline = start + period.mul_f64(tick as f64);
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        }
-        let woke = Instant::now();
-        let late = woke.saturating_duration_since(deadline);
-        let late_us = late.as_micros() as u64;
-        if let Some(h) = jitter.as_mut() {
-            let _ = h.record(late_us.max(1));
-        }
-        max_late_us = max_late_us.max(late_us);
-        if late > period {
-            overruns += 1;
-            io.counters.overruns.store(overruns, Ordering::Relaxed);
+        let wake = pacer.wait();
+        let tick = wake.tick;
+        if wake.overrun {
+            io.counters
+                .overruns
+                .store(pacer.lateness().overruns(), Ordering::Relaxed);
         }
 
         let t_s = tick as f64 * dt;
@@ -403,17 +391,13 @@ fn run_loop(
                 io.counters.tuner_drops.fetch_add(1, Ordering::Relaxed);
             }
         }
-        tick += 1;
-        io.counters.ticks.store(tick, Ordering::Relaxed);
-        if tick.is_multiple_of(100) {
-            if let Some(h) = jitter.as_ref() {
-                io.counters
-                    .jitter_p99_us
-                    .store(h.value_at_quantile(0.99), Ordering::Relaxed);
-            }
+        io.counters.ticks.store(tick + 1, Ordering::Relaxed);
+        if (tick + 1).is_multiple_of(100) {
+            let l = pacer.lateness();
             io.counters
-                .jitter_max_us
-                .store(max_late_us, Ordering::Relaxed);
+                .late_p99_us
+                .store(l.quantile_us(0.99), Ordering::Relaxed);
+            io.counters.late_max_us.store(l.max_us(), Ordering::Relaxed);
         }
         if let Some(f) = end {
             break (f, valve_centred);
@@ -423,15 +407,13 @@ fn run_loop(
     if let Some(w) = io.wake.as_ref() {
         w.unpark();
     }
-    let (p50, p99) = jitter.as_ref().map_or((0, 0), |h| {
-        (h.value_at_quantile(0.5), h.value_at_quantile(0.99))
-    });
+    let l = pacer.lateness();
     LoopReport {
-        ticks: tick,
-        overruns,
-        jitter_p50_us: p50,
-        jitter_p99_us: p99,
-        jitter_max_us: max_late_us,
+        ticks: pacer.next_tick(),
+        overruns: l.overruns(),
+        late_p50_us: l.quantile_us(0.5),
+        late_p99_us: l.quantile_us(0.99),
+        late_max_us: l.max_us(),
         realtime,
         memory_locked,
         stalls: tick_state.stalls(),
