@@ -80,8 +80,8 @@ impl Clock for ManualClock {
 }
 
 /// A wake-up more than this after its due time is a **stall** of the thread that woke [s].
-/// Well above a loop's ordinary wake-up jitter (p99 ≈ 0.15 ms on the development VM), so
-/// jitter never counts as a stall.
+/// Well above a loop's ordinary wake-up lateness (a p99 of a fraction of a millisecond, see
+/// docs/MEASUREMENTS.md), so ordinary lateness never counts as a stall.
 pub const STALL_MIN_S: f64 = 0.002;
 
 /// Detects a periodic thread's own stalls (pure; times are arguments): a wake-up more than

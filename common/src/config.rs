@@ -39,10 +39,17 @@ pub enum ConfigError {
     },
 }
 
-/// A value that can check itself after parsing.
+/// A value that can check itself after parsing: every configuration type implements it, and
+/// its error names the key (dotted from the file's root once the sections prefix it).
 pub trait Validate {
-    /// Returns `Err((key, reason))` naming the first non-physical value.
+    /// `Err` naming the first key whose value is out of range.
     fn validate(&self) -> Result<(), Invalid>;
+
+    /// [`Validate::validate`] with the keys prefixed by `section` (`valve` + `wn` →
+    /// `valve.wn`).
+    fn validate_in(&self, section: &str) -> Result<(), Invalid> {
+        self.validate().map_err(|e| e.prefixed(section))
+    }
 }
 
 /// A validation failure before it is tied to a file: the dotted key and the reason.
@@ -70,6 +77,25 @@ impl Invalid {
             reason: self.reason,
         }
     }
+}
+
+impl std::fmt::Display for Invalid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "`{}` {}", self.key, self.reason)
+    }
+}
+
+impl std::error::Error for Invalid {}
+
+/// Validates a value that did not come straight from a file (settings after command-line
+/// overrides, say); `origin` names it in the error, as the file's name does for
+/// [`parse_toml`].
+pub fn check<T: Validate + ?Sized>(value: &T, origin: &str) -> Result<(), ConfigError> {
+    value.validate().map_err(|inv| ConfigError::Invalid {
+        origin: origin.to_owned(),
+        key: inv.key,
+        reason: inv.reason,
+    })
 }
 
 /// Checks that `value` is finite and strictly positive.
@@ -124,11 +150,7 @@ pub fn parse_toml<T: DeserializeOwned + Validate>(
         origin: origin.to_owned(),
         message: e.to_string(),
     })?;
-    value.validate().map_err(|inv| ConfigError::Invalid {
-        origin: origin.to_owned(),
-        key: inv.key,
-        reason: inv.reason,
-    })?;
+    check(&value, origin)?;
     Ok(value)
 }
 

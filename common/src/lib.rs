@@ -7,6 +7,8 @@
 //!   module that imports zenoh; feature `zenoh`).
 //! - [`clock`], [`config`]: time as an input; TOML configuration with checked values.
 //! - [`sched`]: asking for a real-time scheduling class for the calling thread.
+//! - [`schema`]: one serde type per record the stations write and read back (events, trace,
+//!   window traces, ledger, stop figures), with its version.
 //! - [`shutdown`]: stop requests (signals, duration, quit, a panicked thread) and their count.
 
 pub mod clock;
@@ -17,5 +19,6 @@ pub mod keys;
 pub mod link;
 pub mod msg;
 pub mod sched;
+pub mod schema;
 pub mod shutdown;
 pub mod telemetry;

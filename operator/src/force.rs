@@ -4,6 +4,7 @@
 //! Pure: time and inputs are arguments.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, positive};
 
 /// Force rendering settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -31,6 +32,16 @@ impl Default for ForceConfig {
             rate_n_per_s: 200.0,
             stale_ms: 50.0,
         }
+    }
+}
+
+impl Validate for ForceConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("scale_down", self.scale_down)?;
+        positive("limit_n", self.limit_n)?;
+        positive("continuous_n", self.continuous_n)?;
+        positive("rate_n_per_s", self.rate_n_per_s)?;
+        positive("stale_ms", self.stale_ms)
     }
 }
 

@@ -186,8 +186,7 @@ fn run(a: RunArgs) -> Result<()> {
     }
     // The simulated hand moves along the mapped axis.
     cfg.device.simulated.axis = cfg.mapping.axis;
-    config::Validate::validate(&cfg)
-        .map_err(|e| anyhow::anyhow!("station settings: `{}` {}", e.key, e.reason))?;
+    config::check(&cfg, "station settings")?;
     if !a.start_s.is_finite() || a.start_s < 0.0 {
         bail!("--start-s must be >= 0, got {}", a.start_s);
     }

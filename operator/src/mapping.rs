@@ -5,6 +5,7 @@
 //! Device millimetres come in; SI metres go out. Pure: time and inputs are arguments.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, finite, positive};
 
 use crate::device::{BUTTON_1, BUTTON_2, DeviceReading};
 
@@ -48,53 +49,52 @@ impl Default for MappingConfig {
     }
 }
 
-impl MappingConfig {
+impl Validate for MappingConfig {
     /// Checks the settings; the error names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |k: &str, why: String| Err((k.to_string(), why));
+    fn validate(&self) -> Result<(), Invalid> {
         if self.axis > 2 {
-            return bad("axis", format!("must be 0, 1 or 2, got {}", self.axis));
+            return Err(Invalid::new(
+                "axis",
+                format!("must be 0, 1 or 2, got {}", self.axis),
+            ));
         }
         if !self.scale.is_finite() || self.scale == 0.0 {
-            return bad(
+            return Err(Invalid::new(
                 "scale",
                 format!("must be finite and non-zero, got {}", self.scale),
-            );
+            ));
         }
-        for (k, v) in [
-            ("offset_m", self.offset_m),
-            ("stroke_min_m", self.stroke_min_m),
-            ("stroke_max_m", self.stroke_max_m),
-        ] {
-            if !v.is_finite() {
-                return bad(k, format!("must be finite, got {v}"));
-            }
-        }
+        finite("offset_m", self.offset_m)?;
+        finite("stroke_min_m", self.stroke_min_m)?;
+        finite("stroke_max_m", self.stroke_max_m)?;
         if self.stroke_max_m <= self.stroke_min_m {
-            return bad(
+            return Err(Invalid::new(
                 "stroke_max_m",
                 format!(
                     "must be above stroke_min_m ({}), got {}",
                     self.stroke_min_m, self.stroke_max_m
                 ),
-            );
+            ));
         }
-        for (k, v) in [
-            ("max_speed_mps", self.max_speed_mps),
-            ("velocity_cutoff_hz", self.velocity_cutoff_hz),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(k, format!("must be > 0, got {v}"));
-            }
+        positive("max_speed_mps", self.max_speed_mps)?;
+        positive("velocity_cutoff_hz", self.velocity_cutoff_hz)?;
+        if self.deadman_button == 0 {
+            return Err(Invalid::new(
+                "deadman_button",
+                "button mask must be non-zero",
+            ));
         }
-        if self.deadman_button == 0 || self.clutch_button == 0 {
-            return bad("deadman_button", "button masks must be non-zero".into());
+        if self.clutch_button == 0 {
+            return Err(Invalid::new(
+                "clutch_button",
+                "button mask must be non-zero",
+            ));
         }
         if self.deadman_button & self.clutch_button != 0 {
-            return bad(
+            return Err(Invalid::new(
                 "clutch_button",
-                "must not share a button with deadman_button".into(),
-            );
+                "must not share a button with deadman_button",
+            ));
         }
         Ok(())
     }
@@ -382,7 +382,7 @@ mod tests {
                 "clutch_button",
             ),
         ] {
-            assert_eq!(c.validate().unwrap_err().0, key);
+            assert_eq!(c.validate().unwrap_err().key, key);
         }
         assert!(MappingConfig::default().validate().is_ok());
     }

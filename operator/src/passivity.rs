@@ -16,6 +16,7 @@
 //! Pure: time and inputs are arguments.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, non_negative, positive};
 
 /// Passivity observer/controller settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -62,26 +63,14 @@ impl Default for PassivityConfig {
     }
 }
 
-impl PassivityConfig {
+impl Validate for PassivityConfig {
     /// Checks the settings; the error names the key.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        if !(self.energy_margin_j.is_finite() && self.energy_margin_j >= 0.0) {
-            return Err((
-                "energy_margin_j".to_string(),
-                format!("must be >= 0, got {}", self.energy_margin_j),
-            ));
-        }
-        for (k, v) in [
-            ("max_damping_n_s_per_m", self.max_damping_n_s_per_m),
-            ("min_speed_mps", self.min_speed_mps),
-            ("rate_n_per_s", self.rate_n_per_s),
-            ("velocity_cutoff_hz", self.velocity_cutoff_hz),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((k.to_string(), format!("must be > 0, got {v}")));
-            }
-        }
-        Ok(())
+    fn validate(&self) -> Result<(), Invalid> {
+        non_negative("energy_margin_j", self.energy_margin_j)?;
+        positive("max_damping_n_s_per_m", self.max_damping_n_s_per_m)?;
+        positive("min_speed_mps", self.min_speed_mps)?;
+        positive("rate_n_per_s", self.rate_n_per_s)?;
+        positive("velocity_cutoff_hz", self.velocity_cutoff_hz)
     }
 }
 
@@ -339,6 +328,6 @@ mod tests {
             max_damping_n_s_per_m: -1.0,
             ..PassivityConfig::default()
         };
-        assert_eq!(c.validate().unwrap_err().0, "max_damping_n_s_per_m");
+        assert_eq!(c.validate().unwrap_err().key, "max_damping_n_s_per_m");
     }
 }

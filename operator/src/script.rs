@@ -2,6 +2,7 @@
 //! the deadman is pressed. Pure.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, finite, non_negative};
 
 /// A setpoint script.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,6 +49,65 @@ pub struct Step {
     pub motion: Script,
 }
 
+impl Validate for Script {
+    /// Checks that every time and position is finite, waypoint and step times do not
+    /// decrease and sine frequencies are ≥ 0; the error names the key (`points[2]`,
+    /// `steps[1].motion.freq_hz`).
+    fn validate(&self) -> Result<(), Invalid> {
+        match self {
+            Script::Hold { pos_m } => finite("pos_m", *pos_m),
+            Script::Sine {
+                center_m,
+                amplitude_m,
+                freq_hz,
+                start_s,
+            } => {
+                finite("center_m", *center_m)?;
+                finite("amplitude_m", *amplitude_m)?;
+                finite("start_s", *start_s)?;
+                non_negative("freq_hz", *freq_hz)
+            }
+            Script::Waypoints { points } => {
+                for (i, p) in points.iter().enumerate() {
+                    finite(&format!("points[{i}]"), p[0])?;
+                    finite(&format!("points[{i}]"), p[1])?;
+                }
+                match points.windows(2).position(|w| w[1][0] < w[0][0]) {
+                    Some(i) => Err(Invalid::new(
+                        format!("points[{}]", i + 1),
+                        format!(
+                            "times must not decrease: at {} s after {} s",
+                            points[i + 1][0],
+                            points[i][0]
+                        ),
+                    )),
+                    None => Ok(()),
+                }
+            }
+            Script::Sequence { steps } => {
+                if steps.is_empty() {
+                    return Err(Invalid::new("steps", "must not be empty"));
+                }
+                for (i, st) in steps.iter().enumerate() {
+                    finite(&format!("steps[{i}].from_s"), st.from_s)?;
+                    st.motion.validate_in(&format!("steps[{i}].motion"))?;
+                }
+                match steps.windows(2).position(|w| w[1].from_s < w[0].from_s) {
+                    Some(i) => Err(Invalid::new(
+                        format!("steps[{}].from_s", i + 1),
+                        format!(
+                            "must not decrease: from {} s after {} s",
+                            steps[i + 1].from_s,
+                            steps[i].from_s
+                        ),
+                    )),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+}
+
 impl Script {
     /// A built-in script by name: `hold`, `sine`, `contact-slow`, `contact-fast`.
     /// The motion starts at `start_s` (the deadman is pressed before it).
@@ -73,72 +133,6 @@ impl Script {
 
     /// The names of the built-in scripts.
     pub const BUILTIN: [&'static str; 4] = ["hold", "sine", "contact-slow", "contact-fast"];
-
-    /// Checks that every time and position is finite, waypoint and step times do not
-    /// decrease and sine frequencies are ≥ 0; the error names the key under `key`
-    /// (`motion.points[2]`, `motion.steps[1].motion.freq_hz`).
-    pub fn validate(&self, key: &str) -> Result<(), String> {
-        let fin = |k: &str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                Err(format!("{key}.{k} must be finite (got {v})"))
-            }
-        };
-        match self {
-            Script::Hold { pos_m } => fin("pos_m", *pos_m),
-            Script::Sine {
-                center_m,
-                amplitude_m,
-                freq_hz,
-                start_s,
-            } => {
-                fin("center_m", *center_m)?;
-                fin("amplitude_m", *amplitude_m)?;
-                fin("start_s", *start_s)?;
-                if freq_hz.is_finite() && *freq_hz >= 0.0 {
-                    Ok(())
-                } else {
-                    Err(format!(
-                        "{key}.freq_hz must be finite and ≥ 0 (got {freq_hz})"
-                    ))
-                }
-            }
-            Script::Waypoints { points } => {
-                for (i, p) in points.iter().enumerate() {
-                    fin(&format!("points[{i}]"), p[0])?;
-                    fin(&format!("points[{i}]"), p[1])?;
-                }
-                match points.windows(2).position(|w| w[1][0] < w[0][0]) {
-                    Some(i) => Err(format!(
-                        "{key}.points times must not decrease (points[{}] at {} s after {} s)",
-                        i + 1,
-                        points[i + 1][0],
-                        points[i][0]
-                    )),
-                    None => Ok(()),
-                }
-            }
-            Script::Sequence { steps } => {
-                if steps.is_empty() {
-                    return Err(format!("{key}.steps must not be empty"));
-                }
-                for (i, st) in steps.iter().enumerate() {
-                    fin(&format!("steps[{i}].from_s"), st.from_s)?;
-                    st.motion.validate(&format!("{key}.steps[{i}].motion"))?;
-                }
-                match steps.windows(2).position(|w| w[1].from_s < w[0].from_s) {
-                    Some(i) => Err(format!(
-                        "{key}.steps from_s must not decrease (steps[{}] from {} s after {} s)",
-                        i + 1,
-                        steps[i + 1].from_s,
-                        steps[i].from_s
-                    )),
-                    None => Ok(()),
-                }
-            }
-        }
-    }
 
     /// Setpoint position and velocity at `t_s`.
     pub fn at(&self, t_s: f64) -> (f64, f64) {

@@ -42,6 +42,14 @@ impl Default for DeviceSection {
     }
 }
 
+impl Validate for DeviceSection {
+    /// Both devices' settings (the one not used too: a file is right or wrong as a whole).
+    fn validate(&self) -> Result<(), Invalid> {
+        self.simulated.validate_in("simulated")?;
+        self.openhaptics.validate_in("openhaptics")
+    }
+}
+
 /// The operator station.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -94,29 +102,18 @@ impl Validate for OperatorConfig {
             .map_err(|e| Invalid::new("rig", e.to_string()))?;
         in_range("period_ms", self.period_ms, 0.1, 100.0)?;
         if self.rt_priority > 99 {
-            return Err(Invalid::new("rt_priority", "must be 0 (normal) to 99"));
+            return Err(Invalid::new(
+                "rt_priority",
+                format!("must be 0 (normal) to 99, got {}", self.rt_priority),
+            ));
         }
         positive("status_period_s", self.status_period_s)?;
         in_range("exit_ms", self.exit_ms, 50.0, 60_000.0)?;
-        let f = &self.force;
-        positive("force.scale_down", f.scale_down)?;
-        positive("force.limit_n", f.limit_n)?;
-        positive("force.continuous_n", f.continuous_n)?;
-        positive("force.rate_n_per_s", f.rate_n_per_s)?;
-        positive("force.stale_ms", f.stale_ms)?;
-        self.mapping
-            .validate()
-            .map_err(|(k, why)| Invalid::new(format!("mapping.{k}"), why))?;
-        self.passivity
-            .validate()
-            .map_err(|(k, why)| Invalid::new(format!("passivity.{k}"), why))?;
-        self.device
-            .simulated
-            .validate()
-            .map_err(|why| Invalid::new("device.simulated", why))?;
-        self.monitor
-            .validate()
-            .map_err(|e| Invalid::new(format!("monitor.{}", e.field), e.reason))
+        self.force.validate_in("force")?;
+        self.mapping.validate_in("mapping")?;
+        self.passivity.validate_in("passivity")?;
+        self.device.validate_in("device")?;
+        self.monitor.validate_in("monitor")
     }
 }
 

@@ -356,7 +356,7 @@ fn libhd_backend_through_the_fake_library() {
     // One device per process: a second open is refused before touching the library.
     assert!(matches!(
         HdDevice::open(&fake.config()),
-        Err(DeviceError::Config(_))
+        Err(DeviceError::AlreadyOpen)
     ));
     assert_eq!((fake.scheduled)(), 1);
 

@@ -470,8 +470,7 @@ fn run_station(a: RunArgs) -> Result<()> {
     if a.no_tuner {
         cfg.tuner.enabled = false;
     }
-    config::Validate::validate(&cfg)
-        .map_err(|e| anyhow::anyhow!("station settings: `{}` {}", e.key, e.reason))?;
+    config::check(&cfg, "station settings")?;
     let search_file = a
         .tuner
         .clone()

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range, positive};
+
+use crate::tuning::optim::Algo;
 use teleop_common::link::monitor::MonitorConfig;
 
 use crate::control::PidConfig;
@@ -32,6 +34,46 @@ impl Default for LoopSettings {
     }
 }
 
+impl Validate for LoopSettings {
+    fn validate(&self) -> Result<(), Invalid> {
+        in_range("period_ms", self.period_ms, 0.1, 100.0)?;
+        if self.rt_priority > 99 {
+            return Err(Invalid::new(
+                "rt_priority",
+                format!("must be 0..=99, got {}", self.rt_priority),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Which optimiser the live tuner runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TunerAlgo {
+    /// BF-PSO, the paper's tuner.
+    #[serde(rename = "bfpso")]
+    BfPso,
+    /// Plain PSO (baseline).
+    Pso,
+    /// Plain BFO (baseline).
+    Bfo,
+    /// No search: the windows are only recorded and the linear gains stay.
+    None,
+}
+
+impl TunerAlgo {
+    /// The optimiser to run, if any.
+    pub fn search(self) -> Option<Algo> {
+        match self {
+            Self::BfPso => Some(Algo::BfPso),
+            Self::Pso => Some(Algo::Pso),
+            Self::Bfo => Some(Algo::Bfo),
+            Self::None => None,
+        }
+    }
+}
+
 /// Settings of the live tuner.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -39,7 +81,7 @@ pub struct LiveTuner {
     /// Run the tuner at all.
     pub enabled: bool,
     /// bfpso | pso | bfo | none.
-    pub algo: String,
+    pub algo: TunerAlgo,
     /// Window length T [s].
     pub window_s: f64,
     /// Most evaluations per search.
@@ -67,7 +109,7 @@ impl Default for LiveTuner {
     fn default() -> Self {
         Self {
             enabled: true,
-            algo: "bfpso".into(),
+            algo: TunerAlgo::BfPso,
             window_s: 2.0,
             budget: 2000,
             threads: 1,
@@ -75,6 +117,28 @@ impl Default for LiveTuner {
             seed: 1,
             search_file: None,
         }
+    }
+}
+
+impl Validate for LiveTuner {
+    fn validate(&self) -> Result<(), Invalid> {
+        in_range("window_s", self.window_s, 0.1, 600.0)?;
+        if self.budget == 0 {
+            return Err(Invalid::new("budget", "must be at least 1"));
+        }
+        if self.threads == 0 || self.threads > 64 {
+            return Err(Invalid::new(
+                "threads",
+                format!("must be in 1..=64, got {}", self.threads),
+            ));
+        }
+        if !(self.busy_frac > 0.0 && self.busy_frac <= 1.0) {
+            return Err(Invalid::new(
+                "busy_frac",
+                format!("must be in (0, 1], got {}", self.busy_frac),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -131,56 +195,14 @@ impl Validate for RobotConfig {
             .map_err(|e| Invalid::new("rig", e.to_string()))?;
         positive("authority_timeout_s", self.authority_timeout_s)?;
         positive("status_period_s", self.status_period_s)?;
-        in_range("loop.period_ms", self.loop_.period_ms, 0.1, 100.0)?;
-        if self.loop_.rt_priority > 99 {
-            return Err(Invalid::new("loop.rt_priority", "must be 0..=99"));
-        }
-        self.safety
-            .validate()
-            .map_err(|e| Invalid::new(format!("safety.{}", e.field), e.reason))?;
-        self.monitor
-            .validate()
-            .map_err(|e| Invalid::new(format!("monitor.{}", e.field), e.reason))?;
-        self.pid.validate().map_err(|e| e.prefixed("pid"))?;
-        let d = &self.damping;
-        teleop_common::config::non_negative("damping.gain_v_per_n", d.gain_v_per_n)?;
-        positive("damping.tau_s", d.tau_s)?;
-        teleop_common::config::non_negative("damping.max_v", d.max_v)?;
-        let g = self.stop_servo.hold_gains;
-        for (key, v) in [
-            ("stop_servo.hold_gains.k1", g.k1),
-            ("stop_servo.hold_gains.k2", g.k2),
-            ("stop_servo.hold_gains.k3", g.k3),
-        ] {
-            teleop_common::config::non_negative(key, v)?;
-        }
-        in_range(
-            "stop_servo.ff_lead_s",
-            self.stop_servo.ff_lead_s,
-            0.0,
-            crate::control::servo::MAX_FF_LEAD_S,
-        )?;
-        self.shutdown
-            .validate()
-            .map_err(|e| e.prefixed("shutdown"))?;
-        let t = &self.tuner;
-        if !["bfpso", "pso", "bfo", "none"].contains(&t.algo.as_str()) {
-            return Err(Invalid::new(
-                "tuner.algo",
-                format!("must be bfpso, pso, bfo or none, got {:?}", t.algo),
-            ));
-        }
-        in_range("tuner.window_s", t.window_s, 0.1, 600.0)?;
-        if t.budget == 0 {
-            return Err(Invalid::new("tuner.budget", "must be at least 1"));
-        }
-        if t.threads == 0 || t.threads > 64 {
-            return Err(Invalid::new("tuner.threads", "must be in 1..=64"));
-        }
-        if !(t.busy_frac > 0.0 && t.busy_frac <= 1.0) {
-            return Err(Invalid::new("tuner.busy_frac", "must be in (0, 1]"));
-        }
-        Ok(())
+        self.loop_.validate_in("loop")?;
+        self.safety.validate_in("safety")?;
+        self.monitor.validate_in("monitor")?;
+        self.pid.validate_in("pid")?;
+        self.damping.validate_in("damping")?;
+        self.stop_servo.validate_in("stop_servo")?;
+        self.shutdown.validate_in("shutdown")?;
+        self.tuner.validate_in("tuner")
     }
 }
 
@@ -204,7 +226,8 @@ mod tests {
             ("rig = 'a/b'\n", "rig"),
             ("[safety]\nstale_ms = -1.0\n", "safety.stale_ms"),
             ("[loop]\nperiod_ms = 0.0\n", "loop.period_ms"),
-            ("[tuner]\nalgo = 'ga'\n", "tuner.algo"),
+            // An unknown optimiser is refused by the enum: serde names the value.
+            ("[tuner]\nalgo = 'ga'\n", "unknown variant `ga`"),
             ("[tuner]\nthreads = 0\n", "tuner.threads"),
             ("[monitor]\nlost_stale_ms = nan\n", "monitor.lost_stale_ms"),
             ("[safety]\nshaper_ms = [30.0, -1.0]\n", "safety.shaper_ms"),

@@ -15,7 +15,7 @@ use teleop_robot::tuning::filtration::Filtration;
 use teleop_robot::tuning::offline::{self, TuneConfig};
 use teleop_robot::tuning::optim::{Algo, Bounds};
 use teleop_robot::tuning::shadow::{FiltrationConfig, Shadow};
-use teleop_robot::tuning::switch::Outcome;
+use teleop_robot::tuning::switch::SwitchOutcome;
 
 use crate::{EvaluateArgs, OptimizeArgs, TuneArgs, TunerCommon};
 
@@ -108,11 +108,12 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         "  {:>7.3} {:>9.3} {:>8.3} {:>8.4}  {:>12} {:>12}  start (linear)",
         0.0, lin.k1, lin.k2, lin.k3, "-", "-"
     )?;
-    for e in report
-        .ledger
-        .iter()
-        .filter(|e| matches!(e.outcome, Outcome::Switched | Outcome::RolledBack))
-    {
+    for e in report.ledger.iter().filter(|e| {
+        matches!(
+            e.outcome,
+            SwitchOutcome::Switched | SwitchOutcome::RolledBack
+        )
+    }) {
         writeln!(
             out,
             "  {:>7.3} {:>9.3} {:>8.3} {:>8.4}  {:>12.5e} {:>12}  {:?}",
@@ -192,7 +193,7 @@ pub fn tune(a: TuneArgs) -> Result<()> {
                 r.gains.k3,
                 r.real_ise_m2s,
                 r.shadow_ise_m2s.map_or(String::new(), |v| v.to_string()),
-                u8::from(r.outcome == Outcome::Switched)
+                u8::from(r.outcome == SwitchOutcome::Switched)
             )?;
         }
         w.flush()

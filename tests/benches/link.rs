@@ -21,6 +21,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use teleop_tests::harness::{operator_summary, robot_summary};
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -47,16 +49,21 @@ impl Drop for Reaper {
     }
 }
 
-fn summary_line(out: impl std::io::Read, deadline: Instant) -> Option<serde_json::Value> {
+/// The last line of `out` that `parse` takes for the station's summary.
+fn summary_line<T>(
+    out: impl std::io::Read,
+    deadline: Instant,
+    parse: impl Fn(&serde_json::Value) -> Option<T>,
+) -> Option<T> {
     let mut last = None;
     for line in BufReader::new(out).lines().map_while(Result::ok) {
         if Instant::now() > deadline {
             break;
         }
         if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line)
-            && v["event"] == "summary"
+            && let Some(s) = parse(&v)
         {
-            last = Some(v);
+            last = Some(s);
         }
     }
     last
@@ -192,20 +199,22 @@ fn main() {
         .expect("operator");
     let deadline = Instant::now() + Duration::from_secs_f64(seconds + 60.0);
     let mut op = Reaper(op);
-    let op_sum = summary_line(op.0.stdout.take().unwrap(), deadline).expect("operator summary");
-    let robot_sum = summary_line(robot.0.stdout.take().unwrap(), deadline).expect("robot summary");
-    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    let op_sum = summary_line(op.0.stdout.take().unwrap(), deadline, operator_summary)
+        .expect("operator summary");
+    let robot_sum = summary_line(robot.0.stdout.take().unwrap(), deadline, robot_summary)
+        .expect("robot summary");
+    let f = |v: Option<f64>| v.unwrap_or(f64::NAN);
     let (t50, t99, t999) = (
-        f(&op_sum["rtt_p50_us"]),
-        f(&op_sum["rtt_p99_us"]),
-        f(&op_sum["rtt_p999_us"]),
+        f(op_sum.rtt_p50_us),
+        f(op_sum.rtt_p99_us),
+        f(op_sum.rtt_p999_us),
     );
     println!(
-        "teleop path ({seconds} s, network RTT = total - robot hold, both stamped at the hand-off to Zenoh): p50 {t50:.0} us, p99 {t99:.0} us, p99.9 {t999:.0} us; total incl. hold p50 {} us, p99 {} us; operator loop -> publisher hand-off (outside the RTT) p50 {} us, p99 {} us",
-        op_sum["rtt_total_p50_us"],
-        op_sum["rtt_total_p99_us"],
-        op_sum["handoff_p50_us"],
-        op_sum["handoff_p99_us"]
+        "teleop path ({seconds} s, network RTT = total - robot hold, both stamped at the hand-off to Zenoh): p50 {t50:.0} us, p99 {t99:.0} us, p99.9 {t999:.0} us; total incl. hold p50 {:?} us, p99 {:?} us; operator loop -> publisher hand-off (outside the RTT) p50 {:?} us, p99 {:?} us",
+        op_sum.rtt_total_p50_us,
+        op_sum.rtt_total_p99_us,
+        op_sum.handoff_p50_us,
+        op_sum.handoff_p99_us
     );
     println!(
         "ratio teleop/raw: p50 {:.2}, p99 {:.2}, p99.9 {:.2}",
@@ -213,16 +222,16 @@ fn main() {
         t99 / raw99,
         t999 / raw999
     );
-    let lp = &robot_sum["loop"];
+    let lp = &robot_sum.loop_;
     println!(
-        "robot loop over {} ticks ({} tuner searches): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
-        lp["ticks"],
-        robot_sum["searches"],
-        lp["late_p50_us"],
-        lp["late_p99_us"],
-        lp["late_max_us"],
-        lp["overruns"],
-        lp["realtime"]
+        "robot loop over {} ticks ({:?} tuner searches): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
+        lp.ticks,
+        robot_sum.searches,
+        lp.late_p50_us,
+        lp.late_p99_us,
+        lp.late_max_us,
+        lp.overruns,
+        lp.realtime
     );
 }
 

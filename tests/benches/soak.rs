@@ -18,6 +18,10 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use teleop_common::cpu_probe::{CpuLateness, CpuProbe, unavailable_union_s};
+use teleop_tests::harness::{
+    RobotEvent, SafetyReason, SafetyState, is_safety_to, operator_summary, robot_event,
+    robot_summary, safety,
+};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -203,17 +207,19 @@ fn main() {
     let probed = probe.stop();
     let robot_all: Vec<(Instant, serde_json::Value)> = robot_lines.try_iter().collect();
     let op_all: Vec<(Instant, serde_json::Value)> = op_lines.try_iter().collect();
-    let summary = |v: &[(Instant, serde_json::Value)]| {
-        v.iter()
-            .rev()
-            .find(|(_, l)| l["event"] == "summary")
-            .map(|(_, l)| l.clone())
-            .expect("summary line")
-    };
-    let (rs, os) = (summary(&robot_all), summary(&op_all));
+    let rs = robot_all
+        .iter()
+        .rev()
+        .find_map(|(_, l)| robot_summary(l))
+        .expect("robot summary line");
+    let os = op_all
+        .iter()
+        .rev()
+        .find_map(|(_, l)| operator_summary(l))
+        .expect("operator summary line");
     let armed = robot_all
         .iter()
-        .find(|(_, l)| l["event"] == "safety" && l["to"] == "Armed")
+        .find(|(_, l)| is_safety_to(l, SafetyState::Armed))
         .map(|(t, _)| *t);
     // The robot's default `stale_ms`: CPUs unavailable for longer than this just before a
     // stop for a stale command can explain it.
@@ -221,21 +227,21 @@ fn main() {
     let lateness: Vec<&CpuLateness> = probed.iter().map(|p| &p.lateness).collect();
     let unplanned: Vec<(String, bool)> = robot_all
         .iter()
+        .filter_map(|(t, l)| Some((t, safety(l)?)))
         .filter(|(t, l)| {
             // The operator's last command releases the deadman as it ends: that OperatorStop,
             // within a second of the operator's exit, is planned.
-            let farewell =
-                l["reason"] == "OperatorStop" && op_end.saturating_duration_since(*t) < Duration::from_secs(1);
-            l["event"] == "safety"
-                && l["to"] == "Stopping"
-                && *t < op_end
-                && armed.is_some_and(|a| *t > a)
+            let farewell = l.reason == SafetyReason::OperatorStop
+                && op_end.saturating_duration_since(**t) < Duration::from_secs(1);
+            l.to == SafetyState::Stopping
+                && **t < op_end
+                && armed.is_some_and(|a| **t > a)
                 && !farewell
         })
         .map(|(t, l)| {
             // The stale command's whole age, and 200 ms more, before the line arrived.
             let to_s = t.duration_since(t0).as_secs_f64();
-            let from_s = to_s - l["command_age_ms"].as_f64().unwrap_or(0.0) * 1e-3 - 0.2;
+            let from_s = to_s - l.command_age_ms.unwrap_or(0.0) * 1e-3 - 0.2;
             let worst: Vec<(usize, f64)> = probed
                 .iter()
                 .map(|p| (p.lateness.cpu, p.lateness.worst_overlapping(from_s, to_s)))
@@ -247,14 +253,14 @@ fn main() {
                 .map(|&(cpu, w)| format!("cpu{cpu} {:.1} ms", w * 1e3))
                 .collect();
             let line = format!(
-                "t={} s reason={} command age {} ms (I/O clock), {} ms (watchdog, loop running time); \
+                "t={} s reason={:?} command age {:?} ms (I/O clock), {:?} ms (watchdog, loop running time); \
                  host steal in the second before: {} ms; longest a CPU could not run a real-time \
                  thread in the command's age + 200 ms before: {} (at least one CPU unavailable: \
                  {:.1} ms of it)",
-                l["t_s"],
-                l["reason"],
-                l["command_age_ms"],
-                l["watchdog_age_ms"],
+                l.t_s,
+                l.reason,
+                l.command_age_ms,
+                l.watchdog_age_ms,
                 steal_before_ms(&steal, *t).map_or("unknown".into(), |v| format!("{v:.0}")),
                 unavailable.join(", "),
                 union_s * 1e3
@@ -268,31 +274,35 @@ fn main() {
     // Lost after the operator's last command, its farewell).
     let link_changes: Vec<String> = robot_all
         .iter()
-        .filter(|(t, l)| l["event"] == "link" && *t < op_end && armed.is_some_and(|a| *t > a))
+        .filter_map(|(t, l)| match robot_event(l)? {
+            RobotEvent::Link(e) => Some((t, e)),
+            _ => None,
+        })
+        .filter(|(t, _)| **t < op_end && armed.is_some_and(|a| **t > a))
         .map(|(t, l)| {
             format!(
-                "{} at {:.3} s ({:.3} s before the operator's exit was seen)",
-                l["state"].as_str().unwrap_or("?"),
+                "{:?} at {:.3} s ({:.3} s before the operator's exit was seen)",
+                l.state,
                 t.duration_since(t0).as_secs_f64(),
                 op_end.duration_since(*t).as_secs_f64()
             )
         })
         .collect();
-    let lp = &rs["loop"];
+    let lp = &rs.loop_;
     println!("soak: {seconds} s on loopback, tuner on, pressure-drop scenario, sine intent");
     println!(
-        "robot loop: {} ticks, overruns {}, lateness p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; publisher stalls {} (longest {} ms); tuner searches {}",
-        lp["ticks"],
-        lp["overruns"],
-        lp["late_p50_us"],
-        lp["late_p99_us"],
-        lp["late_max_us"],
-        lp["stalls"],
-        lp["longest_stall_ms"],
-        lp["realtime"],
-        rs["io_stalls"],
-        rs["io_longest_stall_ms"],
-        rs["searches"]
+        "robot loop: {} ticks, overruns {}, lateness p50 {} us p99 {} us max {} us, stalls {} (longest {} ms), SCHED_FIFO {}; publisher stalls {:?} (longest {:?} ms); tuner searches {:?}",
+        lp.ticks,
+        lp.overruns,
+        lp.late_p50_us,
+        lp.late_p99_us,
+        lp.late_max_us,
+        lp.stalls,
+        lp.longest_stall_ms,
+        lp.realtime,
+        rs.io_stalls,
+        rs.io_longest_stall_ms,
+        rs.searches
     );
     let run_steal = match (
         steal.first().and_then(|x| x.1),
@@ -323,21 +333,16 @@ fn main() {
         link_changes.len()
     );
     println!(
-        "RTT (operator, network): p50 {} us, p99 {} us, p99.9 {} us; loss {} ({} lost of {})",
-        os["rtt_p50_us"],
-        os["rtt_p99_us"],
-        os["rtt_p999_us"],
-        os["loss_frac"],
-        os["lost"],
-        os["received"]
+        "RTT (operator, network): p50 {:?} us, p99 {:?} us, p99.9 {:?} us; loss {:?} ({:?} lost of {:?})",
+        os.rtt_p50_us, os.rtt_p99_us, os.rtt_p999_us, os.loss_frac, os.lost, os.received
     );
     println!(
         "operator: commands sent {}, superseded {} (the publisher fell behind), publish errors {}; loop overruns {}, longest late {} ms",
-        os["commands_sent"],
-        os["commands_superseded"],
-        os["publish_errors"],
-        os["loop_overruns"],
-        os["loop_longest_late_ms"]
+        os.commands_sent,
+        os.commands_superseded,
+        os.publish_errors,
+        os.loop_overruns,
+        os.loop_longest_late_ms
     );
     let beside_stall = unplanned.iter().filter(|(_, h)| *h).count();
     println!(

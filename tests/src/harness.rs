@@ -22,6 +22,10 @@ use std::time::{Duration, Instant};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde_json::Value;
+pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
+use teleop_common::schema::operator::{OperatorStatus, OperatorSummary, RobotSafetyEvent};
+use teleop_common::schema::robot::{RobotStatus, RobotSummary, SafetyEvent};
+pub use teleop_common::schema::{OperatorEvent, RobotEvent, ShutdownFigures, StopFigures};
 
 /// Upper bound for the one build of both binaries.
 pub const BUILD_TIMEOUT: Duration = Duration::from_secs(15 * 60);
@@ -259,29 +263,101 @@ fn wait_deadline(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
     }
 }
 
-/// The `"event"` field of a line ("" when absent).
-pub fn event(v: &Value) -> &str {
-    v.get("event").and_then(Value::as_str).unwrap_or("")
+/// A robot station's line as its typed event (None: not one; see `teleop_common::schema`).
+pub fn robot_event(v: &Value) -> Option<RobotEvent> {
+    serde_json::from_value(v.clone()).ok()
 }
 
-/// `v[key]` as a string ("" when absent).
-pub fn str_of<'a>(v: &'a Value, key: &str) -> &'a str {
-    v.get(key).and_then(Value::as_str).unwrap_or("")
+/// An operator station's line as its typed event.
+pub fn operator_event(v: &Value) -> Option<OperatorEvent> {
+    serde_json::from_value(v.clone()).ok()
 }
 
-/// A number at a JSON pointer (e.g. `/link/rtt_p50_us`).
-pub fn num(v: &Value, pointer: &str) -> Option<f64> {
-    v.pointer(pointer).and_then(Value::as_f64)
+/// The robot's safety transition on this line, if it is one.
+pub fn safety(v: &Value) -> Option<SafetyEvent> {
+    match robot_event(v)? {
+        RobotEvent::Safety(s) => Some(s),
+        _ => None,
+    }
 }
 
-/// Is this a robot `safety` event into state `to`?
-pub fn is_safety_to(v: &Value, to: &str) -> bool {
-    event(v) == "safety" && str_of(v, "to") == to
+/// Is this a robot safety transition into `to`?
+pub fn is_safety_to(v: &Value, to: SafetyState) -> bool {
+    safety(v).is_some_and(|s| s.to == to)
 }
 
-/// Is this a `link` event into state `state`?
-pub fn is_link(v: &Value, state: &str) -> bool {
-    event(v) == "link" && str_of(v, "state") == state
+/// Is this either station's link event into `state`?
+pub fn is_link(v: &Value, state: LinkState) -> bool {
+    match (robot_event(v), operator_event(v)) {
+        (Some(RobotEvent::Link(l)), _) => l.state == state,
+        (_, Some(OperatorEvent::Link(l))) => l.state == state,
+        _ => false,
+    }
+}
+
+/// Is this a link event (either station, any state)?
+pub fn is_any_link(v: &Value) -> bool {
+    matches!(robot_event(v), Some(RobotEvent::Link(_)))
+        || matches!(operator_event(v), Some(OperatorEvent::Link(_)))
+}
+
+/// The robot's status on this line, if it is one.
+pub fn robot_status(v: &Value) -> Option<RobotStatus> {
+    match robot_event(v)? {
+        RobotEvent::Status(s) => Some(s),
+        _ => None,
+    }
+}
+
+/// The operator's status on this line, if it is one.
+pub fn operator_status(v: &Value) -> Option<OperatorStatus> {
+    match operator_event(v)? {
+        OperatorEvent::Status(s) => Some(*s),
+        _ => None,
+    }
+}
+
+/// The robot's summary on this line, if it is one.
+pub fn robot_summary(v: &Value) -> Option<RobotSummary> {
+    match robot_event(v)? {
+        RobotEvent::Summary(s) => Some(*s),
+        _ => None,
+    }
+}
+
+/// The operator's summary on this line, if it is one.
+pub fn operator_summary(v: &Value) -> Option<OperatorSummary> {
+    match operator_event(v)? {
+        OperatorEvent::Summary(s) => Some(*s),
+        _ => None,
+    }
+}
+
+/// The figures of a robot `stop` event on this line, if it is one.
+pub fn stop_figures(v: &Value) -> Option<StopFigures> {
+    match robot_event(v)? {
+        RobotEvent::Stop { figures } => Some(figures),
+        _ => None,
+    }
+}
+
+/// The `shutdown` event on this line: its figures and whether the valve was centred.
+pub fn shutdown(v: &Value) -> Option<(ShutdownFigures, bool)> {
+    match robot_event(v)? {
+        RobotEvent::Shutdown {
+            figures,
+            valve_centred,
+        } => Some((figures, valve_centred)),
+        _ => None,
+    }
+}
+
+/// The operator's view of the robot's safety on this line, if it is one.
+pub fn robot_safety(v: &Value) -> Option<RobotSafetyEvent> {
+    match operator_event(v)? {
+        OperatorEvent::RobotSafety(r) => Some(r),
+        _ => None,
+    }
 }
 
 /// Why a wait ended without the awaited line.
@@ -496,9 +572,23 @@ impl Station {
         })
     }
 
-    /// Waits for the next event named `name`.
-    pub fn wait_event(&self, timeout: Duration, name: &str) -> Result<Value, String> {
-        self.wait_for(timeout, |v| event(v) == name)
+    /// Waits for the next line that `parse` accepts and returns what it made of it.
+    pub fn wait_typed<T>(
+        &self,
+        timeout: Duration,
+        mut parse: impl FnMut(&Value) -> Option<T>,
+    ) -> Result<T, String> {
+        let mut found = None;
+        self.wait_for(timeout, |v| {
+            found = parse(v);
+            found.is_some()
+        })?;
+        found.ok_or_else(|| format!("{}: the awaited line vanished", self.label))
+    }
+
+    /// The last line `parse` accepts among every line seen so far.
+    pub fn last_typed<T>(&self, parse: impl FnMut(&Value) -> Option<T>) -> Option<T> {
+        self.all_lines().iter().rev().find_map(parse)
     }
 
     /// Checks that no line matching `pred` arrives for `window` (a timeout is success).

@@ -9,7 +9,10 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
 
-use teleop_tests::harness::{Station, exclusive, free_port, is_safety_to, scratch_file};
+use teleop_tests::harness::{
+    self, SafetyReason, SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to,
+    scratch_file,
+};
 use teleop_tests::impair::{self, Impairment, Protocol, ProxyConfig};
 
 /// Arming: link Healthy 500 ms + deadman + Zenoh session set-up; generous.
@@ -99,18 +102,18 @@ struct HapticRun<'a> {
 /// (to, reason).
 struct RunOutcome {
     rows: Vec<Row>,
-    transitions: Vec<(String, String)>,
+    transitions: Vec<(SafetyState, SafetyReason)>,
 }
 
 impl RunOutcome {
     /// Did the robot leave Armed for anything but the operator's farewell stop? (The
     /// monitor's Degraded → speed limit, or a stop.)
-    fn left_armed(&self) -> Option<&(String, String)> {
+    fn left_armed(&self) -> Option<&(SafetyState, SafetyReason)> {
         self.transitions
             .iter()
-            .skip_while(|(to, _)| to != "Armed")
-            .take_while(|(_, reason)| reason != "OperatorStop")
-            .find(|(to, _)| to != "Armed")
+            .skip_while(|(to, _)| *to != SafetyState::Armed)
+            .take_while(|(_, reason)| *reason != SafetyReason::OperatorStop)
+            .find(|(to, _)| *to != SafetyState::Armed)
     }
 }
 
@@ -126,7 +129,7 @@ fn haptic_run(r: &HapticRun<'_>) -> RunOutcome {
         &robot_args,
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -164,7 +167,7 @@ fn haptic_run(r: &HapticRun<'_>) -> RunOutcome {
     let mut op =
         Station::operator(&format!("{}-operator", r.name), r.name, &connect, &op_args).unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     op.wait_exit(Duration::from_secs_f64(r.duration_s + 20.0))
         .unwrap();
@@ -173,23 +176,19 @@ fn haptic_run(r: &HapticRun<'_>) -> RunOutcome {
         rt.block_on(p.shutdown());
     }
     let lines = robot.all_lines();
-    let safety: Vec<&serde_json::Value> = lines.iter().filter(|v| v["event"] == "safety").collect();
+    let safety: Vec<_> = lines.iter().filter_map(harness::safety).collect();
     eprintln!(
         "{}: robot safety transitions: {}",
         r.name,
         safety
             .iter()
-            .map(|v| format!("{}→{} ({})", v["from"], v["to"], v["reason"]))
+            .map(|s| format!("{:?}→{:?} ({:?})", s.from, s.to, s.reason))
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let text = |v: &serde_json::Value| v.as_str().unwrap_or_default().to_string();
     RunOutcome {
         rows: read_trace(&trace),
-        transitions: safety
-            .iter()
-            .map(|v| (text(&v["to"]), text(&v["reason"])))
-            .collect(),
+        transitions: safety.iter().map(|s| (s.to, s.reason)).collect(),
     }
 }
 
@@ -263,11 +262,11 @@ fn paper_test(name: &str, intent: &str, duration_s: f64) -> (f64, f64, f64) {
             None => break run.rows,
             Some((to, reason)) => {
                 eprintln!(
-                    "{name}: attempt {attempt}: the robot went {to} ({reason}) during the run"
+                    "{name}: attempt {attempt}: the robot went {to:?} ({reason:?}) during the run"
                 );
                 assert!(
                     attempt < HEALTHY_ATTEMPTS,
-                    "{name}: the robot left Armed in each of {attempt} runs (last: {to}, {reason})"
+                    "{name}: the robot left Armed in each of {attempt} runs (last: {to:?}, {reason:?})"
                 );
             }
         }
@@ -513,38 +512,34 @@ fn passivity_keeps_a_delayed_contact_bounded() {
 
 #[test]
 fn a_run_is_healthy_unless_the_robot_leaves_armed_before_the_farewell_stop() {
-    let run = |t: &[(&str, &str)]| RunOutcome {
+    use SafetyReason as R;
+    use SafetyState as S;
+    let run = |t: &[(SafetyState, SafetyReason)]| RunOutcome {
         rows: Vec::new(),
-        transitions: t
-            .iter()
-            .map(|(a, b)| (a.to_string(), b.to_string()))
-            .collect(),
+        transitions: t.to_vec(),
     };
     let healthy = run(&[
-        ("Armed", "None"),
-        ("Stopping", "OperatorStop"),
-        ("Holding", "None"),
+        (S::Armed, R::None),
+        (S::Stopping, R::OperatorStop),
+        (S::Holding, R::None),
     ]);
     assert_eq!(healthy.left_armed(), None);
     // The CI run of 2026-12-13: the link went Degraded after arming.
     let degraded = run(&[
-        ("Armed", "None"),
-        ("SpeedLimited", "LinkDegraded"),
-        ("Armed", "None"),
-        ("Stopping", "OperatorStop"),
+        (S::Armed, R::None),
+        (S::SpeedLimited, R::LinkDegraded),
+        (S::Armed, R::None),
+        (S::Stopping, R::OperatorStop),
     ]);
     assert_eq!(
         degraded.left_armed(),
-        Some(&("SpeedLimited".to_string(), "LinkDegraded".to_string()))
+        Some(&(S::SpeedLimited, R::LinkDegraded))
     );
-    let stopped = run(&[("Armed", "None"), ("Stopping", "StaleCommand")]);
-    assert_eq!(
-        stopped.left_armed().map(|t| t.1.as_str()),
-        Some("StaleCommand")
-    );
+    let stopped = run(&[(S::Armed, R::None), (S::Stopping, R::StaleCommand)]);
+    assert_eq!(stopped.left_armed().map(|t| t.1), Some(R::StaleCommand));
     // Before arming nothing counts (the robot starts Disarmed).
     assert_eq!(
-        run(&[("SpeedLimited", "LinkDegraded"), ("Armed", "None")]).left_armed(),
+        run(&[(S::SpeedLimited, R::LinkDegraded), (S::Armed, R::None)]).left_armed(),
         None
     );
 }

@@ -10,8 +10,12 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use serde_json::Value;
+use teleop_common::schema::operator::OperatorSummary;
+use teleop_common::schema::robot::{LinkEvent, SafetyEvent};
 use teleop_tests::harness::{
-    Station, event, exclusive, free_port, free_udp_port, is_link, is_safety_to, num, str_of,
+    LinkState, RobotEvent, SafetyReason, SafetyState, Station, exclusive, free_port, free_udp_port,
+    is_any_link, is_link, is_safety_to, operator_summary, robot_event, robot_status, robot_summary,
+    safety, stop_figures,
 };
 use teleop_tests::impair::{self, Impairment, Protocol, ProxyConfig, ProxyHandle};
 use tokio::runtime::Runtime;
@@ -46,6 +50,19 @@ fn proxy(rt: &Runtime, upstream: u16, impairment: Impairment, protocol: Protocol
     .unwrap()
 }
 
+/// The robot's link event on this line, if it is one.
+fn robot_link(v: &Value) -> Option<LinkEvent> {
+    match robot_event(v)? {
+        RobotEvent::Link(l) => Some(l),
+        _ => None,
+    }
+}
+
+/// A safety transition as `from->to(reason)`.
+fn transition(s: &SafetyEvent) -> String {
+    format!("{:?}->{:?}({:?})", s.from, s.to, s.reason)
+}
+
 fn delay(delay_ms: f64) -> Impairment {
     Impairment {
         delay_ms,
@@ -55,7 +72,7 @@ fn delay(delay_ms: f64) -> Impairment {
 
 /// Fresh robot + sine operator through a TCP proxy with `delay_ms` one way, 6 s; returns
 /// the operator summary.
-fn delayed_run(rt: &Runtime, delay_ms: f64) -> Value {
+fn delayed_run(rt: &Runtime, delay_ms: f64) -> OperatorSummary {
     let name = format!("injected_delay_{delay_ms:.0}ms");
     let port = free_port();
     let robot = Station::robot(
@@ -65,7 +82,7 @@ fn delayed_run(rt: &Runtime, delay_ms: f64) -> Value {
         &[],
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let px = proxy(rt, port, delay(delay_ms), Protocol::Tcp);
     let mut op = Station::operator(
         &format!("{name}-operator"),
@@ -75,31 +92,24 @@ fn delayed_run(rt: &Runtime, delay_ms: f64) -> Value {
     )
     .unwrap();
     op.wait_exit(Duration::from_secs(25)).unwrap();
-    let sum = op.wait_event(STEP, "summary").unwrap();
+    let sum = op.wait_typed(STEP, operator_summary).unwrap();
     let stats = px.stats();
     rt.block_on(px.shutdown());
     let safety: Vec<String> = robot
         .all_lines()
         .iter()
-        .filter(|v| event(v) == "safety")
-        .map(|v| {
-            format!(
-                "{}->{}({})",
-                str_of(v, "from"),
-                str_of(v, "to"),
-                str_of(v, "reason")
-            )
-        })
+        .filter_map(safety)
+        .map(|s| transition(&s))
         .collect();
     eprintln!(
         "FIGURES {name}: operator rtt p50={:?} us p99={:?} us p99.9={:?} us total_p50={:?} us \
          received={:?} link={:?}; robot safety {safety:?}; proxy c2u {} B, u2c {} B",
-        num(&sum, "/rtt_p50_us"),
-        num(&sum, "/rtt_p99_us"),
-        num(&sum, "/rtt_p999_us"),
-        num(&sum, "/rtt_total_p50_us"),
-        num(&sum, "/received"),
-        sum.get("link"),
+        sum.rtt_p50_us,
+        sum.rtt_p99_us,
+        sum.rtt_p999_us,
+        sum.rtt_total_p50_us,
+        sum.received,
+        sum.link,
         stats.client_to_upstream.bytes_forwarded,
         stats.upstream_to_client.bytes_forwarded,
     );
@@ -110,11 +120,11 @@ fn delayed_run(rt: &Runtime, delay_ms: f64) -> Value {
 fn injected_delay_shows_in_rtt() {
     let _g = exclusive();
     let rt = runtime();
-    let base_ms = num(&delayed_run(&rt, 0.0), "/rtt_p50_us").unwrap() / 1e3;
+    let base_ms = delayed_run(&rt, 0.0).rtt_p50_us.unwrap() / 1e3;
     assert!(base_ms > 0.0, "no RTT measured at delay 0");
     let mut rows = Vec::new();
     for d in [10.0, 50.0, 100.0] {
-        let p50_ms = num(&delayed_run(&rt, d), "/rtt_p50_us").unwrap() / 1e3;
+        let p50_ms = delayed_run(&rt, d).rtt_p50_us.unwrap() / 1e3;
         rows.push((d, p50_ms));
     }
     for (d, p50_ms) in &rows {
@@ -147,7 +157,7 @@ fn blackout_longer_than_stale_triggers_safe_stop() {
         &[],
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let px = proxy(&rt, port, Impairment::default(), Protocol::Tcp);
     let op = Station::operator(
         &format!("{name}-operator"),
@@ -157,41 +167,37 @@ fn blackout_longer_than_stale_triggers_safe_stop() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     // Moving: two status lines while Armed.
     for _ in 0..2 {
         robot
             .wait_for(STEP, |v| {
-                event(v) == "status" && str_of(v, "safety") == "Armed"
+                robot_status(v).is_some_and(|s| s.safety == SafetyState::Armed)
             })
             .unwrap();
     }
     let pre: Vec<Value> = robot
         .all_lines()
         .into_iter()
-        .filter(|v| is_safety_to(v, "Stopping"))
+        .filter(|v| is_safety_to(v, SafetyState::Stopping))
         .collect();
     assert!(pre.is_empty(), "stopped before the blackout: {pre:?}");
     px.blackout_now(0.1);
-    let stopping = robot.wait_for(STEP, |v| event(v) == "safety").unwrap();
-    let holding = robot.wait_for(STEP, |v| event(v) == "safety").unwrap();
-    let stop = robot.wait_event(STEP, "stop").unwrap();
+    let stopping = robot.wait_typed(STEP, safety).unwrap();
+    let holding = robot.wait_typed(STEP, safety).unwrap();
+    let stop = robot.wait_typed(STEP, stop_figures).unwrap();
     eprintln!(
-        "FIGURES {name}: 100 ms blackout -> {} reason={} command_age_ms={:?}; then {} ; stop figures {}",
-        str_of(&stopping, "to"),
-        str_of(&stopping, "reason"),
-        num(&stopping, "/command_age_ms"),
-        str_of(&holding, "to"),
-        stop["figures"]
+        "FIGURES {name}: 100 ms blackout -> {:?} reason={:?} command_age_ms={:?}; then {:?} ; stop figures {stop:?}",
+        stopping.to, stopping.reason, stopping.command_age_ms, holding.to,
     );
-    assert!(is_safety_to(&stopping, "Stopping"), "{stopping}");
-    assert_eq!(str_of(&stopping, "reason"), "StaleCommand", "{stopping}");
-    assert!(is_safety_to(&holding, "Holding"), "{holding}");
+    assert!(stopping.to == SafetyState::Stopping, "{stopping:?}");
+    assert_eq!(stopping.reason, SafetyReason::StaleCommand, "{stopping:?}");
+    assert!(holding.to == SafetyState::Holding, "{holding:?}");
     // Latched after the link comes back (TCP: the held bytes are released after the blackout).
     robot
         .expect_none(Duration::from_millis(1500), "re-arm", |v| {
-            is_safety_to(v, "Armed")
+            is_safety_to(v, SafetyState::Armed)
         })
         .unwrap();
     drop(op);
@@ -211,7 +217,7 @@ fn five_percent_loss_never_moves_the_robot_unexpectedly() {
         &[],
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let px = proxy(
         &rt,
         port,
@@ -230,13 +236,13 @@ fn five_percent_loss_never_moves_the_robot_unexpectedly() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     op.wait_exit(Duration::from_secs(25)).unwrap();
-    let op_sum = op.wait_event(STEP, "summary").unwrap();
+    let op_sum = op.wait_typed(STEP, operator_summary).unwrap();
     let stats = px.stats();
     robot.terminate().unwrap();
-    robot.wait_event(STEP, "summary").unwrap();
+    robot.wait_typed(STEP, robot_summary).unwrap();
     rt.block_on(px.shutdown());
 
     let lines = robot.all_lines();
@@ -245,59 +251,53 @@ fn five_percent_loss_never_moves_the_robot_unexpectedly() {
     let last_moving = lines
         .iter()
         .rposition(|v| {
-            event(v) == "status" && matches!(str_of(v, "safety"), "Armed" | "SpeedLimited")
+            robot_status(v)
+                .is_some_and(|s| matches!(s.safety, SafetyState::Armed | SafetyState::SpeedLimited))
         })
         .unwrap();
-    let armed_at = lines.iter().position(|v| is_safety_to(v, "Armed")).unwrap();
+    let armed_at = lines
+        .iter()
+        .position(|v| is_safety_to(v, SafetyState::Armed))
+        .unwrap();
     let window = &lines[armed_at..=last_moving];
-    let lost: Vec<&Value> = window.iter().filter(|v| is_link(v, "Lost")).collect();
+    let lost: Vec<&Value> = window
+        .iter()
+        .filter(|v| is_link(v, LinkState::Lost))
+        .collect();
     let link_changes: Vec<String> = window
         .iter()
-        .filter(|v| event(v) == "link")
-        .map(|v| {
-            format!(
-                "{}@{:.3}",
-                str_of(v, "state"),
-                num(v, "/t_s").unwrap_or(f64::NAN)
-            )
-        })
+        .filter_map(robot_link)
+        .map(|l| format!("{:?}@{:.3}", l.state, l.t_s))
         .collect();
     let bad: Vec<&Value> = window
         .iter()
-        .filter(|v| is_safety_to(v, "Stopping") || is_safety_to(v, "Faulted"))
+        .filter(|v| is_safety_to(v, SafetyState::Stopping) || is_safety_to(v, SafetyState::Faulted))
         .collect();
     let safety: Vec<String> = window
         .iter()
-        .filter(|v| event(v) == "safety")
-        .map(|v| {
-            format!(
-                "{}->{}({})",
-                str_of(v, "from"),
-                str_of(v, "to"),
-                str_of(v, "reason")
-            )
-        })
+        .filter_map(safety)
+        .map(|s| transition(&s))
         .collect();
     let losses: Vec<f64> = window
         .iter()
-        .filter(|v| event(v) == "status")
-        .filter_map(|v| num(v, "/link/loss_frac"))
+        .filter_map(robot_status)
+        .map(|s| s.link.loss_frac)
         .collect();
-    let last_status = &lines[last_moving];
-    let robot_loss = num(last_status, "/link/loss_frac").unwrap_or(f64::NAN);
-    let lost_n = num(last_status, "/link/lost").unwrap_or(f64::NAN);
-    let received_n = num(last_status, "/link/received").unwrap_or(f64::NAN);
+    let last_status = robot_status(&lines[last_moving]).expect("found as a status line");
+    let robot_loss = last_status.link.loss_frac;
+    let lost_n = last_status.link.lost as f64;
+    let received_n = last_status.link.received as f64;
     let cumulative = lost_n / (lost_n + received_n);
     eprintln!(
         "FIGURES {name}: robot status loss_frac over the run {losses:?}, last {robot_loss} \
          (cumulative {lost_n}/{} = {cumulative:.4}); link changes after arming {link_changes:?}; \
          safety {safety:?}; operator summary loss_frac={:?} rtt p50={:?} us p99={:?} us \
-         tracking={}; proxy c2u received {} dropped {}, u2c received {} dropped {}",
+         tracking={:?}; proxy c2u received {} dropped {}, u2c received {} dropped {}",
         lost_n + received_n,
-        num(&op_sum, "/loss_frac"),
-        num(&op_sum, "/rtt_p50_us"),
-        num(&op_sum, "/rtt_p99_us"),
-        op_sum["tracking"],
+        op_sum.loss_frac,
+        op_sum.rtt_p50_us,
+        op_sum.rtt_p99_us,
+        op_sum.tracking,
         stats.client_to_upstream.datagrams_received,
         stats.client_to_upstream.datagrams_dropped,
         stats.upstream_to_client.datagrams_received,

@@ -8,8 +8,12 @@
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use teleop_common::schema::operator::OperatorSummary;
+use teleop_common::schema::robot::{AuthorityEvent, RobotSummary, SafetyEvent};
 use teleop_tests::harness::{
-    Station, event, exclusive, free_port, is_link, is_safety_to, num, str_of,
+    LinkState, OperatorEvent, RobotEvent, SafetyReason, SafetyState, Station, exclusive, free_port,
+    is_any_link, is_link, is_safety_to, operator_event, operator_status, operator_summary,
+    robot_event, robot_safety, robot_status, robot_summary, safety, stop_figures,
 };
 
 /// Robot `stale_ms` (default).
@@ -28,24 +32,37 @@ fn tcp(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
-/// Robot status lines in state `safety`, counted until `n` have arrived.
-fn wait_status_n(st: &Station, n: usize, safety: &str) -> Result<(), String> {
+/// Robot status lines in state `state`, counted until `n` have arrived.
+fn wait_status_n(st: &Station, n: usize, state: SafetyState) -> Result<(), String> {
     for _ in 0..n {
-        st.wait_for(STEP, |v| {
-            event(v) == "status" && str_of(v, "safety") == safety
-        })?;
+        st.wait_for(STEP, |v| robot_status(v).is_some_and(|s| s.safety == state))?;
     }
     Ok(())
 }
 
+/// Is this a stopped (or stopping, or faulted) state?
+fn is_stop(s: SafetyState) -> bool {
+    matches!(
+        s,
+        SafetyState::Stopping | SafetyState::Holding | SafetyState::Faulted
+    )
+}
+
 /// Any robot safety transition out of Armed/SpeedLimited among `lines`.
-fn stops_in(lines: &[Value]) -> Vec<Value> {
+fn stops_in(lines: &[Value]) -> Vec<SafetyEvent> {
     lines
         .iter()
-        .filter(|v| event(v) == "safety")
-        .filter(|v| matches!(str_of(v, "to"), "Stopping" | "Holding" | "Faulted"))
-        .cloned()
+        .filter_map(safety)
+        .filter(|s| is_stop(s.to))
         .collect()
+}
+
+/// The robot's command authority event on this line, if it is one.
+fn authority(v: &Value) -> Option<AuthorityEvent> {
+    match robot_event(v)? {
+        RobotEvent::Authority(a) => Some(a),
+        _ => None,
+    }
 }
 
 /// One robot + sine operator run of `secs` seconds; returns (operator summary, robot summary).
@@ -54,7 +71,7 @@ fn stops_in(lines: &[Value]) -> Vec<Value> {
 /// operator's loop skipping 20 ticks or more): on this shared VM the host sometimes
 /// deschedules a vCPU for ~100 ms, which no priority inside it prevents. The run is then
 /// repeated, and a second stop fails.
-fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
+fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (OperatorSummary, RobotSummary) {
     match sine_run_once(name, robot_extra, secs) {
         Ok(sums) => sums,
         Err(why) => {
@@ -64,10 +81,14 @@ fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (Value, Value) {
     }
 }
 
-fn sine_run_once(name: &str, robot_extra: &[&str], secs: u32) -> Result<(Value, Value), String> {
+fn sine_run_once(
+    name: &str,
+    robot_extra: &[&str],
+    secs: u32,
+) -> Result<(OperatorSummary, RobotSummary), String> {
     let port = free_port();
     let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), robot_extra).unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let dur = secs.to_string();
     let mut op = Station::operator(
         &format!("{name}-operator"),
@@ -77,24 +98,24 @@ fn sine_run_once(name: &str, robot_extra: &[&str], secs: u32) -> Result<(Value, 
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     op.wait_exit(Duration::from_secs(u64::from(secs) + 15))
         .unwrap();
-    let op_sum = op.wait_for(STEP, |v| event(v) == "summary").unwrap();
+    let op_sum = op.wait_typed(STEP, operator_summary).unwrap();
     let mut robot = robot;
     robot.terminate().unwrap();
-    let robot_sum = robot.wait_for(STEP, |v| event(v) == "summary").unwrap();
+    let robot_sum = robot.wait_typed(STEP, robot_summary).unwrap();
     // The robot stops when the operator leaves at the end; a stop while the operator ran
     // shows in the robot state the operator echoes.
-    let stops: Vec<Value> = op
+    let stops: Vec<_> = op
         .all_lines()
-        .into_iter()
-        .filter(|v| {
-            event(v) == "robot_safety"
-                && matches!(str_of(v, "state"), "Stopping" | "Holding" | "Faulted")
+        .iter()
+        .filter_map(robot_safety)
+        .filter(|r| {
+            is_stop(r.state)
                 // The operator's last command releases the deadman: that stop is planned.
-                && str_of(v, "reason") != "OperatorStop"
+                && r.reason != SafetyReason::OperatorStop
         })
         .collect();
     if !stops.is_empty() {
@@ -103,9 +124,8 @@ fn sine_run_once(name: &str, robot_extra: &[&str], secs: u32) -> Result<(Value, 
             op.context(),
             robot.context()
         );
-        let robot_late_us = num(&robot_sum, "/loop/late_max_us").unwrap_or(0.0);
-        let op_commands = num(&op_sum, "/commands_sent").unwrap_or(0.0)
-            + num(&op_sum, "/commands_superseded").unwrap_or(0.0);
+        let robot_late_us = robot_sum.loop_.late_max_us as f64;
+        let op_commands = (op_sum.commands_sent + op_sum.commands_superseded) as f64;
         let op_skipped_ticks = f64::from(secs) * 1000.0 + 1.0 - op_commands;
         if robot_late_us > 20_000.0 || op_skipped_ticks >= 20.0 {
             return Err(format!(
@@ -117,19 +137,19 @@ fn sine_run_once(name: &str, robot_extra: &[&str], secs: u32) -> Result<(Value, 
     Ok((op_sum, robot_sum))
 }
 
-fn check_sine(name: &str, op_sum: &Value, robot_sum: &Value) {
-    let samples = num(op_sum, "/tracking/samples").unwrap_or(0.0);
-    let rms = num(op_sum, "/tracking/rms_m").unwrap_or(f64::NAN);
-    let max_abs = num(op_sum, "/tracking/max_abs_m").unwrap_or(f64::NAN);
-    let p50 = num(op_sum, "/rtt_p50_us").unwrap_or(f64::NAN);
-    let p99 = num(op_sum, "/rtt_p99_us").unwrap_or(f64::NAN);
-    let p999 = num(op_sum, "/rtt_p999_us").unwrap_or(f64::NAN);
-    let total_p50 = num(op_sum, "/rtt_total_p50_us").unwrap_or(f64::NAN);
-    let ticks = num(robot_sum, "/loop/ticks").unwrap_or(0.0);
-    let overruns = num(robot_sum, "/loop/overruns").unwrap_or(f64::NAN);
-    let late_p99 = num(robot_sum, "/loop/late_p99_us").unwrap_or(f64::NAN);
-    let late_max = num(robot_sum, "/loop/late_max_us").unwrap_or(f64::NAN);
-    let realtime = robot_sum.pointer("/loop/realtime").cloned();
+fn check_sine(name: &str, op_sum: &OperatorSummary, robot_sum: &RobotSummary) {
+    let samples = op_sum.tracking.samples as f64;
+    let rms = op_sum.tracking.rms_m.unwrap_or(f64::NAN);
+    let max_abs = op_sum.tracking.max_abs_m;
+    let p50 = op_sum.rtt_p50_us.unwrap_or(f64::NAN);
+    let p99 = op_sum.rtt_p99_us.unwrap_or(f64::NAN);
+    let p999 = op_sum.rtt_p999_us.unwrap_or(f64::NAN);
+    let total_p50 = op_sum.rtt_total_p50_us.map_or(f64::NAN, |t| t as f64);
+    let ticks = robot_sum.loop_.ticks as f64;
+    let overruns = robot_sum.loop_.overruns as f64;
+    let late_p99 = robot_sum.loop_.late_p99_us;
+    let late_max = robot_sum.loop_.late_max_us;
+    let realtime = robot_sum.loop_.realtime;
     eprintln!(
         "FIGURES {name}: tracking samples={samples} rms={:.2} mm max_abs={:.2} mm; \
          operator rtt p50={p50} us p99={p99} us p99.9={p999} us total_p50={total_p50} us; \
@@ -137,7 +157,7 @@ fn check_sine(name: &str, op_sum: &Value, robot_sum: &Value) {
          lateness p99={late_p99} us max={late_max} us realtime={realtime:?}",
         rms * 1e3,
         max_abs * 1e3,
-        num(robot_sum, "/rtt_p50_us"),
+        robot_sum.rtt_p50_us,
         100.0 * overruns / ticks.max(1.0),
     );
     assert!(
@@ -188,12 +208,12 @@ fn a_lost_first_press_is_repeated_by_the_simulated_operator() {
     // The press at 0.2 s happens with no robot to see it: the operator reports the deadman
     // pressed before the robot starts.
     op.wait_for(STEP, |v| {
-        event(v) == "status" && v.get("deadman").and_then(Value::as_bool) == Some(true)
+        operator_status(v).is_some_and(|s| s.deadman == Some(true))
     })
     .unwrap();
     let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
     let armed = robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     let armed_after_ms = robot.started.elapsed().as_secs_f64() * 1e3;
     let robot_started_s = robot.started.duration_since(op.started).as_secs_f64();
@@ -230,7 +250,7 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
     let port = free_port();
     let mut robot =
         Station::robot(&format!("{name}-robot"), name, &tcp(port), &robot_args).unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let mut op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -239,13 +259,13 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     let armed_at = robot.all_lines().len();
     for freeze_ms in [60, 60, 60, 60, 60, 102, 102, 102, 102, 102] {
         robot.freeze(Duration::from_millis(freeze_ms)).unwrap();
         // One status line (1 Hz) between freezes: the robot is running again.
-        robot.wait_event(STEP, "status").unwrap();
+        robot.wait_for(STEP, |v| robot_status(v).is_some()).unwrap();
     }
     // What the robot said up to here is about the freezes; after it, the operator leaves (its
     // farewell stops the robot, and the robot, still running its own shutdown stop, may see
@@ -253,22 +273,23 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
     let op_gone_at = robot.all_lines().len();
     op.terminate().unwrap();
     robot.terminate().unwrap();
-    let sum = robot.wait_for(STEP, |v| event(v) == "summary").unwrap();
-    let stops: Vec<Value> = robot
+    let sum = robot.wait_typed(STEP, robot_summary).unwrap();
+    let stops: Vec<SafetyEvent> = robot
         .all_lines()
-        .into_iter()
-        .filter(|v| is_safety_to(v, "Stopping") && str_of(v, "reason") != "OperatorStop")
-        .filter(|v| str_of(v, "reason") != "ShutdownStop")
+        .iter()
+        .filter_map(safety)
+        .filter(|s| s.to == SafetyState::Stopping && s.reason != SafetyReason::OperatorStop)
+        .filter(|s| s.reason != SafetyReason::ShutdownStop)
         .collect();
     let lost: Vec<Value> = robot.all_lines()[armed_at..op_gone_at]
         .iter()
-        .filter(|v| is_link(v, "Lost"))
+        .filter(|v| is_link(v, LinkState::Lost))
         .cloned()
         .collect();
-    let stalls = num(&sum, "/loop/stalls").unwrap_or(0.0);
-    let longest_ms = num(&sum, "/loop/longest_stall_ms").unwrap_or(0.0);
-    let io_stalls = num(&sum, "/io_stalls").unwrap_or(0.0);
-    let io_longest_ms = num(&sum, "/io_longest_stall_ms").unwrap_or(0.0);
+    let stalls = sum.loop_.stalls as f64;
+    let longest_ms = sum.loop_.longest_stall_ms;
+    let io_stalls = sum.io_stalls.map_or(0.0, |n| n as f64);
+    let io_longest_ms = sum.io_longest_stall_ms.unwrap_or(0.0);
     eprintln!(
         "FIGURES {name}: 5 freezes of 60 ms and 5 of 102 ms: loop stalls {stalls}, longest \
          {longest_ms:.1} ms; publisher stalls {io_stalls}, longest {io_longest_ms:.1} ms; robot link \
@@ -278,7 +299,7 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
     );
     assert!(
         stalls >= 10.0 && longest_ms >= 95.0 && io_stalls >= 10.0 && io_longest_ms >= 95.0,
-        "the freezes did not show as stalls: {sum}"
+        "the freezes did not show as stalls: {sum:?}"
     );
     assert!(
         lost.is_empty(),
@@ -298,7 +319,7 @@ fn kill9_operator_puts_robot_in_safe_hold() {
     let name = "kill9_operator_puts_robot_in_safe_hold";
     let port = free_port();
     let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let mut op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -307,48 +328,51 @@ fn kill9_operator_puts_robot_in_safe_hold() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     // Moving: three robot status lines while Armed (the sine starts at 1.5 s).
-    wait_status_n(&robot, 3, "Armed").unwrap();
+    wait_status_n(&robot, 3, SafetyState::Armed).unwrap();
     let before = robot.all_lines().len();
     let pre = stops_in(&robot.all_lines());
     assert!(pre.is_empty(), "robot stopped before the kill: {pre:?}");
     let t_kill = op.kill9();
-    let stopping = robot.wait_for(STEP, |v| event(v) == "safety").unwrap();
+    let stopping = robot.wait_typed(STEP, safety).unwrap();
     let seen_s = t_kill.elapsed().as_secs_f64();
     assert!(
-        is_safety_to(&stopping, "Stopping"),
-        "first safety event after the kill is not to=Stopping: {stopping}"
+        stopping.to == SafetyState::Stopping,
+        "first safety event after the kill is not to=Stopping: {stopping:?}"
     );
-    let age = num(&stopping, "/command_age_ms").unwrap();
-    let reason = str_of(&stopping, "reason").to_owned();
-    let holding = robot.wait_for(STEP, |v| event(v) == "safety").unwrap();
+    let age = stopping.command_age_ms.unwrap();
+    let reason = stopping.reason;
+    let holding = robot.wait_typed(STEP, safety).unwrap();
     assert!(
-        is_safety_to(&holding, "Holding"),
-        "after Stopping expected to=Holding: {holding}\n{}",
+        holding.to == SafetyState::Holding,
+        "after Stopping expected to=Holding: {holding:?}\n{}",
         robot.context()
     );
-    let stop = robot.wait_event(STEP, "stop").unwrap();
-    let past = num(&stop, "/figures/past_hold_m").unwrap();
-    let standstill = num(&stop, "/figures/standstill_ms");
-    let ramp_ms = (num(&holding, "/t_s").unwrap() - num(&stopping, "/t_s").unwrap()) * 1e3;
+    let stop = robot.wait_typed(STEP, stop_figures).unwrap();
+    let past = stop.past_hold_m;
+    assert!(!past.is_nan(), "no past_hold_m figure: {stop:?}");
+    let standstill = stop.standstill_ms;
+    let ramp_ms = (holding.t_s - stopping.t_s) * 1e3;
     eprintln!(
-        "FIGURES {name}: reason={reason} command_age_ms={age:.3} (limit {:.0}) \
-         from={} x_m={:?} setpoint_m={:?}; Stopping->Holding {ramp_ms:.0} ms; \
-         stop figures {}; test saw Stopping {:.0} ms after SIGKILL; \
+        "FIGURES {name}: reason={reason:?} command_age_ms={age:.3} (limit {:.0}) \
+         from={:?} x_m={:?} setpoint_m={:?}; Stopping->Holding {ramp_ms:.0} ms; \
+         stop figures {stop:?}; test saw Stopping {:.0} ms after SIGKILL; \
          lines between kill and Stopping: {}",
         STALE_MS + TICK_MS + DETECT_SLACK_MS,
-        str_of(&stopping, "from"),
-        num(&stopping, "/x_m"),
-        num(&stopping, "/setpoint_m"),
-        stop["figures"],
+        stopping.from,
+        stopping.x_m,
+        stopping.setpoint_m,
         seen_s * 1e3,
         robot.all_lines().len().saturating_sub(before),
     );
     assert!(
-        matches!(reason.as_str(), "StaleCommand" | "LivelinessLost"),
-        "unexpected stop reason {reason}"
+        matches!(
+            reason,
+            SafetyReason::StaleCommand | SafetyReason::LivelinessLost
+        ),
+        "unexpected stop reason {reason:?}"
     );
     assert!(
         age <= STALE_MS + TICK_MS + DETECT_SLACK_MS,
@@ -357,12 +381,16 @@ fn kill9_operator_puts_robot_in_safe_hold() {
     assert!(past <= 0.002, "moved {past} m past the hold point (> 2 mm)");
     // The emulated rig runs in loop time, so the figure does not depend on this machine's
     // scheduling (the rig test shows 73–193 ms over a whole sine period).
-    let s = standstill.expect("no standstill figure: the piston never stood still within 0.5 s");
+    assert!(
+        !standstill.is_nan(),
+        "no standstill figure: the piston never stood still within 0.5 s"
+    );
+    let s = standstill;
     assert!(s <= 200.0, "standstill after {s} ms (> 200 ms)");
     // Latched: no re-arm while nothing is connected.
     robot
         .expect_none(Duration::from_millis(1500), "re-arm", |v| {
-            is_safety_to(v, "Armed")
+            is_safety_to(v, SafetyState::Armed)
         })
         .unwrap();
 }
@@ -379,7 +407,7 @@ fn kill9_robot_fades_operator_force_and_reports_lost() {
         &["--scenario", "contact-slow"],
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let mut op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -388,48 +416,51 @@ fn kill9_robot_fades_operator_force_and_reports_lost() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     // In contact: an operator status at t >= 4 s with a rendered force.
     let contact = op
-        .wait_for(Duration::from_secs(15), |v| {
-            event(v) == "status"
-                && num(v, "/t_s").is_some_and(|t| t >= 4.0)
-                && num(v, "/force_n").is_some_and(|f| f.abs() > 0.5)
+        .wait_typed(Duration::from_secs(15), |v| {
+            operator_status(v).filter(|s| {
+                s.t_s.is_some_and(|t| t >= 4.0) && s.force_n.is_some_and(|f| f.abs() > 0.5)
+            })
         })
         .unwrap();
     let max_force_before = op
         .all_lines()
         .iter()
-        .filter(|v| event(v) == "status")
-        .filter_map(|v| num(v, "/force_n"))
+        .filter_map(operator_status)
+        .filter_map(|s| s.force_n)
         .fold(0.0f64, |a, f| a.max(f.abs()));
     assert!(max_force_before > 0.0, "no force before the kill");
     let t_kill = robot.kill9();
     let lost = op
-        .wait_for(Duration::from_secs(2), |v| is_link(v, "Lost"))
+        .wait_typed(Duration::from_secs(2), |v| match operator_event(v)? {
+            OperatorEvent::Link(l) if l.state == LinkState::Lost => Some(l),
+            _ => None,
+        })
         .unwrap();
     let lost_after = t_kill.elapsed();
     let faded = op
-        .wait_for(Duration::from_secs(2), |v| event(v) == "status")
+        .wait_typed(Duration::from_secs(2), operator_status)
         .unwrap();
-    let faded_force = num(&faded, "/force_n").unwrap_or(f64::NAN);
+    let faded_force = faded.force_n.unwrap_or(f64::NAN);
     op.terminate().unwrap();
-    let sum = op.wait_event(STEP, "summary").unwrap();
+    let sum = op.wait_typed(STEP, operator_summary).unwrap();
     eprintln!(
         "FIGURES {name}: force at contact status t={:?} s: {:?} N (robot force {:?} N); \
          max |force| before kill {max_force_before:.3} N; Lost seen {:.0} ms after SIGKILL \
-         (force_n at Lost {:?}); next status force_n={faded_force} status={:?} robot={}; \
+         (force_n at Lost {:?}); next status force_n={faded_force} status={:?} robot={:?}; \
          summary max_force_n={:?} force_n={:?}",
-        num(&contact, "/t_s"),
-        num(&contact, "/force_n"),
-        num(&contact, "/robot/force_n"),
+        contact.t_s,
+        contact.force_n,
+        contact.robot.map(|r| r.force_n),
         lost_after.as_secs_f64() * 1e3,
-        lost.get("force_n"),
-        faded.get("force_status"),
-        faded["link"],
-        num(&sum, "/max_force_n"),
-        num(&sum, "/force_n"),
+        lost.force_n,
+        faded.force_status,
+        faded.link,
+        sum.max_force_n,
+        sum.force_n,
     );
     assert!(
         lost_after <= Duration::from_secs(1),
@@ -437,7 +468,7 @@ fn kill9_robot_fades_operator_force_and_reports_lost() {
     );
     assert!(
         faded_force == 0.0,
-        "force not faded to zero in the status after Lost: {faded}"
+        "force not faded to zero in the status after Lost: {faded:?}"
     );
 }
 
@@ -454,7 +485,7 @@ fn restart_operators() {
     let name = "restarts_operators";
     let port = free_port();
     let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let mut a = Station::operator(
         &format!("{name}-opA"),
         name,
@@ -463,19 +494,20 @@ fn restart_operators() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     a.terminate().unwrap();
     let stopping = robot
-        .wait_for(STEP, |v| is_safety_to(v, "Stopping"))
+        .wait_typed(STEP, |v| {
+            safety(v).filter(|s| s.to == SafetyState::Stopping)
+        })
         .unwrap();
     robot
-        .wait_for(STEP, |v| is_safety_to(v, "Holding"))
+        .wait_for(STEP, |v| is_safety_to(v, SafetyState::Holding))
         .unwrap();
     eprintln!(
-        "FIGURES {name}: A terminated -> Stopping reason={} command_age_ms={:?}",
-        str_of(&stopping, "reason"),
-        num(&stopping, "/command_age_ms")
+        "FIGURES {name}: A terminated -> Stopping reason={:?} command_age_ms={:?}",
+        stopping.reason, stopping.command_age_ms
     );
 
     let t_b = Instant::now();
@@ -495,38 +527,30 @@ fn restart_operators() {
     .unwrap();
     robot
         .wait_for(Duration::from_secs(5), |v| {
-            event(v) == "authority" && v.get("granted").and_then(Value::as_u64) == Some(102)
+            authority(v).is_some_and(|a| a.granted == Some(102))
         })
         .unwrap();
     let granted_b = t_b.elapsed();
     robot
-        .wait_for(Duration::from_secs(5), |v| is_link(v, "Healthy"))
+        .wait_for(Duration::from_secs(5), |v| is_link(v, LinkState::Healthy))
         .unwrap();
     let healthy_b = t_b.elapsed();
     // Latched: Healthy link, fresh commands, deadman held throughout: stays Holding.
     robot
         .expect_none(Duration::from_millis(2500), "safety transition", |v| {
-            event(v) == "safety"
+            safety(v).is_some()
         })
         .unwrap();
-    let last_status = robot
-        .all_lines()
-        .into_iter()
-        .rev()
-        .find(|v| event(v) == "status")
-        .unwrap();
-    assert_eq!(str_of(&last_status, "safety"), "Holding", "{last_status}");
-    assert_eq!(
-        num(&last_status, "/link/received").map(|r| r > 0.0),
-        Some(true)
-    );
+    let last_status = robot.last_typed(robot_status).unwrap();
+    assert_eq!(last_status.safety, SafetyState::Holding, "{last_status:?}");
+    assert!(last_status.link.received > 0, "{last_status:?}");
     eprintln!(
         "FIGURES {name}: B granted {:.0} ms after its start, robot link Healthy at {:.0} ms; \
-         stayed {} for 2.5 s (link {})",
+         stayed {:?} for 2.5 s (link {:?})",
         granted_b.as_secs_f64() * 1e3,
         healthy_b.as_secs_f64() * 1e3,
-        str_of(&last_status, "safety"),
-        last_status["link"]
+        last_status.safety,
+        last_status.link
     );
     b.terminate().unwrap();
 
@@ -543,20 +567,17 @@ fn restart_operators() {
         &["--intent", "hold", "--deadman", "3", "--session-id", "103"],
     )
     .unwrap();
-    let armed = robot
-        .wait_for(ARM_TIMEOUT, |v| event(v) == "safety")
-        .unwrap();
-    assert!(is_safety_to(&armed, "Armed"), "C did not re-arm: {armed}");
-    let grants: Vec<Value> = robot
-        .all_lines()
-        .into_iter()
-        .filter(|v| event(v) == "authority")
-        .collect();
+    let armed = robot.wait_typed(ARM_TIMEOUT, safety).unwrap();
+    assert!(
+        armed.to == SafetyState::Armed,
+        "C did not re-arm: {armed:?}"
+    );
+    let grants: Vec<AuthorityEvent> = robot.all_lines().iter().filter_map(authority).collect();
     eprintln!("FIGURES {name}: authority events {grants:?}");
     eprintln!(
-        "FIGURES {name}: C re-armed {:.0} ms after its start (from {})",
+        "FIGURES {name}: C re-armed {:.0} ms after its start (from {:?})",
         t_c.elapsed().as_secs_f64() * 1e3,
-        str_of(&armed, "from")
+        armed.from
     );
 }
 
@@ -566,7 +587,7 @@ fn restart_robot() {
     let name = "restarts_robot";
     let port = free_port();
     let mut r1 = Station::robot(&format!("{name}-robot1"), name, &tcp(port), &[]).unwrap();
-    r1.wait_event(STEP, "link").unwrap();
+    r1.wait_for(STEP, is_any_link).unwrap();
     let op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -574,43 +595,39 @@ fn restart_robot() {
         &["--intent", "sine"],
     )
     .unwrap();
-    r1.wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+    r1.wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     op.wait_for(STEP, |v| {
-        event(v) == "robot_safety" && str_of(v, "state") == "Armed"
+        robot_safety(v).is_some_and(|r| r.state == SafetyState::Armed)
     })
     .unwrap();
     let t_kill = r1.kill9();
-    op.wait_for(Duration::from_secs(2), |v| is_link(v, "Lost"))
+    op.wait_for(Duration::from_secs(2), |v| is_link(v, LinkState::Lost))
         .unwrap();
     let lost_ms = t_kill.elapsed().as_secs_f64() * 1e3;
     let t_r2 = Instant::now();
     let r2 = Station::robot(&format!("{name}-robot2"), name, &tcp(port), &[]).unwrap();
-    op.wait_for(Duration::from_secs(10), |v| is_link(v, "Healthy"))
+    op.wait_for(Duration::from_secs(10), |v| is_link(v, LinkState::Healthy))
         .unwrap();
     let healthy_ms = t_r2.elapsed().as_secs_f64() * 1e3;
-    r2.wait_for(Duration::from_secs(5), |v| is_link(v, "Healthy"))
+    r2.wait_for(Duration::from_secs(5), |v| is_link(v, LinkState::Healthy))
         .unwrap();
     r2.expect_none(Duration::from_millis(2500), "safety transition", |v| {
-        event(v) == "safety"
+        safety(v).is_some()
     })
     .unwrap();
-    let statuses: Vec<Value> = r2
-        .all_lines()
-        .into_iter()
-        .filter(|v| event(v) == "status")
-        .collect();
+    let statuses: Vec<_> = r2.all_lines().iter().filter_map(robot_status).collect();
     assert!(
-        statuses.iter().all(|v| str_of(v, "safety") == "Disarmed"),
+        statuses.iter().all(|s| s.safety == SafetyState::Disarmed),
         "new robot left Disarmed: {statuses:?}"
     );
     let last = statuses.last().unwrap();
-    assert!(num(last, "/link/received").unwrap_or(0.0) > 0.0, "{last}");
+    assert!(last.link.received > 0, "{last:?}");
     eprintln!(
         "FIGURES {name}: operator Lost {lost_ms:.0} ms after SIGKILL of the robot; \
          Healthy again {healthy_ms:.0} ms after the new robot started; new robot stayed \
-         Disarmed for 2.5 s ({} status lines, last link {})",
+         Disarmed for 2.5 s ({} status lines, last link {:?})",
         statuses.len(),
-        last["link"]
+        last.link
     );
 }

@@ -6,8 +6,12 @@
 
 use std::time::Duration;
 
+use teleop_common::msg::LinkReport;
 use teleop_common::telemetry::{Recording, read_recording, topics};
-use teleop_tests::harness::{Station, exclusive, free_port, is_safety_to, num, scratch_file};
+use teleop_tests::harness::{
+    SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to, operator_summary,
+    robot_status, scratch_file,
+};
 
 const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 const STEP: Duration = Duration::from_secs(3);
@@ -34,7 +38,7 @@ fn both_stations_record_a_run() {
         &["--record", &r_arg, "--no-tuner"],
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let mut op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -43,17 +47,19 @@ fn both_stations_record_a_run() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     op.wait_exit(Duration::from_secs(25)).unwrap();
-    let op_sum = op.wait_event(STEP, "summary").unwrap();
+    let op_sum = op.wait_typed(STEP, operator_summary).unwrap();
     robot.terminate().unwrap();
     let r = read_recording(&r_path).unwrap();
     let o = read_recording(&o_path).unwrap();
-    let sent = num(&op_sum, "/commands_sent").unwrap() as usize;
-    let armed_recorded = r.messages.iter().any(|m| {
-        m.topic == topics::ROBOT_EVENTS && m.value["event"] == "safety" && m.value["to"] == "Armed"
-    });
+    let sent = op_sum.commands_sent as usize;
+    // The robot's events topic carries the same events as its stdout.
+    let armed_recorded = r
+        .messages
+        .iter()
+        .any(|m| m.topic == topics::ROBOT_EVENTS && is_safety_to(&m.value, SafetyState::Armed));
     eprintln!(
         "FIGURES {name}: robot file {} B: {} messages ({} states, {} link, {} events), truncated {}; \
          operator file {} B: {} messages ({} commands of {sent} sent, {} trace, {} states, {} link, {} events), truncated {}",
@@ -82,7 +88,7 @@ fn both_stations_record_a_run() {
     // Nothing lost on a clean run: every command (sent, or skipped after a stall of the
     // publisher) and every tick's trace is recorded; the last command, the deadman released
     // after the last tick, is not a tick.
-    let superseded = num(&op_sum, "/commands_superseded").unwrap() as usize;
+    let superseded = op_sum.commands_superseded as usize;
     assert_eq!(count(&o, topics::OPERATOR_CMD), sent + superseded);
     assert_eq!(count(&o, topics::OPERATOR_TRACE), sent + superseded - 1);
     // The robot publishes a state per tick while the operator runs (5 s) and after it.
@@ -101,8 +107,9 @@ fn both_stations_record_a_run() {
             .rev()
             .find(|m| m.topic == topic)
             .unwrap();
-        let p99 = last.value["loop_late_p99_us"].as_f64().unwrap();
-        let max = last.value["loop_late_max_us"].as_f64().unwrap();
+        let report: LinkReport = serde_json::from_value(last.value.clone())
+            .unwrap_or_else(|e| panic!("{topic}: not a link report ({e}): {}", last.value));
+        let (p99, max) = (report.loop_late_p99_us, report.loop_late_max_us);
         eprintln!("FIGURES {name}: {topic}: loop lateness p99 {p99} us, max {max} us");
         assert!(p99 >= 1.0 && max >= 1.0, "{topic}: {}", last.value);
     }
@@ -124,7 +131,7 @@ fn a_killed_robot_loses_at_most_about_a_second() {
         &["--record", &r_arg, "--no-tuner"],
     )
     .unwrap();
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let mut op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -133,20 +140,14 @@ fn a_killed_robot_loses_at_most_about_a_second() {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     // Three more status lines (about 3 s of recording; whatever the safety state), then
     // SIGKILL.
     for _ in 0..3 {
-        robot.wait_for(STEP, |v| v["event"] == "status").unwrap();
+        robot.wait_for(STEP, |v| robot_status(v).is_some()).unwrap();
     }
-    let last_status_t_s = robot
-        .all_lines()
-        .iter()
-        .rev()
-        .find(|v| v["event"] == "status")
-        .and_then(|v| num(v, "/t_s"))
-        .unwrap();
+    let last_status_t_s = robot.last_typed(robot_status).map(|s| s.t_s).unwrap();
     let alive_s = robot.started.elapsed().as_secs_f64();
     robot.kill9();
     op.terminate().unwrap();

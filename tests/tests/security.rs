@@ -45,7 +45,8 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use teleop_common::keys::Keys;
 use teleop_tests::harness::{
-    self, Station, event, exclusive, free_port, is_link, is_safety_to, num, str_of,
+    self, LinkState, RobotEvent, SafetyState, Station, exclusive, free_port, is_any_link, is_link,
+    is_safety_to, operator_status, operator_summary, robot_event, robot_status,
 };
 use wait_timeout::ChildExt;
 use zenoh::liveliness::LivelinessToken;
@@ -970,7 +971,11 @@ fn spawn_operator(label: &str, cfg: &str, ep: &str, rig: &str, secs: &str) -> St
 fn taken(lines: &[Value]) -> Vec<Value> {
     lines
         .iter()
-        .filter(|v| is_link(v, "Healthy") || event(v) == "authority" || is_safety_to(v, "Armed"))
+        .filter(|v| {
+            is_link(v, LinkState::Healthy)
+                || matches!(robot_event(v), Some(RobotEvent::Authority(_)))
+                || is_safety_to(v, SafetyState::Armed)
+        })
         .cloned()
         .collect()
 }
@@ -979,24 +984,24 @@ fn taken(lines: &[Value]) -> Vec<Value> {
 /// operator then runs to its end. Returns the figures line.
 fn arms(robot: &mut Station, op: &mut Station, t0: Instant) -> String {
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_link(v, "Healthy"))
+        .wait_for(ARM_TIMEOUT, |v| is_link(v, LinkState::Healthy))
         .unwrap();
     let robot_healthy_s = t0.elapsed().as_secs_f64();
-    op.wait_for(ARM_TIMEOUT, |v| is_link(v, "Healthy")).unwrap();
+    op.wait_for(ARM_TIMEOUT, |v| is_link(v, LinkState::Healthy))
+        .unwrap();
     let op_healthy_s = t0.elapsed().as_secs_f64();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     let armed_s = t0.elapsed().as_secs_f64();
     op.wait_exit(Duration::from_secs(30)).unwrap();
-    let summary = op.wait_for(STEP, |v| event(v) == "summary").unwrap();
+    let summary = op.wait_typed(STEP, operator_summary).unwrap();
     robot.terminate().unwrap();
     format!(
         "robot link Healthy after {robot_healthy_s:.2} s, operator link Healthy after \
          {op_healthy_s:.2} s, robot Armed after {armed_s:.2} s (deadman pressed at 2 s); \
          operator RTT p50 {:?} us p99 {:?} us",
-        num(&summary, "/rtt_p50_us"),
-        num(&summary, "/rtt_p99_us"),
+        summary.rtt_p50_us, summary.rtt_p99_us,
     )
 }
 
@@ -1023,7 +1028,7 @@ fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(sec: Sec) {
         &as_identity(&op_text, "operator", "intruder"),
     );
     let mut robot = spawn_robot("sec-robot", &robot_cfg, "--listen", &ep, &keys.rig);
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
 
     // The intruder's identity does get a session with the robot station...
     let probe = open(
@@ -1069,7 +1074,7 @@ fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(sec: Sec) {
     let intruder_lines = intruder.all_lines();
     let intruder_healthy = intruder_lines
         .iter()
-        .filter(|v| is_link(v, "Healthy"))
+        .filter(|v| is_link(v, LinkState::Healthy))
         .count();
     assert_eq!(
         intruder_healthy, 0,
@@ -1077,12 +1082,10 @@ fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(sec: Sec) {
     );
     let intruder_states = intruder_lines
         .iter()
-        .filter(|v| event(v) == "status" && v.get("robot").is_some_and(|r| !r.is_null()))
+        .filter_map(operator_status)
+        .filter(|s| s.robot.is_some())
         .count();
-    let intruder_status = intruder_lines
-        .iter()
-        .filter(|v| event(v) == "status")
-        .count();
+    let intruder_status = intruder_lines.iter().filter_map(operator_status).count();
     assert!(
         intruder_status >= 3,
         "{name}: the intruder station did not run"
@@ -1091,15 +1094,17 @@ fn binaries_an_intruder_operator_cannot_reach_the_robot_over_mtls(sec: Sec) {
         intruder_states, 0,
         "{name}: the intruder received robot states"
     );
-    let robot_links: Vec<&str> = robot_lines
+    let robot_links: Vec<LinkState> = robot_lines
         .iter()
-        .filter(|v| event(v) == "link")
-        .map(|v| str_of(v, "state"))
+        .filter_map(|v| match robot_event(v)? {
+            RobotEvent::Link(l) => Some(l.state),
+            _ => None,
+        })
         .collect();
-    let robot_safety: Vec<&str> = robot_lines
+    let robot_safety: Vec<SafetyState> = robot_lines
         .iter()
-        .filter(|v| event(v) == "status")
-        .map(|v| str_of(v, "safety"))
+        .filter_map(robot_status)
+        .map(|s| s.safety)
         .collect();
     robot.terminate().unwrap();
     eprintln!(
@@ -1129,7 +1134,7 @@ fn binaries_link_up_over_mtls(sec: Sec) {
         &shipped(&sec.file("operator.json5"), certs),
     );
     let mut robot = spawn_robot("sec-robot", &robot_cfg, "--listen", &ep, rig);
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let t0 = Instant::now();
     let mut op = spawn_operator("sec-operator", &op_cfg, &ep, rig, "6");
     let figures = arms(&mut robot, &mut op, t0);
@@ -1166,7 +1171,7 @@ fn through_a_router(name: &str, rig: &str, secured: Option<Sec>) -> String {
     let robot_cfg = write_scratch("router-robot.json5", &robot_text);
     let op_cfg = write_scratch("router-operator.json5", &op_text);
     let mut robot = spawn_robot(&format!("{name}-robot"), &robot_cfg, "--connect", &ep, rig);
-    robot.wait_event(STEP, "link").unwrap();
+    robot.wait_for(STEP, is_any_link).unwrap();
     let t0 = Instant::now();
     let mut op = spawn_operator(&format!("{name}-operator"), &op_cfg, &ep, rig, "6");
     let figures = arms(&mut robot, &mut op, t0);

@@ -11,10 +11,15 @@
 use std::time::Duration;
 
 use nix::sys::signal::Signal;
-use serde_json::Value;
+use teleop_common::msg::Command;
+use teleop_common::schema::ShutdownOutcome;
+use teleop_common::schema::robot::RobotSummary;
+use teleop_common::shutdown::StopCause;
 use teleop_common::telemetry::{read_recording, topics};
 use teleop_tests::harness::{
-    Station, event, exclusive, exit_bounds, free_port, is_safety_to, num, scratch_file, str_of,
+    SafetyReason, SafetyState, ShutdownFigures, Station, exclusive, exit_bounds, free_port,
+    is_any_link, is_safety_to, operator_summary, robot_status, robot_summary, safety, scratch_file,
+    shutdown, stop_figures,
 };
 
 /// Arming: link Healthy 500 ms + the simulated operator's deadman press + Zenoh set-up.
@@ -54,7 +59,7 @@ fn armed_moving_searching(name: &str, robot_extra: &[&str]) -> (Station, Station
     let mut args = vec!["--config", &robot_file, "--tuner", &tuner_file];
     args.extend_from_slice(robot_extra);
     let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &args).unwrap();
-    robot.wait_event(ARM_TIMEOUT, "link").unwrap();
+    robot.wait_for(ARM_TIMEOUT, is_any_link).unwrap();
     let op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -63,21 +68,26 @@ fn armed_moving_searching(name: &str, robot_extra: &[&str]) -> (Station, Station
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     let mut last: Option<(f64, f64)> = None;
     // The sine moves at least MOVING_MPS for most of its 2 s period; the search starts with
     // the first full window (2 s).
     robot
         .wait_for(Duration::from_secs(20), |v| {
-            if event(v) != "status" || str_of(v, "safety") != "Armed" {
-                return false;
-            }
-            let (Some(t), Some(x)) = (num(v, "/t_s"), num(v, "/x_m")) else {
+            let Some(s) = robot_status(v) else {
                 return false;
             };
+            if s.safety != SafetyState::Armed {
+                return false;
+            }
+            // A position that was not finite is written as null and read back as NaN.
+            let (t, x) = (s.t_s, s.x_m);
+            if x.is_nan() {
+                return false;
+            }
             let prev = last.replace((t, x));
-            let searching = v.pointer("/tuner/searching").and_then(Value::as_bool) == Some(true);
+            let searching = s.tuner.is_some_and(|a| a.searching);
             prev.is_some_and(|(t0, x0)| t > t0 && ((x - x0) / (t - t0)).abs() > MOVING_MPS)
                 && searching
         })
@@ -85,18 +95,16 @@ fn armed_moving_searching(name: &str, robot_extra: &[&str]) -> (Station, Station
     (robot, op)
 }
 
-/// The robot's `shutdown` event and summary after it exited.
-fn shutdown_lines(robot: &Station) -> (Value, Value) {
-    let lines = robot.all_lines();
-    let find = |name: &str| {
-        lines
-            .iter()
-            .rev()
-            .find(|v| event(v) == name)
-            .cloned()
-            .unwrap_or_else(|| panic!("no {name} line\n{}", robot.context()))
-    };
-    (find("shutdown"), find("summary"))
+/// The robot's `shutdown` event (its figures and whether the valve was centred) and summary
+/// after it exited.
+fn shutdown_lines(robot: &Station) -> ((ShutdownFigures, bool), RobotSummary) {
+    let sd = robot
+        .last_typed(shutdown)
+        .unwrap_or_else(|| panic!("no shutdown line\n{}", robot.context()));
+    let sum = robot
+        .last_typed(robot_summary)
+        .unwrap_or_else(|| panic!("no summary line\n{}", robot.context()));
+    (sd, sum)
 }
 
 /// SIGTERM or SIGINT to an armed, moving, searching robot: a controlled stop, the valve
@@ -114,32 +122,35 @@ fn robot_stop_request(name: &str, sig: Signal) {
     let lines = robot.all_lines();
     let stopping = lines
         .iter()
-        .find(|v| is_safety_to(v, "Stopping"))
+        .filter_map(safety)
+        .find(|s| s.to == SafetyState::Stopping)
         .unwrap_or_else(|| panic!("no stop\n{}", robot.context()));
-    assert_eq!(str_of(stopping, "reason"), "ShutdownStop", "{stopping}");
-    assert_eq!(str_of(stopping, "from"), "Armed", "{stopping}");
+    assert_eq!(stopping.reason, SafetyReason::ShutdownStop, "{stopping:?}");
+    assert_eq!(stopping.from, SafetyState::Armed, "{stopping:?}");
     let holding = lines
         .iter()
-        .find(|v| is_safety_to(v, "Holding"))
+        .filter_map(safety)
+        .find(|s| s.to == SafetyState::Holding)
         .unwrap_or_else(|| panic!("no hold\n{}", robot.context()));
-    assert_eq!(str_of(holding, "reason"), "ShutdownStop");
+    assert_eq!(holding.reason, SafetyReason::ShutdownStop);
     let (sd, sum) = shutdown_lines(&robot);
-    let f = &sd["figures"];
-    assert_eq!(f["outcome"], "controlled", "{sd}");
+    let (f, valve_centred) = sd;
+    assert_eq!(f.outcome, ShutdownOutcome::Controlled, "{sd:?}");
     assert_eq!(
-        f["cause"],
+        f.cause,
         if sig == Signal::SIGTERM {
-            "sigterm"
+            StopCause::Sigterm
         } else {
-            "sigint"
+            StopCause::Sigint
         }
     );
-    assert_eq!(sd["valve_centred"], true, "{sd}");
-    assert_eq!(f["state_at_request"], "Armed");
-    let v_mps = num(f, "/v_at_request_mps").unwrap();
-    assert!(v_mps.abs() > MOVING_MPS * 0.5, "not moving: {sd}");
-    let standstill_ms = num(f, "/standstill_ms").unwrap();
-    let stop_ms = num(f, "/stop_ms").unwrap();
+    assert!(valve_centred, "{sd:?}");
+    assert_eq!(f.state_at_request, SafetyState::Armed);
+    let v_mps = f.v_at_request_mps;
+    assert!(!v_mps.is_nan(), "no velocity at the request: {sd:?}");
+    assert!(v_mps.abs() > MOVING_MPS * 0.5, "not moving: {sd:?}");
+    let standstill_ms = f.standstill_ms.unwrap();
+    let stop_ms = f.stop_ms;
     assert!(
         standstill_ms <= STANDSTILL_MS,
         "standstill {standstill_ms} ms"
@@ -147,11 +158,11 @@ fn robot_stop_request(name: &str, sig: Signal) {
     assert!(stop_ms <= bounds.robot_stop.as_secs_f64() * 1e3);
     // The search was running (the status said so) and the exit did not wait for it: it was
     // cancelled, or (at SCHED_IDLE on a busy machine it may get no CPU) left to the exit.
-    let cancelled = num(&sum, "/searches_cancelled").unwrap_or(0.0) >= 1.0;
-    let left_behind = sum["searches"].is_null();
-    assert!(cancelled || left_behind, "{sum}");
-    assert_eq!(sum["valve_centred"], true);
-    let teardown_ms = num(&sum, "/teardown_ms").unwrap();
+    let cancelled = sum.searches_cancelled.unwrap_or(0) >= 1;
+    let left_behind = sum.searches.is_none();
+    assert!(cancelled || left_behind, "{sum:?}");
+    assert!(sum.valve_centred);
+    let teardown_ms = sum.teardown_ms;
     eprintln!(
         "FIGURES {name}: {sig} at {:.1} mm/s -> standstill {standstill_ms:.0} ms, valve centred {stop_ms:.0} ms, \
          teardown {teardown_ms:.1} ms, exit {exit_ms:.0} ms after the signal; search {}",
@@ -192,7 +203,9 @@ fn a_second_signal_during_the_stop_centres_the_valve_at_once() {
     // The second request comes during the stop (about 200 ms long): wait for the stop to
     // have begun, then signal again.
     robot
-        .wait_for(Duration::from_secs(2), |v| is_safety_to(v, "Stopping"))
+        .wait_for(Duration::from_secs(2), |v| {
+            is_safety_to(v, SafetyState::Stopping)
+        })
         .unwrap();
     robot.signal(Signal::SIGTERM).unwrap();
     let status = robot
@@ -201,14 +214,14 @@ fn a_second_signal_during_the_stop_centres_the_valve_at_once() {
     let exit_ms = sent.elapsed().as_secs_f64() * 1e3;
     assert!(status.success());
     let (sd, _) = shutdown_lines(&robot);
-    let f = &sd["figures"];
+    let (f, valve_centred) = sd;
     eprintln!(
         "FIGURES {name}: valve centred after {} ms, exit {exit_ms:.0} ms",
-        f["stop_ms"]
+        f.stop_ms
     );
-    assert_eq!(f["requests"], 2, "{sd}");
-    assert_eq!(f["outcome"], "forced", "{sd}");
-    assert_eq!(sd["valve_centred"], true);
+    assert_eq!(f.requests, 2, "{sd:?}");
+    assert_eq!(f.outcome, ShutdownOutcome::Forced, "{sd:?}");
+    assert!(valve_centred);
     op.terminate().unwrap();
 }
 
@@ -221,7 +234,7 @@ fn operator_stop_request(name: &str, sig: Signal) {
     let port = free_port();
     let mut robot =
         Station::robot(&format!("{name}-robot"), name, &tcp(port), &["--no-tuner"]).unwrap();
-    robot.wait_event(ARM_TIMEOUT, "link").unwrap();
+    robot.wait_for(ARM_TIMEOUT, is_any_link).unwrap();
     let mut op = Station::operator(
         &format!("{name}-operator"),
         name,
@@ -230,12 +243,12 @@ fn operator_stop_request(name: &str, sig: Signal) {
     )
     .unwrap();
     robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, "Armed"))
+        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
         .unwrap();
     // Into the sine (it starts after the intent's first second).
     robot
         .wait_for(Duration::from_secs(10), |v| {
-            event(v) == "status" && num(v, "/t_s").is_some_and(|t| t > 3.0)
+            robot_status(v).is_some_and(|s| s.t_s > 3.0)
         })
         .unwrap();
     let sent = op.signal(sig).unwrap();
@@ -247,14 +260,19 @@ fn operator_stop_request(name: &str, sig: Signal) {
     // Its summary line, and the robot stopped because the operator let go.
     op.all_lines()
         .iter()
-        .find(|v| event(v) == "summary")
+        .find_map(operator_summary)
         .unwrap_or_else(|| panic!("no summary\n{}", op.context()));
     let stop = robot
-        .wait_for(Duration::from_secs(2), |v| is_safety_to(v, "Stopping"))
+        .wait_typed(Duration::from_secs(2), |v| {
+            safety(v).filter(|s| s.to == SafetyState::Stopping)
+        })
         .unwrap();
-    assert_eq!(str_of(&stop, "reason"), "OperatorStop", "{stop}");
-    let figures = robot.wait_event(Duration::from_secs(2), "stop").unwrap();
-    let standstill_ms = num(&figures, "/figures/standstill_ms").unwrap();
+    assert_eq!(stop.reason, SafetyReason::OperatorStop, "{stop:?}");
+    let figures = robot
+        .wait_typed(Duration::from_secs(2), stop_figures)
+        .unwrap();
+    let standstill_ms = figures.standstill_ms;
+    assert!(!standstill_ms.is_nan(), "no standstill figure: {figures:?}");
     // The recording is finished (footer written), its last command releases the deadman.
     let r = read_recording(&rec).unwrap();
     assert!(!r.info.truncated, "operator recording not finished");
@@ -264,8 +282,9 @@ fn operator_stop_request(name: &str, sig: Signal) {
         .rev()
         .find(|m| m.topic == topics::OPERATOR_CMD)
         .unwrap();
-    let deadman = find_key(&last_cmd.value, "deadman");
-    assert_eq!(deadman, Some(&Value::Bool(false)), "{}", last_cmd.value);
+    let cmd: Command = serde_json::from_value(last_cmd.value.clone())
+        .unwrap_or_else(|e| panic!("not a command ({e}): {}", last_cmd.value));
+    assert!(!cmd.deadman, "{}", last_cmd.value);
     eprintln!(
         "FIGURES {name}: {sig}: operator exit {exit_ms:.0} ms after the signal; robot OperatorStop, standstill {standstill_ms:.0} ms"
     );
@@ -280,17 +299,6 @@ fn operator_stop_request(name: &str, sig: Signal) {
         "standstill {standstill_ms} ms"
     );
     robot.terminate().unwrap();
-}
-
-/// The first value of `key` anywhere in `v`.
-fn find_key<'a>(v: &'a Value, key: &str) -> Option<&'a Value> {
-    match v {
-        Value::Object(m) => m
-            .get(key)
-            .or_else(|| m.values().find_map(|x| find_key(x, key))),
-        Value::Array(a) => a.iter().find_map(|x| find_key(x, key)),
-        _ => None,
-    }
 }
 
 #[test]

@@ -59,9 +59,9 @@
 //!
 //! "Continuously" is judged at the `poll` calls: the caller polls every tick.
 
+use crate::config::{Invalid, Validate, non_negative, positive};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 /// Largest accepted `loss_window` (messages); bounds the monitor's memory.
 pub const MAX_LOSS_WINDOW: usize = 1_000_000;
@@ -111,51 +111,39 @@ impl Default for MonitorConfig {
     }
 }
 
-/// A [`MonitorConfig`] field that is out of range.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("monitor config: `{field}` {reason}")]
-pub struct MonitorConfigError {
-    /// Name of the offending field, as spelled in the config file.
-    pub field: &'static str,
-    /// What is wrong with it.
-    pub reason: &'static str,
-}
-
-fn positive_finite(v: f64) -> bool {
-    v.is_finite() && v > 0.0
-}
-
-impl MonitorConfig {
+impl Validate for MonitorConfig {
     /// Checks every field; the error names the first field out of range.
     ///
     /// Times and RTT/jitter thresholds must be finite and > 0, `degraded_loss_frac` in
     /// (0, 1], `hysteresis_frac` in [0, 1), `loss_window` in 1..=[`MAX_LOSS_WINDOW`].
-    pub fn validate(&self) -> Result<(), MonitorConfigError> {
-        let err = |field, reason| Err(MonitorConfigError { field, reason });
-        if !positive_finite(self.degraded_rtt_ms) {
-            return err("degraded_rtt_ms", "must be finite and > 0");
-        }
-        if !positive_finite(self.degraded_jitter_ms) {
-            return err("degraded_jitter_ms", "must be finite and > 0");
-        }
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("degraded_rtt_ms", self.degraded_rtt_ms)?;
+        positive("degraded_jitter_ms", self.degraded_jitter_ms)?;
         if !(self.degraded_loss_frac > 0.0 && self.degraded_loss_frac <= 1.0) {
-            return err("degraded_loss_frac", "must be in (0, 1]");
+            return Err(Invalid::new(
+                "degraded_loss_frac",
+                format!("must be in (0, 1], got {}", self.degraded_loss_frac),
+            ));
         }
-        if !positive_finite(self.lost_stale_ms) {
-            return err("lost_stale_ms", "must be finite and > 0");
-        }
-        if !(self.recover_ms.is_finite() && self.recover_ms >= 0.0) {
-            return err("recover_ms", "must be finite and >= 0");
-        }
+        positive("lost_stale_ms", self.lost_stale_ms)?;
+        non_negative("recover_ms", self.recover_ms)?;
         if !(self.hysteresis_frac >= 0.0 && self.hysteresis_frac < 1.0) {
-            return err("hysteresis_frac", "must be in [0, 1)");
+            return Err(Invalid::new(
+                "hysteresis_frac",
+                format!("must be in [0, 1), got {}", self.hysteresis_frac),
+            ));
         }
         if self.loss_window == 0 || self.loss_window > MAX_LOSS_WINDOW {
-            return err("loss_window", "must be in 1..=1000000");
+            return Err(Invalid::new(
+                "loss_window",
+                format!("must be in 1..={MAX_LOSS_WINDOW}, got {}", self.loss_window),
+            ));
         }
         Ok(())
     }
+}
 
+impl MonitorConfig {
     /// A copy where every invalid field is replaced by its default (never panics).
     fn sanitized(&self) -> Self {
         let d = Self::default();
@@ -163,7 +151,7 @@ impl MonitorConfig {
         macro_rules! fix {
             ($field:ident) => {
                 if let Err(e) = c.validate() {
-                    if e.field == stringify!($field) {
+                    if e.key == stringify!($field) {
                         c.$field = d.$field;
                     }
                 }
@@ -692,17 +680,17 @@ mod tests {
             hysteresis_frac: 1.5,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().field, "hysteresis_frac");
+        assert_eq!(c.validate().unwrap_err().key, "hysteresis_frac");
         let c = MonitorConfig {
             loss_window: 0,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().field, "loss_window");
+        assert_eq!(c.validate().unwrap_err().key, "loss_window");
         let c = MonitorConfig {
             lost_stale_ms: f64::NAN,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().field, "lost_stale_ms");
+        assert_eq!(c.validate().unwrap_err().key, "lost_stale_ms");
         // Invalid configs are sanitized, not panicked on.
         let m = LinkMonitor::new(MonitorConfig {
             loss_window: 0,

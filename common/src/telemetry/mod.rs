@@ -68,6 +68,9 @@ pub mod topics {
     /// The tuner's trace of each judged window: reference, rig and shadow positions, the
     /// search's convergence (robot only; recorded, never sent).
     pub const ROBOT_SHADOW: &str = "/robot/shadow";
+    /// Each judged window as the tuner's search saw it, to replay the search offline
+    /// ([`crate::schema::JudgedWindow`]; robot only; recorded, never sent).
+    pub const ROBOT_WINDOW: &str = "/robot/window";
     /// The robot's [`crate::msg::Event`]s (safety transitions, authority, notes).
     pub const ROBOT_EVENTS: &str = "/robot/events";
     /// The operator's [`crate::msg::Event`]s.

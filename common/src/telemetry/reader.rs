@@ -33,6 +33,9 @@ pub struct RecordingInfo {
     pub start_ns: Option<u64>,
     /// [`FORMAT_VERSION`] of the writer, from that record.
     pub format_version: Option<u32>,
+    /// The record schema's version ([`crate::schema::SCHEMA_VERSION`]) of the writer, from
+    /// that record (None: written before the schema had a version, i.e. version 1).
+    pub schema_version: Option<u32>,
     /// Every metadata record, in file order: (name, key → value).
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
     /// The file does not end with its footer and magic (a crash, or damage): the messages are
@@ -206,6 +209,10 @@ fn scan(
                             info.format_version = m
                                 .metadata
                                 .get("format_version")
+                                .and_then(|s| s.parse().ok());
+                            info.schema_version = m
+                                .metadata
+                                .get(crate::schema::SCHEMA_METADATA_KEY)
                                 .and_then(|s| s.parse().ok());
                         }
                         info.metadata.push((m.name, m.metadata));

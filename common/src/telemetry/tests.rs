@@ -170,6 +170,7 @@ fn round_trip_of_several_topics() {
     assert_eq!(r.info.station.as_deref(), Some("robot"));
     assert_eq!(r.info.start_ns, Some(5));
     assert_eq!(r.info.format_version, Some(FORMAT_VERSION));
+    assert_eq!(r.info.schema_version, Some(crate::schema::SCHEMA_VERSION));
     assert_eq!(r.messages.len() as u64, expected);
     assert_eq!(r.info.messages, expected);
     assert!(r.messages.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));

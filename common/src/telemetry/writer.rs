@@ -105,6 +105,10 @@ pub struct RecorderOptions {
     /// Target uncompressed chunk size (bytes); a chunk is also closed at each flush. Default
     /// [`DEFAULT_CHUNK_SIZE`].
     pub chunk_size: u64,
+    /// The record schema version written into the metadata (default
+    /// [`crate::schema::SCHEMA_VERSION`]; `None` writes none, as recordings made before the
+    /// schema had a version: for tests of the readers).
+    pub schema_version: Option<u32>,
 }
 
 impl Default for RecorderOptions {
@@ -113,6 +117,7 @@ impl Default for RecorderOptions {
             flush_period_ns: DEFAULT_FLUSH_PERIOD_NS,
             sync: true,
             chunk_size: DEFAULT_CHUNK_SIZE,
+            schema_version: Some(crate::schema::SCHEMA_VERSION),
         }
     }
 }
@@ -215,14 +220,18 @@ impl Recorder {
             Ok(w) => w,
             Err(e) => return Err(rec.fail(e)),
         };
+        let mut fields = BTreeMap::from([
+            ("station".to_owned(), station.to_owned()),
+            ("start_ns".to_owned(), now_ns.to_string()),
+            ("format_version".to_owned(), FORMAT_VERSION.to_string()),
+            ("message_encoding".to_owned(), "json".to_owned()),
+        ]);
+        if let Some(v) = rec.options.schema_version {
+            fields.insert(crate::schema::SCHEMA_METADATA_KEY.to_owned(), v.to_string());
+        }
         let metadata = mcap::records::Metadata {
             name: METADATA_NAME.to_owned(),
-            metadata: BTreeMap::from([
-                ("station".to_owned(), station.to_owned()),
-                ("start_ns".to_owned(), now_ns.to_string()),
-                ("format_version".to_owned(), FORMAT_VERSION.to_string()),
-                ("message_encoding".to_owned(), "json".to_owned()),
-            ]),
+            metadata: fields,
         };
         if let Err(e) = writer.write_metadata(&metadata) {
             return Err(rec.fail(e));

@@ -7,6 +7,8 @@
 pub mod hd;
 pub mod sim;
 
+use teleop_common::config::Invalid;
+
 /// Button bit of the stylus's first (primary) button, as `HD_DEVICE_BUTTON_1`.
 pub const BUTTON_1: u32 = 1 << 0;
 /// Button bit of the stylus's second button, as `HD_DEVICE_BUTTON_2`.
@@ -84,7 +86,12 @@ pub enum DeviceError {
     Stopped(String),
     /// Bad settings.
     #[error("haptic device settings: {0}")]
-    Config(String),
+    Config(Invalid),
+    /// One process opens one HD device at a time (the HD scheduler is process-wide).
+    #[error(
+        "an HD device is already open in this process (the HD scheduler is process-wide; drop it first)"
+    )]
+    AlreadyOpen,
 }
 
 /// A haptic device: the operator loop reads it and commands a force once per tick.

@@ -8,7 +8,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::codec::DecodeStats;
 use teleop_common::link::monitor::{LinkMonitor, LinkStats};
@@ -18,10 +17,15 @@ use teleop_common::link::slot::SlotWriter;
 use teleop_common::msg::{
     LinkState, Message, RobotState, SafetyState, Station, SwitchOutcome, TuningReport,
 };
+use teleop_common::schema::operator::{
+    OperatorLinkEvent, OperatorLinkFigures, OperatorStatus, OperatorSummary, PassivityFigures,
+    RobotSafetyEvent, RobotSeen, TrackingFigures,
+};
+use teleop_common::schema::{OperatorEvent, RecordingHealth, SCHEMA_VERSION};
 use teleop_common::shutdown::StopRequests;
 use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
-use super::trace::{Trace, opt, trace_json};
+use super::trace::{Trace, opt, trace_row};
 use crate::tick::OpSample;
 use crate::ui::UiView;
 
@@ -200,7 +204,15 @@ pub(super) fn spawn(p: IoParts) -> std::io::Result<JoinHandle<()>> {
 
 impl Io {
     /// An event line: recorded, and on stdout when headless.
-    fn event(&self, v: &serde_json::Value) {
+    fn event(&self, event: &OperatorEvent) {
+        let v = match serde_json::to_value(event) {
+            Ok(v) => v,
+            Err(e) => {
+                tracing::warn!("event not written: {e}");
+                return;
+            }
+        };
+        let v = &v;
         if let Some(r) = self.p.rec.as_ref() {
             r.send(RecItem::Json {
                 topic: topics::OPERATOR_EVENTS,
@@ -269,11 +281,14 @@ impl Io {
                 t.row(&s);
             }
             if let Some(r) = self.p.rec.as_ref() {
-                r.send(RecItem::Json {
-                    topic: topics::OPERATOR_TRACE,
-                    t_ns: built_ns,
-                    value: trace_json(&s),
-                });
+                match serde_json::to_value(trace_row(&s)) {
+                    Ok(value) => r.send(RecItem::Json {
+                        topic: topics::OPERATOR_TRACE,
+                        t_ns: built_ns,
+                        value,
+                    }),
+                    Err(e) => tracing::warn!("trace row not recorded: {e}"),
+                }
             }
             self.max_force = self.max_force.max(s.force_hand_n.abs());
             if s.pc.damping_n_s_per_m > 0.0 {
@@ -308,7 +323,11 @@ impl Io {
             self.tracking.max_abs = self.tracking.max_abs.max(e.abs());
         }
         if self.last_safety != Some(st.safety) {
-            self.event(&json!({"event": "robot_safety", "t_s": s.t_s, "state": format!("{:?}", st.safety), "reason": format!("{:?}", st.safety_reason)}));
+            self.event(&OperatorEvent::RobotSafety(RobotSafetyEvent {
+                t_s: s.t_s,
+                state: st.safety,
+                reason: st.safety_reason,
+            }));
             self.note(format!(
                 "{:.1} s robot {:?} ({:?})",
                 s.t_s, st.safety, st.safety_reason
@@ -344,10 +363,11 @@ impl Io {
         let ok = st.state != LinkState::Lost && alive;
         self.p.link_ok.store(ok, Ordering::Release);
         if self.last_link != Some(st.state) {
-            self.event(
-                &json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state),
-                               "force_n": self.newest.map(|s| s.force_hand_n)}),
-            );
+            self.event(&OperatorEvent::Link(OperatorLinkEvent {
+                t_s: now_s,
+                state: st.state,
+                force_n: self.newest.map(|s| s.force_hand_n),
+            }));
             self.note(format!("{now_s:.1} s link {:?}", st.state));
             tracing::info!(state = ?st.state, "operator-side link state");
             self.last_link = Some(st.state);
@@ -438,18 +458,37 @@ impl Io {
     fn status(&self, st: &LinkStats) {
         let newest = self.newest;
         let rs = newest.and_then(|s| s.state);
-        self.event(&json!({
-            "event": "status", "t_s": newest.map(|s| s.t_s),
-            "link": {"state": format!("{:?}", st.state), "rtt_p50_us": st.rtt_p50_us, "rtt_p99_us": st.rtt_p99_us,
-                     "rtt_p999_us": st.rtt_p999_us, "loss_frac": st.loss_frac, "received": st.received, "lost": st.lost,
-                     "stale_ms": opt(st.stale_ms)},
-            "device_m": newest.map(|s| s.sp.device_m),
-            "setpoint_m": newest.map(|s| s.cmd.setpoint_pos_m), "deadman": newest.map(|s| s.cmd.deadman),
-            "clutch": newest.map(|s| s.sp.clutch), "device_fault": newest.map(|s| s.device_fault),
-            "robot": rs.map(|(s, _)| json!({"pos_m": s.pos_m, "safety": format!("{:?}", s.safety), "reason": format!("{:?}", s.safety_reason), "force_n": s.force_n, "gains": s.gains})),
-            "force_n": newest.map(|s| s.force_hand_n), "force_status": newest.map(|s| format!("{:?}", s.force.status)),
-            "passivity": newest.map(|s| json!({"damping_n_s_per_m": s.pc.damping_n_s_per_m, "energy_j": s.pc.energy_j})),
-        }));
+        self.event(&OperatorEvent::Status(Box::new(OperatorStatus {
+            t_s: newest.map(|s| s.t_s),
+            link: OperatorLinkFigures {
+                state: st.state,
+                rtt_p50_us: st.rtt_p50_us,
+                rtt_p99_us: st.rtt_p99_us,
+                rtt_p999_us: st.rtt_p999_us,
+                loss_frac: st.loss_frac,
+                received: st.received,
+                lost: st.lost,
+                stale_ms: opt(st.stale_ms),
+            },
+            device_m: newest.map(|s| s.sp.device_m),
+            setpoint_m: newest.map(|s| s.cmd.setpoint_pos_m),
+            deadman: newest.map(|s| s.cmd.deadman),
+            clutch: newest.map(|s| s.sp.clutch),
+            device_fault: newest.map(|s| s.device_fault),
+            robot: rs.map(|(s, _)| RobotSeen {
+                pos_m: s.pos_m,
+                safety: s.safety,
+                reason: s.safety_reason,
+                force_n: s.force_n,
+                gains: s.gains,
+            }),
+            force_n: newest.map(|s| s.force_hand_n),
+            force_status: newest.map(|s| format!("{:?}", s.force.status)),
+            passivity: newest.map(|s| PassivityFigures {
+                damping_n_s_per_m: s.pc.damping_n_s_per_m,
+                energy_j: s.pc.energy_j,
+            }),
+        })));
         tracing::info!(
             link = ?st.state, rtt_p50_us = st.rtt_p50_us, rtt_p99_us = st.rtt_p99_us, loss = st.loss_frac,
             robot = ?rs.map(|(s, _)| s.safety), force_n = newest.map(|s| s.force_hand_n), "status"
@@ -478,25 +517,42 @@ impl Io {
         };
         let f = &self.p.figures;
         let handoff = self.handoff_us.as_ref().filter(|h| !h.is_empty());
-        let summary = json!({
-            "event": "summary", "station": "operator", "commands_sent": self.sent, "commands_superseded": self.superseded, "publish_errors": self.errors,
-            "rtt_p50_us": st.map(|s| s.rtt_p50_us), "rtt_p99_us": st.map(|s| s.rtt_p99_us), "rtt_p999_us": st.map(|s| s.rtt_p999_us),
-            "rtt_total_p50_us": rtt_total.map(|t| t.0), "rtt_total_p99_us": rtt_total.map(|t| t.1),
-            "handoff_p50_us": handoff.map(|h| h.value_at_quantile(0.5)),
-            "handoff_p99_us": handoff.map(|h| h.value_at_quantile(0.99)),
-            "loss_frac": st.map(|s| s.loss_frac), "received": st.map(|s| s.received), "lost": st.map(|s| s.lost),
-            "link": st.map(|s| format!("{:?}", s.state)),
-            "tracking": {"samples": tracking.n, "rms_m": opt(rms), "max_abs_m": tracking.max_abs},
-            "force_n": self.newest.map(|s| s.force_hand_n), "max_force_n": self.max_force,
-            "passivity_active_ticks": self.pc_active_ticks,
-            "passivity_energy_j": self.newest.map(|s| s.pc.energy_j),
-            "loop_overruns": f.overruns.load(Ordering::Acquire),
-            "loop_longest_late_ms": f.longest_late_us.load(Ordering::Acquire) as f64 * 1e-3,
-            "loop_realtime": f.realtime.load(Ordering::Acquire),
-            "recording": self.p.rec.as_ref().map(|r| json!({"failed": r.failed(), "dropped": r.dropped()})),
-        });
+        let summary = OperatorEvent::Summary(Box::new(OperatorSummary {
+            station: "operator".into(),
+            schema_version: SCHEMA_VERSION,
+            commands_sent: self.sent,
+            commands_superseded: self.superseded,
+            publish_errors: self.errors,
+            rtt_p50_us: st.map(|s| s.rtt_p50_us),
+            rtt_p99_us: st.map(|s| s.rtt_p99_us),
+            rtt_p999_us: st.map(|s| s.rtt_p999_us),
+            rtt_total_p50_us: rtt_total.map(|t| t.0),
+            rtt_total_p99_us: rtt_total.map(|t| t.1),
+            handoff_p50_us: handoff.map(|h| h.value_at_quantile(0.5)),
+            handoff_p99_us: handoff.map(|h| h.value_at_quantile(0.99)),
+            loss_frac: st.map(|s| s.loss_frac),
+            received: st.map(|s| s.received),
+            lost: st.map(|s| s.lost),
+            link: st.map(|s| s.state),
+            tracking: TrackingFigures {
+                samples: tracking.n,
+                rms_m: opt(rms),
+                max_abs_m: tracking.max_abs,
+            },
+            force_n: self.newest.map(|s| s.force_hand_n),
+            max_force_n: self.max_force,
+            passivity_active_ticks: self.pc_active_ticks,
+            passivity_energy_j: self.newest.map(|s| s.pc.energy_j),
+            loop_overruns: f.overruns.load(Ordering::Acquire),
+            loop_longest_late_ms: f.longest_late_us.load(Ordering::Acquire) as f64 * 1e-3,
+            loop_realtime: f.realtime.load(Ordering::Acquire),
+            recording: self.p.rec.as_ref().map(|r| RecordingHealth {
+                failed: r.failed(),
+                dropped: r.dropped(),
+            }),
+        }));
         if !self.p.headless {
-            tracing::info!(%summary, "operator summary");
+            tracing::info!(?summary, "operator summary");
         }
         self.event(&summary);
     }

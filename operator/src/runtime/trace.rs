@@ -4,13 +4,13 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use serde_json::json;
+use teleop_common::schema::TraceRow;
 
 use super::OperatorError;
 use crate::tick::OpSample;
 
 /// The header of the per-tick trace (`--trace-csv`).
-pub const TRACE_HEADER: &str = "t_s,device_m,setpoint_m,deadman,clutch,enabled,robot_pos_m,robot_force_n,robot_safety,state_age_ms,force_target_n,force_hand_n,force_status,pc_damping_n_s_per_m,pc_energy_j,link_ok";
+pub const TRACE_HEADER: &str = TraceRow::CSV_HEADER;
 
 /// `Some(v)` if finite (JSON has no NaN or ∞).
 pub(super) fn opt(v: f64) -> Option<f64> {
@@ -44,30 +44,7 @@ impl Trace {
     /// One row.
     pub(super) fn row(&mut self, s: &OpSample) {
         let Some(out) = self.out.as_mut() else { return };
-        let (pos, force, safety) = match s.state {
-            Some((st, _)) => (st.pos_m, st.force_n, format!("{:?}", st.safety)),
-            None => (f64::NAN, f64::NAN, String::new()),
-        };
-        let r = writeln!(
-            out,
-            "{:.3},{:.7},{:.7},{},{},{},{:.7},{:.4},{},{:.3},{:.5},{:.5},{:?},{:.3},{:.6},{}",
-            s.t_s,
-            s.sp.device_m,
-            s.cmd.setpoint_pos_m,
-            u8::from(s.cmd.deadman),
-            u8::from(s.sp.clutch),
-            u8::from(s.enabled),
-            pos,
-            force,
-            safety,
-            s.state_age_s * 1e3,
-            s.force_target_n,
-            s.force_hand_n,
-            s.force.status,
-            s.pc.damping_n_s_per_m,
-            s.pc.energy_j,
-            u8::from(s.link_ok),
-        );
+        let r = trace_row(s).write_csv(out);
         self.rows += 1;
         let r = r.and_then(|()| {
             if self.rows.is_multiple_of(1000) {
@@ -92,18 +69,25 @@ impl Trace {
     }
 }
 
-/// The per-tick trace as JSON (the same fields as the trace CSV).
-pub(super) fn trace_json(s: &OpSample) -> serde_json::Value {
+/// The trace row of a tick (recorded as JSON, written as CSV).
+pub(super) fn trace_row(s: &OpSample) -> TraceRow {
     let st = s.state.map(|(st, _)| st);
-    json!({
-        "t_s": s.t_s, "device_m": s.sp.device_m, "setpoint_m": s.cmd.setpoint_pos_m,
-        "deadman": s.cmd.deadman, "clutch": s.sp.clutch, "enabled": s.enabled,
-        "robot_pos_m": st.map(|x| x.pos_m), "robot_force_n": st.map(|x| x.force_n),
-        "robot_safety": st.map(|x| format!("{:?}", x.safety)),
-        "state_age_ms": opt(s.state_age_s * 1e3),
-        "force_target_n": opt(s.force_target_n), "force_hand_n": s.force_hand_n,
-        "force_status": format!("{:?}", s.force.status),
-        "pc_damping_n_s_per_m": s.pc.damping_n_s_per_m, "pc_energy_j": s.pc.energy_j,
-        "link_ok": s.link_ok,
-    })
+    TraceRow {
+        t_s: s.t_s,
+        device_m: s.sp.device_m,
+        setpoint_m: s.cmd.setpoint_pos_m,
+        deadman: s.cmd.deadman,
+        clutch: s.sp.clutch,
+        enabled: s.enabled,
+        robot_pos_m: st.map_or(f64::NAN, |x| x.pos_m),
+        robot_force_n: st.map_or(f64::NAN, |x| x.force_n),
+        robot_safety: st.map(|x| x.safety),
+        state_age_ms: s.state_age_s * 1e3,
+        force_target_n: s.force_target_n,
+        force_hand_n: s.force_hand_n,
+        force_status: format!("{:?}", s.force.status),
+        pc_damping_n_s_per_m: s.pc.damping_n_s_per_m,
+        pc_energy_j: s.pc.energy_j,
+        link_ok: s.link_ok,
+    }
 }

@@ -98,7 +98,7 @@ mod tests {
     #[test]
     fn on_time_ticks_give_the_wall_clock_age() {
         let mut a = CommandAge::new(P, 0.1);
-        // Commands stop at 10 ms; ticks every ms with ±0.3 ms jitter: the age is the plain
+        // Commands stop at 10 ms; ticks every ms, each up to 0.3 ms late or early: the age is the plain
         // age, so the supervisor's 20 ms watchdog trips at the same tick as without this.
         let times: Vec<f64> = (0..60)
             .map(|k| k as f64 * P + if k % 2 == 0 { 0.0003 } else { -0.0003 })

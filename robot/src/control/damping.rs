@@ -10,6 +10,7 @@
 //! therefore the tuner's model of it, is the paper's PID alone). Pure.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, non_negative, positive};
 
 /// Settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -30,6 +31,14 @@ impl Default for DampingConfig {
             tau_s: 0.12,
             max_v: 3.0,
         }
+    }
+}
+
+impl Validate for DampingConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        non_negative("gain_v_per_n", self.gain_v_per_n)?;
+        positive("tau_s", self.tau_s)?;
+        non_negative("max_v", self.max_v)
     }
 }
 

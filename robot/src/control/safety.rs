@@ -59,8 +59,8 @@
 //!   inside `[stroke_min_m, stroke_max_m]`.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, finite, in_range, non_negative, positive};
 pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
-use thiserror::Error;
 
 use super::stop_profile::StopProfile;
 
@@ -122,16 +122,6 @@ impl Default for SafetyConfig {
     }
 }
 
-/// A [`SafetyConfig`] field that is out of range.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("safety config: `{field}` {reason}")]
-pub struct SafetyConfigError {
-    /// Name of the offending field, as spelled in the config file.
-    pub field: &'static str,
-    /// What is wrong with it.
-    pub reason: &'static str,
-}
-
 fn pos_fin(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
@@ -144,52 +134,50 @@ fn shaper_ok(v: f64) -> bool {
     nonneg_fin(v) && v <= 1000.0
 }
 
-impl SafetyConfig {
+impl Validate for SafetyConfig {
     /// Checks every field; the error names the first field out of range.
-    pub fn validate(&self) -> Result<(), SafetyConfigError> {
-        let err = |field, reason| Err(SafetyConfigError { field, reason });
-        if !pos_fin(self.stale_ms) {
-            return err("stale_ms", "must be finite and > 0");
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("stale_ms", self.stale_ms)?;
+        in_range(
+            "stall_discount_max_ms",
+            self.stall_discount_max_ms,
+            0.0,
+            1000.0,
+        )?;
+        positive("decel_mps2", self.decel_mps2)?;
+        for (i, &t) in self.shaper_ms.iter().enumerate() {
+            in_range(&format!("shaper_ms[{i}]"), t, 0.0, 1000.0)?;
         }
-        if !(nonneg_fin(self.stall_discount_max_ms) && self.stall_discount_max_ms <= 1000.0) {
-            return err("stall_discount_max_ms", "must be finite and in [0, 1000]");
-        }
-        if !pos_fin(self.decel_mps2) {
-            return err("decel_mps2", "must be finite and > 0");
-        }
-        if !self.shaper_ms.iter().all(|&t| shaper_ok(t)) {
-            return err(
-                "shaper_ms",
-                "must be two values, each finite and in [0, 1000]",
-            );
-        }
-        if !pos_fin(self.max_speed_mps) {
-            return err("max_speed_mps", "must be finite and > 0");
-        }
-        if !(nonneg_fin(self.degraded_speed_mps) && self.degraded_speed_mps <= self.max_speed_mps) {
-            return err(
+        positive("max_speed_mps", self.max_speed_mps)?;
+        non_negative("degraded_speed_mps", self.degraded_speed_mps)?;
+        if self.degraded_speed_mps > self.max_speed_mps {
+            return Err(Invalid::new(
                 "degraded_speed_mps",
-                "must be finite, >= 0 and <= max_speed_mps",
-            );
+                format!(
+                    "must be <= max_speed_mps ({}), got {}",
+                    self.max_speed_mps, self.degraded_speed_mps
+                ),
+            ));
         }
-        if !nonneg_fin(self.rearm_healthy_ms) {
-            return err("rearm_healthy_ms", "must be finite and >= 0");
-        }
-        if !(self.hold_settle_ms.is_finite() && self.hold_settle_ms >= 0.0) {
-            return err("hold_settle_ms", "must be finite and >= 0");
-        }
-        if !pos_fin(self.hold_tolerance_m) {
-            return err("hold_tolerance_m", "must be finite and > 0");
-        }
-        if !self.stroke_min_m.is_finite() {
-            return err("stroke_min_m", "must be finite");
-        }
-        if !(self.stroke_max_m.is_finite() && self.stroke_max_m > self.stroke_min_m) {
-            return err("stroke_max_m", "must be finite and > stroke_min_m");
+        non_negative("rearm_healthy_ms", self.rearm_healthy_ms)?;
+        non_negative("hold_settle_ms", self.hold_settle_ms)?;
+        positive("hold_tolerance_m", self.hold_tolerance_m)?;
+        finite("stroke_min_m", self.stroke_min_m)?;
+        finite("stroke_max_m", self.stroke_max_m)?;
+        if self.stroke_max_m <= self.stroke_min_m {
+            return Err(Invalid::new(
+                "stroke_max_m",
+                format!(
+                    "must be > stroke_min_m ({}), got {}",
+                    self.stroke_min_m, self.stroke_max_m
+                ),
+            ));
         }
         Ok(())
     }
+}
 
+impl SafetyConfig {
     /// A copy where every invalid field is replaced by its default (never panics).
     fn sanitized(&self) -> Self {
         let d = Self::default();
@@ -720,18 +708,18 @@ mod tests {
             degraded_speed_mps: 1.0,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().field, "degraded_speed_mps");
+        assert_eq!(c.validate().unwrap_err().key, "degraded_speed_mps");
         let c = SafetyConfig {
             stroke_max_m: -1.0,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().field, "stroke_max_m");
+        assert_eq!(c.validate().unwrap_err().key, "stroke_max_m");
         for bad in [-1.0, 1000.5, f64::NAN] {
             let c = SafetyConfig {
                 stall_discount_max_ms: bad,
                 ..Default::default()
             };
-            assert_eq!(c.validate().unwrap_err().field, "stall_discount_max_ms");
+            assert_eq!(c.validate().unwrap_err().key, "stall_discount_max_ms");
         }
         let s = SafetySupervisor::new(
             SafetyConfig {

@@ -20,6 +20,7 @@
 //! case never still within 600 ms, 0.5 mm, 12.7 mm.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, in_range};
 
 use super::damping::{DampingConfig, PressureDamper};
 use super::safety::{SafetyOutput, SafetyState};
@@ -38,6 +39,13 @@ pub struct StopServoConfig {
     /// `v_sp + lead·a_sp`, for the valve-to-motion lag (valve, oil compression), so the
     /// piston does not overrun the end of the S-curve. 0: none.
     pub ff_lead_s: f64,
+}
+
+impl Validate for StopServoConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        self.hold_gains.validate_in("hold_gains")?;
+        in_range("ff_lead_s", self.ff_lead_s, 0.0, MAX_FF_LEAD_S)
+    }
 }
 
 impl Default for StopServoConfig {

@@ -67,45 +67,7 @@ impl Validate for ShutdownConfig {
     }
 }
 
-/// How control ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ShutdownOutcome {
-    /// A controlled stop to standstill, then the valve centred.
-    Controlled,
-    /// A second request: the valve centred at once.
-    Forced,
-    /// The supervisor was Faulted (valve already centred by the category-0 stop).
-    Faulted,
-    /// No standstill within `max_stop_ms`: the valve centred anyway.
-    NoStandstill,
-}
-
-/// The figures of the end of control.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ShutdownFigures {
-    /// Why the station was asked to end.
-    pub cause: StopCause,
-    /// Requests seen (2 or more: a forced end).
-    pub requests: u32,
-    /// Loop time of the first request [s].
-    pub requested_at_s: f64,
-    /// The supervisor's state when the request came.
-    pub state_at_request: SafetyState,
-    /// Measured position and velocity when the request came [m], [m/s].
-    pub x_at_request_m: f64,
-    /// Measured velocity when the request came [m/s].
-    pub v_at_request_mps: f64,
-    /// From the request to the start of the standstill that ended control [ms] (None: no
-    /// standstill was reached).
-    pub standstill_ms: Option<f64>,
-    /// From the request to the valve centred [ms].
-    pub stop_ms: f64,
-    /// Measured position when the valve was centred [m].
-    pub x_at_safe_m: f64,
-    /// How control ended.
-    pub outcome: ShutdownOutcome,
-}
+pub use teleop_common::schema::{ShutdownFigures, ShutdownOutcome};
 
 /// What [`Shutdown::step`] looks at in one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,22 +1,7 @@
 //! Measures each controlled stop, for the record and the tests: how long after the stop
 //! began the piston stood still, and how far it went past the hold point. Pure.
 
-/// The figures of one controlled stop.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct StopFigures {
-    /// Loop time when the stop began [s].
-    pub t_stop_s: f64,
-    /// Age of the newest command when the stop began (detection latency of a stale
-    /// command) [ms].
-    pub command_age_ms: f64,
-    /// From the stop's start to the first instant after which |v| stayed below the standstill
-    /// threshold for the settle time [ms] (NaN if never within the observation).
-    pub standstill_ms: f64,
-    /// The hold point (setpoint when Holding began) [m].
-    pub hold_m: f64,
-    /// Largest excursion past the hold point in the direction of motion at the stop [m].
-    pub past_hold_m: f64,
-}
+pub use teleop_common::schema::StopFigures;
 
 /// Watches one stop at a time.
 #[derive(Debug, Clone, PartialEq)]

@@ -9,9 +9,12 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
-use serde_json::Value;
 use teleop_common::msg::{LinkReport, LinkState, RobotState, SafetyState, SwitchOutcome};
+use teleop_common::schema::robot::SafetyEvent;
+use teleop_common::schema::{
+    LedgerEntry, OperatorEvent, RobotEvent, SCHEMA_VERSION, ShadowWindow, StopFigures, TraceRow,
+    check_version,
+};
 use teleop_common::telemetry::{self, RecordError, RecordedMessage, topics};
 
 /// Why a report could not be made.
@@ -51,107 +54,6 @@ pub struct StatePoint {
     pub gains: [f64; 3],
     /// Safety state.
     pub safety: SafetyState,
-}
-
-/// One judged window as the tuner recorded it (`/robot/shadow`), times on the report axis.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct WindowRecord {
-    /// Window index.
-    pub window: u64,
-    /// Time of the first sample [s] (report axis once read).
-    pub t0_s: f64,
-    /// Sample spacing [s].
-    pub dt_s: f64,
-    /// Gains of the window `[k1, k2, k3]`.
-    pub gains: [f64; 3],
-    /// Reference [m].
-    pub ref_m: Vec<f64>,
-    /// Rig position [m].
-    pub real_m: Vec<f64>,
-    /// Shadow position [m].
-    pub shadow_m: Vec<f64>,
-    /// Shadow ISE [m²·s] (None: rejected).
-    pub shadow_ise_m2s: Option<f64>,
-    /// Rig ISE [m²·s].
-    pub real_ise_m2s: Option<f64>,
-    /// `[evaluations, best ISE]` of the window's search.
-    #[serde(default)]
-    pub convergence: Vec<[f64; 2]>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-struct GainsJson {
-    k1: f64,
-    k2: f64,
-    k3: f64,
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-struct LedgerJson {
-    window: u64,
-    t_s: f64,
-    from: GainsJson,
-    to: GainsJson,
-    real_ise_m2s: Option<f64>,
-    shadow_ise_m2s: Option<f64>,
-    linear_ise_est_m2s: Option<f64>,
-    outcome: String,
-    reason: String,
-}
-
-/// One decision of the intelligent switch (from the robot's ledger events).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Decision {
-    /// Window judged.
-    pub window: u64,
-    /// Decision time [s].
-    pub t_s: f64,
-    /// Gains before `[k1, k2, k3]`.
-    pub from: [f64; 3],
-    /// Gains after.
-    pub to: [f64; 3],
-    /// Rig ISE of the window [m²·s].
-    pub real_ise_m2s: Option<f64>,
-    /// Shadow ISE of the candidate [m²·s].
-    pub shadow_ise_m2s: Option<f64>,
-    /// Shadow estimate for the linear gains [m²·s].
-    pub linear_ise_est_m2s: Option<f64>,
-    /// `Switched`, `Kept`, `RolledBack` or `Rejected`.
-    pub outcome: String,
-    /// The switch's reason, with its numbers.
-    pub reason: String,
-}
-
-/// A safety transition of the robot.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SafetyChange {
-    /// [s]
-    pub t_s: f64,
-    /// Previous state.
-    pub from: String,
-    /// New state.
-    pub to: String,
-    /// Why.
-    pub reason: String,
-    /// Position at the transition [m].
-    pub x_m: Option<f64>,
-    /// Age of the newest command then [ms].
-    pub command_age_ms: Option<f64>,
-}
-
-/// A controlled stop as the robot measured it.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-pub struct StopRecord {
-    /// When the stop began [s] (report axis once read).
-    pub t_stop_s: f64,
-    /// Age of the newest command when it began [ms].
-    pub command_age_ms: Option<f64>,
-    /// To standstill [ms].
-    pub standstill_ms: Option<f64>,
-    /// Hold point [m].
-    pub hold_m: Option<f64>,
-    /// Past the hold point [m].
-    pub past_hold_m: Option<f64>,
 }
 
 /// One tick of the operator loop (report axis).
@@ -206,16 +108,16 @@ pub struct ReportData {
     pub operator: Option<SourceInfo>,
     /// Robot states (robot recording; else the states the operator received).
     pub states: Vec<StatePoint>,
-    /// Judged windows.
-    pub windows: Vec<WindowRecord>,
+    /// Judged windows (`t0_s` on the report axis).
+    pub windows: Vec<ShadowWindow>,
     /// Tuning reports, at their [`teleop_common::msg::TuningReport::t_s`] on the report axis.
     pub tuning: Vec<(f64, teleop_common::msg::TuningReport)>,
-    /// Switch decisions.
-    pub decisions: Vec<Decision>,
-    /// Safety transitions.
-    pub safety: Vec<SafetyChange>,
-    /// Controlled stops.
-    pub stops: Vec<StopRecord>,
+    /// Switch decisions (`t_s` on the report axis).
+    pub decisions: Vec<LedgerEntry>,
+    /// Safety transitions (`t_s` on the report axis).
+    pub safety: Vec<SafetyEvent>,
+    /// Controlled stops (`t_stop_s` on the report axis).
+    pub stops: Vec<StopFigures>,
     /// Other events worth listing: (time [s], station, text).
     pub events: Vec<(f64, &'static str, String)>,
     /// Robot link reports.
@@ -258,31 +160,15 @@ fn median(v: &mut [f64]) -> Option<f64> {
     Some(v[v.len() / 2])
 }
 
-fn f(v: &Value, key: &str) -> Option<f64> {
-    v.get(key).and_then(Value::as_f64)
-}
-
-fn s(v: &Value, key: &str) -> String {
-    match v.get(key) {
-        Some(Value::String(x)) => x.clone(),
-        Some(Value::Null) | None => String::new(),
-        Some(x) => x.to_string(),
-    }
-}
-
-fn gains(g: GainsJson) -> [f64; 3] {
-    [g.k1, g.k2, g.k3]
-}
-
 /// Robot-side series in loop time, shifted once the offset is known.
 #[derive(Default)]
 struct RobotBuilder {
     loop_offsets: Vec<f64>,
-    windows: Vec<WindowRecord>,
+    windows: Vec<ShadowWindow>,
     tuning: Vec<teleop_common::msg::TuningReport>,
-    decisions: Vec<Decision>,
-    safety: Vec<SafetyChange>,
-    stops: Vec<StopRecord>,
+    decisions: Vec<LedgerEntry>,
+    safety: Vec<SafetyEvent>,
+    stops: Vec<StopFigures>,
     events: Vec<(f64, String)>,
 }
 
@@ -346,16 +232,19 @@ impl ReportData {
                 topics::ROBOT_TUNING => serde_json::from_value(m.value)
                     .map(|tr| b.tuning.push(tr))
                     .is_ok(),
-                topics::ROBOT_SHADOW => serde_json::from_value::<WindowRecord>(m.value)
+                topics::ROBOT_SHADOW => serde_json::from_value::<ShadowWindow>(m.value)
                     .map(|w| b.windows.push(w))
                     .is_ok(),
-                topics::ROBOT_EVENTS => robot_event(&mut b, t_s, &m.value),
+                topics::ROBOT_EVENTS => serde_json::from_value::<RobotEvent>(m.value)
+                    .map(|e| robot_event(&mut b, t_s, e))
+                    .is_ok(),
                 _ => true,
             };
             if !ok {
                 unreadable += 1;
             }
         })?;
+        self.check_schema("robot", path, &info)?;
         let offset = median(&mut b.loop_offsets).unwrap_or_else(|| {
             self.notes.push(
                 "robot recording: no status event to align loop time with the clock; loop time used as is".into(),
@@ -389,25 +278,29 @@ impl ReportData {
             let t_s = m.t_ns as f64 * 1e-9;
             last_s = last_s.max(t_s);
             let ok = match m.topic.as_str() {
-                topics::OPERATOR_TRACE => hand_point(t_s, &m.value).map(|h| hand.push(h)).is_some(),
+                topics::OPERATOR_TRACE => serde_json::from_value::<TraceRow>(m.value)
+                    .map(|row| hand.push(hand_point(t_s, &row)))
+                    .is_ok(),
                 topics::ROBOT_STATE => serde_json::from_value::<RobotState>(m.value)
                     .map(|st| received.push((t_s, st)))
                     .is_ok(),
                 topics::OPERATOR_LINK => serde_json::from_value::<LinkReport>(m.value)
                     .map(|report| links.push(LinkPoint { t_s, report }))
                     .is_ok(),
-                topics::OPERATOR_EVENTS => {
-                    if let Some(text) = operator_event(&m.value) {
-                        events.push((t_s, text));
-                    }
-                    true
-                }
+                topics::OPERATOR_EVENTS => serde_json::from_value::<OperatorEvent>(m.value)
+                    .map(|e| {
+                        if let Some(text) = operator_event(&e) {
+                            events.push((t_s, text));
+                        }
+                    })
+                    .is_ok(),
                 _ => true,
             };
             if !ok {
                 unreadable += 1;
             }
         })?;
+        self.check_schema("operator", path, &info)?;
         // Round trips: arrival − command sent − hold, both sent and arrival on this clock.
         let mut rtts = Vec::with_capacity(received.len());
         for (rx_s, st) in &received {
@@ -454,6 +347,31 @@ impl ReportData {
 }
 
 impl ReportData {
+    /// Refuses a recording written with a record schema this build does not know; notes one
+    /// written before the schema had a version.
+    fn check_schema(
+        &mut self,
+        station: &str,
+        path: &Path,
+        info: &telemetry::RecordingInfo,
+    ) -> Result<(), ReportError> {
+        match info.schema_version {
+            Some(v) => check_version(v).map_err(|why| {
+                ReportError::Input(format!(
+                    "{}: cannot read this {station} recording: it was {why}",
+                    path.display()
+                ))
+            }),
+            None => {
+                self.notes.push(format!(
+                    "{} was recorded before the record schema had a version (read as version 1 of {SCHEMA_VERSION})",
+                    path.display()
+                ));
+                Ok(())
+            }
+        }
+    }
+
     /// What a recording said about itself; notes a cut-off file.
     fn source(
         &mut self,
@@ -501,91 +419,65 @@ fn state_point(t_s: f64, st: &RobotState) -> StatePoint {
 }
 
 /// A trace row, at its log time (the operator clock when the tick sent its command).
-fn hand_point(t_s: f64, v: &Value) -> Option<HandPoint> {
-    Some(HandPoint {
+fn hand_point(t_s: f64, row: &TraceRow) -> HandPoint {
+    let finite = |v: f64| v.is_finite().then_some(v);
+    HandPoint {
         t_s,
-        device_m: f(v, "device_m")?,
-        setpoint_m: f(v, "setpoint_m")?,
-        hand_n: f(v, "force_hand_n")?,
-        target_n: f(v, "force_target_n"),
-        robot_force_n: f(v, "robot_force_n"),
-    })
-}
-
-/// One robot event; false when its shape is not the one the robot writes.
-fn robot_event(b: &mut RobotBuilder, log_s: f64, v: &Value) -> bool {
-    match v.get("event").and_then(Value::as_str) {
-        Some("status") => {
-            if let Some(t) = f(v, "t_s") {
-                b.loop_offsets.push(log_s - t);
-            }
-            true
-        }
-        Some("safety") => {
-            let Some(t_s) = f(v, "t_s") else {
-                return false;
-            };
-            b.safety.push(SafetyChange {
-                t_s,
-                from: s(v, "from"),
-                to: s(v, "to"),
-                reason: s(v, "reason"),
-                x_m: f(v, "x_m"),
-                command_age_ms: f(v, "command_age_ms"),
-            });
-            true
-        }
-        Some("stop") => v
-            .get("figures")
-            .and_then(|x| serde_json::from_value::<StopRecord>(x.clone()).ok())
-            .map(|x| b.stops.push(x))
-            .is_some(),
-        Some("tuning") => v
-            .get("ledger")
-            .and_then(|x| serde_json::from_value::<LedgerJson>(x.clone()).ok())
-            .map(|l| {
-                b.decisions.push(Decision {
-                    window: l.window,
-                    t_s: l.t_s,
-                    from: gains(l.from),
-                    to: gains(l.to),
-                    real_ise_m2s: l.real_ise_m2s,
-                    shadow_ise_m2s: l.shadow_ise_m2s,
-                    linear_ise_est_m2s: l.linear_ise_est_m2s,
-                    outcome: l.outcome,
-                    reason: l.reason,
-                })
-            })
-            .is_some(),
-        Some("authority") => {
-            let text = match (v.get("granted"), v.get("refused")) {
-                (Some(g), _) => format!("command authority granted to session {g}"),
-                (_, Some(r)) => format!("commands of a second operator session {r} ignored"),
-                _ => return false,
-            };
-            b.events.push((log_s, text));
-            true
-        }
-        Some("link") => {
-            b.events
-                .push((log_s, format!("robot-side link {}", s(v, "state"))));
-            true
-        }
-        Some(_) => true,
-        None => false,
+        device_m: row.device_m,
+        setpoint_m: row.setpoint_m,
+        hand_n: row.force_hand_n,
+        target_n: finite(row.force_target_n),
+        robot_force_n: finite(row.robot_force_n),
     }
 }
 
-fn operator_event(v: &Value) -> Option<String> {
-    match v.get("event").and_then(Value::as_str)? {
-        "link" => Some(format!("operator-side link {}", s(v, "state"))),
-        "robot_safety" => Some(format!(
-            "operator sees robot {} ({})",
-            s(v, "state"),
-            s(v, "reason")
+/// One robot event.
+fn robot_event(b: &mut RobotBuilder, log_s: f64, e: RobotEvent) {
+    match e {
+        RobotEvent::Status(st) => b.loop_offsets.push(log_s - st.t_s),
+        RobotEvent::Safety(x) => b.safety.push(x),
+        RobotEvent::Stop { figures } => b.stops.push(figures),
+        RobotEvent::Tuning { ledger } => b.decisions.push(ledger),
+        RobotEvent::Authority(a) => {
+            let text = match (a.granted, a.refused) {
+                (Some(g), _) => format!("command authority granted to session {g}"),
+                (_, Some(r)) => format!("commands of a second operator session {r} ignored"),
+                (None, None) => return,
+            };
+            b.events.push((log_s, text));
+        }
+        RobotEvent::Link(l) => b
+            .events
+            .push((log_s, format!("robot-side link {:?}", l.state))),
+        RobotEvent::Shutdown {
+            figures,
+            valve_centred,
+        } => b.events.push((
+            log_s,
+            format!(
+                "end of control ({}, {:?}): valve {} {:.0} ms after the request",
+                figures.cause,
+                figures.outcome,
+                if valve_centred {
+                    "centred"
+                } else {
+                    "NOT centred"
+                },
+                figures.stop_ms
+            ),
         )),
-        "status" | "summary" => None,
-        other => Some(other.replace('_', " ")),
+        RobotEvent::Summary(_) | RobotEvent::Unknown => {}
+    }
+}
+
+fn operator_event(e: &OperatorEvent) -> Option<String> {
+    match e {
+        OperatorEvent::Link(l) => Some(format!("operator-side link {:?}", l.state)),
+        OperatorEvent::RobotSafety(r) => Some(format!(
+            "operator sees robot {:?} ({:?})",
+            r.state, r.reason
+        )),
+        OperatorEvent::Status(_) | OperatorEvent::Summary(_) | OperatorEvent::Unknown => None,
     }
 }
 
@@ -711,22 +603,22 @@ pub fn summary(d: &ReportData) -> String {
     }
 
     let _ = writeln!(o, "\n## Intelligent switch (cf. the paper's Table 3)");
-    let count = |k: &str| d.decisions.iter().filter(|x| x.outcome == k).count();
+    let count = |k: SwitchOutcome| d.decisions.iter().filter(|x| x.outcome == k).count();
     let evals: u64 = d.tuning.last().map_or(0, |t| t.1.evaluations);
     let _ = writeln!(
         o,
         "  {} windows judged: {} switched, {} rolled back, {} kept, {} rejected; {} shadow evaluations in the last search",
         d.decisions.len(),
-        count("Switched"),
-        count("RolledBack"),
-        count("Kept"),
-        count("Rejected"),
+        count(SwitchOutcome::Switched),
+        count(SwitchOutcome::RolledBack),
+        count(SwitchOutcome::Kept),
+        count(SwitchOutcome::Rejected),
         evals
     );
-    let changes: Vec<&Decision> = d
+    let changes: Vec<&LedgerEntry> = d
         .decisions
         .iter()
-        .filter(|x| x.outcome == "Switched" || x.outcome == "RolledBack")
+        .filter(|x| is_change(x.outcome))
         .collect();
     if changes.is_empty() {
         let _ = writeln!(o, "  no switch: the gains stayed as they started");
@@ -749,10 +641,10 @@ pub fn summary(d: &ReportData) -> String {
                 "  {:>6} {:>8.2}  {:<10} {} -> {}  {:>11} {:>11}",
                 x.window,
                 x.t_s,
-                x.outcome,
-                g3(x.from),
-                g3(x.to),
-                opt(x.real_ise_m2s, 1e6, 2),
+                format!("{:?}", x.outcome),
+                g3(x.from.to_array()),
+                g3(x.to.to_array()),
+                opt(Some(x.real_ise_m2s), 1e6, 2),
                 opt(x.shadow_ise_m2s, 1e6, 2)
             );
             let _ = writeln!(o, "  {:>6} {:>8}  {}", "", "", x.reason);
@@ -814,12 +706,13 @@ pub fn summary(d: &ReportData) -> String {
     for x in &d.safety {
         let _ = writeln!(
             o,
-            "  {:>8.3} s  {} -> {} ({}){}{}",
+            "  {:>8.3} s  {:?} -> {:?} ({:?}){}{}",
             x.t_s,
             x.from,
             x.to,
             x.reason,
-            x.x_m
+            Some(x.x_m)
+                .filter(|v| v.is_finite())
                 .map_or(String::new(), |v| format!(" at {:.1} mm", v * 1e3)),
             x.command_age_ms
                 .map_or(String::new(), |v| format!(", newest command {v:.1} ms old"))
@@ -830,9 +723,9 @@ pub fn summary(d: &ReportData) -> String {
             o,
             "  stop at {:.3} s: detected with the newest command {} ms old, standstill after {} ms, {} mm past the hold point",
             x.t_stop_s,
-            opt(x.command_age_ms, 1.0, 1),
-            opt(x.standstill_ms, 1.0, 0),
-            opt(x.past_hold_m, 1e3, 2)
+            opt(Some(x.command_age_ms), 1.0, 1),
+            opt(Some(x.standstill_ms), 1.0, 0),
+            opt(Some(x.past_hold_m), 1e3, 2)
         );
     }
     if !d.events.is_empty() {

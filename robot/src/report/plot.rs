@@ -6,7 +6,7 @@ use std::sync::Once;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use teleop_common::msg::{LinkState, SafetyState};
+use teleop_common::msg::{LinkState, SafetyState, SwitchOutcome};
 
 use super::data::{ReportData, ReportError, is_change, percentile};
 
@@ -503,7 +503,7 @@ fn ise(d: &ReportData) -> Option<Vec<Panel>> {
         .map(|(t, r)| {
             (
                 *t,
-                if r.outcome == teleop_common::msg::SwitchOutcome::Switched {
+                if r.outcome == SwitchOutcome::Switched {
                     C_GOOD
                 } else {
                     C_BAD
@@ -538,7 +538,7 @@ fn convergence(d: &ReportData) -> Option<Vec<Panel>> {
     let switched: std::collections::BTreeSet<u64> = d
         .decisions
         .iter()
-        .filter(|x| x.outcome == "Switched")
+        .filter(|x| x.outcome == SwitchOutcome::Switched)
         .map(|x| x.window)
         .collect();
     let mut series = Vec::new();
@@ -590,11 +590,11 @@ fn gains(d: &ReportData) -> Option<Vec<Panel>> {
     let marks: Vec<_> = d
         .decisions
         .iter()
-        .filter(|x| x.outcome == "Switched" || x.outcome == "RolledBack")
+        .filter(|x| is_change(x.outcome))
         .map(|x| {
             (
                 x.t_s,
-                if x.outcome == "Switched" {
+                if x.outcome == SwitchOutcome::Switched {
                     C_GOOD
                 } else {
                     C_BAD

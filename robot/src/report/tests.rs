@@ -3,12 +3,15 @@
 
 use std::path::PathBuf;
 
-use serde_json::json;
 use teleop_common::msg::{
     LinkReport, LinkState, RobotState, SafetyReason, SafetyState, Station, SwitchOutcome,
     TuningReport,
 };
-use teleop_common::telemetry::{Recorder, topics};
+use teleop_common::schema::robot::{LinkFigures, LoopStatus, RobotStatus, SafetyEvent};
+use teleop_common::schema::{
+    Gains, LedgerEntry, RobotEvent, SCHEMA_VERSION, ShadowWindow, StopFigures, TraceRow,
+};
+use teleop_common::telemetry::{Recorder, RecorderOptions, topics};
 
 use super::data::{ReportData, percentile};
 use super::write_report;
@@ -84,11 +87,46 @@ const OP_OFFSET_S: f64 = 3.0;
 /// Round trip of every state in the operator recording.
 const RTT_US: u64 = 400;
 
+/// A status line at loop time `t_s`.
+fn status(t_s: f64) -> RobotEvent {
+    RobotEvent::Status(RobotStatus {
+        t_s,
+        safety: SafetyState::Armed,
+        reason: SafetyReason::None,
+        x_m: 0.5,
+        setpoint_m: 0.5,
+        force_n: 0.0,
+        gains: A,
+        link: LinkFigures {
+            state: LinkState::Healthy,
+            rtt_p50_us: 180.0,
+            rtt_p99_us: 500.0,
+            loss_frac: 0.0,
+            received: 1000,
+            lost: 0,
+            stale_ms: Some(1.0),
+        },
+        loop_: LoopStatus {
+            ticks: 1000,
+            overruns: 0,
+            late_p99_us: 40,
+            late_max_us: 300,
+            state_drops: 0,
+            tuner_drops: 0,
+        },
+        tuner: None,
+    })
+}
+
 /// 10 s of robot recording: a contact squeeze and release, a switch A → B at loop time 4 s,
 /// a safety stop at 9 s.
 fn robot_recording(dir: &std::path::Path) -> PathBuf {
+    robot_recording_with(dir, RecorderOptions::default())
+}
+
+fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> PathBuf {
     let path = dir.join("robot.mcap");
-    let mut r = Recorder::create(&path, "robot", 0).unwrap();
+    let mut r = Recorder::create_with(&path, "robot", 0, options).unwrap();
     for k in 1..10_000u64 {
         let t = k as f64 * 1e-3;
         let phase = (t / 10.0 * std::f64::consts::TAU).sin();
@@ -122,7 +160,7 @@ fn robot_recording(dir: &std::path::Path) -> PathBuf {
             r.record(
                 topics::ROBOT_EVENTS,
                 k * 1_000_000,
-                &json!({"event": "status", "t_s": t - LOOP_OFFSET_S}),
+                &status(t - LOOP_OFFSET_S),
             )
             .unwrap();
         }
@@ -156,39 +194,67 @@ fn robot_recording(dir: &std::path::Path) -> PathBuf {
         r.record(
             topics::ROBOT_SHADOW,
             t_ns,
-            &json!({
-                "window": w, "t0_s": t_end - 2.0, "dt_s": 0.005, "gains": A,
-                "ref_m": vec![0.5; n], "real_m": vec![0.499; n], "shadow_m": vec![0.4995; n],
-                "shadow_ise_m2s": 1e-5, "real_ise_m2s": 4e-5,
-                "convergence": [[10.0, 3e-5], [30.0, 2e-5], [60.0, 1e-5]],
-            }),
+            &ShadowWindow {
+                window: w,
+                t0_s: t_end - 2.0,
+                dt_s: 0.005,
+                gains: A,
+                ref_m: vec![0.5; n],
+                real_m: vec![0.499; n],
+                shadow_m: vec![0.4995; n],
+                shadow_ise_m2s: Some(1e-5),
+                real_ise_m2s: 4e-5,
+                convergence: vec![[10.0, 3e-5], [30.0, 2e-5], [60.0, 1e-5]],
+            },
         )
         .unwrap();
         r.record(
             topics::ROBOT_EVENTS,
             t_ns,
-            &json!({"event": "tuning", "ledger": {
-                "window": w, "t_s": t_end,
-                "from": {"k1": A[0], "k2": A[1], "k3": A[2]},
-                "to": if w == 1 { json!({"k1": B[0], "k2": B[1], "k3": B[2]}) } else { json!({"k1": A[0], "k2": A[1], "k3": A[2]}) },
-                "real_ise_m2s": 4e-5, "shadow_ise_m2s": 1e-5, "linear_ise_est_m2s": null,
-                "outcome": if w == 1 { "Switched" } else { "Kept" }, "reason": "better by 75 %",
-            }}),
+            &RobotEvent::Tuning {
+                ledger: LedgerEntry {
+                    window: w,
+                    t_s: t_end,
+                    from: Gains::from_array(A),
+                    to: Gains::from_array(if w == 1 { B } else { A }),
+                    real_ise_m2s: 4e-5,
+                    shadow_ise_m2s: Some(1e-5),
+                    // Not finite: written as null, read back as NaN.
+                    linear_ise_est_m2s: f64::NAN,
+                    outcome,
+                    reason: "better by 75 %".into(),
+                },
+            },
         )
         .unwrap();
     }
     r.record(
         topics::ROBOT_EVENTS,
         9_000_000_000,
-        &json!({"event": "safety", "t_s": 9.0 - LOOP_OFFSET_S, "from": "Armed", "to": "Stopping",
-                "reason": "StaleCommand", "x_m": 0.5, "command_age_ms": 21.0}),
+        &RobotEvent::Safety(SafetyEvent {
+            t_s: 9.0 - LOOP_OFFSET_S,
+            from: SafetyState::Armed,
+            to: SafetyState::Stopping,
+            reason: SafetyReason::StaleCommand,
+            x_m: 0.5,
+            setpoint_m: 0.5,
+            command_age_ms: Some(21.0),
+            watchdog_age_ms: Some(21.0),
+        }),
     )
     .unwrap();
     r.record(
         topics::ROBOT_EVENTS,
         9_300_000_000,
-        &json!({"event": "stop", "figures": {"t_stop_s": 9.0 - LOOP_OFFSET_S, "command_age_ms": 21.0,
-                "standstill_ms": 130.0, "hold_m": 0.5, "past_hold_m": 0.0004}}),
+        &RobotEvent::Stop {
+            figures: StopFigures {
+                t_stop_s: 9.0 - LOOP_OFFSET_S,
+                command_age_ms: 21.0,
+                standstill_ms: 130.0,
+                hold_m: 0.5,
+                past_hold_m: 0.0004,
+            },
+        },
     )
     .unwrap();
     r.finish().unwrap();
@@ -212,8 +278,24 @@ fn operator_recording(dir: &std::path::Path) -> PathBuf {
         r.record(
             topics::OPERATOR_TRACE,
             rx_ns,
-            &json!({"t_s": t_s, "device_m": 0.5, "setpoint_m": 0.5, "force_hand_n": 1.0,
-                    "force_target_n": 1.0, "robot_force_n": 35.0}),
+            &TraceRow {
+                t_s,
+                device_m: 0.5,
+                setpoint_m: 0.5,
+                deadman: true,
+                clutch: false,
+                enabled: true,
+                robot_pos_m: 0.5,
+                robot_force_n: 35.0,
+                robot_safety: Some(SafetyState::Armed),
+                state_age_ms: 0.2,
+                force_target_n: 1.0,
+                force_hand_n: 1.0,
+                force_status: "Rendering".into(),
+                pc_damping_n_s_per_m: 0.0,
+                pc_energy_j: 0.0,
+                link_ok: true,
+            },
         )
         .unwrap();
         if k % 100 == 0 {
@@ -316,6 +398,41 @@ fn the_operator_recording_alone_still_reports_and_says_what_is_missing() {
     assert!(r.skipped.iter().any(|s| s.starts_with("convergence.png")));
     assert!(dir.join("report/position.png").exists());
     assert!(dir.join("report/rtt.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_recording_says_its_schema_version_and_a_newer_one_is_refused() {
+    let dir = scratch("schema");
+    // Written before the schema had a version: read, with a note.
+    let old = robot_recording_with(
+        &dir,
+        RecorderOptions {
+            schema_version: None,
+            ..RecorderOptions::default()
+        },
+    );
+    let d = ReportData::read(&[old]).unwrap();
+    assert!(
+        d.notes.iter().any(|n| n.contains("read as version 1")),
+        "{:?}",
+        d.notes
+    );
+    assert_eq!(d.decisions.len(), 4);
+    // From a newer build: refused, saying why.
+    let newer = robot_recording_with(
+        &dir,
+        RecorderOptions {
+            schema_version: Some(SCHEMA_VERSION + 1),
+            ..RecorderOptions::default()
+        },
+    );
+    let e = ReportData::read(&[newer]).unwrap_err().to_string();
+    assert!(e.contains("cannot read this robot recording"), "{e}");
+    assert!(
+        e.contains(&format!("version {}", SCHEMA_VERSION + 1)),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -9,10 +9,13 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock, StallDetector};
 use teleop_common::link::session::Publisher;
 use teleop_common::msg::{Event, EventKind, Message, RobotState, SafetyState, Station};
+use teleop_common::schema::RobotEvent;
+use teleop_common::schema::robot::{
+    AuthorityEvent, LinkEvent, LinkFigures, LoopStatus, RobotStatus, SafetyEvent, TunerActivity,
+};
 use teleop_common::shutdown::StopRequests;
 use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
@@ -85,7 +88,14 @@ pub struct IoReport {
 }
 
 /// Writes an event line on stdout and records it.
-pub(super) fn emit_rec(rec: Option<&RecordSink>, clock: &MonotonicClock, v: serde_json::Value) {
+pub(super) fn emit_rec(rec: Option<&RecordSink>, clock: &MonotonicClock, event: &RobotEvent) {
+    let v = match serde_json::to_value(event) {
+        Ok(v) => v,
+        Err(e) => {
+            tracing::warn!("event not written: {e}");
+            return;
+        }
+    };
     if let Some(r) = rec {
         r.send(RecItem::Json {
             topic: topics::ROBOT_EVENTS,
@@ -96,15 +106,11 @@ pub(super) fn emit_rec(rec: Option<&RecordSink>, clock: &MonotonicClock, v: serd
     emit(&v);
 }
 
-fn emit(v: &serde_json::Value) {
+pub(super) fn emit(v: &serde_json::Value) {
     let mut out = std::io::stdout().lock();
     // stdout closed: nothing to tell anyone; the station keeps running.
     let _ = writeln!(out, "{v}");
     let _ = out.flush();
-}
-
-fn safety_name(s: SafetyState) -> String {
-    format!("{s:?}")
 }
 
 /// Starts the publisher thread.
@@ -139,11 +145,10 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 if let Some((from, to, reason)) = s.transition {
                     let now_s = p.clock.now_s();
                     let age_ms = s.cmd.map_or(f64::INFINITY, |c| (now_s - c.arrival_s) * 1e3);
-                    emit_rec(p.rec.as_ref(), &p.clock, json!({
-                        "event": "safety", "t_s": s.t_s, "from": safety_name(from), "to": safety_name(to),
-                        "reason": format!("{reason:?}"), "x_m": x, "setpoint_m": s.setpoint_m,
-                        "command_age_ms": if age_ms.is_finite() { Some(age_ms) } else { None },
-                        "watchdog_age_ms": if s.watchdog_age_s.is_finite() { Some(s.watchdog_age_s * 1e3) } else { None },
+                    emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Safety(SafetyEvent {
+                        t_s: s.t_s, from, to, reason, x_m: x, setpoint_m: s.setpoint_m,
+                        command_age_ms: age_ms.is_finite().then_some(age_ms),
+                        watchdog_age_ms: s.watchdog_age_s.is_finite().then_some(s.watchdog_age_s * 1e3),
                     }));
                     tracing::info!(?from, ?to, ?reason, t_s = s.t_s, "safety transition");
                     let ev = Message::Event(Event {
@@ -163,7 +168,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                     }
                 }
                 if let Some(f) = stops.update(s.t_s, x, v, hold_m) {
-                    emit_rec(p.rec.as_ref(), &p.clock, json!({ "event": "stop", "figures": f }));
+                    emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Stop { figures: f });
                     tracing::info!(?f, "controlled stop measured");
                 }
                 fresh = Some(s);
@@ -216,11 +221,11 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
             while let Ok(ev) = p.intake_events.try_recv() {
                 match ev {
                     IntakeEvent::Granted(id) => {
-                        emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "authority", "granted": id}));
+                        emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Authority(AuthorityEvent { granted: Some(id), refused: None }));
                         tracing::info!(session = id, "command authority granted");
                     }
                     IntakeEvent::Refused(id) => {
-                        emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "authority", "refused": id}));
+                        emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Authority(AuthorityEvent { granted: None, refused: Some(id) }));
                         tracing::warn!(session = id, "commands from a second operator session ignored");
                         let ev = Message::Event(Event {
                             station: Station::Robot,
@@ -235,8 +240,8 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 }
             }
             if let Some(rx) = p.tuning_rx.as_ref() {
-                while let Ok(TunerOutput { report: tr, entry, trace }) = rx.try_recv() {
-                    emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "tuning", "ledger": entry}));
+                while let Ok(TunerOutput { report: tr, entry, trace, judged }) = rx.try_recv() {
+                    emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Tuning { ledger: entry });
                     tracing::info!(window = tr.window, outcome = ?tr.outcome, gains = ?tr.gains, real_ise = tr.real_ise_m2s, "tuner");
                     if let Some(r) = p.rec.as_ref() {
                         let t_ns = p.clock.elapsed().as_nanos() as u64;
@@ -244,6 +249,10 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         match serde_json::to_value(&trace) {
                             Ok(value) => r.send(RecItem::Json { topic: topics::ROBOT_SHADOW, t_ns, value }),
                             Err(e) => tracing::warn!("window trace not recorded: {e}"),
+                        }
+                        match serde_json::to_value(&judged) {
+                            Ok(value) => r.send(RecItem::Json { topic: topics::ROBOT_WINDOW, t_ns, value }),
+                            Err(e) => tracing::warn!("judged window not recorded: {e}"),
                         }
                     }
                     if p.publishers.tuning.send(&Message::Tuning(tr)).is_err() {
@@ -253,7 +262,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
             }
             if let Some((st, decode_errors)) = stats {
                 if last_link != Some(st.state) {
-                    emit_rec(p.rec.as_ref(), &p.clock, json!({"event": "link", "t_s": now_s, "state": format!("{:?}", st.state)}));
+                    emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Link(LinkEvent { t_s: now_s, state: st.state }));
                     tracing::info!(state = ?st.state, "robot-side link state");
                     last_link = Some(st.state);
                 }
@@ -279,20 +288,38 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 if now_s >= next_status_s {
                     next_status_s = now_s + p.status_period_s;
                     if let Some(s) = newest {
-                        emit_rec(p.rec.as_ref(), &p.clock, json!({
-                            "event": "status", "t_s": s.t_s, "safety": safety_name(s.safety), "reason": format!("{:?}", s.reason),
-                            "x_m": s.meas.x_m, "setpoint_m": s.setpoint_m, "force_n": s.meas.force_n,
-                            "gains": [s.gains.k1, s.gains.k2, s.gains.k3],
-                            "link": {"state": format!("{:?}", st.state), "rtt_p50_us": st.rtt_p50_us, "rtt_p99_us": st.rtt_p99_us,
-                                     "loss_frac": st.loss_frac, "received": st.received, "lost": st.lost, "stale_ms": if st.stale_ms.is_finite() { Some(st.stale_ms) } else { None }},
-                            "loop": {"ticks": c.ticks.load(Ordering::Relaxed), "overruns": c.overruns.load(Ordering::Relaxed),
-                                     "late_p99_us": c.late_p99_us.load(Ordering::Relaxed), "late_max_us": c.late_max_us.load(Ordering::Relaxed),
-                                     "state_drops": c.state_drops.load(Ordering::Relaxed), "tuner_drops": c.tuner_drops.load(Ordering::Relaxed)},
-                            "tuner": p.tuner_status.as_ref().map(|t| json!({
-                                "searching": t.searching.load(Ordering::Acquire),
-                                "searches": t.searches.load(Ordering::Acquire),
-                                "cancelled": t.cancelled.load(Ordering::Acquire)})),
-                        }));
+                        let status = RobotStatus {
+                            t_s: s.t_s,
+                            safety: s.safety,
+                            reason: s.reason,
+                            x_m: s.meas.x_m,
+                            setpoint_m: s.setpoint_m,
+                            force_n: s.meas.force_n,
+                            gains: s.gains.to_array(),
+                            link: LinkFigures {
+                                state: st.state,
+                                rtt_p50_us: st.rtt_p50_us,
+                                rtt_p99_us: st.rtt_p99_us,
+                                loss_frac: st.loss_frac,
+                                received: st.received,
+                                lost: st.lost,
+                                stale_ms: st.stale_ms.is_finite().then_some(st.stale_ms),
+                            },
+                            loop_: LoopStatus {
+                                ticks: c.ticks.load(Ordering::Relaxed),
+                                overruns: c.overruns.load(Ordering::Relaxed),
+                                late_p99_us: c.late_p99_us.load(Ordering::Relaxed),
+                                late_max_us: c.late_max_us.load(Ordering::Relaxed),
+                                state_drops: c.state_drops.load(Ordering::Relaxed),
+                                tuner_drops: c.tuner_drops.load(Ordering::Relaxed),
+                            },
+                            tuner: p.tuner_status.as_ref().map(|t| TunerActivity {
+                                searching: t.searching.load(Ordering::Acquire),
+                                searches: t.searches.load(Ordering::Acquire),
+                                cancelled: t.cancelled.load(Ordering::Acquire),
+                            }),
+                        };
+                        emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Status(status));
                         tracing::info!(
                             safety = ?s.safety, x_m = s.meas.x_m, setpoint_m = s.setpoint_m, link = ?st.state,
                             rtt_p50_us = st.rtt_p50_us, rtt_p99_us = st.rtt_p99_us, loss = st.loss_frac,

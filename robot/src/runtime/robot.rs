@@ -5,13 +5,14 @@ use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
-use serde_json::json;
 use teleop_common::clock::{Clock, MonotonicClock};
 use teleop_common::keys::Keys;
 use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::latest_slot;
 use teleop_common::msg::{Command, LinkState};
+use teleop_common::schema::robot::{LoopSummary, RobotSummary};
+use teleop_common::schema::{RecordingHealth, RobotEvent, SCHEMA_VERSION};
 use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
 
 use super::intake::{Authority, CommandIntake};
@@ -23,7 +24,6 @@ use crate::hydraulics::{HydraulicModel, HydraulicParams};
 use crate::plant::Plant;
 use crate::station::RobotConfig;
 use crate::tuning::config::TunerConfig;
-use crate::tuning::optim::Algo;
 use crate::tuning::shadow::{Shadow, StateObserver};
 use crate::tuning::switch::IntelligentSwitch;
 
@@ -42,9 +42,6 @@ pub enum StationError {
     /// A thread panicked.
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
-    /// Bad tuner settings.
-    #[error("tuner: {0}")]
-    Tuner(String),
     /// The recording could not be started.
     #[error("recording: {0}")]
     Record(#[from] teleop_common::telemetry::RecordError),
@@ -52,7 +49,7 @@ pub enum StationError {
 
 /// What a run produced.
 #[derive(Debug, Clone, Copy)]
-pub struct RobotSummary {
+pub struct RobotRunReport {
     /// The loop's figures, with how control ended.
     pub loop_report: LoopReport,
     /// The publisher's figures (None: it did not end in time).
@@ -86,7 +83,7 @@ pub struct RobotRun {
 }
 
 /// Runs the station to the end.
-pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
+pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     let cfg = &r.config;
     let keys = Keys::new(&cfg.rig)?;
     let clock = MonotonicClock::new();
@@ -157,15 +154,7 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     let (switch_tx, switch_rx) = rtrb::RingBuffer::new(16);
     let (rep_tx, rep_rx) = mpsc::channel();
     let tuner_handle = if tuner_on {
-        let algo = match cfg.tuner.algo.as_str() {
-            "none" => None,
-            name => Some(
-                r.search.algo_params(
-                    name.parse::<Algo>()
-                        .map_err(|e| StationError::Tuner(e.to_string()))?,
-                ),
-            ),
-        };
+        let algo = cfg.tuner.algo.search().map(|a| r.search.algo_params(a));
         let nominal = HydraulicModel::new(r.nominal.clone());
         let parts = TunerParts {
             rx: tuner_rx,
@@ -252,10 +241,14 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
     let centred_at = Instant::now();
     let fig = loop_report.shutdown;
     announce_shutdown(&fig, loop_report.valve_centred);
-    let shutdown_event = json!({
-        "event": "shutdown", "figures": fig, "valve_centred": loop_report.valve_centred,
-    });
-    io::emit_rec(recorder.as_ref().map(|(s, _)| s), &clock, shutdown_event);
+    io::emit_rec(
+        recorder.as_ref().map(|(s, _)| s),
+        &clock,
+        &RobotEvent::Shutdown {
+            figures: fig,
+            valve_centred: loop_report.valve_centred,
+        },
+    );
 
     // The teardown: every wait ends by the exit deadline; what is not done by then is left
     // to the process exit.
@@ -297,41 +290,53 @@ pub fn run(r: RobotRun) -> Result<RobotSummary, StationError> {
         // Undeclaring them would wait on the session that did not close.
         std::mem::forget((cmd_sub, alive_sub, token));
     }
-    let recording_finished = recorder
-        .as_ref()
-        .map(|(r, _)| json!({"failed": r.failed(), "dropped": r.dropped()}));
+    let recording = recorder.as_ref().map(|(r, _)| RecordingHealth {
+        failed: r.failed(),
+        dropped: r.dropped(),
+    });
     if let Some((sink, handle)) = recorder {
         teleop_common::telemetry::finish_recorder(sink, handle, deadline);
     }
     let searches = tuner_handle.and_then(|h| joined("tuner", join_until(h, deadline)));
     let teardown_ms = centred_at.elapsed().as_secs_f64() * 1e3;
-    let mut out = std::io::stdout().lock();
-    let _ = std::io::Write::write_all(
-        &mut out,
-        format!(
-            "{}\n",
-            json!({
-                "event": "summary", "station": "robot",
-                "loop": {"ticks": loop_report.ticks, "overruns": loop_report.overruns, "late_p50_us": loop_report.late_p50_us,
-                         "late_p99_us": loop_report.late_p99_us, "late_max_us": loop_report.late_max_us,
-                         "realtime": loop_report.realtime, "memory_locked": loop_report.memory_locked,
-                         "stalls": loop_report.stalls, "longest_stall_ms": loop_report.longest_stall_ms},
-                "published": io_report.map(|r| r.published), "publish_errors": io_report.map(|r| r.publish_errors),
-                "io_stalls": io_report.map(|r| r.stalls), "io_longest_stall_ms": io_report.map(|r| r.longest_stall_s * 1e3),
-                "rtt_p50_us": rtt.map(|s| s.rtt_p50_us), "rtt_p99_us": rtt.map(|s| s.rtt_p99_us),
-                "received": rtt.map(|s| s.received), "lost": rtt.map(|s| s.lost),
-                "refused": refused, "decode_errors": decode_errors, "searches": searches,
-                "searches_cancelled": tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
-                "recording": recording_finished,
-                "shutdown": fig, "valve_centred": loop_report.valve_centred,
-                "teardown_ms": teardown_ms, "zenoh_closed": closed,
-            })
-        )
-        .as_bytes(),
-    );
-    let _ = std::io::Write::flush(&mut out);
-    drop(out);
-    Ok(RobotSummary {
+    let summary = RobotEvent::Summary(Box::new(RobotSummary {
+        station: "robot".into(),
+        schema_version: SCHEMA_VERSION,
+        loop_: LoopSummary {
+            ticks: loop_report.ticks,
+            overruns: loop_report.overruns,
+            late_p50_us: loop_report.late_p50_us,
+            late_p99_us: loop_report.late_p99_us,
+            late_max_us: loop_report.late_max_us,
+            realtime: loop_report.realtime,
+            memory_locked: loop_report.memory_locked,
+            stalls: loop_report.stalls,
+            longest_stall_ms: loop_report.longest_stall_ms,
+        },
+        published: io_report.map(|r| r.published),
+        publish_errors: io_report.map(|r| r.publish_errors),
+        io_stalls: io_report.map(|r| r.stalls),
+        io_longest_stall_ms: io_report.map(|r| r.longest_stall_s * 1e3),
+        rtt_p50_us: rtt.map(|s| s.rtt_p50_us),
+        rtt_p99_us: rtt.map(|s| s.rtt_p99_us),
+        received: rtt.map(|s| s.received),
+        lost: rtt.map(|s| s.lost),
+        refused,
+        decode_errors,
+        searches,
+        searches_cancelled: tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
+        recording,
+        shutdown: fig,
+        valve_centred: loop_report.valve_centred,
+        teardown_ms,
+        zenoh_closed: closed,
+    }));
+    // The summary goes to stdout only (the recording is finished by now).
+    match serde_json::to_value(&summary) {
+        Ok(v) => io::emit(&v),
+        Err(e) => tracing::warn!("summary not written: {e}"),
+    }
+    Ok(RobotRunReport {
         loop_report,
         io: io_report,
         searches,

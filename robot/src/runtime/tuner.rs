@@ -11,16 +11,17 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use teleop_common::msg::{SwitchOutcome, TuningReport};
+use teleop_common::schema::{JudgedWindow, ShadowWindow};
 use teleop_common::shutdown::StopRequests;
 
 use super::pool::{DutyLimited, ThreadedRunner};
 use super::rt::TunerSample;
 use crate::control::Gains;
-use crate::tuning::cost::{GainBounds, ShadowCost};
-use crate::tuning::filtration::Filtration;
-use crate::tuning::optim::{AlgoParams, Bounds, StopReason};
+use crate::tuning::cost::GainBounds;
+use crate::tuning::optim::AlgoParams;
+use crate::tuning::search::{Judged, SearchSettings, judge};
 use crate::tuning::shadow::{Shadow, StateObserver, WindowData};
-use crate::tuning::switch::{IntelligentSwitch, LedgerEntry, Outcome, WindowReport};
+use crate::tuning::switch::{IntelligentSwitch, LedgerEntry};
 
 /// Settings of the live tuner.
 #[derive(Debug, Clone)]
@@ -80,7 +81,7 @@ pub struct TunerStatus {
     pub cancelled: AtomicU64,
 }
 
-/// Every how many ticks [`WindowTrace`] keeps a sample (5: 200 Hz at a 1 kHz loop).
+/// Every how many ticks [`ShadowWindow`] keeps a sample (5: 200 Hz at a 1 kHz loop).
 pub const TRACE_DECIMATION: usize = 5;
 
 /// What the tuner hands the publisher after each window it judged.
@@ -92,35 +93,9 @@ pub struct TunerOutput {
     pub entry: LedgerEntry,
     /// The window's reference, real and shadow positions and the search's convergence
     /// (recorded, not sent).
-    pub trace: WindowTrace,
-}
-
-/// One judged window as the recording keeps it (topic `/robot/shadow`): the reference, the
-/// rig's measured position and the shadow simulator's position with the same gains, every
-/// [`TRACE_DECIMATION`] ticks, and the search's convergence.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct WindowTrace {
-    /// Window index.
-    pub window: u64,
-    /// Loop time of the window's first tick [s].
-    pub t0_s: f64,
-    /// Time between samples [s].
-    pub dt_s: f64,
-    /// Gains the real loop ran the window with, which the shadow re-ran `[k1, k2, k3]`.
-    pub gains: [f64; 3],
-    /// Reference [m].
-    pub ref_m: Vec<f64>,
-    /// Measured position on the rig [m].
-    pub real_m: Vec<f64>,
-    /// Shadow position [m] (shorter than `ref_m` when the shadow diverged).
-    pub shadow_m: Vec<f64>,
-    /// The shadow's ISE with those gains [m²·s] (None: rejected by the filtration).
-    pub shadow_ise_m2s: Option<f64>,
-    /// The rig's ISE over the window [m²·s].
-    pub real_ise_m2s: f64,
-    /// `[evaluations, best ISE so far]` after each batch of the search that improved on a
-    /// finite cost (empty: no search).
-    pub convergence: Vec<[f64; 2]>,
+    pub trace: ShadowWindow,
+    /// The window as the search saw it, to replay it offline (recorded, not sent).
+    pub judged: JudgedWindow,
 }
 
 struct Recorder {
@@ -310,82 +285,30 @@ fn record(
     Some(out)
 }
 
-/// What a search found: the best vetted candidate, evaluations, rejections, the shadow ISE
-/// of the linear and of the current gains on the window, the shadow's trajectory with the
-/// current gains and the search's convergence.
-struct Found {
-    best: Option<crate::tuning::filtration::Vetted>,
-    evaluations: u64,
-    rejected: u64,
-    linear_ise_est_m2s: f64,
-    current_shadow_m2s: f64,
-    current_shadow_m: Vec<f64>,
-    convergence: Vec<[f64; 2]>,
-    /// The search was cancelled (the station is ending).
-    cancelled: bool,
-}
-
-fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowData) -> Found {
+/// Judges one window with [`judge`] (the one search of the live and the offline tuner).
+fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowData) -> Judged {
+    let settings = SearchSettings {
+        algo: p.settings.algo.clone(),
+        bounds: p.settings.bounds,
+        budget_evals: p.settings.budget_evals,
+        seed: p.settings.seed,
+        record_rejections: false,
+    };
     let linear = p.switch.config().linear;
-    let eval = |g: Gains| {
-        let e = p.shadow.evaluate(window, g, f64::INFINITY);
-        if e.rejection.is_some() {
-            f64::INFINITY
-        } else {
-            e.ise_m2s
-        }
-    };
-    let linear_ise_est_m2s = eval(linear);
     let current = p.switch.target();
-    let (current_eval, current_shadow_m) = p.shadow.trajectory(window, current);
-    let current_shadow_m2s = current_eval.cost();
-    let mut found = Found {
-        best: None,
-        evaluations: 0,
-        rejected: 0,
-        linear_ise_est_m2s,
-        current_shadow_m2s,
-        current_shadow_m,
-        convergence: Vec::new(),
-        cancelled: false,
-    };
-    let Some(algo) = &p.settings.algo else {
-        return found;
-    };
-    let bounds = match Bounds::new(p.settings.bounds.lo.to_vec(), p.settings.bounds.hi.to_vec()) {
-        Ok(b) => b,
-        Err(e) => {
-            tracing::warn!("tuner bounds: {e}");
-            return found;
-        }
-    };
-    let mut opt = match algo.clone().build() {
-        Ok(o) => o,
-        Err(e) => {
-            tracing::warn!("tuner optimiser: {e}");
-            return found;
-        }
-    };
-    let mut cost =
-        ShadowCost::new(&p.shadow, window, runner, Filtration::new()).with_cancel(&p.stop);
-    let seed = p.settings.seed.wrapping_add(window.index);
-    match opt.run(&mut cost, &bounds, p.settings.budget_evals, seed) {
-        Ok(r) if r.stop_reason == StopReason::Cancelled => found.cancelled = true,
-        Ok(r) => {
-            let f = cost.filtration();
-            found.best = f.best();
-            found.evaluations = r.evaluations as u64;
-            found.rejected = f.counts().rejected();
-            found.convergence = r
-                .history
-                .iter()
-                .filter(|h| h.1.is_finite())
-                .map(|&(n, c)| [n as f64, c])
-                .collect();
-        }
-        Err(e) => tracing::warn!("tuner search failed: {e}"),
+    let judged = judge(
+        &p.shadow,
+        window,
+        runner,
+        &settings,
+        linear,
+        current,
+        Some(&p.stop),
+    );
+    if let Some(e) = &judged.search_error {
+        tracing::warn!("tuner search failed: {e}");
     }
-    found
+    judged
 }
 
 fn decide(
@@ -393,12 +316,18 @@ fn decide(
     window: &WindowData,
     real_ise: f64,
     real_m: &[f64],
-    f: Found,
+    f: Judged,
     now_t_s: f64,
 ) {
     let decimate = |v: &[f64]| v.iter().step_by(TRACE_DECIMATION).copied().collect();
     let g = |g: Gains| [g.k1, g.k2, g.k3];
-    let trace = WindowTrace {
+    let convergence = f
+        .history
+        .iter()
+        .filter(|h| h.1.is_finite())
+        .map(|&(n, c)| [n as f64, c])
+        .collect();
+    let trace = ShadowWindow {
         window: window.index,
         t0_s: window.t0_s,
         dt_s: p.settings.dt_s * TRACE_DECIMATION as f64,
@@ -407,23 +336,19 @@ fn decide(
         real_m: decimate(real_m),
         shadow_m: decimate(&f.current_shadow_m),
         shadow_ise_m2s: f
-            .current_shadow_m2s
+            .current_shadow_ise_m2s
             .is_finite()
-            .then_some(f.current_shadow_m2s),
+            .then_some(f.current_shadow_ise_m2s),
         real_ise_m2s: real_ise,
-        convergence: f.convergence.clone(),
+        convergence,
     };
-    let report = WindowReport {
-        window: window.index,
-        t_end_s: now_t_s,
-        real_ise_m2s: real_ise,
-        linear_ise_est_m2s: f.linear_ise_est_m2s,
-        best: f.best,
-        current_shadow_ise_m2s: Some(f.current_shadow_m2s),
-    };
+    let judged = window.to_record(real_ise, now_t_s, p.switch.target());
+    let report = f.report(window.index, now_t_s, real_ise);
     let entry = p.switch.decide(now_t_s, &report);
-    if matches!(entry.outcome, Outcome::Switched | Outcome::RolledBack)
-        && p.switch_tx.push(p.switch.clone()).is_err()
+    if matches!(
+        entry.outcome,
+        SwitchOutcome::Switched | SwitchOutcome::RolledBack
+    ) && p.switch_tx.push(p.switch.clone()).is_err()
     {
         tracing::warn!("switch queue full: decision not delivered to the loop");
     }
@@ -439,18 +364,14 @@ fn decide(
         } else {
             0.0
         },
-        outcome: match entry.outcome {
-            Outcome::Switched => SwitchOutcome::Switched,
-            Outcome::Kept => SwitchOutcome::Kept,
-            Outcome::RolledBack => SwitchOutcome::RolledBack,
-            Outcome::Rejected => SwitchOutcome::Rejected,
-        },
-        evaluations: f.evaluations,
-        rejected: f.rejected,
+        outcome: entry.outcome,
+        evaluations: f.evaluations as u64,
+        rejected: f.counts.rejected(),
     };
     let _ = p.reports.send(TunerOutput {
         report: tr,
         entry,
         trace,
+        judged,
     });
 }

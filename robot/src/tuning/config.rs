@@ -41,9 +41,9 @@ impl TunerConfig {
 impl Validate for TunerConfig {
     fn validate(&self) -> Result<(), Invalid> {
         for algo in Algo::ALL {
-            if let Err(e) = self.algo_params(algo).validate() {
-                return Err(Invalid::new(algo.name(), e.to_string()));
-            }
+            self.algo_params(algo)
+                .validate()
+                .map_err(|e| e.prefixed(algo.name()))?;
         }
         self.bounds.validate().map_err(|e| e.prefixed("bounds"))?;
         self.filtration

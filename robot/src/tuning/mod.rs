@@ -8,5 +8,6 @@ pub mod cost;
 pub mod filtration;
 pub mod offline;
 pub mod optim;
+pub mod search;
 pub mod shadow;
 pub mod switch;

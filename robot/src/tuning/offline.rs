@@ -8,11 +8,14 @@
 
 use serde::Serialize;
 
-use super::cost::{GainBounds, ShadowCost, WindowedIse};
-use super::filtration::{Filtration, FiltrationCounts, Vetted};
+use teleop_common::schema::JudgedWindow;
+
+use super::cost::{GainBounds, WindowedIse};
+use super::filtration::FiltrationCounts;
 use super::optim::{AlgoParams, Bounds, OptimError};
+use super::search::{SearchSettings, judge};
 use super::shadow::{BatchRunner, FiltrationConfig, Shadow, StateObserver, TICK_S, WindowData};
-use super::switch::{IntelligentSwitch, LedgerEntry, Outcome, SwitchConfig, WindowReport};
+use super::switch::{IntelligentSwitch, LedgerEntry, SwitchConfig, SwitchOutcome};
 use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
 use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
@@ -85,7 +88,7 @@ pub struct WindowRecord {
     /// Shadow ISE of the linear gains on the window [m²·s].
     pub linear_ise_est_m2s: f64,
     /// The switch's decision at the window's end.
-    pub outcome: Outcome,
+    pub outcome: SwitchOutcome,
     /// Real evaluations the search spent.
     pub evaluations: usize,
     /// The filtration's counts for this window's search.
@@ -152,10 +155,17 @@ pub fn run_with_hook(
     if window_ticks < 2 || window_ticks > total_ticks.max(2) || !cfg.window_s.is_finite() {
         return Err(TuneError::Window(cfg.window_s));
     }
-    let bounds = Bounds::new(cfg.bounds.lo.to_vec(), cfg.bounds.hi.to_vec())?;
+    Bounds::new(cfg.bounds.lo.to_vec(), cfg.bounds.hi.to_vec())?;
     if let Some(a) = &cfg.algo {
-        a.validate()?;
+        a.validate().map_err(OptimError::from)?;
     }
+    let search = SearchSettings {
+        algo: cfg.algo.clone(),
+        bounds: cfg.bounds,
+        budget_evals: cfg.budget_evals,
+        seed: cfg.seed,
+        record_rejections: cfg.record_rejections,
+    };
     let nominal = HydraulicModel::with_options(cfg.params.clone(), ModelOptions::default());
     let shadow = Shadow::new(nominal.clone(), cfg.filtration);
     let mut rig = EmulatedRig::new(
@@ -215,36 +225,26 @@ pub fn run_with_hook(
             ps_pa: std::mem::take(&mut ps),
             fext_n: std::mem::take(&mut fext),
         };
-        let (best, evaluations, counts, curve, rejected) =
-            search(cfg, &shadow, &window, runner, &bounds, window_index)?;
+        let judged = judge(
+            &shadow,
+            &window,
+            runner,
+            &search,
+            linear,
+            switch.target(),
+            None,
+        );
+        if let Some(e) = judged.search_error {
+            return Err(e.into());
+        }
+        let best = judged.best;
+        let evaluations = judged.evaluations;
+        let counts = judged.counts;
+        let linear_ise_est_m2s = judged.linear_ise_est_m2s;
         report.totals.add(&counts);
-        report.rejected.extend(rejected);
-        report.convergence.push(curve);
-        let linear_est = shadow.evaluate(&window, linear, f64::INFINITY);
-        let linear_ise_est_m2s = if linear_est.rejection.is_some() {
-            f64::INFINITY
-        } else {
-            linear_est.ise_m2s
-        };
-        let current = switch.target();
-        let current_shadow_ise_m2s = if current == linear {
-            Some(linear_ise_est_m2s)
-        } else {
-            let e = shadow.evaluate(&window, current, f64::INFINITY);
-            Some(if e.rejection.is_some() {
-                f64::INFINITY
-            } else {
-                e.ise_m2s
-            })
-        };
-        let wr = WindowReport {
-            window: window_index,
-            t_end_s: t_end,
-            real_ise_m2s: real_ise,
-            linear_ise_est_m2s,
-            best,
-            current_shadow_ise_m2s,
-        };
+        report.rejected.extend(judged.rejected.iter().copied());
+        report.convergence.push(judged.history.clone());
+        let wr = judged.report(window_index, t_end, real_ise);
         let target_before = switch.target();
         let entry = match hook(window_index, &mut switch, t_end) {
             Some(forced) => forced,
@@ -273,46 +273,52 @@ pub fn run_with_hook(
     Ok(report)
 }
 
-type SearchOutcome = (
-    Option<Vetted>,
-    usize,
-    FiltrationCounts,
-    Vec<(usize, f64)>,
-    Vec<Gains>,
-);
+/// What a replay decided on one window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Replayed {
+    /// The best candidate the search found, if any.
+    pub candidate: Option<Gains>,
+    /// The switch's decision.
+    pub entry: LedgerEntry,
+}
 
-fn search(
-    cfg: &TuneConfig,
-    shadow: &Shadow,
-    window: &WindowData,
+/// Judges a recording's windows again, in order, with the live tuner's search ([`judge`]) and a
+/// switch that starts as the station's did: the candidates and decisions the live tuner
+/// made, when `nominal`, `filtration`, `search` and `switch` are the station's settings.
+pub fn replay(
+    windows: &[JudgedWindow],
+    nominal: &HydraulicParams,
+    filtration: FiltrationConfig,
+    search: &SearchSettings,
+    switch: SwitchConfig,
+    pid: PidConfig,
     runner: &dyn BatchRunner,
-    bounds: &Bounds,
-    window_index: u64,
-) -> Result<SearchOutcome, TuneError> {
-    let Some(algo) = &cfg.algo else {
-        return Ok((None, 0, FiltrationCounts::default(), Vec::new(), Vec::new()));
-    };
-    let filtration = if cfg.record_rejections {
-        Filtration::recording_rejections()
-    } else {
-        Filtration::new()
-    };
-    let mut cost = ShadowCost::new(shadow, window, runner, filtration);
-    let mut opt = algo.clone().build()?;
-    let seed = cfg
-        .seed
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(window_index);
-    let result = opt.run(&mut cost, bounds, cfg.budget_evals, seed)?;
-    let f = cost.into_filtration();
-    let rejected = f.rejected().map(<[Gains]>::to_vec).unwrap_or_default();
-    Ok((
-        f.best(),
-        result.evaluations,
-        *f.counts(),
-        result.history,
-        rejected,
-    ))
+) -> Vec<Replayed> {
+    let shadow = Shadow::new(
+        HydraulicModel::with_options(nominal.clone(), ModelOptions::default()),
+        filtration,
+    );
+    let mut sw = IntelligentSwitch::new(switch);
+    windows
+        .iter()
+        .map(|w| {
+            let window = WindowData::from_record(w, pid);
+            let judged = judge(
+                &shadow,
+                &window,
+                runner,
+                search,
+                switch.linear,
+                sw.target(),
+                None,
+            );
+            let report = judged.report(w.window, w.decided_at_s, w.real_ise_m2s);
+            Replayed {
+                candidate: judged.best.map(|b| b.gains()),
+                entry: sw.decide(w.decided_at_s, &report),
+            }
+        })
+        .collect()
 }
 
 /// The window `[start_s, start_s + window_s)` of `cfg.scenario` as the tuner would see it with
@@ -374,6 +380,7 @@ pub fn record_window(
 mod tests {
     use super::*;
     use crate::runtime::ThreadedRunner;
+    use crate::tuning::filtration::Vetted;
 
     fn cfg(name: &str) -> TuneConfig {
         TuneConfig::new(Scenario::load(name).unwrap())
@@ -439,7 +446,7 @@ mod tests {
         let switches: Vec<String> = tuned
             .ledger
             .iter()
-            .filter(|e| e.outcome == Outcome::Switched)
+            .filter(|e| e.outcome == SwitchOutcome::Switched)
             .map(|e| format!("{:.0}s→{}", e.t_s, e.to))
             .collect();
         eprintln!(
@@ -528,7 +535,7 @@ mod tests {
             (w == 1).then(|| sw.force(t, Vetted::new(bad, 0.0), "test: forced bad proposal"))
         };
         let r = run_with_hook(&c, &super::super::shadow::SerialRunner, &mut hook).unwrap();
-        let outcomes: Vec<Outcome> = r.ledger.iter().map(|e| e.outcome).collect();
+        let outcomes: Vec<SwitchOutcome> = r.ledger.iter().map(|e| e.outcome).collect();
         eprintln!(
             "forced bad proposal: {outcomes:?}; real ISE per window {:?}",
             r.windows.iter().map(|w| w.real_ise_m2s).collect::<Vec<_>>()
@@ -536,7 +543,7 @@ mod tests {
         assert_eq!(r.ledger[1].to, bad);
         assert_eq!(
             r.ledger[2].outcome,
-            Outcome::RolledBack,
+            SwitchOutcome::RolledBack,
             "{:?}",
             r.ledger[2]
         );

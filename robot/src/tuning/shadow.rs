@@ -13,8 +13,9 @@
 
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range, positive};
+use teleop_common::schema::JudgedWindow;
 
-use crate::control::{Gains, Pid};
+use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{ConstantForce, HydraulicModel, HydraulicState, Inputs};
 use crate::plant::Measurement;
 
@@ -109,6 +110,42 @@ pub struct WindowData {
 }
 
 impl WindowData {
+    /// The window as the recording keeps it, with its real ISE, the decision time and the
+    /// gains it ran with.
+    pub fn to_record(&self, real_ise_m2s: f64, decided_at_s: f64, gains: Gains) -> JudgedWindow {
+        let (pid_integral_v, pid_derivative_mps, pid_last_error_m) = self.pid.state();
+        JudgedWindow {
+            window: self.index,
+            t0_s: self.t0_s,
+            initial_state: self.initial.0.into(),
+            pid_integral_v,
+            pid_derivative_mps,
+            pid_last_error_m,
+            reference_m: self.reference_m.clone(),
+            ps_pa: self.ps_pa.clone(),
+            fext_n: self.fext_n.clone(),
+            real_ise_m2s,
+            decided_at_s,
+            gains,
+        }
+    }
+
+    /// The window a recording kept, for a controller configured `pid`.
+    pub fn from_record(r: &JudgedWindow, pid: PidConfig) -> Self {
+        Self {
+            index: r.window,
+            t0_s: r.t0_s,
+            initial: HydraulicState(r.initial_state.into()),
+            pid: Pid::with_state(
+                pid,
+                (r.pid_integral_v, r.pid_derivative_mps, r.pid_last_error_m),
+            ),
+            reference_m: r.reference_m.clone(),
+            ps_pa: r.ps_pa.clone(),
+            fext_n: r.fext_n.clone(),
+        }
+    }
+
     /// Ticks in the window.
     pub fn len(&self) -> usize {
         self.reference_m.len()

@@ -12,7 +12,7 @@
 //! Pure: no I/O, no clock, no threads. Time is always an argument `t_s` [s].
 
 use serde::{Deserialize, Serialize};
-use teleop_common::config::{Invalid, Validate, in_range, non_negative, positive};
+use teleop_common::config::{Invalid, Validate, in_range, positive};
 
 use crate::control::Gains;
 use crate::tuning::filtration::Vetted;
@@ -58,9 +58,7 @@ impl Validate for SwitchConfig {
         fraction("margin_frac", self.margin_frac)?;
         positive("blend_s", self.blend_s)?;
         fraction("rollback_margin_frac", self.rollback_margin_frac)?;
-        non_negative("linear.k1", self.linear.k1)?;
-        non_negative("linear.k2", self.linear.k2)?;
-        non_negative("linear.k3", self.linear.k3)
+        self.linear.validate_in("linear")
     }
 }
 
@@ -85,44 +83,8 @@ pub struct WindowReport {
     pub current_shadow_ise_m2s: Option<f64>,
 }
 
-/// The result of one decision.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub enum Outcome {
-    /// A new gain set was adopted (blend started towards it).
-    Switched,
-    /// No candidate; the current gains stay.
-    Kept,
-    /// The real loop did worse than the linear estimate; blend back to the linear gains.
-    RolledBack,
-    /// A candidate existed but was not accepted (not better by the margin, equal to the
-    /// current target, or not finite); the current gains stay.
-    Rejected,
-}
-
-/// One line of the switch's ledger.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct LedgerEntry {
-    /// Window number the decision was made on (for [`IntelligentSwitch::force`]: the last
-    /// window seen, 0 before any).
-    pub window: u64,
-    /// Time of the decision [s].
-    pub t_s: f64,
-    /// Gains the real loop was using at `t_s`, before the decision.
-    pub from: Gains,
-    /// Target gains after the decision (equal to the previous target unless switched or
-    /// rolled back).
-    pub to: Gains,
-    /// The real loop's ISE over the window [m²·s] (NaN for a forced proposal: no report).
-    pub real_ise_m2s: f64,
-    /// Shadow ISE of the candidate considered [m²·s], if there was one.
-    pub shadow_ise_m2s: Option<f64>,
-    /// Shadow estimate of the linear gains' ISE over the window [m²·s] (NaN when forced).
-    pub linear_ise_est_m2s: f64,
-    /// What was decided.
-    pub outcome: Outcome,
-    /// Why, with the numbers.
-    pub reason: String,
-}
+pub use teleop_common::msg::SwitchOutcome;
+pub use teleop_common::schema::LedgerEntry;
 
 /// The intelligent switch: which gains the real loop uses, and when to change them.
 #[derive(Debug, Clone, PartialEq)]
@@ -231,7 +193,7 @@ impl IntelligentSwitch {
         let real = r.real_ise_m2s;
         let est = r.linear_ise_est_m2s;
         let shadow = r.best.map(|c| c.shadow_ise_m2s());
-        let entry = |to: Gains, outcome: Outcome, reason: String| LedgerEntry {
+        let entry = |to: Gains, outcome: SwitchOutcome, reason: String| LedgerEntry {
             window: r.window,
             t_s,
             from: now,
@@ -243,9 +205,9 @@ impl IntelligentSwitch {
             reason,
         };
         let hold = if r.best.is_some() {
-            Outcome::Rejected
+            SwitchOutcome::Rejected
         } else {
-            Outcome::Kept
+            SwitchOutcome::Kept
         };
 
         if !t_s.is_finite() {
@@ -280,7 +242,7 @@ impl IntelligentSwitch {
                 self.blend_to(t_s, linear);
                 return entry(
                     linear,
-                    Outcome::RolledBack,
+                    SwitchOutcome::RolledBack,
                     format!("{why}: back to linear {linear}"),
                 );
             }
@@ -290,7 +252,7 @@ impl IntelligentSwitch {
         let Some(c) = r.best else {
             return entry(
                 self.to,
-                Outcome::Kept,
+                SwitchOutcome::Kept,
                 format!("no candidate; real ISE {real:e} m²·s; keeping {}", self.to),
             );
         };
@@ -326,14 +288,14 @@ impl IntelligentSwitch {
         match reject {
             Some(why) => entry(
                 self.to,
-                Outcome::Rejected,
+                SwitchOutcome::Rejected,
                 format!("{why}; keeping {}", self.to),
             ),
             None => {
                 self.blend_to(t_s, cand);
                 entry(
                     cand,
-                    Outcome::Switched,
+                    SwitchOutcome::Switched,
                     format!(
                         "candidate shadow ISE {sh:e} m²·s < real {real:e} m²·s × (1 − {}) = \
                          {bar:e} m²·s: blending to {cand} over {} s",
@@ -352,18 +314,18 @@ impl IntelligentSwitch {
         let cand = v.gains();
         let (outcome, why) = if !t_s.is_finite() {
             (
-                Outcome::Rejected,
+                SwitchOutcome::Rejected,
                 format!("forced ({reason}) at non-finite time {t_s} s: nothing changed"),
             )
         } else if !cand.is_valid() {
             (
-                Outcome::Rejected,
+                SwitchOutcome::Rejected,
                 format!("forced ({reason}) gains {cand} are not finite and >= 0"),
             )
         } else {
             self.blend_to(t_s, cand);
             (
-                Outcome::Switched,
+                SwitchOutcome::Switched,
                 format!(
                     "forced ({reason}): blending to {cand} over {} s",
                     self.cfg.blend_s
@@ -430,7 +392,7 @@ mod tests {
     fn blend_is_continuous_monotone_exact_at_end_and_from_before() {
         let mut s = sw();
         let e = s.force(1.0, Vetted::new(G, 0.01), "test");
-        assert_eq!(e.outcome, Outcome::Switched);
+        assert_eq!(e.outcome, SwitchOutcome::Switched);
         assert_eq!(e.from, A);
         assert_eq!(e.to, G);
         let delta = max_abs_diff(A, G);
@@ -482,7 +444,7 @@ mod tests {
             let t = k as f64 * DT_S;
             if !switched && t >= t_switch_s {
                 let e = s.decide(t, &report(1, 0.0208, 0.0208, Some((G, 0.0088))));
-                assert_eq!(e.outcome, Outcome::Switched, "{}", e.reason);
+                assert_eq!(e.outcome, SwitchOutcome::Switched, "{}", e.reason);
                 switched = true;
             }
             let ub = pid_blend.update(&s.gains_at(t), e_m, DT_S).u_v;
@@ -517,7 +479,7 @@ mod tests {
         };
         // real ≤ estimate: no rollback; candidate better than real by > margin
         let e = s.decide(t, &report(2, 0.015, 0.02, Some((c, 0.01))));
-        assert_eq!(e.outcome, Outcome::Switched, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::Switched, "{}", e.reason);
         assert_eq!(e.from, before);
         assert_eq!(s.gains_at(t), before, "no jump at the decision");
         let d = max_abs_diff(before, s.gains_at(t + DT_S));
@@ -528,7 +490,7 @@ mod tests {
         let t2 = t + 0.1;
         let before2 = s.gains_at(t2);
         let e = s.decide(t2, &report(3, 0.03, 0.02, None));
-        assert_eq!(e.outcome, Outcome::RolledBack, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::RolledBack, "{}", e.reason);
         assert_eq!(e.from, before2);
         assert_eq!(s.gains_at(t2), before2);
         assert_eq!(s.gains_at(t2 + 0.5), A);
@@ -539,14 +501,14 @@ mod tests {
         let mut s = sw();
         let real = 0.02;
         let e = s.decide(1.0, &report(1, real, real, Some((G, real * 0.96))));
-        assert_eq!(e.outcome, Outcome::Rejected, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::Rejected, "{}", e.reason);
         assert_eq!(e.shadow_ise_m2s, Some(real * 0.96));
         assert!(e.reason.contains("not below"), "{}", e.reason);
         assert!(s.on_linear());
         assert_eq!(s.gains_at(1.0), A);
 
         let e = s.decide(2.0, &report(2, real, real, Some((G, real * 0.94))));
-        assert_eq!(e.outcome, Outcome::Switched, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::Switched, "{}", e.reason);
         assert_eq!(s.target(), G);
         assert!(!s.on_linear());
     }
@@ -555,17 +517,17 @@ mod tests {
     fn no_candidate_is_kept_and_same_candidate_is_rejected() {
         let mut s = sw();
         let e = s.decide(1.0, &report(1, 0.02, 0.02, None));
-        assert_eq!(e.outcome, Outcome::Kept);
+        assert_eq!(e.outcome, SwitchOutcome::Kept);
         assert_eq!((e.from, e.to), (A, A));
         assert_eq!(e.shadow_ise_m2s, None);
 
         let e = s.decide(2.0, &report(2, 0.02, 0.02, Some((A, 0.001))));
-        assert_eq!(e.outcome, Outcome::Rejected);
+        assert_eq!(e.outcome, SwitchOutcome::Rejected);
         assert!(e.reason.contains("already the target"), "{}", e.reason);
 
         s.decide(3.0, &report(3, 0.02, 0.02, Some((G, 0.01))));
         let e = s.decide(4.0, &report(4, 0.01, 0.02, Some((G, 0.001))));
-        assert_eq!(e.outcome, Outcome::Rejected);
+        assert_eq!(e.outcome, SwitchOutcome::Rejected);
         assert_eq!(s.target(), G);
     }
 
@@ -577,15 +539,20 @@ mod tests {
 
         // real ≤ estimate keeps the gains
         let e = s.decide(2.0, &report(2, 0.0090, 0.0208, None));
-        assert_eq!(e.outcome, Outcome::Kept, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::Kept, "{}", e.reason);
         assert_eq!(s.target(), G);
         let e = s.decide(3.0, &report(3, 0.0208, 0.0208, None));
-        assert_eq!(e.outcome, Outcome::Kept, "equal is not worse: {}", e.reason);
+        assert_eq!(
+            e.outcome,
+            SwitchOutcome::Kept,
+            "equal is not worse: {}",
+            e.reason
+        );
         assert_eq!(s.gains_at(3.0), G);
 
         // real > estimate rolls back, even if a candidate is offered
         let e = s.decide(4.0, &report(4, 0.0300, 0.0208, Some((G, 0.001))));
-        assert_eq!(e.outcome, Outcome::RolledBack, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::RolledBack, "{}", e.reason);
         assert_eq!((e.from, e.to), (G, A));
         assert!(s.on_linear());
         assert!(s.is_blending(4.1));
@@ -594,7 +561,7 @@ mod tests {
 
         // on linear, a bad window does not "roll back" again
         let e = s.decide(5.0, &report(5, 1.0, 0.0208, None));
-        assert_eq!(e.outcome, Outcome::Kept);
+        assert_eq!(e.outcome, SwitchOutcome::Kept);
     }
 
     #[test]
@@ -606,9 +573,9 @@ mod tests {
         let mut s = IntelligentSwitch::new(cfg);
         s.decide(0.0, &report(1, 0.02, 0.02, Some((G, 0.01))));
         let e = s.decide(1.0, &report(2, 0.0215, 0.02, None));
-        assert_eq!(e.outcome, Outcome::Kept, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::Kept, "{}", e.reason);
         let e = s.decide(2.0, &report(3, 0.0225, 0.02, None));
-        assert_eq!(e.outcome, Outcome::RolledBack, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::RolledBack, "{}", e.reason);
     }
 
     #[test]
@@ -620,18 +587,18 @@ mod tests {
             k3: 0.0,
         };
         let e = s.force(1.0, Vetted::new(bad, 0.5), "rollback demo");
-        assert_eq!(e.outcome, Outcome::Switched);
+        assert_eq!(e.outcome, SwitchOutcome::Switched);
         assert!(e.reason.contains("rollback demo"));
         assert!(e.real_ise_m2s.is_nan());
         assert_eq!(s.target(), bad);
         let e = s.decide(2.0, &report(7, 0.08, 0.02, None));
-        assert_eq!(e.outcome, Outcome::RolledBack, "{}", e.reason);
+        assert_eq!(e.outcome, SwitchOutcome::RolledBack, "{}", e.reason);
         assert!(s.on_linear());
         assert_eq!(s.gains_at(2.5), A);
 
         // force refuses a non-finite time and invalid gains
         let e = s.force(f64::NAN, Vetted::new(G, 0.01), "x");
-        assert_eq!(e.outcome, Outcome::Rejected);
+        assert_eq!(e.outcome, SwitchOutcome::Rejected);
         let e = s.force(
             3.0,
             Vetted::new(
@@ -644,7 +611,7 @@ mod tests {
             ),
             "x",
         );
-        assert_eq!(e.outcome, Outcome::Rejected);
+        assert_eq!(e.outcome, SwitchOutcome::Rejected);
         assert_eq!(s.target(), A);
         assert_eq!(e.window, 7);
     }
@@ -662,7 +629,7 @@ mod tests {
             ] {
                 let mut s = sw();
                 let e = s.decide(1.0, &r);
-                assert_ne!(e.outcome, Outcome::Switched, "{r:?}: {}", e.reason);
+                assert_ne!(e.outcome, SwitchOutcome::Switched, "{r:?}: {}", e.reason);
                 assert!(s.on_linear());
                 assert_eq!(s.gains_at(1.0), A);
             }
@@ -681,7 +648,7 @@ mod tests {
                 };
                 s.decide(0.0, &report(1, 0.02, 0.02, Some((c, 0.01))));
                 let e = s.decide(1.0, &r);
-                assert_eq!(e.outcome, Outcome::RolledBack, "{r:?}: {}", e.reason);
+                assert_eq!(e.outcome, SwitchOutcome::RolledBack, "{r:?}: {}", e.reason);
                 assert!(s.on_linear());
             }
         }
@@ -689,7 +656,7 @@ mod tests {
         for t in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
             let mut s = sw();
             let e = s.decide(t, &report(1, 0.02, 0.02, Some((G, 0.001))));
-            assert_eq!(e.outcome, Outcome::Rejected);
+            assert_eq!(e.outcome, SwitchOutcome::Rejected);
             assert!(s.on_linear());
             assert_eq!(s.gains_at(0.0), A);
         }
@@ -701,7 +668,7 @@ mod tests {
             k3: 0.03,
         };
         let e = s.decide(1.0, &report(1, 0.02, 0.02, Some((nan_g, 0.001))));
-        assert_eq!(e.outcome, Outcome::Rejected);
+        assert_eq!(e.outcome, SwitchOutcome::Rejected);
         // gains_at is safe for any t.
         for t in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -1e300, 1e300] {
             assert!(s.gains_at(t).is_valid());
@@ -844,10 +811,10 @@ mod tests {
         r.current_shadow_ise_m2s = Some(0.51);
         assert_eq!(
             sw.decide(1.0, &r).outcome,
-            Outcome::Rejected,
+            SwitchOutcome::Rejected,
             "2 % better than current on the shadow"
         );
         r.current_shadow_ise_m2s = Some(0.6);
-        assert_eq!(sw.decide(2.0, &r).outcome, Outcome::Switched);
+        assert_eq!(sw.decide(2.0, &r).outcome, SwitchOutcome::Switched);
     }
 }

@@ -51,6 +51,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, positive};
 
 use super::{DeviceError, DeviceLimits, DeviceReading, HapticDevice, clamp_force};
 
@@ -263,20 +264,16 @@ impl Default for HdConfig {
     }
 }
 
-impl HdConfig {
+impl Validate for HdConfig {
     /// Checks the values.
-    pub fn validate(&self) -> Result<(), DeviceError> {
-        if !(self.stale_after_ms.is_finite() && self.stale_after_ms > 0.0) {
-            return Err(DeviceError::Config(format!(
-                "stale_after_ms must be finite and > 0, got {}",
-                self.stale_after_ms
-            )));
-        }
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("stale_after_ms", self.stale_after_ms)?;
         if let Some(name) = &self.device_name
             && name.contains('\0')
         {
-            return Err(DeviceError::Config(
-                "device_name must not contain a NUL character".to_string(),
+            return Err(Invalid::new(
+                "device_name",
+                "must not contain a NUL character",
             ));
         }
         Ok(())
@@ -295,13 +292,7 @@ impl ProcessClaim {
         DEVICE_OPEN
             .compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire)
             .map(|_| ProcessClaim)
-            .map_err(|_| {
-                DeviceError::Config(
-                    "an HD device is already open in this process (the HD scheduler is \
-                     process-wide; drop it first)"
-                        .to_string(),
-                )
-            })
+            .map_err(|_| DeviceError::AlreadyOpen)
     }
 }
 
@@ -334,7 +325,7 @@ impl HdDevice {
     /// Loads libHD, initialises the device, enables force output and starts the servo loop.
     /// Waits (at most 2 s) for the loop's first tick.
     pub fn open(config: &HdConfig) -> Result<HdDevice, DeviceError> {
-        config.validate()?;
+        config.validate().map_err(DeviceError::Config)?;
         let claim = ProcessClaim::take()?;
         let (lib, library) = load_library(config)?;
         let api = Api::load(&lib, &library)?;
@@ -344,7 +335,7 @@ impl HdDevice {
             .as_deref()
             .map(CString::new)
             .transpose()
-            .map_err(|e| DeviceError::Config(format!("device_name: {e}")))?;
+            .map_err(|e| DeviceError::Config(Invalid::new("device_name", e.to_string())))?;
         let shown = match &config.device_name {
             Some(n) => format!("{n:?}"),
             None => "HD_DEFAULT_DEVICE".to_string(),

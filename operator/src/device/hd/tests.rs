@@ -160,7 +160,7 @@ fn config_defaults_and_rejects_unknown_keys() {
         device_name: Some("a\0b".into()),
         ..HdConfig::default()
     };
-    assert!(matches!(nul.validate(), Err(DeviceError::Config(_))));
+    assert_eq!(nul.validate().unwrap_err().key, "device_name");
 }
 
 #[test]

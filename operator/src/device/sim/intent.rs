@@ -2,6 +2,7 @@
 //! buttons are held, and the patient operator who presses the deadman again.
 
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, finite, positive};
 
 use crate::device::{BUTTON_1, BUTTON_2};
 use crate::script::{Deadman, Script};
@@ -87,7 +88,7 @@ impl TryFrom<IntentFile> for Intent {
             clutch: f.clutch,
             rearm_retry_s: f.rearm_retry_s,
         };
-        intent.validate()?;
+        intent.validate().map_err(|e| format!("intent: {e}"))?;
         Ok(intent)
     }
 }
@@ -106,6 +107,33 @@ impl From<Intent> for IntentFile {
             rearm_retry_s: i.rearm_retry_s,
             motion: i.motion,
         }
+    }
+}
+
+impl Validate for Intent {
+    /// Checks that every time and position is finite, waypoint times increase, sine frequency
+    /// ≥ 0, clutch intervals have `from_s ≤ to_s` and `rearm_retry_s` is > 0; the error names
+    /// the key.
+    fn validate(&self) -> Result<(), Invalid> {
+        self.motion.validate_in("motion")?;
+        if let Deadman::PressAt(t) = self.deadman {
+            finite("deadman_at_s", t)?;
+        }
+        if let Some(r) = self.rearm_retry_s {
+            positive("rearm_retry_s", r)?;
+        }
+        for (i, c) in self.clutch.iter().enumerate() {
+            if !(c[0].is_finite() && c[1].is_finite() && c[0] <= c[1]) {
+                return Err(Invalid::new(
+                    format!("clutch[{i}]"),
+                    format!(
+                        "must be [from_s, to_s] with finite from_s ≤ to_s, got [{}, {}]",
+                        c[0], c[1]
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -178,41 +206,6 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
     /// Writes the intent in the file format [`Intent::from_toml`] reads.
     pub fn to_toml(&self) -> Result<String, String> {
         toml::to_string(self).map_err(|e| format!("intent: {e}"))
-    }
-
-    /// Checks that every time and position is finite, waypoint times increase, sine frequency
-    /// ≥ 0, clutch intervals have `from_s ≤ to_s` and `rearm_retry_s` is > 0; the error names
-    /// the key.
-    pub fn validate(&self) -> Result<(), String> {
-        let fin = |key: &str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                Err(format!("intent: {key} must be finite (got {v})"))
-            }
-        };
-        self.motion
-            .validate("motion")
-            .map_err(|e| format!("intent: {e}"))?;
-        if let Deadman::PressAt(t) = self.deadman {
-            fin("deadman_at_s", t)?;
-        }
-        if let Some(r) = self.rearm_retry_s
-            && !(r.is_finite() && r > 0.0)
-        {
-            return Err(format!(
-                "intent: rearm_retry_s must be finite and > 0 (got {r})"
-            ));
-        }
-        for (i, c) in self.clutch.iter().enumerate() {
-            if !(c[0].is_finite() && c[1].is_finite() && c[0] <= c[1]) {
-                return Err(format!(
-                    "intent: clutch[{i}] must be [from_s, to_s] with finite from_s ≤ to_s (got [{}, {}])",
-                    c[0], c[1]
-                ));
-            }
-        }
-        Ok(())
     }
 
     /// The intended position [m] and velocity [m/s] on the mapped axis at `t_s`.

@@ -21,6 +21,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, non_negative, positive};
 
 use super::{BUTTON_1, DeviceError, DeviceLimits, DeviceReading, HapticDevice, clamp_force};
 use crate::script::Deadman;
@@ -70,32 +71,19 @@ impl Default for HandConfig {
     }
 }
 
-/// `Err` naming `key` unless `v` is finite and `v > 0` (or `v ≥ 0` when `zero_ok`).
-fn check(key: &str, v: f64, zero_ok: bool) -> Result<(), String> {
-    let ok = v.is_finite() && (v > 0.0 || (zero_ok && v == 0.0));
-    if ok {
-        Ok(())
-    } else {
-        let want = if zero_ok { "≥ 0" } else { "> 0" };
-        Err(format!("{key} must be finite and {want} (got {v})"))
-    }
-}
-
-impl HandConfig {
-    /// Checks every value; the error names the bad key (`hand.mass_kg`, ...).
-    pub fn validate(&self) -> Result<(), String> {
-        check("hand.mass_kg", self.mass_kg, false)?;
-        check("hand.stiffness_n_per_m", self.stiffness_n_per_m, true)?;
-        check("hand.damping_n_s_per_m", self.damping_n_s_per_m, true)?;
-        check(
-            "hand.off_axis_stiffness_n_per_m",
+impl Validate for HandConfig {
+    /// Checks every value; the error names the bad key (`mass_kg`, ...).
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("mass_kg", self.mass_kg)?;
+        non_negative("stiffness_n_per_m", self.stiffness_n_per_m)?;
+        non_negative("damping_n_s_per_m", self.damping_n_s_per_m)?;
+        non_negative(
+            "off_axis_stiffness_n_per_m",
             self.off_axis_stiffness_n_per_m,
-            true,
         )?;
-        check(
-            "hand.off_axis_damping_n_s_per_m",
+        non_negative(
+            "off_axis_damping_n_s_per_m",
             self.off_axis_damping_n_s_per_m,
-            true,
         )
     }
 }
@@ -146,26 +134,26 @@ impl Default for SimConfig {
     }
 }
 
-impl SimConfig {
+impl Validate for SimConfig {
     /// Checks every value; the error names the bad key (`axis`, `hand.mass_kg`, ...).
-    pub fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), Invalid> {
         if self.axis > 2 {
-            return Err(format!(
-                "axis must be 0 (X), 1 (Y) or 2 (Z) (got {})",
-                self.axis
+            return Err(Invalid::new(
+                "axis",
+                format!("must be 0 (X), 1 (Y) or 2 (Z), got {}", self.axis),
             ));
         }
-        check("backdrive_friction_n", self.backdrive_friction_n, true)?;
-        check("friction_smoothing_mps", self.friction_smoothing_mps, false)?;
-        check("resolution_mm", self.resolution_mm, false)?;
+        non_negative("backdrive_friction_n", self.backdrive_friction_n)?;
+        positive("friction_smoothing_mps", self.friction_smoothing_mps)?;
+        positive("resolution_mm", self.resolution_mm)?;
         if !(1..=1000).contains(&self.substeps) {
-            return Err(format!(
-                "substeps must be 1 to 1000 (got {})",
-                self.substeps
+            return Err(Invalid::new(
+                "substeps",
+                format!("must be 1 to 1000, got {}", self.substeps),
             ));
         }
-        check("sensor_noise_mm", self.sensor_noise_mm, true)?;
-        self.hand.validate()
+        non_negative("sensor_noise_mm", self.sensor_noise_mm)?;
+        self.hand.validate_in("hand")
     }
 }
 
@@ -220,7 +208,9 @@ impl SimPhantom {
     /// model time 0, no force commanded. [`DeviceError::Config`] names a bad setting.
     pub fn new(cfg: SimConfig, intent: Intent) -> Result<SimPhantom, DeviceError> {
         cfg.validate().map_err(DeviceError::Config)?;
-        intent.validate().map_err(DeviceError::Config)?;
+        intent
+            .validate()
+            .map_err(|e| DeviceError::Config(e.prefixed("intent")))?;
         let mut pos_m = [0.0; 3];
         pos_m[cfg.axis] = intent.at(0.0).0;
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed);

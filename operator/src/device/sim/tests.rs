@@ -317,7 +317,7 @@ fn patient_operator_presses_again_until_the_robot_arms() {
             rearm_retry_s: Some(bad),
             ..intent.clone()
         };
-        assert!(i.validate().unwrap_err().contains("rearm_retry_s"));
+        assert_eq!(i.validate().unwrap_err().key, "rearm_retry_s");
     }
 }
 
@@ -489,11 +489,14 @@ fn the_demo_intent_runs_its_steps_in_order_and_bad_sequences_are_named() {
         Intent::from_toml(&format!("deadman_at_s = 0.5\n[motion]\n{motion}")).unwrap_err()
     };
     let e = bad("kind = \"sequence\"\nsteps = []\n");
-    assert!(e.contains("motion.steps must not be empty"), "{e}");
+    assert!(e.contains("`motion.steps` must not be empty"), "{e}");
     let e = bad(
         "kind = \"sequence\"\nsteps = [{ from_s = 2.0, motion = { kind = \"hold\", pos_m = 0.0 } }, { from_s = 1.0, motion = { kind = \"hold\", pos_m = 0.0 } }]\n",
     );
-    assert!(e.contains("motion.steps from_s must not decrease"), "{e}");
+    assert!(
+        e.contains("`motion.steps[1].from_s` must not decrease"),
+        "{e}"
+    );
     let e = bad(
         "kind = \"sequence\"\nsteps = [{ from_s = 0.0, motion = { kind = \"sine\", center_m = 0.0, amplitude_m = 0.1, freq_hz = -1.0 } }]\n",
     );

@@ -3,6 +3,7 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate};
 
 use super::cache::{Evaluator, Halt};
 use super::error::{check_at_least, check_fraction, check_probability, check_range};
@@ -70,15 +71,15 @@ impl Default for BfPsoParams {
     }
 }
 
-impl BfPsoParams {
-    /// Check every parameter's range.
-    pub fn validate(&self) -> Result<(), OptimError> {
+impl Validate for BfPsoParams {
+    /// Every parameter's range; the error names the parameter as the tuner file spells it.
+    fn validate(&self) -> Result<(), Invalid> {
         check_at_least("s", self.s, 2)?;
         if !self.s.is_multiple_of(2) {
-            return Err(OptimError::InvalidParam {
-                name: "s",
-                reason: format!("must be even (the healthier half splits), got {}", self.s),
-            });
+            return Err(Invalid::new(
+                "s",
+                format!("must be even (the healthier half splits), got {}", self.s),
+            ));
         }
         check_at_least("nc", self.nc, 1)?;
         check_at_least("nre", self.nre, 1)?;
@@ -94,7 +95,9 @@ impl BfPsoParams {
         check_probability("p_mut", self.p_mut)?;
         Ok(())
     }
+}
 
+impl BfPsoParams {
     /// Chemotactic steps of a natural (budget-unlimited) run: `ned * nre * nc`.
     pub fn chemotactic_steps(&self) -> usize {
         self.ned.saturating_mul(self.nre).saturating_mul(self.nc)

@@ -1,4 +1,7 @@
-//! Error type of the optimiser module.
+//! Error type of the optimiser module, and the range checks of its parameters (which
+//! implement `config::Validate`, so a tuner file's error names the key).
+
+use teleop_common::config::Invalid;
 
 /// Everything that can be wrong with the inputs of an optimiser run.
 ///
@@ -8,8 +11,8 @@ pub enum OptimError {
     /// A parameter of an algorithm is out of its admissible range.
     #[error("invalid parameter `{name}`: {reason}")]
     InvalidParam {
-        /// Field name of the parameter, as in the params struct.
-        name: &'static str,
+        /// Field name of the parameter, as in the params struct and the tuner file.
+        name: String,
         /// What was wrong, with the offending value.
         reason: String,
     },
@@ -50,54 +53,59 @@ pub enum OptimError {
     UnknownAlgo(String),
 }
 
+impl From<Invalid> for OptimError {
+    fn from(e: Invalid) -> Self {
+        OptimError::InvalidParam {
+            name: e.key,
+            reason: e.reason,
+        }
+    }
+}
+
 /// `Ok` if `value` is a finite probability in `[0, 1]`.
-pub(super) fn check_probability(name: &'static str, value: f64) -> Result<(), OptimError> {
+pub(super) fn check_probability(name: &str, value: f64) -> Result<(), Invalid> {
     if value.is_finite() && (0.0..=1.0).contains(&value) {
         Ok(())
     } else {
-        Err(OptimError::InvalidParam {
+        Err(Invalid::new(
             name,
-            reason: format!("must be a probability in [0, 1], got {value}"),
-        })
+            format!("must be a probability in [0, 1], got {value}"),
+        ))
     }
 }
 
 /// `Ok` if `value` is a finite fraction in `(0, 1]`.
-pub(super) fn check_fraction(name: &'static str, value: f64) -> Result<(), OptimError> {
+pub(super) fn check_fraction(name: &str, value: f64) -> Result<(), Invalid> {
     if value.is_finite() && value > 0.0 && value <= 1.0 {
         Ok(())
     } else {
-        Err(OptimError::InvalidParam {
+        Err(Invalid::new(
             name,
-            reason: format!("must be a fraction in (0, 1], got {value}"),
-        })
+            format!("must be a fraction in (0, 1], got {value}"),
+        ))
     }
 }
 
 /// `Ok` if `value` is finite and in `[0, max]`.
-pub(super) fn check_range(name: &'static str, value: f64, max: f64) -> Result<(), OptimError> {
+pub(super) fn check_range(name: &str, value: f64, max: f64) -> Result<(), Invalid> {
     if value.is_finite() && (0.0..=max).contains(&value) {
         Ok(())
     } else {
-        Err(OptimError::InvalidParam {
+        Err(Invalid::new(
             name,
-            reason: format!("must be finite and in [0, {max}], got {value}"),
-        })
+            format!("must be finite and in [0, {max}], got {value}"),
+        ))
     }
 }
 
 /// `Ok` if `value >= min`.
-pub(super) fn check_at_least(
-    name: &'static str,
-    value: usize,
-    min: usize,
-) -> Result<(), OptimError> {
+pub(super) fn check_at_least(name: &str, value: usize, min: usize) -> Result<(), Invalid> {
     if value >= min {
         Ok(())
     } else {
-        Err(OptimError::InvalidParam {
+        Err(Invalid::new(
             name,
-            reason: format!("must be at least {min}, got {value}"),
-        })
+            format!("must be at least {min}, got {value}"),
+        ))
     }
 }

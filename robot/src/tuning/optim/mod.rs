@@ -77,6 +77,7 @@ use std::str::FromStr;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate};
 
 use self::cache::{Evaluator, Halt};
 use self::space::Space;
@@ -320,12 +321,12 @@ impl AlgoParams {
         }
     }
 
-    /// Check the parameters.
-    pub fn validate(&self) -> Result<(), OptimError> {
+    /// Check the parameters (the key named is the parameter's).
+    pub fn validate(&self) -> Result<(), Invalid> {
         match self {
-            Self::BfPso(p) => p.validate(),
-            Self::Pso(p) => p.validate(),
-            Self::Bfo(p) => p.validate(),
+            Self::BfPso(p) => Validate::validate(p),
+            Self::Pso(p) => Validate::validate(p),
+            Self::Bfo(p) => Validate::validate(p),
         }
     }
 

@@ -3,6 +3,7 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate};
 
 use super::cache::{Evaluator, Halt};
 use super::error::{check_at_least, check_fraction, check_probability, check_range};
@@ -48,9 +49,9 @@ impl Default for PsoParams {
     }
 }
 
-impl PsoParams {
-    /// Check every parameter's range.
-    pub fn validate(&self) -> Result<(), OptimError> {
+impl Validate for PsoParams {
+    /// Every parameter's range; the error names the parameter as the tuner file spells it.
+    fn validate(&self) -> Result<(), Invalid> {
         check_at_least("n_particles", self.n_particles, 1)?;
         check_at_least("max_iterations", self.max_iterations, 1)?;
         check_range("c1", self.c1, 4.0)?;

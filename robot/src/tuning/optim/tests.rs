@@ -9,6 +9,7 @@ use super::cache::{Evaluator, Halt};
 use super::forage::{Bacterium, disperse};
 use super::space::Space;
 use super::*;
+use teleop_common::config::{Invalid, Validate};
 
 // ---------------------------------------------------------------- test functions
 
@@ -554,10 +555,10 @@ fn disperse_redraws_uniformly_inside_the_box() {
 
 // ---------------------------------------------------------------- validation and API
 
-fn param_error_name(r: Result<(), OptimError>) -> &'static str {
+fn param_error_name(r: Result<(), Invalid>) -> String {
     match r {
-        Err(OptimError::InvalidParam { name, .. }) => name,
-        other => panic!("expected InvalidParam, got {other:?}"),
+        Err(e) => e.key,
+        Ok(()) => panic!("expected an invalid parameter"),
     }
 }
 

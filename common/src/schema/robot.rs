@@ -1,0 +1,247 @@
+//! The robot station's events: its stdout stream (JSON lines) and its `/robot/events` topic
+//! carry the same [`RobotEvent`]s (the summary only on stdout).
+//!
+//! Times named `t_s` are the robot loop's time (tick · period) except in [`LinkEvent`], which
+//! is stamped by the publisher thread on the station's clock (the recording's log time).
+
+use serde::{Deserialize, Serialize};
+
+use super::float::nan_if_null;
+use super::{LedgerEntry, RecordingHealth, ShutdownFigures, StopFigures};
+use crate::msg::{LinkState, SafetyReason, SafetyState};
+
+/// One event of the robot station, tagged by its `"event"` field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum RobotEvent {
+    /// Every `status_period_s`.
+    Status(RobotStatus),
+    /// A safety transition.
+    Safety(SafetyEvent),
+    /// A controlled stop, measured over the half second after it began.
+    Stop {
+        /// Its figures.
+        figures: StopFigures,
+    },
+    /// How control ended (once, at the station's end).
+    Shutdown {
+        /// Its figures.
+        figures: ShutdownFigures,
+        /// The plant accepted its safe state.
+        valve_centred: bool,
+    },
+    /// The robot-side link monitor changed state.
+    Link(LinkEvent),
+    /// Command authority was granted or refused.
+    Authority(AuthorityEvent),
+    /// The switch judged a window.
+    Tuning {
+        /// Its ledger line.
+        ledger: LedgerEntry,
+    },
+    /// The station's figures at its end (stdout only).
+    Summary(Box<RobotSummary>),
+    /// An event this version does not know (from a newer station).
+    #[serde(other)]
+    Unknown,
+}
+
+/// The robot link monitor's figures in a status line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinkFigures {
+    /// Healthy, Degraded or Lost.
+    pub state: LinkState,
+    /// Round trip, median [µs] (0 before any sample).
+    pub rtt_p50_us: f64,
+    /// Round trip, 99th percentile [µs].
+    pub rtt_p99_us: f64,
+    /// Lost fraction over the loss window.
+    pub loss_frac: f64,
+    /// Commands received.
+    pub received: u64,
+    /// Commands lost (sequence gaps).
+    pub lost: u64,
+    /// Age of the newest command [ms] (None: nothing heard yet).
+    pub stale_ms: Option<f64>,
+}
+
+/// The 1 kHz loop's counters in a status line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopStatus {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Wake-ups more than a period late.
+    pub overruns: u64,
+    /// Wake-up lateness, 99th percentile [µs].
+    #[serde(alias = "jitter_p99_us")]
+    pub late_p99_us: u64,
+    /// Largest wake-up lateness [µs].
+    #[serde(alias = "jitter_max_us")]
+    pub late_max_us: u64,
+    /// States dropped: the publisher's queue was full.
+    pub state_drops: u64,
+    /// Samples dropped: the tuner's queue was full.
+    pub tuner_drops: u64,
+}
+
+/// What the tuner is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TunerActivity {
+    /// A search is running.
+    pub searching: bool,
+    /// Searches finished.
+    pub searches: u64,
+    /// Searches cancelled by a stop request.
+    pub cancelled: u64,
+}
+
+/// The periodic status line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotStatus {
+    /// Loop time of the newest sample [s].
+    pub t_s: f64,
+    /// Safety state.
+    pub safety: SafetyState,
+    /// Its reason.
+    pub reason: SafetyReason,
+    /// Measured position [m].
+    #[serde(deserialize_with = "nan_if_null")]
+    pub x_m: f64,
+    /// The safety-filtered setpoint [m].
+    pub setpoint_m: f64,
+    /// Measured contact force [N].
+    #[serde(deserialize_with = "nan_if_null")]
+    pub force_n: f64,
+    /// Gains in the loop `[K1 V/m, K2 V/(m·s), K3 V·s/m]`.
+    pub gains: [f64; 3],
+    /// The link.
+    pub link: LinkFigures,
+    /// The loop.
+    #[serde(rename = "loop")]
+    pub loop_: LoopStatus,
+    /// The tuner (None: no tuner).
+    #[serde(default)]
+    pub tuner: Option<TunerActivity>,
+}
+
+/// A safety transition.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SafetyEvent {
+    /// Loop time of the transition's tick [s].
+    pub t_s: f64,
+    /// State before.
+    pub from: SafetyState,
+    /// State after.
+    pub to: SafetyState,
+    /// Why.
+    pub reason: SafetyReason,
+    /// Position then [m]: the true position of an emulated plant, else the measured one.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub x_m: f64,
+    /// The setpoint then [m].
+    pub setpoint_m: f64,
+    /// Wall-clock age of the newest command when the publisher handled the transition [ms]
+    /// (None: no command yet).
+    pub command_age_ms: Option<f64>,
+    /// The age the watchdog judged (the loop's running time) [ms] (None: no command yet).
+    #[serde(default)]
+    pub watchdog_age_ms: Option<f64>,
+}
+
+/// The robot-side link monitor changed state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinkEvent {
+    /// The station's clock [s] (not loop time).
+    pub t_s: f64,
+    /// The new state.
+    pub state: LinkState,
+}
+
+/// Command authority: exactly one of the two is set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AuthorityEvent {
+    /// The session that took authority.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub granted: Option<u64>,
+    /// A second session whose commands are ignored (reported once per session).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refused: Option<u64>,
+}
+
+/// The loop's figures at the end.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopSummary {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Wake-ups more than a period late.
+    pub overruns: u64,
+    /// Wake-up lateness, median [µs].
+    #[serde(alias = "jitter_p50_us")]
+    pub late_p50_us: u64,
+    /// 99th percentile [µs].
+    #[serde(alias = "jitter_p99_us")]
+    pub late_p99_us: u64,
+    /// Largest [µs].
+    #[serde(alias = "jitter_max_us")]
+    pub late_max_us: u64,
+    /// SCHED_FIFO was granted.
+    pub realtime: bool,
+    /// Memory was locked.
+    pub memory_locked: bool,
+    /// The loop's own stalls (a wake-up more than 2 ms late on the previous one).
+    #[serde(default)]
+    pub stalls: u64,
+    /// The longest of them [ms].
+    #[serde(default)]
+    pub longest_stall_ms: f64,
+}
+
+/// The robot station's figures at its end.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotSummary {
+    /// "robot".
+    pub station: String,
+    /// The record layout this was written with ([`super::SCHEMA_VERSION`]).
+    #[serde(default = "super::version_one")]
+    pub schema_version: u32,
+    /// The loop.
+    #[serde(rename = "loop")]
+    pub loop_: LoopSummary,
+    /// States published (None: the publisher did not end in time).
+    pub published: Option<u64>,
+    /// Publication errors.
+    pub publish_errors: Option<u64>,
+    /// The publisher thread's own stalls.
+    #[serde(default)]
+    pub io_stalls: Option<u64>,
+    /// The longest of them [ms].
+    #[serde(default)]
+    pub io_longest_stall_ms: Option<f64>,
+    /// Round trip, median [µs].
+    pub rtt_p50_us: Option<f64>,
+    /// Round trip, 99th percentile [µs].
+    pub rtt_p99_us: Option<f64>,
+    /// Commands received.
+    pub received: Option<u64>,
+    /// Commands lost.
+    pub lost: Option<u64>,
+    /// Commands refused by command authority.
+    pub refused: u64,
+    /// Undecodable payloads.
+    pub decode_errors: u64,
+    /// Searches the tuner finished (None: no tuner, or it did not end in time).
+    pub searches: Option<u64>,
+    /// Searches cancelled by the stop request (None: no tuner).
+    #[serde(default)]
+    pub searches_cancelled: Option<u64>,
+    /// The recording (None: not recording).
+    pub recording: Option<RecordingHealth>,
+    /// How control ended.
+    pub shutdown: ShutdownFigures,
+    /// The plant accepted its safe state.
+    pub valve_centred: bool,
+    /// From the valve centred to the end of the teardown [ms].
+    pub teardown_ms: f64,
+    /// The Zenoh session closed within the exit bound.
+    pub zenoh_closed: bool,
+}

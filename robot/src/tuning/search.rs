@@ -1,0 +1,153 @@
+//! The judgement of one window, pure: the shadow's estimates for the linear and the current
+//! gains, and one optimiser search for better gains, seeded by one rule. The live tuner
+//! (`runtime::tuner`) and offline `tune` (`tuning::offline`, its replay of a recording's
+//! windows too) both call [`judge`], so the same window and settings give the same candidate
+//! wherever it is judged.
+
+use std::sync::atomic::AtomicBool;
+
+use super::cost::{GainBounds, ShadowCost};
+use super::filtration::{Filtration, FiltrationCounts, Vetted};
+use super::optim::{AlgoParams, Bounds, OptimError, StopReason};
+use super::shadow::{BatchRunner, Shadow, WindowData};
+use super::switch::WindowReport;
+use crate::control::Gains;
+
+/// How a window's search runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SearchSettings {
+    /// The optimiser; `None`: no search (the estimates only).
+    pub algo: Option<AlgoParams>,
+    /// The search box.
+    pub bounds: GainBounds,
+    /// Most shadow evaluations per search.
+    pub budget_evals: usize,
+    /// The run's seed; each window's search is seeded by [`window_seed`].
+    pub seed: u64,
+    /// Keep every rejected candidate (offline diagnostics).
+    pub record_rejections: bool,
+}
+
+/// The seed of window `window`'s search in a run seeded `seed`: one rule for the live tuner and
+/// offline `tune`, so a window replayed offline is searched exactly as it was live.
+pub fn window_seed(seed: u64, window: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(window)
+}
+
+/// What the judgement of a window found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Judged {
+    /// The best candidate the filtration vetted, if any.
+    pub best: Option<Vetted>,
+    /// Shadow evaluations the search made.
+    pub evaluations: usize,
+    /// The filtration's counts.
+    pub counts: FiltrationCounts,
+    /// (evaluations, best cost so far) after each batch that evaluated something.
+    pub history: Vec<(usize, f64)>,
+    /// Rejected candidates (only with `record_rejections`).
+    pub rejected: Vec<Gains>,
+    /// The search was cancelled (its result is not to be used).
+    pub cancelled: bool,
+    /// The search could not run (bad bounds or optimiser parameters): the estimates stand
+    /// alone.
+    pub search_error: Option<OptimError>,
+    /// The shadow's ISE with the linear gains [m²·s] (∞: rejected).
+    pub linear_ise_est_m2s: f64,
+    /// The shadow's ISE with the current target gains [m²·s] (∞: rejected).
+    pub current_shadow_ise_m2s: f64,
+    /// The shadow's position with the current gains, per tick it ran [m].
+    pub current_shadow_m: Vec<f64>,
+}
+
+impl Judged {
+    /// The switch's input for this judgement of window `window`, ended at `t_end_s`, whose
+    /// real ISE was `real_ise_m2s`.
+    pub fn report(&self, window: u64, t_end_s: f64, real_ise_m2s: f64) -> WindowReport {
+        WindowReport {
+            window,
+            t_end_s,
+            real_ise_m2s,
+            linear_ise_est_m2s: self.linear_ise_est_m2s,
+            best: self.best,
+            current_shadow_ise_m2s: Some(self.current_shadow_ise_m2s),
+        }
+    }
+}
+
+/// Judges `window`: the shadow's ISE with the `linear` and the `current` gains, then (with an
+/// optimiser) a search seeded by [`window_seed`], cancelled between evaluations once `cancel`
+/// is set. Bad settings (bounds, optimiser parameters) leave the search out
+/// ([`Judged::search_error`]).
+pub fn judge(
+    shadow: &Shadow,
+    window: &WindowData,
+    runner: &dyn BatchRunner,
+    settings: &SearchSettings,
+    linear: Gains,
+    current: Gains,
+    cancel: Option<&AtomicBool>,
+) -> Judged {
+    let cost_of = |g: Gains| {
+        let e = shadow.evaluate(window, g, f64::INFINITY);
+        if e.rejection.is_some() {
+            f64::INFINITY
+        } else {
+            e.ise_m2s
+        }
+    };
+    let linear_ise_est_m2s = cost_of(linear);
+    let (current_eval, current_shadow_m) = shadow.trajectory(window, current);
+    let mut judged = Judged {
+        best: None,
+        evaluations: 0,
+        counts: FiltrationCounts::default(),
+        history: Vec::new(),
+        rejected: Vec::new(),
+        cancelled: false,
+        search_error: None,
+        linear_ise_est_m2s,
+        current_shadow_ise_m2s: current_eval.cost(),
+        current_shadow_m,
+    };
+    let Some(algo) = &settings.algo else {
+        return judged;
+    };
+    if let Err(e) = search(&mut judged, shadow, window, runner, settings, algo, cancel) {
+        judged.search_error = Some(e);
+    }
+    judged
+}
+
+fn search(
+    judged: &mut Judged,
+    shadow: &Shadow,
+    window: &WindowData,
+    runner: &dyn BatchRunner,
+    settings: &SearchSettings,
+    algo: &AlgoParams,
+    cancel: Option<&AtomicBool>,
+) -> Result<(), OptimError> {
+    let bounds = Bounds::new(settings.bounds.lo.to_vec(), settings.bounds.hi.to_vec())?;
+    let mut opt = algo.clone().build()?;
+    let filtration = if settings.record_rejections {
+        Filtration::recording_rejections()
+    } else {
+        Filtration::new()
+    };
+    let mut cost = ShadowCost::new(shadow, window, runner, filtration);
+    if let Some(c) = cancel {
+        cost = cost.with_cancel(c);
+    }
+    let seed = window_seed(settings.seed, window.index);
+    let result = opt.run(&mut cost, &bounds, settings.budget_evals, seed)?;
+    let f = cost.into_filtration();
+    judged.cancelled = result.stop_reason == StopReason::Cancelled;
+    judged.best = f.best();
+    judged.evaluations = result.evaluations;
+    judged.counts = *f.counts();
+    judged.history = result.history;
+    judged.rejected = f.rejected().map(<[Gains]>::to_vec).unwrap_or_default();
+    Ok(())
+}
