@@ -79,7 +79,7 @@ impl Clock for ManualClock {
     }
 }
 
-/// A wake-up more than this after its due time is a **stall** of the thread that woke [s].
+/// A wake-up more than this after its due time is a **stall** of the thread that woke \[s\].
 /// Well above a loop's ordinary wake-up lateness (a p99 of a fraction of a millisecond, see
 /// docs/MEASUREMENTS.md), so ordinary lateness never counts as a stall.
 pub const STALL_MIN_S: f64 = 0.002;
@@ -140,7 +140,7 @@ impl StallDetector {
         self.stalls
     }
 
-    /// The longest stall so far [s].
+    /// The longest stall so far \[s\].
     pub fn longest_stall_s(&self) -> f64 {
         self.longest_stall_s
     }
@@ -228,7 +228,7 @@ impl Lateness {
         self.hist.as_ref().map_or(0, hdrhistogram::Histogram::len)
     }
 
-    /// The lateness at quantile `q` in [0, 1] [µs] (0 before any wake-up).
+    /// The lateness at quantile `q` in [0, 1] \[µs\] (0 before any wake-up).
     pub fn quantile_us(&self, q: f64) -> u64 {
         self.hist
             .as_ref()
@@ -236,7 +236,7 @@ impl Lateness {
             .map_or(0, |h| h.value_at_quantile(q))
     }
 
-    /// The largest lateness [µs].
+    /// The largest lateness \[µs\].
     pub fn max_us(&self) -> u64 {
         self.max_us
     }
@@ -261,7 +261,7 @@ pub struct Wake {
     pub deadline: Instant,
     /// When it woke.
     pub woke: Instant,
-    /// How late it woke [s].
+    /// How late it woke \[s\].
     pub late_s: f64,
     /// Later than a whole period.
     pub overrun: bool,

@@ -22,7 +22,7 @@ pub enum ConfigError {
     /// The text is not valid TOML, has an unknown key or a value of the wrong type.
     #[error("{origin}: {message}")]
     Parse {
-        /// The file (or "<inline>").
+        /// The file (or `"<inline>"`).
         origin: String,
         /// The parser's message, which names the key and the line.
         message: String,
@@ -30,7 +30,7 @@ pub enum ConfigError {
     /// A value parsed but is not physical (negative mass, zero area, NaN...).
     #[error("{origin}: `{key}` {reason}")]
     Invalid {
-        /// The file (or "<inline>").
+        /// The file (or `"<inline>"`).
         origin: String,
         /// The dotted path of the key, e.g. `cylinder.mass_kg`.
         key: String,
@@ -136,6 +136,20 @@ pub fn in_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<(), Invalid> 
         return Err(Invalid::new(
             key,
             format!("must be in [{lo}, {hi}], got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that `value` (at `key`) is finite and strictly above `other` (at `other_key`,
+/// itself finite): the upper end of a range against its lower end.
+pub fn above(key: &str, value: f64, other_key: &str, other: f64) -> Result<(), Invalid> {
+    finite(other_key, other)?;
+    finite(key, value)?;
+    if value <= other {
+        return Err(Invalid::new(
+            key,
+            format!("must be > {other_key} ({other}), got {value}"),
         ));
     }
     Ok(())

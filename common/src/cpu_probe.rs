@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 use crate::clock::{AfterStall, Pacer};
 
 /// Wake-ups later than this are kept one by one with their time (for the stops' attribution);
-/// all are counted in the histogram [s].
+/// all are counted in the histogram \[s\].
 pub const KEEP_LATE_S: f64 = 0.002;
 
 /// Highest lateness the histogram records [µs] (larger values are clamped to it): 60 s.
@@ -73,7 +73,7 @@ impl CpuLateness {
         self.hist.len()
     }
 
-    /// The lateness at quantile `q` in [0, 1] [µs] (0 with no wake-up).
+    /// The lateness at quantile `q` in [0, 1] \[µs\] (0 with no wake-up).
     pub fn quantile_us(&self, q: f64) -> u64 {
         if self.hist.is_empty() {
             0
@@ -82,7 +82,7 @@ impl CpuLateness {
         }
     }
 
-    /// The largest lateness [s] (0 with no wake-up later than [`KEEP_LATE_S`]).
+    /// The largest lateness \[s\] (0 with no wake-up later than [`KEEP_LATE_S`]).
     pub fn max_late_s(&self) -> f64 {
         self.late.iter().map(|&(_, l)| l).fold(0.0, f64::max)
     }
@@ -93,7 +93,7 @@ impl CpuLateness {
     }
 
     /// The largest lateness whose interval (from its deadline to the wake-up) overlaps
-    /// [`from_s`, `to_s`] [s]: how long this CPU was unavailable around that window (0 if it
+    /// [`from_s`, `to_s`] \[s\]: how long this CPU was unavailable around that window (0 if it
     /// never was for more than [`KEEP_LATE_S`]).
     pub fn worst_overlapping(&self, from_s: f64, to_s: f64) -> f64 {
         self.late
@@ -105,7 +105,7 @@ impl CpuLateness {
 }
 
 /// How much of [`from_s`, `to_s`] at least one of `cpus` was unavailable for more than
-/// [`KEEP_LATE_S`] (the union of their late intervals, clipped to the window) [s]. A command on
+/// [`KEEP_LATE_S`] (the union of their late intervals, clipped to the window) \[s\]. A command on
 /// its way from the operator's loop to the robot's passes through threads on any of the CPUs,
 /// and a thread that was running on a stalled CPU waits out the stall there: stalls of
 /// different CPUs one after the other add up on its way, overlapping ones do not.
@@ -137,7 +137,7 @@ pub fn unavailable_union_s(cpus: &[&CpuLateness], from_s: f64, to_s: f64) -> f64
 pub struct Verdict {
     /// No CPU was unavailable for longer than the limit.
     pub fit: bool,
-    /// The longest any CPU was unavailable [s] (0 if never more than [`KEEP_LATE_S`]).
+    /// The longest any CPU was unavailable \[s\] (0 if never more than [`KEEP_LATE_S`]).
     pub worst_s: f64,
     /// Wake-ups later than the limit, all CPUs.
     pub over_limit: usize,

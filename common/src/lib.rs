@@ -6,10 +6,12 @@
 //! - [`link`]: the link monitor (pure), the latest-value slot, and the Zenoh session (the only
 //!   module that imports zenoh; feature `zenoh`).
 //! - [`clock`], [`config`]: time as an input; TOML configuration with checked values.
+//! - [`cpu_probe`]: a probe of the CPUs' availability to real-time threads.
 //! - [`sched`]: asking for a real-time scheduling class for the calling thread.
 //! - [`schema`]: one serde type per record the stations write and read back (events, trace,
 //!   window traces, ledger, stop figures), with its version.
 //! - [`shutdown`]: stop requests (signals, duration, quit, a panicked thread) and their count.
+//! - [`telemetry`]: recordings (MCAP files written and read back, CSV).
 
 pub mod clock;
 pub mod codec;

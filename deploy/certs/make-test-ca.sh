@@ -20,7 +20,7 @@
 # Idempotent: an existing CA is kept, and an existing certificate is kept if it still verifies
 # against the CA, has its key and is valid for 30 more days; --force makes everything anew.
 # OUT_DIR gets a .gitignore that ignores everything in it: generated keys never go into git.
-# For a real facility, use the site's PKI instead: these keys are made on this machine without
+# For a real facility, use the site's PKI instead: these keys are made locally without
 # protection and the CA key sits next to them.
 set -euo pipefail
 

@@ -12,14 +12,14 @@ use teleop_common::config::{Invalid, Validate, positive};
 pub struct ForceConfig {
     /// Robot force ÷ this = force in the hand (the paper's 35:1).
     pub scale_down: f64,
-    /// Hard limit of the rendered force (the paper caps at 7 N) [N].
+    /// Hard limit of the rendered force (the paper caps at 7 N) \[N\].
     pub limit_n: f64,
     /// Continuous force the device can sustain (PHANTOM Premium 1.5: 6.2 N): above it the
-    /// station warns [N].
+    /// station warns \[N\].
     pub continuous_n: f64,
     /// Largest change of the rendered force per second [N/s].
     pub rate_n_per_s: f64,
-    /// Robot state older than this is stale: the force fades out [ms].
+    /// Robot state older than this is stale: the force fades out \[ms\].
     pub stale_ms: f64,
 }
 
@@ -59,7 +59,7 @@ pub enum ForceStatus {
 /// The rendered force and its status.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForceOutput {
-    /// Force in the hand along the mapped axis [N] (negative pushes the hand back when the
+    /// Force in the hand along the mapped axis \[N\] (negative pushes the hand back when the
     /// robot is squeezing, i.e. opposing the direction that increases penetration).
     pub force_n: f64,
     /// Status.
@@ -121,7 +121,7 @@ impl ForceRenderer {
         }
     }
 
-    /// The last rendered force [N].
+    /// The last rendered force \[N\].
     pub fn last_n(&self) -> f64 {
         self.last_n
     }

@@ -5,7 +5,7 @@
 //! Device millimetres come in; SI metres go out. Pure: time and inputs are arguments.
 
 use serde::{Deserialize, Serialize};
-use teleop_common::config::{Invalid, Validate, finite, positive};
+use teleop_common::config::{Invalid, Validate, above, finite, positive};
 
 use crate::device::{BUTTON_1, BUTTON_2, DeviceReading};
 
@@ -17,15 +17,15 @@ pub struct MappingConfig {
     pub axis: usize,
     /// Slider metres per device metre (negative reverses the direction; not zero).
     pub scale: f64,
-    /// Slider position when the device axis is at its centre, before any clutching [m].
+    /// Slider position when the device axis is at its centre, before any clutching \[m\].
     pub offset_m: f64,
-    /// Lowest setpoint sent [m] (the stroke starts at 0).
+    /// Lowest setpoint sent \[m\] (the stroke starts at 0).
     pub stroke_min_m: f64,
-    /// Highest setpoint sent [m] (the stroke ends at L = 1 m).
+    /// Highest setpoint sent \[m\] (the stroke ends at L = 1 m).
     pub stroke_max_m: f64,
     /// Fastest the setpoint may move [m/s].
     pub max_speed_mps: f64,
-    /// Cut-off of the low-pass filter on the velocity feed-forward [Hz].
+    /// Cut-off of the low-pass filter on the velocity feed-forward \[Hz\].
     pub velocity_cutoff_hz: f64,
     /// Button mask of the deadman (held = enable).
     pub deadman_button: u32,
@@ -65,17 +65,12 @@ impl Validate for MappingConfig {
             ));
         }
         finite("offset_m", self.offset_m)?;
-        finite("stroke_min_m", self.stroke_min_m)?;
-        finite("stroke_max_m", self.stroke_max_m)?;
-        if self.stroke_max_m <= self.stroke_min_m {
-            return Err(Invalid::new(
-                "stroke_max_m",
-                format!(
-                    "must be above stroke_min_m ({}), got {}",
-                    self.stroke_min_m, self.stroke_max_m
-                ),
-            ));
-        }
+        above(
+            "stroke_max_m",
+            self.stroke_max_m,
+            "stroke_min_m",
+            self.stroke_min_m,
+        )?;
         positive("max_speed_mps", self.max_speed_mps)?;
         positive("velocity_cutoff_hz", self.velocity_cutoff_hz)?;
         if self.deadman_button == 0 {
@@ -103,7 +98,7 @@ impl Validate for MappingConfig {
 /// One tick's setpoint.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Setpoint {
-    /// Slider position setpoint [m].
+    /// Slider position setpoint \[m\].
     pub pos_m: f64,
     /// Velocity feed-forward (low-passed setpoint rate) [m/s].
     pub vel_mps: f64,
@@ -113,7 +108,7 @@ pub struct Setpoint {
     pub clutch: bool,
     /// The stroke or the velocity bound cut the setpoint this tick.
     pub limited: bool,
-    /// The device position along the mapped axis [m].
+    /// The device position along the mapped axis \[m\].
     pub device_m: f64,
 }
 
@@ -143,7 +138,7 @@ impl Mapping {
         &self.cfg
     }
 
-    /// The current offset (the slider position at device centre, after clutching) [m].
+    /// The current offset (the slider position at device centre, after clutching) \[m\].
     pub fn offset_m(&self) -> f64 {
         self.offset_m
     }

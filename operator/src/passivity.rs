@@ -24,11 +24,12 @@ use teleop_common::config::{Invalid, Validate, non_negative, positive};
 pub struct PassivityConfig {
     /// On by default; off only for comparisons.
     pub enabled: bool,
-    /// Deficit tolerated before the controller acts [J]: the port may give back at most this
+    /// Deficit tolerated before the controller acts \[J\]: the port may give back at most this
     /// much more than it took (bounded energy, so still stable: 50 mJ is 7 N over 7 mm).
     /// The servo's lag behind the setpoint makes a contact look slightly active from the
-    /// hand (the robot is shallower on the way in and deeper on the way out: about 12 mJ net
-    /// over the paper's slow contact); tolerating that keeps the force in the hand the
+    /// hand (the robot is shallower on the way in and deeper on the way out: a net deficit
+    /// well inside the default margin over the paper's slow contact, see
+    /// docs/MEASUREMENTS.md); tolerating that keeps the force in the hand the
     /// sensed force ÷ 35, while a delay-driven oscillation (joules within seconds) is still
     /// damped.
     pub energy_margin_j: f64,
@@ -42,7 +43,7 @@ pub struct PassivityConfig {
     /// the damping ramps in and out instead of stepping (the renderer's own rate limit, 200
     /// N/s by default, still applies to the rendered part).
     pub rate_n_per_s: f64,
-    /// Cut-off of the low-pass filter on the differentiated device position [Hz]. The
+    /// Cut-off of the low-pass filter on the differentiated device position \[Hz\]. The
     /// damper must act on the velocity of the tick it damps: a filter's phase lag turns part
     /// of the damping into an active force (at 50 Hz the controller chattered against a
     /// delayed contact), so the default is barely filtered; the position's quantisation
@@ -77,11 +78,11 @@ impl Validate for PassivityConfig {
 /// One tick's output.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PassivityOutput {
-    /// Force to command along the mapped axis [N] (before the device's clamp).
+    /// Force to command along the mapped axis \[N\] (before the device's clamp).
     pub force_n: f64,
     /// Damping added this tick [N·s/m] (0 when passive or disabled).
     pub damping_n_s_per_m: f64,
-    /// Observed energy after this tick's correction [J].
+    /// Observed energy after this tick's correction \[J\].
     pub energy_j: f64,
 }
 
@@ -111,12 +112,12 @@ impl Passivity {
         }
     }
 
-    /// The observed energy [J] (negative: the port has been active).
+    /// The observed energy \[J\] (negative: the port has been active).
     pub fn energy_j(&self) -> f64 {
         self.energy_j
     }
 
-    /// Energy the controller has dissipated so far [J].
+    /// Energy the controller has dissipated so far \[J\].
     pub fn dissipated_j(&self) -> f64 {
         self.dissipated_j
     }

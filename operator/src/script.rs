@@ -10,18 +10,18 @@ use teleop_common::config::{Invalid, Validate, finite, non_negative};
 pub enum Script {
     /// Stay at `pos_m`.
     Hold {
-        /// [m]
+        /// \[m\]
         pos_m: f64,
     },
     /// `center + amplitude·sin(2π·freq·(t − start))` from `start_s` on (`center` before).
     Sine {
-        /// [m]
+        /// \[m\]
         center_m: f64,
-        /// [m]
+        /// \[m\]
         amplitude_m: f64,
-        /// [Hz]
+        /// \[Hz\]
         freq_hz: f64,
-        /// [s]
+        /// \[s\]
         #[serde(default)]
         start_s: f64,
     },
@@ -43,7 +43,7 @@ pub enum Script {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Step {
-    /// When this step's motion takes over [s].
+    /// When this step's motion takes over \[s\].
     pub from_s: f64,
     /// The motion.
     pub motion: Script,

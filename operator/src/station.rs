@@ -56,14 +56,14 @@ impl Validate for DeviceSection {
 pub struct OperatorConfig {
     /// Rig name: keys are `teleop/<rig>/...`.
     pub rig: String,
-    /// Loop period [ms].
+    /// Loop period \[ms\].
     pub period_ms: f64,
     /// SCHED_FIFO priority of the loop thread, 1–99 (0: normal scheduling). Refused (no
     /// CAP_SYS_NICE / RLIMIT_RTPRIO): a warning, and the loop runs at normal priority.
     pub rt_priority: u8,
-    /// Status line period on stdout [s].
+    /// Status line period on stdout \[s\].
     pub status_period_s: f64,
-    /// Most time from a stop request to the exit [ms]: the loop's last command (deadman
+    /// Most time from a stop request to the exit \[ms\]: the loop's last command (deadman
     /// released) goes out at once, then the threads, the recording and the Zenoh session get
     /// this long, and the station exits without what has not finished.
     pub exit_ms: f64,

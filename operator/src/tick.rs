@@ -11,13 +11,13 @@ use crate::force::{ForceConfig, ForceOutput, ForceRenderer};
 use crate::mapping::{DeadmanGate, Mapping, MappingConfig, Setpoint};
 use crate::passivity::{Passivity, PassivityConfig, PassivityOutput};
 
-/// How long a stop request from the UI goes out in the commands [s], whatever the period.
+/// How long a stop request from the UI goes out in the commands \[s\], whatever the period.
 pub const STOP_REQUEST_S: f64 = 0.1;
 
 /// What the tick is built from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OperatorTickConfig {
-    /// Loop period [s].
+    /// Loop period \[s\].
     pub period_s: f64,
     /// Device → stroke mapping.
     pub mapping: MappingConfig,
@@ -34,12 +34,12 @@ pub struct OperatorTickConfig {
 pub struct TickInput {
     /// Loop tick number (the command's sequence is `tick + 1`).
     pub tick: u64,
-    /// Loop time (tick · period) [s].
+    /// Loop time (tick · period) \[s\].
     pub t_s: f64,
-    /// This tick's time on the station's monotonic clock [s] and [ns] (the clock the robot
+    /// This tick's time on the station's monotonic clock \[s\] and \[ns\] (the clock the robot
     /// states' arrivals are stamped with).
     pub now_s: f64,
-    /// The same instant [ns].
+    /// The same instant \[ns\].
     pub now_ns: u64,
     /// The device's reading this tick (`None`: the read failed).
     pub reading: Option<DeviceReading>,
@@ -47,7 +47,7 @@ pub struct TickInput {
     pub enabled: bool,
     /// The UI's stop requests so far (a change sends `stop_request` for [`STOP_REQUEST_S`]).
     pub stop_requests: u64,
-    /// The newest robot state and its arrival time [s], if any came.
+    /// The newest robot state and its arrival time \[s\], if any came.
     pub state: Option<(RobotState, f64)>,
     /// The link is usable (not Lost, robot alive).
     pub link_ok: bool,
@@ -59,7 +59,7 @@ pub struct TickInput {
 pub struct OpSample {
     /// The command for the robot.
     pub cmd: Command,
-    /// Loop time [s].
+    /// Loop time \[s\].
     pub t_s: f64,
     /// The mapped setpoint.
     pub sp: Setpoint,
@@ -67,15 +67,15 @@ pub struct OpSample {
     pub enabled: bool,
     /// The rendered force before passivity.
     pub force: ForceOutput,
-    /// Robot force ÷ scale, opposing penetration, before clamp, rate limit and passivity [N].
+    /// Robot force ÷ scale, opposing penetration, before clamp, rate limit and passivity \[N\].
     pub force_target_n: f64,
-    /// Force commanded to the device along the mapped axis [N].
+    /// Force commanded to the device along the mapped axis \[N\].
     pub force_hand_n: f64,
     /// The passivity controller's output.
     pub pc: PassivityOutput,
-    /// The robot state used, with its arrival time [s].
+    /// The robot state used, with its arrival time \[s\].
     pub state: Option<(RobotState, f64)>,
-    /// How old that state was [s] (∞ without one).
+    /// How old that state was \[s\] (∞ without one).
     pub state_age_s: f64,
     /// The link was usable.
     pub link_ok: bool,

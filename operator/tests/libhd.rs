@@ -30,7 +30,7 @@ const HD_ILLEGAL_END: u32 = 0x0401;
 
 /// Variables cargo sets for this test process that describe *this* crate; a nested cargo
 /// that inherits them would see a changed environment and rebuild (as in
-/// `tests/src/harness.rs`).
+/// `tests/src/harness/mod.rs`).
 fn is_per_crate_cargo_var(k: &str) -> bool {
     const PREFIXES: [&str; 5] = [
         "CARGO_PKG_",

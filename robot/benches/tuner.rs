@@ -101,9 +101,9 @@ fn main() {
         );
     }
 
-    // 3. Algorithms at equal budgets: in the shipped bounds (whose optimum on this window is
-    // the corner K1 = 200, K2 = 0, K3 = 0.5, which every algorithm finds) and in wide bounds
-    // (an interior optimum: a real contest).
+    // 3. Algorithms at equal budgets: in the shipped bounds (whose optimum on this window lies
+    // on the bounds' corner, see docs/MEASUREMENTS.md) and in wide bounds (an interior
+    // optimum: a real contest).
     let runner = ThreadedRunner::new(2);
     let seeds: u64 = if quick { 5 } else { 20 };
     let budgets: &[usize] = if quick {

@@ -1,4 +1,7 @@
 //! `teleop-robot`: the robot controller's command line.
+//!
+//! One file, over 600 lines: one clap definition and one thin handler per subcommand, so the
+//! command line and its help read in one place; the work is in the library.
 
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
@@ -13,7 +16,7 @@ use teleop_robot::plant::{RigConfig, Scenario, scenario::BUILTIN};
 use teleop_robot::sim::{self, PlantKind, Row, SimConfig, ValveInput};
 
 /// The robot controller of the ITER welding/machining teleoperation system: hydraulic servo
-/// model, emulated rig, and (later) the 1 kHz loop, tuner and switch.
+/// model, emulated rig, the 1 kHz loop, the tuner and the switch.
 #[derive(Debug, Parser)]
 #[command(name = "teleop-robot", version, about, long_about = None)]
 struct Cli {

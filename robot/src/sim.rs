@@ -11,7 +11,7 @@ use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{HydraulicParams, ModelOptions};
 use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
 
-/// The control period [s].
+/// The control period \[s\].
 pub const TICK_S: f64 = 1e-3;
 
 /// Which plant to drive.
@@ -41,27 +41,27 @@ impl std::str::FromStr for PlantKind {
 pub enum ValveInput {
     /// `u = from` before `at_s`, `to` after.
     Step {
-        /// [V]
+        /// \[V\]
         from_v: f64,
-        /// [V]
+        /// \[V\]
         to_v: f64,
-        /// [s]
+        /// \[s\]
         at_s: f64,
     },
     /// `u = offset + amp·sin(2π·freq·t)`.
     Sine {
-        /// [V]
+        /// \[V\]
         amp_v: f64,
-        /// [Hz]
+        /// \[Hz\]
         freq_hz: f64,
-        /// [V]
+        /// \[V\]
         offset_v: f64,
     },
     /// A new uniform random value in [−amp, amp] every `hold_s` (seeded by the run's seed).
     Random {
-        /// [V]
+        /// \[V\]
         amp_v: f64,
-        /// [s]
+        /// \[s\]
         hold_s: f64,
     },
 }
@@ -136,25 +136,25 @@ impl std::str::FromStr for ValveInput {
 /// One row of the output: the state at `t_s` and the command applied from `t_s` on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
-    /// Time [s].
+    /// Time \[s\].
     pub t_s: f64,
-    /// Reference [m] (NaN in open loop).
+    /// Reference \[m\] (NaN in open loop).
     pub ref_m: f64,
-    /// True piston position [m].
+    /// True piston position \[m\].
     pub x_m: f64,
     /// True piston velocity [m/s].
     pub v_mps: f64,
-    /// True chamber 1 pressure [Pa].
+    /// True chamber 1 pressure \[Pa\].
     pub p1_pa: f64,
-    /// True chamber 2 pressure [Pa].
+    /// True chamber 2 pressure \[Pa\].
     pub p2_pa: f64,
-    /// True spool signal [V].
+    /// True spool signal \[V\].
     pub us_v: f64,
-    /// Valve command applied until the next row [V].
+    /// Valve command applied until the next row \[V\].
     pub u_v: f64,
-    /// True friction force [N].
+    /// True friction force \[N\].
     pub friction_n: f64,
-    /// True external (contact) force [N].
+    /// True external (contact) force \[N\].
     pub fext_n: f64,
 }
 
@@ -183,7 +183,7 @@ pub struct SimConfig {
     pub valve_input: Option<ValveInput>,
     /// Friction / leakage switches.
     pub options: ModelOptions,
-    /// Run length [s] (default: the scenario's).
+    /// Run length \[s\] (default: the scenario's).
     pub duration_s: f64,
     /// Seed for sensor noise, random loads and random inputs.
     pub seed: u64,
@@ -227,9 +227,9 @@ impl SimConfig {
 pub struct Summary {
     /// ISE ∫(ref − x)² dt over the run, true position [m²·s] (NaN in open loop).
     pub ise_m2s: f64,
-    /// Largest |ref − x| [m] (NaN in open loop).
+    /// Largest |ref − x| \[m\] (NaN in open loop).
     pub max_abs_e_m: f64,
-    /// Final true position [m].
+    /// Final true position \[m\].
     pub final_x_m: f64,
     /// Rows produced.
     pub rows: usize,

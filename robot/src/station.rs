@@ -16,7 +16,7 @@ use crate::control::shutdown::ShutdownConfig;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoopSettings {
-    /// Control period [ms].
+    /// Control period \[ms\].
     pub period_ms: f64,
     /// SCHED_FIFO priority of the loop thread, 1..=99; 0 keeps normal scheduling.
     pub rt_priority: u8,
@@ -82,21 +82,21 @@ pub struct LiveTuner {
     pub enabled: bool,
     /// bfpso | pso | bfo | none.
     pub algo: TunerAlgo,
-    /// Window length T [s].
+    /// Window length T \[s\].
     pub window_s: f64,
     /// Most evaluations per search.
     pub budget: usize,
     /// Threads for the shadow's batches. Default 1: leave the other cores to the loop, the
     /// link and the recorder. Priorities do not protect them when every core is busy on a
-    /// VM with a CPU quota: the host freezes the whole VM until the next quota period
-    /// (on this 2-vCPU machine, ~100 ms stalls whenever both vCPUs were saturated, even with
-    /// the burners at SCHED_IDLE — fatal for a 20 ms stale-command limit).
+    /// VM with a CPU quota: the host freezes the whole VM until the next quota period, which
+    /// can outlast the 20 ms stale-command limit whatever the threads' priorities (figures:
+    /// docs/MEASUREMENTS.md).
     pub threads: usize,
     /// Most of the wall time the search may be busy, in (0, 1]: after each batch of shadow
-    /// runs it rests so that busy / (busy + rest) ≤ this. Default 0.5: together with the
-    /// loop, the link and the recorder the robot then stays under ~1 core of this 2-vCPU VM,
-    /// whose host quota (between 1 and 1.5 cores here) freezes the whole VM for ~100 ms when
-    /// passed. 1.0 on a machine with cores to spare.
+    /// runs it rests so that busy / (busy + rest) ≤ this. Default 0.5: with the loop, the
+    /// link and the recorder the robot then needs about one core, so it stays under a VM's
+    /// CPU quota, past which the host freezes the whole VM. 1.0 on a machine with cores to
+    /// spare.
     pub busy_frac: f64,
     /// Seed of the searches.
     pub seed: u64,
@@ -148,9 +148,9 @@ impl Validate for LiveTuner {
 pub struct RobotConfig {
     /// Rig name: the key expressions are `teleop/<rig>/...`.
     pub rig: String,
-    /// A holder of command authority silent this long loses it [s].
+    /// A holder of command authority silent this long loses it \[s\].
     pub authority_timeout_s: f64,
-    /// Status line period on stdout [s].
+    /// Status line period on stdout \[s\].
     pub status_period_s: f64,
     /// The loop.
     #[serde(rename = "loop")]

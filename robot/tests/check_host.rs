@@ -1,6 +1,6 @@
-//! `teleop-robot check-host` end to end: its output contract and its exit status. Whether this
-//! machine is fit is not asserted (it depends on the host); that the verdict, the per-CPU lines
-//! and the exit status agree is.
+//! `teleop-robot check-host` end to end: its output contract and its exit status. Whether the
+//! host running it is fit is not asserted (it depends on the host); that the verdict, the
+//! per-CPU lines and the exit status agree is.
 
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // tests fail loudly
 

@@ -235,7 +235,7 @@ fn check_stop(label: &str, r: &Run) {
         r.dist_m * 1e3
     );
     // The shaped stop covers |v|·(|v|/2a + (T1+T2)/2) = 17.6 mm from 0.31 m/s on the
-    // setpoint, plus the piston's lag: 18.6 mm measured at most.
+    // setpoint, plus the piston's lag; 22 mm bounds both.
     assert!(r.dist_m <= 0.022, "stopping distance {} mm", r.dist_m * 1e3);
     assert!(
         f.past_hold_m <= 0.002,
@@ -294,7 +294,7 @@ fn worst_standstill_ms(scenario: &str, end: impl Fn(f64) -> End) -> f64 {
 
 #[test]
 fn stale_command_stop_on_the_emulated_rig() {
-    // Nominal supply: the bound, standstill within 200 ms (measured 73–193 ms).
+    // Nominal supply: the required bound, standstill within 200 ms.
     let nominal_ms = worst_standstill_ms("sine", End::StaleAt);
     assert!(nominal_ms <= 200.0, "standstill after {nominal_ms} ms");
 }
@@ -302,7 +302,7 @@ fn stale_command_stop_on_the_emulated_rig() {
 #[test]
 fn stale_command_stop_at_half_supply_pressure() {
     // The supply falls to 50 % at 2 s (paper 5.2): the valve gives √2 less flow, the stop
-    // settles more slowly (measured at most 257 ms); a regression bound.
+    // settles more slowly; 300 ms is a regression bound.
     let half_ms = worst_standstill_ms("pressure-drop", End::StaleAt);
     assert!(half_ms <= 300.0, "standstill after {half_ms} ms");
 }
@@ -330,8 +330,8 @@ fn after_the_end_of_control_the_valve_stays_centred_and_the_piston_still() {
     assert!(st.us_v().abs() < 0.01, "spool at {} V", st.us_v());
     // A centred, critically lapped valve holds the piston but for leakage: the emulated rig
     // has no load-holding valve, so it drifts (a hardware plant closes its own in
-    // safe_state). Measured about 1.1 mm in the first second; well under the standstill
-    // speed of 2 mm/s.
+    // safe_state). The test bounds the drift to 2 mm in the first second, the standstill
+    // speed (it prints the figure).
     let drift_m = (st.x_m() - x0).abs();
     eprintln!(
         "drift with the valve centred: {:.3} mm in 1 s",

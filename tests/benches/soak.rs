@@ -1,4 +1,4 @@
-//! Soak (issue 6, item 6; prints figures): both stations on loopback at 1 kHz for a long run
+//! Soak (prints figures): both stations on loopback at 1 kHz for a long run
 //! (default 10 minutes) with the live tuner: robot loop overruns and lateness, RTT percentiles,
 //! unplanned stops (safety transitions to Stopping while the operator is still running, except
 //! its farewell OperatorStop as it ends: target 0) and the resident memory of both processes at

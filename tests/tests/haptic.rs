@@ -1,4 +1,5 @@
-//! End-to-end tests of the haptic loop (issue 5, items 4 and 5): both binaries on loopback,
+//! End-to-end tests of the haptic loop (the paper's haptic test, passivity under delay): both
+//! binaries on loopback,
 //! the emulated rig with the test ball, the operator's simulated PHANTOM with its hand model.
 //! The operator writes a per-tick trace (`--trace-csv`); the tests read it after the run.
 //! Measured figures are printed with `eprintln!` (run with `--nocapture` to see them).
@@ -237,13 +238,14 @@ fn hysteresis(rows: &[Row], bins: usize) -> (usize, usize, Vec<(f64, f64, f64)>)
     (above, both, table)
 }
 
-/// Item 5 for one intent: tracking (slider vs PHANTOM), hysteresis, force in the hand.
+/// The paper's haptic test for one intent: tracking (slider vs PHANTOM), hysteresis, force in
+/// the hand.
 /// Returns the tracking RMS and max error [m] and the p99 of |hand − sensed/35| [N].
 ///
 /// The figures are those of a run on a healthy link: a run in which the robot's link monitor
-/// went Degraded (on this shared VM a stall of either station's process can do that) puts the
-/// robot under its speed limit, by design, and the slider then lags the hand for reasons
-/// that are not the tracking's. Such a run is reported and repeated, at most
+/// went Degraded (a stall of either station's process, e.g. a descheduled vCPU, can do that)
+/// puts the robot under its speed limit, by design, and the slider then lags the hand for
+/// reasons that are not the tracking's. Such a run is reported and repeated, at most
 /// `HEALTHY_ATTEMPTS` times in all; if none stays healthy the test fails.
 fn paper_test(name: &str, intent: &str, duration_s: f64) -> (f64, f64, f64) {
     let mut attempt = 0;
@@ -384,8 +386,11 @@ fn paper_haptic_test_fast_contact() {
 
 /// The intent of the passivity test: into the ball (1 cm past the surface if nothing pushed
 /// back) in 2 s, hold, a 5 mm jab at 6 s (the disturbance that starts an oscillation if the
-/// loop is active), hold again.
+/// loop is active), hold again. Like the built-in intents, a patient operator: if the robot
+/// has not armed 1.5 s after the press (the press came before its link had been healthy for
+/// its re-arm period, as at 100 ms round trip on a slow start), release and press again.
 const PRESS_AND_HOLD: &str = r#"deadman_at_s = 0.7
+rearm_retry_s = 1.5
 [motion]
 kind = "waypoints"
 points = [[1.5, 0.0], [3.5, 0.02], [6.0, 0.02], [6.05, 0.025], [6.1, 0.02], [20.0, 0.02]]
@@ -524,7 +529,7 @@ fn a_run_is_healthy_unless_the_robot_leaves_armed_before_the_farewell_stop() {
         (S::Holding, R::None),
     ]);
     assert_eq!(healthy.left_armed(), None);
-    // The CI run of 2026-12-13: the link went Degraded after arming.
+    // A run whose link went Degraded after arming.
     let degraded = run(&[
         (S::Armed, R::None),
         (S::SpeedLimited, R::LinkDegraded),

@@ -31,7 +31,7 @@ const RTT_SAMPLES: usize = 20;
 /// machine; a loaded one adds its own scheduling delay).
 const RTT_MARGIN_MS: f64 = 1.5;
 /// ... and as a fraction of the configured value: what the bound must tell apart is a delay
-/// applied once each way from one applied twice (2×), not this machine's speed.
+/// applied once each way from one applied twice (2×), not the host's speed.
 const RTT_MARGIN_FRAC: f64 = 0.5;
 /// Upper bound for waiting on the timing lock (other tests may hold it).
 const LOCK_TIMEOUT: Duration = Duration::from_secs(120);

@@ -1,8 +1,8 @@
-//! End-to-end tests of the two stations through the user-space impairment proxy (issue 4,
-//! item 7): injected delay shows in the RTT, a blackout longer than `stale_ms` stops the
-//! robot, 5 % datagram loss on UDP never moves it unexpectedly. The operator connects to
-//! the proxy, the proxy forwards to the robot's listen port. Measured figures are printed
-//! with `eprintln!` (run with `--nocapture` to see them).
+//! End-to-end tests of the two stations through the user-space impairment proxy: injected
+//! delay shows in the RTT, a blackout longer than `stale_ms` stops the robot, 5 % datagram
+//! loss on UDP never moves it unexpectedly. The operator connects to the proxy, the proxy
+//! forwards to the robot's listen port. Measured figures are printed with `eprintln!` (run
+//! with `--nocapture` to see them).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -24,7 +24,7 @@ use tokio::runtime::Runtime;
 const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 /// Any single state change expected "soon".
 const STEP: Duration = Duration::from_secs(3);
-/// Allowed error of the RTT median on top of the loopback base (issue 4, item 7).
+/// Allowed error of the RTT median on top of the loopback base [ms].
 const RTT_TOLERANCE_MS: f64 = 2.0;
 
 fn runtime() -> Runtime {

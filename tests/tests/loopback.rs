@@ -1,4 +1,4 @@
-//! End-to-end tests of the two stations on loopback (issue 4, item 6): tracking and RTT,
+//! End-to-end tests of the two stations on loopback: tracking and RTT,
 //! `kill -9` of either side, restarts. Every test uses its own rig name and free port,
 //! every wait is bounded, and the children are killed and reaped on any failure.
 //! Measured figures are printed with `eprintln!` (run with `--nocapture` to see them).
@@ -11,9 +11,9 @@ use serde_json::Value;
 use teleop_common::schema::operator::OperatorSummary;
 use teleop_common::schema::robot::{AuthorityEvent, RobotSummary, SafetyEvent};
 use teleop_tests::harness::{
-    LinkState, OperatorEvent, RobotEvent, SafetyReason, SafetyState, Station, exclusive, free_port,
-    is_any_link, is_link, is_safety_to, operator_event, operator_status, operator_summary,
-    robot_event, robot_safety, robot_status, robot_summary, safety, stop_figures,
+    LinkState, OperatorEvent, RobotEvent, SafetyReason, SafetyState, Station, armed_pair,
+    exclusive, free_port, is_any_link, is_link, is_safety_to, operator_event, operator_status,
+    operator_summary, robot_event, robot_safety, robot_status, robot_summary, safety, stop_figures,
 };
 
 /// Robot `stale_ms` (default).
@@ -68,8 +68,8 @@ fn authority(v: &Value) -> Option<AuthorityEvent> {
 /// One robot + sine operator run of `secs` seconds; returns (operator summary, robot summary).
 /// A stop during the run fails the test, except once when a station's own 1 kHz loop was
 /// not scheduled for longer than stale_ms (the robot's loop late by more than 20 ms, or the
-/// operator's loop skipping 20 ticks or more): on this shared VM the host sometimes
-/// deschedules a vCPU for ~100 ms, which no priority inside it prevents. The run is then
+/// operator's loop skipping 20 ticks or more): a virtual machine's host can deschedule a
+/// vCPU for longer than that, which no priority inside the guest prevents. The run is then
 /// repeated, and a second stop fails.
 fn sine_run(name: &str, robot_extra: &[&str], secs: u32) -> (OperatorSummary, RobotSummary) {
     match sine_run_once(name, robot_extra, secs) {
@@ -86,20 +86,14 @@ fn sine_run_once(
     robot_extra: &[&str],
     secs: u32,
 ) -> Result<(OperatorSummary, RobotSummary), String> {
-    let port = free_port();
-    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), robot_extra).unwrap();
-    robot.wait_for(STEP, is_any_link).unwrap();
     let dur = secs.to_string();
-    let mut op = Station::operator(
-        &format!("{name}-operator"),
+    let (robot, mut op) = armed_pair(
         name,
-        &tcp(port),
+        free_port(),
+        robot_extra,
         &["--intent", "sine", "--duration-s", &dur],
     )
     .unwrap();
-    robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
-        .unwrap();
     op.wait_exit(Duration::from_secs(u64::from(secs) + 15))
         .unwrap();
     let op_sum = op.wait_typed(STEP, operator_summary).unwrap();
@@ -317,19 +311,7 @@ fn a_frozen_robot_process_does_not_stop_for_its_own_stall() {
 fn kill9_operator_puts_robot_in_safe_hold() {
     let _g = exclusive();
     let name = "kill9_operator_puts_robot_in_safe_hold";
-    let port = free_port();
-    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &[]).unwrap();
-    robot.wait_for(STEP, is_any_link).unwrap();
-    let mut op = Station::operator(
-        &format!("{name}-operator"),
-        name,
-        &tcp(port),
-        &["--intent", "sine"],
-    )
-    .unwrap();
-    robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
-        .unwrap();
+    let (robot, mut op) = armed_pair(name, free_port(), &[], &["--intent", "sine"]).unwrap();
     // Moving: three robot status lines while Armed (the sine starts at 1.5 s).
     wait_status_n(&robot, 3, SafetyState::Armed).unwrap();
     let before = robot.all_lines().len();
@@ -379,8 +361,8 @@ fn kill9_operator_puts_robot_in_safe_hold() {
         "detection: command_age_ms {age} > stale_ms + 1 tick + {DETECT_SLACK_MS} ms slack"
     );
     assert!(past <= 0.002, "moved {past} m past the hold point (> 2 mm)");
-    // The emulated rig runs in loop time, so the figure does not depend on this machine's
-    // scheduling (the rig test shows 73–193 ms over a whole sine period).
+    // The emulated rig runs in loop time, so the figure does not depend on the host's
+    // scheduling (`robot/tests/stop_on_rig.rs` checks the same bound over a whole sine period).
     assert!(
         !standstill.is_nan(),
         "no standstill figure: the piston never stood still within 0.5 s"
@@ -399,25 +381,13 @@ fn kill9_operator_puts_robot_in_safe_hold() {
 fn kill9_robot_fades_operator_force_and_reports_lost() {
     let _g = exclusive();
     let name = "kill9_robot_fades_operator_force";
-    let port = free_port();
-    let mut robot = Station::robot(
-        &format!("{name}-robot"),
+    let (mut robot, mut op) = armed_pair(
         name,
-        &tcp(port),
+        free_port(),
         &["--scenario", "contact-slow"],
-    )
-    .unwrap();
-    robot.wait_for(STEP, is_any_link).unwrap();
-    let mut op = Station::operator(
-        &format!("{name}-operator"),
-        name,
-        &tcp(port),
         &["--intent", "contact-slow"],
     )
     .unwrap();
-    robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
-        .unwrap();
     // In contact: an operator status at t >= 4 s with a rendered force.
     let contact = op
         .wait_typed(Duration::from_secs(15), |v| {
@@ -557,8 +527,9 @@ fn restart_operators() {
     // C: deadman released, then pressed at 3 s. Not the default 0.7 s: authority passes to C
     // only `authority_timeout_s` (1 s) after B's last command, and the re-arm needs the
     // release → press edge inside the 500 ms Healthy period that follows; with the press at
-    // 0.7 s the edge comes before the grant and C never arms (measured: granted ~1 s after
-    // B left, Healthy 0.5 s later, no re-arm in 10 s).
+    // 0.7 s the edge comes before the grant and C never arms (the grant comes
+    // `authority_timeout_s` after B left and the Healthy period `rearm_healthy_ms` after
+    // that, both later than 0.7 s).
     let t_c = Instant::now();
     let _c = Station::operator(
         &format!("{name}-opC"),

@@ -19,7 +19,7 @@ const STEP_TIMEOUT: Duration = Duration::from_secs(15);
 /// Upper bound for a whole `teleop-zping` run.
 const RUN_TIMEOUT: Duration = Duration::from_secs(60);
 
-/// Serialises the tests: they measure latency on a small machine.
+/// Serialises the tests: they measure latency, which parallel runs would disturb.
 static MEASURING: Mutex<()> = Mutex::new(());
 
 /// A child process that is killed and reaped (with a deadline) when dropped.
@@ -191,7 +191,7 @@ fn zping_zpong_through_proxy_with_10ms_delay() {
         .unwrap();
     assert!(s.samples >= 450, "only {} of 500 pongs", s.samples);
     // The delay is applied once each way: at least 2 × 10 ms, and well short of a delay
-    // applied twice (40 ms); the rest is this machine's own latency, not asserted.
+    // applied twice (40 ms); the rest is the host's own latency, not asserted.
     assert!(
         (20_000..=30_000).contains(&s.p50_us),
         "p50 {} us not in [20, 30] ms",

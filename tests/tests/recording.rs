@@ -1,4 +1,4 @@
-//! End-to-end tests of the stations' MCAP recordings (issue 6, item 2): both stations record
+//! End-to-end tests of the stations' MCAP recordings: both stations record
 //! a loopback run and finish their files on a clean exit; a robot killed with SIGKILL leaves a
 //! file that reads back up to about its last second. Figures are printed with `eprintln!`.
 

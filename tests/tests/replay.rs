@@ -18,12 +18,8 @@ use teleop_robot::station::RobotConfig;
 use teleop_robot::tuning::config::TunerConfig;
 use teleop_robot::tuning::offline::replay;
 use teleop_robot::tuning::search::SearchSettings;
-use teleop_tests::harness::{
-    SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to, scratch_file,
-};
+use teleop_tests::harness::{armed_pair, exclusive, free_port, scratch_file};
 
-/// Arming: link Healthy 500 ms + the simulated operator's deadman press + Zenoh set-up.
-const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 /// Evaluations per search: small, so that several windows are judged in a short run.
 const BUDGET: usize = 80;
 /// How long the operator moves the robot [s]: the sine starts after 1 s, windows are 2 s.
@@ -38,26 +34,14 @@ fn a_recordings_windows_replayed_offline_give_the_live_tuners_candidates_and_dec
     let cfg_path = scratch_file("robot-replay.toml").unwrap();
     std::fs::write(&cfg_path, format!("[tuner]\nbudget = {BUDGET}\n")).unwrap();
     let cfg_arg = cfg_path.display().to_string();
-    let port = free_port();
-    let mut robot = Station::robot(
-        &format!("{name}-robot"),
-        name,
-        &format!("tcp/127.0.0.1:{port}"),
-        &["--config", &cfg_arg, "--record", &rec_arg],
-    )
-    .unwrap();
-    robot.wait_for(ARM_TIMEOUT, is_any_link).unwrap();
     let dur = RUN_S.to_string();
-    let mut op = Station::operator(
-        &format!("{name}-operator"),
+    let (mut robot, mut op) = armed_pair(
         name,
-        &format!("tcp/127.0.0.1:{port}"),
+        free_port(),
+        &["--config", &cfg_arg, "--record", &rec_arg],
         &["--intent", "sine", "--duration-s", &dur],
     )
     .unwrap();
-    robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
-        .unwrap();
     op.wait_exit(Duration::from_secs(RUN_S + 20)).unwrap();
     robot.terminate().unwrap();
 

@@ -1,4 +1,4 @@
-//! Security of the link (issue 6, item 5): Zenoh TLS with client certificates (mTLS) and the
+//! Security of the link: Zenoh TLS with client certificates (mTLS) and the
 //! access control (ACL) of `deploy/zenoh/quic-*.json5`, on loopback.
 //!
 //! The transport is Zenoh's `quic/` link: TLS 1.3 inside QUIC, with the same certificates,
@@ -908,8 +908,8 @@ fn args(v: &[&str]) -> Vec<String> {
 /// Why the end-to-end runs over TLS are `#[ignore]`d (see the report in the README).
 const TLS_UNSOUND: &str = "Zenoh 1.10.2's TLS link reads and writes one rustls stream from two \
     tasks through an UnsafeCell (eclipse-zenoh/zenoh#2557): at 1 kHz both ways the stations \
-    abort (rustls Error::clone, 'memory allocation of ~1.4e14 bytes failed') or the link stalls \
-    within seconds; run with --ignored to check a Zenoh upgrade";
+    abort in rustls (Error::clone) or the link stalls; run with --ignored to check a Zenoh \
+    upgrade";
 
 /// Starts `teleop-robot run` with the Zenoh file `cfg` on endpoint `ep` (`--listen` or
 /// `--connect`), without the tuner. `--duration-s 120` bounds its life even if this test

@@ -17,9 +17,9 @@ use teleop_common::schema::robot::RobotSummary;
 use teleop_common::shutdown::StopCause;
 use teleop_common::telemetry::{read_recording, topics};
 use teleop_tests::harness::{
-    SafetyReason, SafetyState, ShutdownFigures, Station, exclusive, exit_bounds, free_port,
-    is_any_link, is_safety_to, operator_summary, robot_status, robot_summary, safety, scratch_file,
-    shutdown, stop_figures,
+    SafetyReason, SafetyState, ShutdownFigures, Station, armed_pair, exclusive, exit_bounds,
+    free_port, is_any_link, is_safety_to, operator_summary, robot_status, robot_summary, safety,
+    scratch_file, shutdown, stop_figures,
 };
 
 /// Arming: link Healthy 500 ms + the simulated operator's deadman press + Zenoh set-up.
@@ -55,21 +55,9 @@ fn long_search_files() -> (String, String) {
 /// lines apart).
 fn armed_moving_searching(name: &str, robot_extra: &[&str]) -> (Station, Station) {
     let (robot_file, tuner_file) = long_search_files();
-    let port = free_port();
     let mut args = vec!["--config", &robot_file, "--tuner", &tuner_file];
     args.extend_from_slice(robot_extra);
-    let robot = Station::robot(&format!("{name}-robot"), name, &tcp(port), &args).unwrap();
-    robot.wait_for(ARM_TIMEOUT, is_any_link).unwrap();
-    let op = Station::operator(
-        &format!("{name}-operator"),
-        name,
-        &tcp(port),
-        &["--intent", "sine"],
-    )
-    .unwrap();
-    robot
-        .wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))
-        .unwrap();
+    let (robot, op) = armed_pair(name, free_port(), &args, &["--intent", "sine"]).unwrap();
     let mut last: Option<(f64, f64)> = None;
     // The sine moves at least MOVING_MPS for most of its 2 s period; the search starts with
     // the first full window (2 s).

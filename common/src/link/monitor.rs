@@ -58,6 +58,9 @@
 //!   `threshold * (1 - hysteresis_frac)`) continuously for `recover_ms`.
 //!
 //! "Continuously" is judged at the `poll` calls: the caller polls every tick.
+//!
+//! One file, over 600 lines: the state machine and the metrics read and update the same arrival
+//! bookkeeping in one `on_*` call; split apart, each half would need the other's internals.
 
 use crate::config::{Invalid, Validate, non_negative, positive};
 use hdrhistogram::Histogram;

@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 pub struct Stamped<T> {
     /// The value.
     pub value: T,
-    /// Arrival time on the receiver's monotonic clock [s].
+    /// Arrival time on the receiver's monotonic clock \[s\].
     pub arrival_s: f64,
     /// Number of values written up to and including this one.
     pub count: u64,

@@ -34,11 +34,11 @@ pub enum OperatorEvent {
 pub struct OperatorLinkFigures {
     /// Healthy, Degraded or Lost.
     pub state: LinkState,
-    /// Round trip, median [µs].
+    /// Round trip, median \[µs\].
     pub rtt_p50_us: f64,
-    /// 99th percentile [µs].
+    /// 99th percentile \[µs\].
     pub rtt_p99_us: f64,
-    /// 99.9th percentile [µs].
+    /// 99.9th percentile \[µs\].
     pub rtt_p999_us: f64,
     /// Lost fraction over the loss window.
     pub loss_frac: f64,
@@ -46,20 +46,20 @@ pub struct OperatorLinkFigures {
     pub received: u64,
     /// Robot states lost.
     pub lost: u64,
-    /// Age of the newest robot state [ms] (None: none yet).
+    /// Age of the newest robot state \[ms\] (None: none yet).
     pub stale_ms: Option<f64>,
 }
 
 /// The robot as the operator last saw it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RobotSeen {
-    /// Its measured position [m].
+    /// Its measured position \[m\].
     pub pos_m: f64,
     /// Its safety state.
     pub safety: SafetyState,
     /// Why.
     pub reason: SafetyReason,
-    /// Its sensed contact force [N].
+    /// Its sensed contact force \[N\].
     pub force_n: f64,
     /// Its gains `[K1, K2, K3]`.
     pub gains: [f64; 3],
@@ -70,20 +70,20 @@ pub struct RobotSeen {
 pub struct PassivityFigures {
     /// Damping it adds [N·s/m].
     pub damping_n_s_per_m: f64,
-    /// Energy the port has taken in [J].
+    /// Energy the port has taken in \[J\].
     pub energy_j: f64,
 }
 
 /// The periodic status line (None: before the loop's first tick).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OperatorStatus {
-    /// Loop time of the newest tick [s].
+    /// Loop time of the newest tick \[s\].
     pub t_s: Option<f64>,
     /// The link.
     pub link: OperatorLinkFigures,
-    /// The device axis' position from its centre [m].
+    /// The device axis' position from its centre \[m\].
     pub device_m: Option<f64>,
-    /// The setpoint sent [m].
+    /// The setpoint sent \[m\].
     pub setpoint_m: Option<f64>,
     /// The deadman sent (after the gate).
     pub deadman: Option<bool>,
@@ -93,7 +93,7 @@ pub struct OperatorStatus {
     pub device_fault: Option<bool>,
     /// The robot (None: no state yet).
     pub robot: Option<RobotSeen>,
-    /// The force in the hand [N].
+    /// The force in the hand \[N\].
     pub force_n: Option<f64>,
     /// The force rendering's status: Rendering, Clamped or Faded.
     pub force_status: Option<String>,
@@ -104,7 +104,7 @@ pub struct OperatorStatus {
 /// The robot's safety state, as the operator received it, changed.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RobotSafetyEvent {
-    /// Operator loop time [s].
+    /// Operator loop time \[s\].
     pub t_s: f64,
     /// The robot's new state.
     pub state: SafetyState,
@@ -115,11 +115,11 @@ pub struct RobotSafetyEvent {
 /// The operator-side link monitor changed state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OperatorLinkEvent {
-    /// The station's clock [s].
+    /// The station's clock \[s\].
     pub t_s: f64,
     /// The new state.
     pub state: LinkState,
-    /// The force in the hand then [N].
+    /// The force in the hand then \[N\].
     pub force_n: Option<f64>,
 }
 
@@ -128,9 +128,9 @@ pub struct OperatorLinkEvent {
 pub struct TrackingFigures {
     /// Robot states compared.
     pub samples: u64,
-    /// Setpoint − position, RMS [m] (None: no sample).
+    /// Setpoint − position, RMS \[m\] (None: no sample).
     pub rms_m: Option<f64>,
-    /// Largest |setpoint − position| [m].
+    /// Largest |setpoint − position| \[m\].
     pub max_abs_m: f64,
 }
 
@@ -149,20 +149,20 @@ pub struct OperatorSummary {
     pub commands_superseded: u64,
     /// Publication errors.
     pub publish_errors: u64,
-    /// Round trip without the robot's hold time, median [µs].
+    /// Round trip without the robot's hold time, median \[µs\].
     pub rtt_p50_us: Option<f64>,
-    /// 99th percentile [µs].
+    /// 99th percentile \[µs\].
     pub rtt_p99_us: Option<f64>,
-    /// 99.9th percentile [µs].
+    /// 99.9th percentile \[µs\].
     pub rtt_p999_us: Option<f64>,
-    /// Round trip with the robot's hold time, median [µs].
+    /// Round trip with the robot's hold time, median \[µs\].
     pub rtt_total_p50_us: Option<u64>,
-    /// 99th percentile [µs].
+    /// 99th percentile \[µs\].
     pub rtt_total_p99_us: Option<u64>,
-    /// Loop → publisher hand-off, median [µs].
+    /// Loop → publisher hand-off, median \[µs\].
     #[serde(default)]
     pub handoff_p50_us: Option<u64>,
-    /// 99th percentile [µs].
+    /// 99th percentile \[µs\].
     #[serde(default)]
     pub handoff_p99_us: Option<u64>,
     /// Lost fraction.
@@ -175,18 +175,18 @@ pub struct OperatorSummary {
     pub link: Option<LinkState>,
     /// Tracking while armed.
     pub tracking: TrackingFigures,
-    /// The last force in the hand [N].
+    /// The last force in the hand \[N\].
     pub force_n: Option<f64>,
-    /// The largest |force in the hand| [N].
+    /// The largest |force in the hand| \[N\].
     pub max_force_n: f64,
     /// Ticks the passivity controller added damping.
     pub passivity_active_ticks: u64,
-    /// The port's energy at the end [J].
+    /// The port's energy at the end \[J\].
     pub passivity_energy_j: Option<f64>,
     /// Wake-ups of the loop more than a period late.
     #[serde(default)]
     pub loop_overruns: u64,
-    /// The loop's largest wake-up lateness [ms].
+    /// The loop's largest wake-up lateness \[ms\].
     #[serde(default)]
     pub loop_longest_late_ms: f64,
     /// SCHED_FIFO was granted to the loop.
@@ -201,11 +201,11 @@ pub struct OperatorSummary {
 /// `inf` in CSV.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TraceRow {
-    /// Loop time [s].
+    /// Loop time \[s\].
     pub t_s: f64,
-    /// The device axis' position from its centre [m].
+    /// The device axis' position from its centre \[m\].
     pub device_m: f64,
-    /// The setpoint sent [m].
+    /// The setpoint sent \[m\].
     pub setpoint_m: f64,
     /// The deadman sent.
     pub deadman: bool,
@@ -213,22 +213,22 @@ pub struct TraceRow {
     pub clutch: bool,
     /// The operator's enable.
     pub enabled: bool,
-    /// The robot's position [m] (NaN: no state yet).
+    /// The robot's position \[m\] (NaN: no state yet).
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub robot_pos_m: f64,
-    /// The robot's sensed force [N] (NaN: no state yet).
+    /// The robot's sensed force \[N\] (NaN: no state yet).
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub robot_force_n: f64,
     /// The robot's safety state (None: no state yet).
     #[serde(default)]
     pub robot_safety: Option<SafetyState>,
-    /// Age of the robot state used [ms] (∞: none).
+    /// Age of the robot state used \[ms\] (∞: none).
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub state_age_ms: f64,
-    /// Robot force ÷ scale, opposing penetration, before clamp, rate limit and passivity [N].
+    /// Robot force ÷ scale, opposing penetration, before clamp, rate limit and passivity \[N\].
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub force_target_n: f64,
-    /// The force commanded to the device along the mapped axis [N].
+    /// The force commanded to the device along the mapped axis \[N\].
     pub force_hand_n: f64,
     /// The force rendering's status: Rendering, Clamped or Faded.
     #[serde(default)]
@@ -236,7 +236,7 @@ pub struct TraceRow {
     /// Damping the passivity controller adds [N·s/m].
     #[serde(default)]
     pub pc_damping_n_s_per_m: f64,
-    /// The port's energy [J].
+    /// The port's energy \[J\].
     #[serde(default)]
     pub pc_energy_j: f64,
     /// The link was usable.

@@ -51,9 +51,9 @@ pub enum RobotEvent {
 pub struct LinkFigures {
     /// Healthy, Degraded or Lost.
     pub state: LinkState,
-    /// Round trip, median [µs] (0 before any sample).
+    /// Round trip, median \[µs\] (0 before any sample).
     pub rtt_p50_us: f64,
-    /// Round trip, 99th percentile [µs].
+    /// Round trip, 99th percentile \[µs\].
     pub rtt_p99_us: f64,
     /// Lost fraction over the loss window.
     pub loss_frac: f64,
@@ -61,7 +61,7 @@ pub struct LinkFigures {
     pub received: u64,
     /// Commands lost (sequence gaps).
     pub lost: u64,
-    /// Age of the newest command [ms] (None: nothing heard yet).
+    /// Age of the newest command \[ms\] (None: nothing heard yet).
     pub stale_ms: Option<f64>,
 }
 
@@ -72,10 +72,10 @@ pub struct LoopStatus {
     pub ticks: u64,
     /// Wake-ups more than a period late.
     pub overruns: u64,
-    /// Wake-up lateness, 99th percentile [µs].
+    /// Wake-up lateness, 99th percentile \[µs\].
     #[serde(alias = "jitter_p99_us")]
     pub late_p99_us: u64,
-    /// Largest wake-up lateness [µs].
+    /// Largest wake-up lateness \[µs\].
     #[serde(alias = "jitter_max_us")]
     pub late_max_us: u64,
     /// States dropped: the publisher's queue was full.
@@ -98,18 +98,18 @@ pub struct TunerActivity {
 /// The periodic status line.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotStatus {
-    /// Loop time of the newest sample [s].
+    /// Loop time of the newest sample \[s\].
     pub t_s: f64,
     /// Safety state.
     pub safety: SafetyState,
     /// Its reason.
     pub reason: SafetyReason,
-    /// Measured position [m].
+    /// Measured position \[m\].
     #[serde(deserialize_with = "nan_if_null")]
     pub x_m: f64,
-    /// The safety-filtered setpoint [m].
+    /// The safety-filtered setpoint \[m\].
     pub setpoint_m: f64,
-    /// Measured contact force [N].
+    /// Measured contact force \[N\].
     #[serde(deserialize_with = "nan_if_null")]
     pub force_n: f64,
     /// Gains in the loop `[K1 V/m, K2 V/(m·s), K3 V·s/m]`.
@@ -127,7 +127,7 @@ pub struct RobotStatus {
 /// A safety transition.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SafetyEvent {
-    /// Loop time of the transition's tick [s].
+    /// Loop time of the transition's tick \[s\].
     pub t_s: f64,
     /// State before.
     pub from: SafetyState,
@@ -135,15 +135,15 @@ pub struct SafetyEvent {
     pub to: SafetyState,
     /// Why.
     pub reason: SafetyReason,
-    /// Position then [m]: the true position of an emulated plant, else the measured one.
+    /// Position then \[m\]: the true position of an emulated plant, else the measured one.
     #[serde(deserialize_with = "nan_if_null")]
     pub x_m: f64,
-    /// The setpoint then [m].
+    /// The setpoint then \[m\].
     pub setpoint_m: f64,
-    /// Wall-clock age of the newest command when the publisher handled the transition [ms]
+    /// Wall-clock age of the newest command when the publisher handled the transition \[ms\]
     /// (None: no command yet).
     pub command_age_ms: Option<f64>,
-    /// The age the watchdog judged (the loop's running time) [ms] (None: no command yet).
+    /// The age the watchdog judged (the loop's running time) \[ms\] (None: no command yet).
     #[serde(default)]
     pub watchdog_age_ms: Option<f64>,
 }
@@ -151,7 +151,7 @@ pub struct SafetyEvent {
 /// The robot-side link monitor changed state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LinkEvent {
-    /// The station's clock [s] (not loop time).
+    /// The station's clock \[s\] (not loop time).
     pub t_s: f64,
     /// The new state.
     pub state: LinkState,
@@ -175,13 +175,13 @@ pub struct LoopSummary {
     pub ticks: u64,
     /// Wake-ups more than a period late.
     pub overruns: u64,
-    /// Wake-up lateness, median [µs].
+    /// Wake-up lateness, median \[µs\].
     #[serde(alias = "jitter_p50_us")]
     pub late_p50_us: u64,
-    /// 99th percentile [µs].
+    /// 99th percentile \[µs\].
     #[serde(alias = "jitter_p99_us")]
     pub late_p99_us: u64,
-    /// Largest [µs].
+    /// Largest \[µs\].
     #[serde(alias = "jitter_max_us")]
     pub late_max_us: u64,
     /// SCHED_FIFO was granted.
@@ -191,7 +191,7 @@ pub struct LoopSummary {
     /// The loop's own stalls (a wake-up more than 2 ms late on the previous one).
     #[serde(default)]
     pub stalls: u64,
-    /// The longest of them [ms].
+    /// The longest of them \[ms\].
     #[serde(default)]
     pub longest_stall_ms: f64,
 }
@@ -214,12 +214,12 @@ pub struct RobotSummary {
     /// The publisher thread's own stalls.
     #[serde(default)]
     pub io_stalls: Option<u64>,
-    /// The longest of them [ms].
+    /// The longest of them \[ms\].
     #[serde(default)]
     pub io_longest_stall_ms: Option<f64>,
-    /// Round trip, median [µs].
+    /// Round trip, median \[µs\].
     pub rtt_p50_us: Option<f64>,
-    /// Round trip, 99th percentile [µs].
+    /// Round trip, 99th percentile \[µs\].
     pub rtt_p99_us: Option<f64>,
     /// Commands received.
     pub received: Option<u64>,
@@ -240,7 +240,7 @@ pub struct RobotSummary {
     pub shutdown: ShutdownFigures,
     /// The plant accepted its safe state.
     pub valve_centred: bool,
-    /// From the valve centred to the end of the teardown [ms].
+    /// From the valve centred to the end of the teardown \[ms\].
     pub teardown_ms: f64,
     /// The Zenoh session closed within the exit bound.
     pub zenoh_closed: bool,

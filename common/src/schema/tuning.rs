@@ -13,7 +13,7 @@ pub struct LedgerEntry {
     /// Window number the decision was made on (for a forced proposal: the last window seen,
     /// 0 before any).
     pub window: u64,
-    /// Time of the decision [s].
+    /// Time of the decision \[s\].
     pub t_s: f64,
     /// Gains the real loop was using at `t_s`, before the decision.
     pub from: Gains,
@@ -41,19 +41,19 @@ pub struct LedgerEntry {
 pub struct ShadowWindow {
     /// Window index.
     pub window: u64,
-    /// Loop time of the window's first tick [s].
+    /// Loop time of the window's first tick \[s\].
     pub t0_s: f64,
-    /// Time between samples [s].
+    /// Time between samples \[s\].
     pub dt_s: f64,
     /// Gains the real loop ran the window with, which the shadow re-ran `[k1, k2, k3]`.
     pub gains: [f64; 3],
-    /// Reference [m].
+    /// Reference \[m\].
     #[serde(deserialize_with = "nan_if_null_vec")]
     pub ref_m: Vec<f64>,
-    /// Measured position on the rig [m].
+    /// Measured position on the rig \[m\].
     #[serde(deserialize_with = "nan_if_null_vec")]
     pub real_m: Vec<f64>,
-    /// Shadow position [m] (shorter than `ref_m` when the shadow diverged).
+    /// Shadow position \[m\] (shorter than `ref_m` when the shadow diverged).
     #[serde(deserialize_with = "nan_if_null_vec")]
     pub shadow_m: Vec<f64>,
     /// The shadow's ISE with those gains [m²·s] (None: rejected by the filtration).
@@ -73,27 +73,27 @@ pub struct ShadowWindow {
 pub struct JudgedWindow {
     /// Window index.
     pub window: u64,
-    /// Loop time of its first tick [s].
+    /// Loop time of its first tick \[s\].
     pub t0_s: f64,
-    /// The state observer's estimate at its start: spool signal [V], spool rate [V/s], piston
-    /// position [m], velocity [m/s], chamber pressures p1, p2 [Pa], LuGre bristle [m].
+    /// The state observer's estimate at its start: spool signal \[V\], spool rate [V/s], piston
+    /// position \[m\], velocity [m/s], chamber pressures p1, p2 \[Pa\], LuGre bristle \[m\].
     pub initial_state: [f64; 7],
-    /// The real controller's integral at its start [V].
+    /// The real controller's integral at its start \[V\].
     pub pid_integral_v: f64,
     /// Its filtered error derivative [m/s].
     pub pid_derivative_mps: f64,
-    /// Its last error [m] (None: no update yet).
+    /// Its last error \[m\] (None: no update yet).
     pub pid_last_error_m: Option<f64>,
-    /// Reference per tick [m].
+    /// Reference per tick \[m\].
     pub reference_m: Vec<f64>,
-    /// Measured supply pressure per tick [Pa].
+    /// Measured supply pressure per tick \[Pa\].
     pub ps_pa: Vec<f64>,
-    /// Measured contact force per tick [N].
+    /// Measured contact force per tick \[N\].
     pub fext_n: Vec<f64>,
     /// The rig's ISE over the window [m²·s].
     #[serde(deserialize_with = "nan_if_null")]
     pub real_ise_m2s: f64,
-    /// Loop time of the decision [s].
+    /// Loop time of the decision \[s\].
     pub decided_at_s: f64,
     /// The switch's target gains when it was judged (the gains the window ran with).
     pub gains: Gains,

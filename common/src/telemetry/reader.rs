@@ -31,7 +31,7 @@ pub struct RecordingInfo {
     pub station: Option<String>,
     /// Start time (ns) from that record.
     pub start_ns: Option<u64>,
-    /// [`FORMAT_VERSION`] of the writer, from that record.
+    /// [`FORMAT_VERSION`](super::FORMAT_VERSION) of the writer, from that record.
     pub format_version: Option<u32>,
     /// The record schema's version ([`crate::schema::SCHEMA_VERSION`]) of the writer, from
     /// that record (None: written before the schema had a version, i.e. version 1).
@@ -56,8 +56,9 @@ pub struct Recording {
     pub info: RecordingInfo,
     /// Every message, in log-time order (file order among equal times).
     pub messages: Vec<RecordedMessage>,
-    /// Per topic, the flattened field names (see [`export_csv`]) in the order first seen in
-    /// the JSON text: the struct's field order, which [`serde_json::Value`] does not keep.
+    /// Per topic, the flattened field names (see [`export_csv`](super::export_csv)) in the
+    /// order first seen in the JSON text: the struct's field order, which
+    /// [`serde_json::Value`] does not keep.
     pub field_order: BTreeMap<String, Vec<String>>,
 }
 

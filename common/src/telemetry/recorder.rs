@@ -15,18 +15,18 @@ use crate::msg::Message;
 pub enum RecItem {
     /// A wire message on `topic`.
     Msg {
-        /// The topic ([`topics`]).
+        /// The topic ([`topics`](super::topics)).
         topic: &'static str,
-        /// Station time [ns].
+        /// Station time \[ns\].
         t_ns: u64,
         /// The message.
         msg: Message,
     },
     /// Any JSON value on `topic` (events, the operator's per-tick trace).
     Json {
-        /// The topic ([`topics`]).
+        /// The topic ([`topics`](super::topics)).
         topic: &'static str,
-        /// Station time [ns].
+        /// Station time \[ns\].
         t_ns: u64,
         /// The value.
         value: Value,

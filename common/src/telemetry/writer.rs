@@ -138,7 +138,7 @@ struct ChannelSlot {
     next_sequence: u32,
 }
 
-/// Records one station's streams into an MCAP file (see the [module](self) docs).
+/// Records one station's streams into an MCAP file (see the [module](crate::telemetry) docs).
 ///
 /// Not a real-time object: `record` serializes and may write, `poll` may `sync_data` for
 /// milliseconds. Keep it off the 1 kHz loop and off threads with publishing deadlines.

@@ -17,15 +17,15 @@ pub const BUTTON_2: u32 = 1 << 1;
 /// What a device can do, in device units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DeviceLimits {
-    /// Lower corner of the usable workspace box [mm].
+    /// Lower corner of the usable workspace box \[mm\].
     pub workspace_min_mm: [f64; 3],
-    /// Upper corner of the usable workspace box [mm].
+    /// Upper corner of the usable workspace box \[mm\].
     pub workspace_max_mm: [f64; 3],
-    /// Nominal position resolution [mm].
+    /// Nominal position resolution \[mm\].
     pub resolution_mm: f64,
-    /// Largest force the station will command (the paper's 7 N cap) [N].
+    /// Largest force the station will command (the paper's 7 N cap) \[N\].
     pub max_force_n: f64,
-    /// Force the device sustains continuously (PHANTOM Premium 1.5: 6.2 N) [N].
+    /// Force the device sustains continuously (PHANTOM Premium 1.5: 6.2 N) \[N\].
     pub continuous_force_n: f64,
 }
 
@@ -44,7 +44,7 @@ impl DeviceLimits {
 /// One reading of the device.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DeviceReading {
-    /// Stylus tip position in the device frame [mm].
+    /// Stylus tip position in the device frame \[mm\].
     pub pos_mm: [f64; 3],
     /// Pressed buttons ([`BUTTON_1`], [`BUTTON_2`], ...).
     pub buttons: u32,
@@ -107,7 +107,7 @@ pub trait HapticDevice: Send {
     /// The newest reading at station time `t_s` (a simulated device advances its model to
     /// `t_s` under the force last commanded).
     fn read(&mut self, t_s: f64) -> Result<DeviceReading, DeviceError>;
-    /// The force to render from now on, in the device frame [N]. The device clamps its
+    /// The force to render from now on, in the device frame \[N\]. The device clamps its
     /// magnitude to [`DeviceLimits::max_force_n`]; non-finite components count as zero.
     fn command_force(&mut self, force_n: [f64; 3]) -> Result<(), DeviceError>;
     /// What the station's display shows the operator, once per tick after [`read`]

@@ -64,7 +64,7 @@ pub struct OperatorRun {
     pub device: Box<dyn HapticDevice>,
     /// This operator session's id (non-zero).
     pub session_id: u64,
-    /// Stop after this long [s].
+    /// Stop after this long \[s\].
     pub duration_s: Option<f64>,
     /// The station's stop requests (signals; the UI's quit and the run time's end are added
     /// here, and a panicking thread's).

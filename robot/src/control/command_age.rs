@@ -48,7 +48,7 @@ impl CommandAge {
     }
 
     /// One tick woken at `now_s` with the newest command's arrival time (`None`: no command
-    /// yet). Returns the command's age [s] in the loop's running time: ∞ without a command
+    /// yet). Returns the command's age \[s\] in the loop's running time: ∞ without a command
     /// or with a non-finite `now_s` (the supervisor then stops), never negative.
     pub fn step(&mut self, now_s: f64, arrival_s: Option<f64>) -> f64 {
         if !now_s.is_finite() {
@@ -74,7 +74,7 @@ impl CommandAge {
         self.wakes.stalls()
     }
 
-    /// The longest stall so far [s].
+    /// The longest stall so far \[s\].
     pub fn longest_stall_s(&self) -> f64 {
         self.wakes.longest_stall_s()
     }

@@ -18,9 +18,9 @@ use teleop_common::config::{Invalid, Validate, non_negative, positive};
 pub struct DampingConfig {
     /// Gain K [V/N] (0 turns it off).
     pub gain_v_per_n: f64,
-    /// High-pass time constant τ [s].
+    /// High-pass time constant τ \[s\].
     pub tau_s: f64,
-    /// Output clamp [V].
+    /// Output clamp \[V\].
     pub max_v: f64,
 }
 
@@ -66,7 +66,7 @@ impl PressureDamper {
         self.hp_n = 0.0;
     }
 
-    /// One tick: load force `f_load_n` (p1·A1 − p2·A2); returns the valve correction [V].
+    /// One tick: load force `f_load_n` (p1·A1 − p2·A2); returns the valve correction \[V\].
     pub fn update(&mut self, f_load_n: f64, dt_s: f64) -> f64 {
         if !f_load_n.is_finite() || !dt_s.is_finite() || dt_s <= 0.0 {
             return 0.0;

@@ -17,9 +17,9 @@ pub use teleop_common::schema::{Gains, GainsParseError};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PidConfig {
-    /// Output clamp [V].
+    /// Output clamp \[V\].
     pub u_max_v: f64,
-    /// Time constant of the derivative's low-pass filter [s].
+    /// Time constant of the derivative's low-pass filter \[s\].
     pub derivative_tau_s: f64,
 }
 
@@ -42,7 +42,7 @@ impl Validate for PidConfig {
 /// One controller output.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PidOutput {
-    /// Valve command after the clamp [V].
+    /// Valve command after the clamp \[V\].
     pub u_v: f64,
     /// Whether the clamp was active.
     pub saturated: bool,
@@ -73,13 +73,13 @@ impl Pid {
         &self.cfg
     }
 
-    /// The integral term `∫K2·e dt` [V].
+    /// The integral term `∫K2·e dt` \[V\].
     pub fn integral_v(&self) -> f64 {
         self.integral_v
     }
 
-    /// The controller's state: the integral [V], the filtered error derivative [m/s] and the
-    /// last error [m] (None before the first update).
+    /// The controller's state: the integral \[V\], the filtered error derivative [m/s] and the
+    /// last error \[m\] (None before the first update).
     pub fn state(&self) -> (f64, f64, Option<f64>) {
         (self.integral_v, self.d_filt_m_s, self.e_prev_m)
     }

@@ -59,7 +59,7 @@
 //!   inside `[stroke_min_m, stroke_max_m]`.
 
 use serde::{Deserialize, Serialize};
-use teleop_common::config::{Invalid, Validate, finite, in_range, non_negative, positive};
+use teleop_common::config::{Invalid, Validate, above, in_range, non_negative, positive};
 pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
 
 use super::stop_profile::StopProfile;
@@ -77,16 +77,16 @@ pub struct SafetyConfig {
     /// A command older than this (ms) stops the axis.
     pub stale_ms: f64,
     /// The robot loop's own stalls (a wake-up more than 2 ms late on the previous one) are
-    /// not counted in a command's age, up to this much per command [ms] (0: plain wall-clock
+    /// not counted in a command's age, up to this much per command \[ms\] (0: plain wall-clock
     /// age). See [`crate::control::command_age`]; used by the loop, not the supervisor. The
     /// robot's link monitor takes the publisher thread's own stalls off its staleness
     /// (Lost after 100 ms) by the same amount per silence.
     pub stall_discount_max_ms: f64,
     /// Deceleration of the setpoint in a category-2 stop (m/s²).
     pub decel_mps2: f64,
-    /// Lengths of the two moving averages that smooth the stop's ramp [ms] (0 = none):
-    /// near the hydraulic mode's period (55–77 ms here) they keep the stop from ringing it,
-    /// at the price of `|v|·(T1 + T2)/2` more stopping distance.
+    /// Lengths of the two moving averages that smooth the stop's ramp \[ms\] (0 = none):
+    /// near the hydraulic mode's period (55–77 ms on the modelled axis) they keep the stop
+    /// from ringing it, at the price of `|v|·(T1 + T2)/2` more stopping distance.
     pub shaper_ms: [f64; 2],
     /// Setpoint rate limit when Armed (m/s).
     pub max_speed_mps: f64,
@@ -96,7 +96,7 @@ pub struct SafetyConfig {
     pub rearm_healthy_ms: f64,
     /// In Holding, `|x − hold|` beyond this (m) is a HoldFailure.
     pub hold_tolerance_m: f64,
-    /// Time the servo gets after Holding begins before the hold tolerance is judged [ms].
+    /// Time the servo gets after Holding begins before the hold tolerance is judged \[ms\].
     pub hold_settle_ms: f64,
     /// Lower end of the stroke (m); the setpoint never goes below.
     pub stroke_min_m: f64,
@@ -162,17 +162,12 @@ impl Validate for SafetyConfig {
         non_negative("rearm_healthy_ms", self.rearm_healthy_ms)?;
         non_negative("hold_settle_ms", self.hold_settle_ms)?;
         positive("hold_tolerance_m", self.hold_tolerance_m)?;
-        finite("stroke_min_m", self.stroke_min_m)?;
-        finite("stroke_max_m", self.stroke_max_m)?;
-        if self.stroke_max_m <= self.stroke_min_m {
-            return Err(Invalid::new(
-                "stroke_max_m",
-                format!(
-                    "must be > stroke_min_m ({}), got {}",
-                    self.stroke_min_m, self.stroke_max_m
-                ),
-            ));
-        }
+        above(
+            "stroke_max_m",
+            self.stroke_max_m,
+            "stroke_min_m",
+            self.stroke_min_m,
+        )?;
         Ok(())
     }
 }

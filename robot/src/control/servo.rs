@@ -13,11 +13,11 @@
 //! - no derivative kick at that re-basing;
 //! - the high-passed load-pressure feedback of [`PressureDamper`].
 //!
-//! Measured on the emulated rig (`tests/stop_on_rig.rs`, 3 gain sets × 13 stop instants of a
-//! 0.31 m/s sine): standstill (< 2 mm/s for 50 ms) 73–193 ms after the stop began (at half
-//! supply pressure ≤ 257 ms), at most 0.73 mm past the hold point, stopping distance at most
-//! 18.4 mm; with the paper's PID alone and a plain 4 m/s² ramp (5 instants): 132–481 ms and one
-//! case never still within 600 ms, 0.5 mm, 12.7 mm.
+//! `tests/stop_on_rig.rs` checks it on the emulated rig (3 gain sets × 13 stop instants of a
+//! 0.31 m/s sine): standstill (< 2 mm/s for 50 ms) within 200 ms of the stop (300 ms at half
+//! supply pressure), at most 2 mm past the hold point, stopping distance at most 22 mm. The
+//! paper's PID alone with a plain 4 m/s² ramp does not meet these (figures:
+//! docs/MEASUREMENTS.md).
 
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range};
@@ -35,7 +35,7 @@ pub struct StopServoConfig {
     pub hold_gains: Gains,
     /// Velocity feed-forward of the stop's setpoint velocity (observed valve gain).
     pub feed_forward: bool,
-    /// Lead of the feed-forward [s]: it uses the setpoint velocity `lead` ahead,
+    /// Lead of the feed-forward \[s\]: it uses the setpoint velocity `lead` ahead,
     /// `v_sp + lead·a_sp`, for the valve-to-motion lag (valve, oil compression), so the
     /// piston does not overrun the end of the S-curve. 0: none.
     pub ff_lead_s: f64,
@@ -62,7 +62,7 @@ impl Default for StopServoConfig {
     }
 }
 
-/// Largest accepted [`StopServoConfig::ff_lead_s`] [s].
+/// Largest accepted [`StopServoConfig::ff_lead_s`] \[s\].
 pub const MAX_FF_LEAD_S: f64 = 0.05;
 
 /// Largest feed-forward gain taken from the observed valve-to-velocity ratio [V·s/m]
@@ -114,7 +114,7 @@ impl Servo {
         &self.pid
     }
 
-    /// The valve command for this tick [V].
+    /// The valve command for this tick \[V\].
     pub fn update(
         &mut self,
         gains: &Gains,

@@ -16,14 +16,14 @@
 //!   and the figures say so).
 //!
 //! The loop then calls `Plant::safe_state` (valve centred) and ends. Times are loop times
-//! [s]; no clock is read. The position window is allocated at construction, never in the loop.
+//! \[s\]; no clock is read. The position window is allocated at construction, never in the loop.
 
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range};
 use teleop_common::msg::SafetyState;
 use teleop_common::shutdown::StopCause;
 
-/// The span over which the position's speed is smoothed in the standstill test [s].
+/// The span over which the position's speed is smoothed in the standstill test \[s\].
 pub const STEP_S: f64 = 0.01;
 
 /// How the end of control is judged.
@@ -32,13 +32,13 @@ pub const STEP_S: f64 = 0.01;
 pub struct ShutdownConfig {
     /// Standstill: average speed below this over `settle_ms` [m/s] (as the stop figures).
     pub standstill_mps: f64,
-    /// How long the piston must stand still before the valve is centred [ms].
+    /// How long the piston must stand still before the valve is centred \[ms\].
     pub settle_ms: f64,
-    /// Most time from the request to the valve centred [ms]: past it the valve is centred
-    /// whatever the piston does (a stop from full speed at half supply stands still in about
-    /// 260 ms; the default leaves room for a slower rig).
+    /// Most time from the request to the valve centred \[ms\]: past it the valve is centred
+    /// whatever the piston does (the default, 1 s, is well above the 300 ms that
+    /// `tests/stop_on_rig.rs` allows at half supply, leaving room for a slower rig).
     pub max_stop_ms: f64,
-    /// Most time from the valve centred to the station's exit [ms]: the threads, the
+    /// Most time from the valve centred to the station's exit \[ms\]: the threads, the
     /// recording and the Zenoh session get this long to finish, then the station exits
     /// without them.
     pub exit_ms: f64,
@@ -72,7 +72,7 @@ pub use teleop_common::schema::{ShutdownFigures, ShutdownOutcome};
 /// What [`Shutdown::step`] looks at in one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShutdownInput {
-    /// Loop time [s].
+    /// Loop time \[s\].
     pub t_s: f64,
     /// Stop requests so far.
     pub requests: u32,
@@ -82,7 +82,7 @@ pub struct ShutdownInput {
     pub state_before: SafetyState,
     /// The supervisor's state after this tick.
     pub state: SafetyState,
-    /// Measured position [m].
+    /// Measured position \[m\].
     pub x_m: f64,
     /// Measured velocity [m/s].
     pub v_mps: f64,

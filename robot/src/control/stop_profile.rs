@@ -2,7 +2,7 @@
 //! ramp is smoothed by up to two moving averages (boxcars) of lengths `T1` and `T2`.
 //!
 //! A plain trapezoid steps the setpoint's acceleration at the start and at the end of the
-//! ramp; each step rings the axis's lightly damped hydraulic mode (about 13–18 Hz here, a
+//! ramp; each step rings the modelled axis's lightly damped hydraulic mode (about 13–18 Hz, a
 //! period of 55–77 ms). A moving average of length `T` has zeros at multiples of `1/T`, so
 //! a boxcar near the mode's period cancels most of the ringing, and two of different lengths
 //! widen that notch over the mode's range. The result is an S-curve: the velocity is
@@ -50,7 +50,7 @@ impl StopProfile {
         }
     }
 
-    /// Time from the stop's start until the velocity is zero [s].
+    /// Time from the stop's start until the velocity is zero \[s\].
     pub fn duration_s(&self) -> f64 {
         if self.v0_mps == 0.0 {
             return 0.0;
@@ -58,12 +58,12 @@ impl StopProfile {
         self.ramp_s + self.shaper_s[0] + self.shaper_s[1]
     }
 
-    /// Distance covered from the start to the end (signed, in the direction of `v0`) [m].
+    /// Distance covered from the start to the end (signed, in the direction of `v0`) \[m\].
     pub fn distance_m(&self) -> f64 {
         self.at(self.duration_s()).0
     }
 
-    /// Displacement from the start [m] and velocity [m/s] at `t_s` after the start
+    /// Displacement from the start \[m\] and velocity [m/s] at `t_s` after the start
     /// (clamped to `[0, duration]`; exactly zero velocity from the end on).
     pub fn at(&self, t_s: f64) -> (f64, f64) {
         if self.v0_mps == 0.0 {

@@ -16,7 +16,7 @@ use crate::plant::Measurement;
 /// What the tick is built from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickConfig {
-    /// Control period [s].
+    /// Control period \[s\].
     pub period_s: f64,
     /// Safe stop.
     pub safety: SafetyConfig,
@@ -26,7 +26,7 @@ pub struct TickConfig {
     pub damping: DampingConfig,
     /// The stop servo.
     pub stop_servo: StopServoConfig,
-    /// Piston areas (A1, A2) for the load force [m²].
+    /// Piston areas (A1, A2) for the load force \[m²\].
     pub areas_m2: (f64, f64),
 }
 
@@ -34,9 +34,9 @@ pub struct TickConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickInput {
     /// This tick's time on the station's monotonic clock (the clock command arrivals are
-    /// stamped with) [s].
+    /// stamped with) \[s\].
     pub now_s: f64,
-    /// The newest authorised command and its arrival time [s], if any ever came.
+    /// The newest authorised command and its arrival time \[s\], if any ever came.
     pub command: Option<(CommandView, f64)>,
     /// The link monitor's state.
     pub link: LinkState,
@@ -49,11 +49,11 @@ pub struct TickInput {
 /// What one tick decided.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TickOutput {
-    /// The command's age the watchdog judged [s] (∞ without a command).
+    /// The command's age the watchdog judged \[s\] (∞ without a command).
     pub watchdog_age_s: f64,
     /// The supervisor's decision (state, reason, setpoint, transition).
     pub safety: SafetyOutput,
-    /// The valve command to apply [V].
+    /// The valve command to apply \[V\].
     pub u_v: f64,
     /// The controller's state before this tick's update (what the shadow starts from).
     pub pid_before: Pid,
@@ -127,7 +127,7 @@ impl RobotTick {
         self.age.stalls()
     }
 
-    /// The longest of them [s].
+    /// The longest of them \[s\].
     pub fn longest_stall_s(&self) -> f64 {
         self.age.longest_stall_s()
     }

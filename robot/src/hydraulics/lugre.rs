@@ -24,7 +24,7 @@ pub struct LuGre {
 /// Friction force and bristle rate at one state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrictionEval {
-    /// Friction force Ff, opposing motion [N].
+    /// Friction force Ff, opposing motion \[N\].
     pub force_n: f64,
     /// Bristle deflection rate z' [m/s].
     pub z_rate_mps: f64,
@@ -35,11 +35,11 @@ pub struct FrictionEval {
 /// `Ff = linear_n − sigma1_n_s_per_m·q`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrictionSplit {
-    /// σ0·z + (σ1 + kv)·v [N].
+    /// σ0·z + (σ1 + kv)·v \[N\].
     pub linear_n: f64,
     /// |v|·z·σ0 [N·m/s].
     pub bristle_n_mps: f64,
-    /// The Stribeck curve σ0·g(v) [N].
+    /// The Stribeck curve σ0·g(v) \[N\].
     pub stribeck_n: f64,
     /// σ1 [N·s/m].
     pub sigma1_n_s_per_m: f64,
@@ -66,7 +66,7 @@ impl LuGre {
         self.enabled
     }
 
-    /// The Stribeck curve σ0·g(v) [N].
+    /// The Stribeck curve σ0·g(v) \[N\].
     #[inline(always)]
     pub fn stribeck_n(&self, v_mps: f64) -> f64 {
         self.fc_n
@@ -108,7 +108,7 @@ impl LuGre {
     }
 
     /// The steady-state friction at constant velocity (bristles at rest): the Stribeck
-    /// curve plus the viscous term [N].
+    /// curve plus the viscous term \[N\].
     pub fn steady_force_n(&self, v_mps: f64) -> f64 {
         if !self.enabled {
             return 0.0;

@@ -18,20 +18,20 @@ pub mod ix {
     pub const US: usize = 0;
     /// Spool rate `us'` [V/s].
     pub const US_DOT: usize = 1;
-    /// Piston position `x` [m], 0 (retracted) .. L (extended).
+    /// Piston position `x` \[m\], 0 (retracted) .. L (extended).
     pub const X: usize = 2;
     /// Piston velocity `v` [m/s].
     pub const V: usize = 3;
-    /// Chamber 1 (cap) pressure [Pa].
+    /// Chamber 1 (cap) pressure \[Pa\].
     pub const P1: usize = 4;
-    /// Chamber 2 (rod) pressure [Pa].
+    /// Chamber 2 (rod) pressure \[Pa\].
     pub const P2: usize = 5;
-    /// LuGre bristle deflection `z` [m].
+    /// LuGre bristle deflection `z` \[m\].
     pub const Z: usize = 6;
 }
 
 impl HydraulicState {
-    /// Spool signal [V].
+    /// Spool signal \[V\].
     pub fn us_v(&self) -> f64 {
         self.0[ix::US]
     }
@@ -39,7 +39,7 @@ impl HydraulicState {
     pub fn us_rate_v_s(&self) -> f64 {
         self.0[ix::US_DOT]
     }
-    /// Piston position [m].
+    /// Piston position \[m\].
     pub fn x_m(&self) -> f64 {
         self.0[ix::X]
     }
@@ -47,15 +47,15 @@ impl HydraulicState {
     pub fn v_mps(&self) -> f64 {
         self.0[ix::V]
     }
-    /// Chamber 1 pressure [Pa].
+    /// Chamber 1 pressure \[Pa\].
     pub fn p1_pa(&self) -> f64 {
         self.0[ix::P1]
     }
-    /// Chamber 2 pressure [Pa].
+    /// Chamber 2 pressure \[Pa\].
     pub fn p2_pa(&self) -> f64 {
         self.0[ix::P2]
     }
-    /// Bristle deflection [m].
+    /// Bristle deflection \[m\].
     pub fn z_m(&self) -> f64 {
         self.0[ix::Z]
     }
@@ -89,18 +89,18 @@ impl HydraulicState {
 /// Inputs held constant over one integration interval.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Inputs {
-    /// Valve command [V]; clamped to ±u_max by the model.
+    /// Valve command \[V\]; clamped to ±u_max by the model.
     pub u_v: f64,
-    /// Supply pressure now [Pa] (the parameter file's `ps_pa` unless a disturbance lowers it).
+    /// Supply pressure now \[Pa\] (the parameter file's `ps_pa` unless a disturbance lowers it).
     pub ps_pa: f64,
-    /// Mass carried on top of the moving mass (a person on the slider) [kg].
+    /// Mass carried on top of the moving mass (a person on the slider) \[kg\].
     pub load_mass_kg: f64,
 }
 
 /// The environment touching the piston: a force depending on position and velocity,
 /// positive against extension (e.g. a contact). Evaluated at every RK4 stage.
 pub trait Environment {
-    /// External force on the piston [N], positive against extension.
+    /// External force on the piston \[N\], positive against extension.
     fn force_n(&self, x_m: f64, v_mps: f64) -> f64;
 }
 
@@ -133,11 +133,11 @@ pub struct Outputs {
     pub q1_m3_s: f64,
     /// Flow out of chamber 2 through the valve [m³/s].
     pub q2_m3_s: f64,
-    /// LuGre friction force [N].
+    /// LuGre friction force \[N\].
     pub friction_n: f64,
-    /// External (environment) force [N], positive against extension.
+    /// External (environment) force \[N\], positive against extension.
     pub fext_n: f64,
-    /// End-stop force [N], positive against extension.
+    /// End-stop force \[N\], positive against extension.
     pub stop_n: f64,
 }
 
@@ -260,7 +260,7 @@ impl HydraulicModel {
         }
     }
 
-    /// Bulk modulus β(p) [Pa], evaluated at max(p, 0) (eq. 15).
+    /// Bulk modulus β(p) \[Pa\], evaluated at max(p, 0) (eq. 15).
     #[inline(always)]
     pub fn bulk_modulus_pa(&self, p_pa: f64) -> f64 {
         self.beta_scale * self.bulk_log(p_pa)
@@ -273,7 +273,7 @@ impl HydraulicModel {
             .ln(self.beta_a2_over_pmax * p_pa.max(0.0) + self.beta_a3)
     }
 
-    /// Chamber volumes (V1, V2) at position `x_m` [m³] (eq. 16).
+    /// Chamber volumes (V1, V2) at position `x_m` \[m³\] (eq. 16).
     #[inline(always)]
     pub fn volumes_m3(&self, x_m: f64) -> (f64, f64) {
         (
@@ -299,7 +299,7 @@ impl HydraulicModel {
         }
     }
 
-    /// End-stop force at (x, v) [N], positive against extension; one-sided (never pulls).
+    /// End-stop force at (x, v) \[N\], positive against extension; one-sided (never pulls).
     #[inline(always)]
     pub fn end_stop_n(&self, x_m: f64, v_mps: f64) -> f64 {
         if x_m < 0.0 {

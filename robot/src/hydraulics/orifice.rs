@@ -23,7 +23,7 @@ impl Orifice {
         }
     }
 
-    /// The transition pressure [Pa].
+    /// The transition pressure \[Pa\].
     pub fn dp_tr_pa(&self) -> f64 {
         self.dp_tr_pa
     }

@@ -32,17 +32,17 @@ pub struct HydraulicParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CylinderParams {
-    /// Piston area, chamber 1 (cap side) [m²].
+    /// Piston area, chamber 1 (cap side) \[m²\].
     pub a1_m2: f64,
-    /// Annulus area, chamber 2 (rod side) [m²].
+    /// Annulus area, chamber 2 (rod side) \[m²\].
     pub a2_m2: f64,
-    /// Stroke L [m].
+    /// Stroke L \[m\].
     pub stroke_m: f64,
-    /// Moving mass m (piston, rod, slider) [kg].
+    /// Moving mass m (piston, rod, slider) \[kg\].
     pub mass_kg: f64,
-    /// Dead volume of chamber 1 and its line [m³].
+    /// Dead volume of chamber 1 and its line \[m³\].
     pub v01_m3: f64,
-    /// Dead volume of chamber 2 and its line [m³].
+    /// Dead volume of chamber 2 and its line \[m³\].
     pub v02_m3: f64,
 }
 
@@ -63,11 +63,11 @@ impl Default for CylinderParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SupplyParams {
-    /// Supply pressure ps [Pa].
+    /// Supply pressure ps \[Pa\].
     pub ps_pa: f64,
-    /// Tank (return) pressure pt [Pa].
+    /// Tank (return) pressure pt \[Pa\].
     pub pt_pa: f64,
-    /// Relief-valve setting: chamber pressures never exceed it [Pa].
+    /// Relief-valve setting: chamber pressures never exceed it \[Pa\].
     pub p_relief_pa: f64,
 }
 
@@ -93,9 +93,9 @@ pub struct ValveParams {
     pub wn_rad_s: f64,
     /// Flow coefficient cs [m³ s⁻¹ V⁻¹ Pa^-½].
     pub cs_m3_per_s_v_sqrt_pa: f64,
-    /// Command saturation: u is clamped to ±u_max_v [V].
+    /// Command saturation: u is clamped to ±u_max_v \[V\].
     pub u_max_v: f64,
-    /// Transition pressure of the regularised square-root orifice [Pa].
+    /// Transition pressure of the regularised square-root orifice \[Pa\].
     pub dp_tr_pa: f64,
     /// Catalogue nominal flow; informational, not used by the equations [m³/s].
     pub nominal_flow_m3_s: f64,
@@ -132,13 +132,13 @@ pub struct LeakageParams {
     pub l3_m3_per_s_pa: f64,
     /// Unused (Table 2) [m³ s⁻¹ Pa⁻¹].
     pub l4_m3_per_s_pa: f64,
-    /// Unused (Table 2) [V].
+    /// Unused (Table 2) \[V\].
     pub us1_v: f64,
-    /// Unused (Table 2) [V].
+    /// Unused (Table 2) \[V\].
     pub us2_v: f64,
-    /// Unused (Table 2) [V].
+    /// Unused (Table 2) \[V\].
     pub us3_v: f64,
-    /// Unused (Table 2) [V].
+    /// Unused (Table 2) \[V\].
     pub us4_v: f64,
 }
 
@@ -168,9 +168,9 @@ pub struct FluidParams {
     pub a2: f64,
     /// a3 [-].
     pub a3: f64,
-    /// Emax [Pa].
+    /// Emax \[Pa\].
     pub emax_pa: f64,
-    /// pmax [Pa].
+    /// pmax \[Pa\].
     pub pmax_pa: f64,
 }
 
@@ -190,9 +190,9 @@ impl Default for FluidParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FrictionParams {
-    /// Coulomb friction Fc [N].
+    /// Coulomb friction Fc \[N\].
     pub fc_n: f64,
-    /// Static (stiction) friction Fs [N].
+    /// Static (stiction) friction Fs \[N\].
     pub fs_n: f64,
     /// Viscous coefficient kv [N s/m].
     pub kv_n_s_per_m: f64,

@@ -16,7 +16,7 @@ use crate::hydraulics::Environment;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContactParams {
-    /// Position of the ball's surface along the stroke [m].
+    /// Position of the ball's surface along the stroke \[m\].
     pub surface_m: f64,
     /// Stiffness kb [N/m^n].
     #[serde(default = "default_kb")]
@@ -58,7 +58,7 @@ impl Validate for ContactParams {
 pub struct HuntCrossley(pub ContactParams);
 
 impl HuntCrossley {
-    /// Contact force [N] at position `x_m` and velocity `v_mps` (positive: compression).
+    /// Contact force \[N\] at position `x_m` and velocity `v_mps` (positive: compression).
     #[inline(always)]
     pub fn force_n(&self, x_m: f64, v_mps: f64) -> f64 {
         let delta = x_m - self.0.surface_m;
@@ -92,11 +92,11 @@ impl Environment for Option<HuntCrossley> {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ForceSensorParams {
-    /// Sensing range: readings are clipped to ±range and flagged [N].
+    /// Sensing range: readings are clipped to ±range and flagged \[N\].
     pub range_n: f64,
-    /// Resolution [N].
+    /// Resolution \[N\].
     pub resolution_n: f64,
-    /// Noise, one standard deviation [N].
+    /// Noise, one standard deviation \[N\].
     pub noise_n: f64,
 }
 

@@ -20,19 +20,19 @@ use crate::hydraulics::HydraulicState;
 /// One reading of every sensor at a control tick, SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measurement {
-    /// Piston position (displacement transducer) [m].
+    /// Piston position (displacement transducer) \[m\].
     pub x_m: f64,
     /// Piston velocity [m/s].
     pub v_mps: f64,
-    /// Chamber 1 pressure [Pa].
+    /// Chamber 1 pressure \[Pa\].
     pub p1_pa: f64,
-    /// Chamber 2 pressure [Pa].
+    /// Chamber 2 pressure \[Pa\].
     pub p2_pa: f64,
-    /// Supply pressure [Pa].
+    /// Supply pressure \[Pa\].
     pub ps_pa: f64,
-    /// Spool signal (LVDT) [V].
+    /// Spool signal (LVDT) \[V\].
     pub us_v: f64,
-    /// Contact force along the axis from the force sensor, positive in compression [N].
+    /// Contact force along the axis from the force sensor, positive in compression \[N\].
     pub force_n: f64,
     /// The force sensor is at or past its range: `force_n` is clipped.
     pub force_saturated: bool,
@@ -60,13 +60,13 @@ impl Measurement {
 pub struct Truth {
     /// The true model state.
     pub state: HydraulicState,
-    /// True friction force [N].
+    /// True friction force \[N\].
     pub friction_n: f64,
-    /// True external (contact) force [N], positive against extension.
+    /// True external (contact) force \[N\], positive against extension.
     pub fext_n: f64,
-    /// True supply pressure [Pa].
+    /// True supply pressure \[Pa\].
     pub ps_pa: f64,
-    /// Mass carried on the slider on top of the nominal moving mass [kg].
+    /// Mass carried on the slider on top of the nominal moving mass \[kg\].
     pub load_mass_kg: f64,
 }
 
@@ -91,7 +91,7 @@ pub trait Plant: std::fmt::Debug {
     /// valve and reports [`PlantFault::BadCommand`].
     fn step(&mut self, u_v: f64, dt_s: f64) -> Result<(), PlantFault>;
 
-    /// The plant's time since start [s].
+    /// The plant's time since start \[s\].
     fn time_s(&self) -> f64;
 
     /// Puts the plant in its safe state: the valve centred (0 V to the servo amplifier) and

@@ -203,7 +203,7 @@ impl EmulatedRig {
         self.fault
     }
 
-    /// The valve command the last step applied [V] (0 once in the safe state).
+    /// The valve command the last step applied \[V\] (0 once in the safe state).
     pub fn applied_u_v(&self) -> f64 {
         self.applied_u_v
     }

@@ -23,7 +23,7 @@ pub struct Scenario {
     /// One line saying what it is.
     #[serde(default)]
     pub description: String,
-    /// Length of the run [s].
+    /// Length of the run \[s\].
     pub duration_s: f64,
     /// The position reference.
     pub reference: Reference,
@@ -45,7 +45,7 @@ pub struct Scenario {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Initial {
-    /// Initial piston position [m]; mid-stroke when absent.
+    /// Initial piston position \[m\]; mid-stroke when absent.
     pub x_m: Option<f64>,
 }
 
@@ -54,11 +54,11 @@ pub struct Initial {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SupplyStep {
-    /// Start of the change [s].
+    /// Start of the change \[s\].
     pub at_s: f64,
     /// Target, as a fraction of the nominal supply pressure [-].
     pub fraction: f64,
-    /// Duration of the change [s].
+    /// Duration of the change \[s\].
     #[serde(default)]
     pub ramp_s: f64,
 }
@@ -68,13 +68,13 @@ pub struct SupplyStep {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MassDisturbance {
-    /// Until when the load changes randomly [s].
+    /// Until when the load changes randomly \[s\].
     pub random_until_s: f64,
-    /// Interval between random changes [s].
+    /// Interval between random changes \[s\].
     pub random_interval_s: f64,
-    /// Each random load is uniform in [0, random_max_kg] [kg].
+    /// Each random load is uniform in [0, random_max_kg] \[kg\].
     pub random_max_kg: f64,
-    /// The load from `random_until_s` on [kg].
+    /// The load from `random_until_s` on \[kg\].
     pub fixed_kg: f64,
 }
 
@@ -84,48 +84,48 @@ pub struct MassDisturbance {
 pub enum Reference {
     /// Constant position.
     Hold {
-        /// [m]
+        /// \[m\]
         pos_m: f64,
     },
     /// A step from `from_m` to `to_m` at `at_s`.
     Step {
-        /// [m]
+        /// \[m\]
         from_m: f64,
-        /// [m]
+        /// \[m\]
         to_m: f64,
-        /// [s]
+        /// \[s\]
         at_s: f64,
     },
     /// `center + amplitude·sin(2π·freq·t)`.
     Sine {
-        /// [m]
+        /// \[m\]
         center_m: f64,
-        /// [m]
+        /// \[m\]
         amplitude_m: f64,
-        /// [Hz]
+        /// \[Hz\]
         freq_hz: f64,
     },
     /// Pulses of `height_m` above `base_m`, `width_s` long, every `period_s`, from `start_s`.
     Pulse {
-        /// [m]
+        /// \[m\]
         base_m: f64,
-        /// [m]
+        /// \[m\]
         height_m: f64,
-        /// [s]
+        /// \[s\]
         period_s: f64,
-        /// [s]
+        /// \[s\]
         width_s: f64,
-        /// [s]
+        /// \[s\]
         #[serde(default)]
         start_s: f64,
     },
     /// A triangle: from `base_m` up by `height_m` over `rise_s`, back over `rise_s`, repeated.
     Ramp {
-        /// [m]
+        /// \[m\]
         base_m: f64,
-        /// [m]
+        /// \[m\]
         height_m: f64,
-        /// [s]
+        /// \[s\]
         rise_s: f64,
     },
     /// Piecewise linear through `points = [[t_s, x_m], ...]`, held after the last point.
@@ -136,7 +136,7 @@ pub enum Reference {
 }
 
 impl Reference {
-    /// The reference position at `t_s` [m].
+    /// The reference position at `t_s` \[m\].
     pub fn at(&self, t_s: f64) -> f64 {
         match self {
             Reference::Hold { pos_m } => *pos_m,
@@ -469,7 +469,7 @@ pub struct MassSchedule {
 }
 
 impl MassSchedule {
-    /// The load at `t_s` [kg].
+    /// The load at `t_s` \[kg\].
     pub fn at(&self, t_s: f64) -> f64 {
         if self.steps.is_empty() {
             return self.after_kg;

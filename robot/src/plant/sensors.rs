@@ -9,17 +9,17 @@ use teleop_common::config::{Invalid, Validate, non_negative};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorParams {
-    /// Displacement transducer resolution [m].
+    /// Displacement transducer resolution \[m\].
     pub x_resolution_m: f64,
-    /// Displacement transducer noise [m].
+    /// Displacement transducer noise \[m\].
     pub x_noise_m: f64,
     /// Velocity estimate noise [m/s].
     pub v_noise_mps: f64,
-    /// Pressure transducer resolution [Pa].
+    /// Pressure transducer resolution \[Pa\].
     pub p_resolution_pa: f64,
-    /// Pressure transducer noise [Pa].
+    /// Pressure transducer noise \[Pa\].
     pub p_noise_pa: f64,
-    /// Spool LVDT noise [V].
+    /// Spool LVDT noise \[V\].
     pub us_noise_v: f64,
 }
 

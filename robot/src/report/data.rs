@@ -1,5 +1,5 @@
 //! The report's data: the two stations' recordings read into the series the plots draw, on
-//! one time axis, and the text summary. Pure: no drawing (see [`super::plot`]), no clock.
+//! one time axis. Pure: no drawing (see [`super::plot`]), no text (see [`super::summary`]), no clock.
 //!
 //! Time axis: the robot station's clock [s since the robot started]. Robot messages are
 //! logged on it; the loop's own time (`t_s` of tuning reports, window traces, safety events)
@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use teleop_common::msg::{LinkReport, LinkState, RobotState, SafetyState, SwitchOutcome};
+use teleop_common::msg::{LinkReport, RobotState, SafetyState, SwitchOutcome};
 use teleop_common::schema::robot::SafetyEvent;
 use teleop_common::schema::{
     LedgerEntry, OperatorEvent, RobotEvent, SCHEMA_VERSION, ShadowWindow, StopFigures, TraceRow,
@@ -40,15 +40,15 @@ pub enum ReportError {
 /// One robot state (robot clock).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StatePoint {
-    /// [s]
+    /// \[s\]
     pub t_s: f64,
-    /// Measured position [m].
+    /// Measured position \[m\].
     pub pos_m: f64,
-    /// Setpoint applied by the loop [m].
+    /// Setpoint applied by the loop \[m\].
     pub setpoint_m: f64,
     /// Measured velocity [m/s].
     pub vel_mps: f64,
-    /// Measured contact force [N].
+    /// Measured contact force \[N\].
     pub force_n: f64,
     /// Gains in use `[k1, k2, k3]`.
     pub gains: [f64; 3],
@@ -59,24 +59,24 @@ pub struct StatePoint {
 /// One tick of the operator loop (report axis).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandPoint {
-    /// [s]
+    /// \[s\]
     pub t_s: f64,
-    /// Device position on the mapped axis, from the device centre [m].
+    /// Device position on the mapped axis, from the device centre \[m\].
     pub device_m: f64,
-    /// Setpoint sent [m].
+    /// Setpoint sent \[m\].
     pub setpoint_m: f64,
-    /// Force commanded to the device [N].
+    /// Force commanded to the device \[N\].
     pub hand_n: f64,
-    /// Force the renderer aimed at (sensed ÷ scale, clamped) [N].
+    /// Force the renderer aimed at (sensed ÷ scale, clamped) \[N\].
     pub target_n: Option<f64>,
-    /// The robot's sensed force as last received [N].
+    /// The robot's sensed force as last received \[N\].
     pub robot_force_n: Option<f64>,
 }
 
 /// One link report (report axis).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkPoint {
-    /// [s]
+    /// \[s\]
     pub t_s: f64,
     /// The report.
     pub report: LinkReport,
@@ -95,7 +95,7 @@ pub struct SourceInfo {
     pub unreadable: u64,
     /// Cut off (no footer): a crash or a kill.
     pub truncated: bool,
-    /// Last log time [s] (station clock).
+    /// Last log time \[s\] (station clock).
     pub last_s: f64,
 }
 
@@ -118,7 +118,7 @@ pub struct ReportData {
     pub safety: Vec<SafetyEvent>,
     /// Controlled stops (`t_stop_s` on the report axis).
     pub stops: Vec<StopFigures>,
-    /// Other events worth listing: (time [s], station, text).
+    /// Other events worth listing: (time \[s\], station, text).
     pub events: Vec<(f64, &'static str, String)>,
     /// Robot link reports.
     pub robot_link: Vec<LinkPoint>,
@@ -126,12 +126,12 @@ pub struct ReportData {
     pub operator_link: Vec<LinkPoint>,
     /// Operator ticks.
     pub hand: Vec<HandPoint>,
-    /// Round trips of the robot states the operator received [µs] (arrival − command sent
+    /// Round trips of the robot states the operator received \[µs\] (arrival − command sent
     /// − the robot's hold time), in arrival order.
     pub rtt_us: Vec<f64>,
-    /// Robot clock − loop time [s].
+    /// Robot clock − loop time \[s\].
     pub loop_offset_s: f64,
-    /// Operator clock − robot clock [s], when an operator recording was aligned.
+    /// Operator clock − robot clock \[s\], when an operator recording was aligned.
     pub operator_offset_s: Option<f64>,
     /// What the reader should know about the inputs.
     pub notes: Vec<String>,
@@ -490,7 +490,7 @@ pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
     Some(sorted[rank.clamp(1, sorted.len()) - 1])
 }
 
-/// Tracking while armed: (samples, RMS [m], max |e| [m]) of setpoint − position.
+/// Tracking while armed: (samples, RMS \[m\], max |e| \[m\]) of setpoint − position.
 pub fn armed_tracking(states: &[StatePoint]) -> (usize, f64, f64) {
     let (mut n, mut sq, mut max) = (0usize, 0.0, 0.0f64);
     for p in states.iter().filter(|p| p.safety == SafetyState::Armed) {
@@ -505,240 +505,6 @@ pub fn armed_tracking(states: &[StatePoint]) -> (usize, f64, f64) {
         f64::NAN
     };
     (n, rms, max)
-}
-
-fn g3(g: [f64; 3]) -> String {
-    format!("{:>7.1} {:>7.2} {:>6.3}", g[0], g[1], g[2])
-}
-
-fn opt(v: Option<f64>, scale: f64, prec: usize) -> String {
-    match v {
-        Some(x) if x.is_finite() => format!("{:.*}", prec, x * scale),
-        _ => "-".into(),
-    }
-}
-
-fn link_line(name: &str, l: &LinkReport) -> String {
-    format!(
-        "  {name:<9} {:?}; RTT p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs; loss {:.3} % ({} lost of {}); decode errors {}; loop overruns {}, lateness p99 {:.0} µs, max {:.0} µs",
-        l.state,
-        l.rtt_p50_us,
-        l.rtt_p99_us,
-        l.rtt_p999_us,
-        l.loss_frac * 100.0,
-        l.lost,
-        l.received + l.lost,
-        l.decode_errors,
-        l.loop_overruns,
-        l.loop_late_p99_us,
-        l.loop_late_max_us,
-    )
-}
-
-/// The text summary: inputs, tracking and force, the switch list (like the paper's Table 3),
-/// latency percentiles, safety events and stops.
-pub fn summary(d: &ReportData) -> String {
-    use std::fmt::Write;
-    let mut o = String::new();
-    let _ = writeln!(o, "# Teleoperation run report\n");
-    let _ = writeln!(o, "## Recordings");
-    for (name, src) in [("robot", &d.robot), ("operator", &d.operator)] {
-        match src {
-            Some(s) => {
-                let _ = writeln!(
-                    o,
-                    "  {name:<9} {} — {} messages over {:.1} s{}{}{}",
-                    s.path.display(),
-                    s.messages,
-                    s.last_s,
-                    if s.truncated {
-                        "; CUT OFF (no footer)"
-                    } else {
-                        ""
-                    },
-                    if s.skipped > 0 {
-                        format!("; {} skipped by the reader", s.skipped)
-                    } else {
-                        String::new()
-                    },
-                    if s.unreadable > 0 {
-                        format!("; {} not understood by the report", s.unreadable)
-                    } else {
-                        String::new()
-                    },
-                );
-            }
-            None => {
-                let _ = writeln!(o, "  {name:<9} (none given)");
-            }
-        }
-    }
-    if let Some(off) = d.operator_offset_s {
-        let _ = writeln!(
-            o,
-            "  time axis: robot clock; operator clock aligned through received states (operator − robot = {off:.3} s)"
-        );
-    }
-    for n in &d.notes {
-        let _ = writeln!(o, "  note: {n}");
-    }
-
-    let _ = writeln!(o, "\n## Tracking and force");
-    let (n, rms, max) = armed_tracking(&d.states);
-    if n > 0 {
-        let _ = writeln!(
-            o,
-            "  servo while armed: {n} states, setpoint − position RMS {:.2} mm, max {:.2} mm",
-            rms * 1e3,
-            max * 1e3
-        );
-    } else {
-        let _ = writeln!(o, "  the robot was never armed in the recording");
-    }
-    let fmax = d.states.iter().map(|p| p.force_n).fold(0.0f64, f64::max);
-    let _ = writeln!(o, "  largest sensed contact force {fmax:.1} N");
-    if !d.hand.is_empty() {
-        let hmax = d.hand.iter().map(|h| h.hand_n.abs()).fold(0.0f64, f64::max);
-        let _ = writeln!(o, "  largest force in the hand {hmax:.2} N");
-    }
-
-    let _ = writeln!(o, "\n## Intelligent switch (cf. the paper's Table 3)");
-    let count = |k: SwitchOutcome| d.decisions.iter().filter(|x| x.outcome == k).count();
-    let evals: u64 = d.tuning.last().map_or(0, |t| t.1.evaluations);
-    let _ = writeln!(
-        o,
-        "  {} windows judged: {} switched, {} rolled back, {} kept, {} rejected; {} shadow evaluations in the last search",
-        d.decisions.len(),
-        count(SwitchOutcome::Switched),
-        count(SwitchOutcome::RolledBack),
-        count(SwitchOutcome::Kept),
-        count(SwitchOutcome::Rejected),
-        evals
-    );
-    let changes: Vec<&LedgerEntry> = d
-        .decisions
-        .iter()
-        .filter(|x| is_change(x.outcome))
-        .collect();
-    if changes.is_empty() {
-        let _ = writeln!(o, "  no switch: the gains stayed as they started");
-    } else {
-        let _ = writeln!(
-            o,
-            "  {:>6} {:>8}  {:<10} {:>23} -> {:>23}  {:>11} {:>11}",
-            "window",
-            "t [s]",
-            "outcome",
-            "from K1, K2, K3",
-            "to K1, K2, K3",
-            "rig ISE",
-            "shadow ISE"
-        );
-        let _ = writeln!(o, "  {:>88}", "[mm²·s]     [mm²·s]");
-        for x in changes {
-            let _ = writeln!(
-                o,
-                "  {:>6} {:>8.2}  {:<10} {} -> {}  {:>11} {:>11}",
-                x.window,
-                x.t_s,
-                format!("{:?}", x.outcome),
-                g3(x.from.to_array()),
-                g3(x.to.to_array()),
-                opt(Some(x.real_ise_m2s), 1e6, 2),
-                opt(x.shadow_ise_m2s, 1e6, 2)
-            );
-            let _ = writeln!(o, "  {:>6} {:>8}  {}", "", "", x.reason);
-        }
-    }
-    if !d.tuning.is_empty() {
-        let first = d.tuning.first().map(|t| t.1.real_ise_m2s * 1e6);
-        let last = d.tuning.last().map(|t| t.1.real_ise_m2s * 1e6);
-        let _ = writeln!(
-            o,
-            "  rig ISE per window: first {} mm²·s, last {} mm²·s",
-            opt(first, 1.0, 2),
-            opt(last, 1.0, 2)
-        );
-    }
-
-    let _ = writeln!(o, "\n## Latency");
-    if !d.rtt_us.is_empty() {
-        let mut v = d.rtt_us.clone();
-        v.sort_by(f64::total_cmp);
-        let p = |q| opt(percentile(&v, q), 1.0, 0);
-        let _ = writeln!(
-            o,
-            "  round trip of {} robot states (operator-side, hold time removed): p50 {} µs, p90 {} µs, p99 {} µs, p99.9 {} µs, max {} µs",
-            v.len(),
-            p(0.5),
-            p(0.9),
-            p(0.99),
-            p(0.999),
-            opt(v.last().copied(), 1.0, 0)
-        );
-    }
-    for (name, links) in [("robot", &d.robot_link), ("operator", &d.operator_link)] {
-        if let Some(l) = links.last() {
-            let _ = writeln!(o, "{}", link_line(name, &l.report));
-        }
-        let degraded = links
-            .windows(2)
-            .filter(|w| w[0].report.state != w[1].report.state)
-            .count();
-        if !links.is_empty() {
-            let lost_s: f64 = links
-                .windows(2)
-                .filter(|w| w[0].report.state == LinkState::Lost)
-                .map(|w| w[1].t_s - w[0].t_s)
-                .sum();
-            let _ = writeln!(
-                o,
-                "  {:<9} {} link-state changes, {:.2} s Lost",
-                "", degraded, lost_s
-            );
-        }
-    }
-
-    let _ = writeln!(o, "\n## Safety");
-    if d.safety.is_empty() {
-        let _ = writeln!(o, "  no safety transition recorded");
-    }
-    for x in &d.safety {
-        let _ = writeln!(
-            o,
-            "  {:>8.3} s  {:?} -> {:?} ({:?}){}{}",
-            x.t_s,
-            x.from,
-            x.to,
-            x.reason,
-            Some(x.x_m)
-                .filter(|v| v.is_finite())
-                .map_or(String::new(), |v| format!(" at {:.1} mm", v * 1e3)),
-            x.command_age_ms
-                .map_or(String::new(), |v| format!(", newest command {v:.1} ms old"))
-        );
-    }
-    for x in &d.stops {
-        let _ = writeln!(
-            o,
-            "  stop at {:.3} s: detected with the newest command {} ms old, standstill after {} ms, {} mm past the hold point",
-            x.t_stop_s,
-            opt(Some(x.command_age_ms), 1.0, 1),
-            opt(Some(x.standstill_ms), 1.0, 0),
-            opt(Some(x.past_hold_m), 1e3, 2)
-        );
-    }
-    if !d.events.is_empty() {
-        let _ = writeln!(o, "\n## Events");
-        let shown = 40;
-        for (t, who, text) in d.events.iter().take(shown) {
-            let _ = writeln!(o, "  {t:>8.3} s  {who:<8} {text}");
-        }
-        if d.events.len() > shown {
-            let _ = writeln!(o, "  … {} more", d.events.len() - shown);
-        }
-    }
-    o
 }
 
 /// Outcome of a tuning report as the plots colour it.

@@ -1,13 +1,15 @@
 //! `teleop-robot report`: renders the stations' recordings into PNG plots and a text summary.
 //!
-//! - [`data`]: reads the recordings into series on one time axis (pure) and writes the
-//!   summary (switch list like the paper's Table 3, latency percentiles, safety events);
+//! - [`data`]: reads the recordings into series on one time axis (pure);
+//! - [`summary`]: the text summary (switch list like the paper's Table 3, latency
+//!   percentiles, safety events and stops; pure);
 //! - [`plot`]: the PNGs (plotters): reference vs real vs shadow position, force–position,
 //!   force in the hand, ISE per window with the switch instants, BF-PSO convergence, gains
-//!   over time, RTT histogram, link and safety timeline.
+//!   over time, RTT histogram, link and safety timeline; `plot/draw.rs` draws a panel.
 
 pub mod data;
 pub mod plot;
+pub mod summary;
 
 use std::path::{Path, PathBuf};
 
@@ -33,7 +35,7 @@ pub fn write_report(recordings: &[PathBuf], out_dir: &Path) -> Result<ReportOutp
         message: e.to_string(),
     })?;
     let (mut files, skipped) = plot::write_all(&d, out_dir)?;
-    let mut summary = data::summary(&d);
+    let mut summary = summary::summary(&d);
     if !skipped.is_empty() {
         summary.push_str("\n## Plots not drawn\n");
         for s in &skipped {

@@ -58,7 +58,7 @@ pub struct IoParts {
     pub clock: MonotonicClock,
     /// Set when the loop has ended: drain and stop.
     pub done: Arc<AtomicBool>,
-    /// Status line period [s].
+    /// Status line period \[s\].
     pub status_period_s: f64,
     /// The recorder, if recording.
     pub rec: Option<RecordSink>,
@@ -83,7 +83,7 @@ pub struct IoReport {
     pub samples: u64,
     /// This thread's own stalls (a wake-up more than 2 ms late), reported to the link monitor.
     pub stalls: u64,
-    /// The longest of them [s].
+    /// The longest of them \[s\].
     pub longest_stall_s: f64,
 }
 

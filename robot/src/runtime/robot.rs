@@ -56,7 +56,7 @@ pub struct RobotRunReport {
     pub io: Option<io::IoReport>,
     /// Searches the tuner finished (None: it did not end in time).
     pub searches: Option<u64>,
-    /// From the valve centred to the end of the teardown (threads, Zenoh, recording) [ms].
+    /// From the valve centred to the end of the teardown (threads, Zenoh, recording) \[ms\].
     pub teardown_ms: f64,
 }
 
@@ -73,7 +73,7 @@ pub struct RobotRun {
     pub nominal: HydraulicParams,
     /// The plant to drive.
     pub plant: Box<dyn Plant + Send>,
-    /// Ask to stop after this long [s].
+    /// Ask to stop after this long \[s\].
     pub duration_s: Option<f64>,
     /// The station's stop requests (signals; the loop adds its run time's end, threads their
     /// panics).

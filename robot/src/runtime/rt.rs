@@ -37,9 +37,9 @@ pub struct CmdEcho {
     pub session_id: u64,
     /// The command's sequence.
     pub seq: u64,
-    /// The command's send time, operator clock [ns].
+    /// The command's send time, operator clock \[ns\].
     pub sent_ns: u64,
-    /// When it arrived here, robot clock [s].
+    /// When it arrived here, robot clock \[s\].
     pub arrival_s: f64,
 }
 
@@ -48,22 +48,22 @@ pub struct CmdEcho {
 pub struct StateSample {
     /// Tick number.
     pub tick: u64,
-    /// Loop time (tick · period) [s].
+    /// Loop time (tick · period) \[s\].
     pub t_s: f64,
     /// The newest command used, if any.
     pub cmd: Option<CmdEcho>,
     /// The command's age the watchdog judged this tick: its age in the loop's running time
-    /// ([`CommandAge`]) [s] (∞ without a command).
+    /// ([`CommandAge`](crate::control::command_age::CommandAge)) \[s\] (∞ without a command).
     pub watchdog_age_s: f64,
     /// The sensors.
     pub meas: Measurement,
-    /// True position of an emulated plant [m].
+    /// True position of an emulated plant \[m\].
     pub true_x_m: Option<f64>,
     /// True velocity of an emulated plant [m/s].
     pub true_v_mps: Option<f64>,
-    /// The safety-filtered setpoint the servo tracks [m].
+    /// The safety-filtered setpoint the servo tracks \[m\].
     pub setpoint_m: f64,
-    /// The valve command applied [V].
+    /// The valve command applied \[V\].
     pub u_v: f64,
     /// The gains in the loop.
     pub gains: Gains,
@@ -78,13 +78,13 @@ pub struct StateSample {
 /// What the loop hands the tuner every tick.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TunerSample {
-    /// Loop time [s].
+    /// Loop time \[s\].
     pub t_s: f64,
-    /// The setpoint the servo tracks (the tuner's reference) [m].
+    /// The setpoint the servo tracks (the tuner's reference) \[m\].
     pub ref_m: f64,
     /// The sensors.
     pub meas: Measurement,
-    /// The valve command applied [V].
+    /// The valve command applied \[V\].
     pub u_v: f64,
     /// The controller's state before this tick's update.
     pub pid: Pid,
@@ -101,9 +101,9 @@ pub struct LoopCounters {
     pub ticks: AtomicU64,
     /// Ticks that started more than one period late.
     pub overruns: AtomicU64,
-    /// 99th percentile of the wake-up lateness [µs].
+    /// 99th percentile of the wake-up lateness \[µs\].
     pub late_p99_us: AtomicU64,
-    /// Largest wake-up lateness [µs].
+    /// Largest wake-up lateness \[µs\].
     pub late_max_us: AtomicU64,
     /// States dropped because the publisher's queue was full.
     pub state_drops: AtomicU64,
@@ -132,11 +132,11 @@ pub fn link_from_u8(v: u8) -> LinkState {
 /// Settings of the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopConfig {
-    /// Period [s].
+    /// Period \[s\].
     pub period_s: f64,
     /// SCHED_FIFO priority to request (None: normal scheduling).
     pub rt_priority: Option<u8>,
-    /// Ask to stop after this long (None: until a stop request) [s].
+    /// Ask to stop after this long (None: until a stop request) \[s\].
     pub duration_s: Option<f64>,
     /// The end of control at a stop request.
     pub shutdown: ShutdownConfig,
@@ -175,11 +175,11 @@ pub struct LoopReport {
     pub ticks: u64,
     /// Overruns.
     pub overruns: u64,
-    /// Wake-up lateness, median [µs].
+    /// Wake-up lateness, median \[µs\].
     pub late_p50_us: u64,
-    /// 99th percentile [µs].
+    /// 99th percentile \[µs\].
     pub late_p99_us: u64,
-    /// Largest [µs].
+    /// Largest \[µs\].
     pub late_max_us: u64,
     /// Whether SCHED_FIFO was granted.
     pub realtime: bool,
@@ -188,7 +188,7 @@ pub struct LoopReport {
     /// Stalls of the loop (wake-ups more than 2 ms late on the previous one), which the
     /// command watchdog does not count against the link ([`CommandAge`](crate::control::command_age::CommandAge)).
     pub stalls: u64,
-    /// The longest stall [ms].
+    /// The longest stall \[ms\].
     pub longest_stall_ms: f64,
     /// How control ended.
     pub shutdown: ShutdownFigures,
@@ -214,7 +214,7 @@ pub struct LoopParts {
     pub damping: DampingConfig,
     /// The stop servo (hold gains, feed-forward).
     pub stop_servo: StopServoConfig,
-    /// Piston areas (A1, A2) for the load force [m²].
+    /// Piston areas (A1, A2) for the load force \[m²\].
     pub areas_m2: (f64, f64),
 }
 

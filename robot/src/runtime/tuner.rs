@@ -28,7 +28,7 @@ use crate::tuning::switch::{IntelligentSwitch, LedgerEntry};
 pub struct TunerSettings {
     /// The optimiser; `None` only records windows (no search, the linear gains stay).
     pub algo: Option<AlgoParams>,
-    /// Window length [ticks].
+    /// Window length \[ticks\].
     pub window_ticks: usize,
     /// Most evaluations per search.
     pub budget_evals: usize,
@@ -40,7 +40,7 @@ pub struct TunerSettings {
     pub busy_frac: f64,
     /// Seed of the searches.
     pub seed: u64,
-    /// Control period [s].
+    /// Control period \[s\].
     pub dt_s: f64,
 }
 

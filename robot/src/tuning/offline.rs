@@ -25,7 +25,7 @@ use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
 pub struct TuneConfig {
     /// The scenario (reference, disturbances, duration).
     pub scenario: Scenario,
-    /// Run length [s].
+    /// Run length \[s\].
     pub duration_s: f64,
     /// Nominal parameters (the shadow's model; the rig applies its offsets to them).
     pub params: HydraulicParams,
@@ -35,7 +35,7 @@ pub struct TuneConfig {
     pub pid: PidConfig,
     /// The optimiser and its parameters; `None` keeps the linear gains throughout.
     pub algo: Option<AlgoParams>,
-    /// Window length T [s].
+    /// Window length T \[s\].
     pub window_s: f64,
     /// Most evaluations per window's search.
     pub budget_evals: usize,
@@ -77,7 +77,7 @@ impl TuneConfig {
 pub struct WindowRecord {
     /// Window index.
     pub window: u64,
-    /// End of the window [s].
+    /// End of the window \[s\].
     pub t_s: f64,
     /// The gains in the real loop at the window's end (after any blend in it).
     pub gains: Gains,

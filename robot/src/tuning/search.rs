@@ -57,7 +57,7 @@ pub struct Judged {
     pub linear_ise_est_m2s: f64,
     /// The shadow's ISE with the current target gains [m²·s] (∞: rejected).
     pub current_shadow_ise_m2s: f64,
-    /// The shadow's position with the current gains, per tick it ran [m].
+    /// The shadow's position with the current gains, per tick it ran \[m\].
     pub current_shadow_m: Vec<f64>,
 }
 

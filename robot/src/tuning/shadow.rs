@@ -19,7 +19,7 @@ use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{ConstantForce, HydraulicModel, HydraulicState, Inputs};
 use crate::plant::Measurement;
 
-/// The control period [s].
+/// The control period \[s\].
 pub const TICK_S: f64 = 1e-3;
 
 /// Why a candidate is rejected (paper 4.1, Figs. 11–12).
@@ -60,13 +60,13 @@ impl Rejection {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FiltrationConfig {
-    /// |reference − x| beyond this is divergence [m].
+    /// |reference − x| beyond this is divergence \[m\].
     pub diverge_error_m: f64,
     /// Largest fraction of the window's ticks with the valve command at its clamp [-].
     pub max_saturated_frac: f64,
-    /// How far x may go past the window's reference range [m].
+    /// How far x may go past the window's reference range \[m\].
     pub overshoot_m: f64,
-    /// Margin inside each end of the stroke that counts as leaving it [m].
+    /// Margin inside each end of the stroke that counts as leaving it \[m\].
     pub stroke_margin_m: f64,
 }
 
@@ -95,17 +95,17 @@ impl Validate for FiltrationConfig {
 pub struct WindowData {
     /// Window index (0-based).
     pub index: u64,
-    /// Start time [s].
+    /// Start time \[s\].
     pub t0_s: f64,
     /// Estimated plant state at the start.
     pub initial: HydraulicState,
     /// The real controller's state at the start (integral, derivative filter).
     pub pid: Pid,
-    /// Reference, one value per tick [m].
+    /// Reference, one value per tick \[m\].
     pub reference_m: Vec<f64>,
-    /// Measured supply pressure per tick [Pa].
+    /// Measured supply pressure per tick \[Pa\].
     pub ps_pa: Vec<f64>,
-    /// Measured contact force per tick [N].
+    /// Measured contact force per tick \[N\].
     pub fext_n: Vec<f64>,
 }
 
@@ -156,7 +156,7 @@ impl WindowData {
         self.reference_m.is_empty()
     }
 
-    /// The reference's range over the window [m].
+    /// The reference's range over the window \[m\].
     pub fn reference_range_m(&self) -> (f64, f64) {
         self.reference_m
             .iter()
@@ -219,7 +219,7 @@ impl Shadow {
     }
 
     /// Re-runs all of window `w` with `gains` like [`Shadow::evaluate`] and also returns the
-    /// shadow's position at each tick it ran [m] (shorter than the window when rejected).
+    /// shadow's position at each tick it ran \[m\] (shorter than the window when rejected).
     pub fn trajectory(&self, w: &WindowData, gains: Gains) -> (Evaluation, Vec<f64>) {
         let mut x_m = Vec::with_capacity(w.len());
         let e = self.run(w, gains, f64::INFINITY, |x| x_m.push(x));

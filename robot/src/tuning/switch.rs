@@ -9,7 +9,7 @@
 //! `[0, 1]`. Its slope is 0 at both ends and at most 1.5 in the middle, so a gain moves by at
 //! most `1.5·Δgain·dt/blend_s` per tick of length `dt`.
 //!
-//! Pure: no I/O, no clock, no threads. Time is always an argument `t_s` [s].
+//! Pure: no I/O, no clock, no threads. Time is always an argument `t_s` \[s\].
 
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range, positive};
@@ -24,7 +24,7 @@ pub struct SwitchConfig {
     /// A candidate is adopted only if its shadow ISE is below `real ISE · (1 − margin_frac)`
     /// (fraction, `[0, 1)`).
     pub margin_frac: f64,
-    /// Duration of the smoothing blend from old to new gains [s] (> 0).
+    /// Duration of the smoothing blend from old to new gains \[s\] (> 0).
     pub blend_s: f64,
     /// While off the linear gains, the real ISE may exceed the linear controller's shadow
     /// estimate by this fraction before the switch rolls back (fraction, `[0, 1)`).
@@ -67,7 +67,7 @@ impl Validate for SwitchConfig {
 pub struct WindowReport {
     /// Window number.
     pub window: u64,
-    /// Time at which the window ended [s].
+    /// Time at which the window ended \[s\].
     pub t_end_s: f64,
     /// The real loop's ISE over the window just finished [m²·s].
     pub real_ise_m2s: f64,
@@ -136,7 +136,7 @@ impl IntelligentSwitch {
         (t_s - self.t_start_s) * self.inv_blend_per_s
     }
 
-    /// The gains the real loop uses at `t_s` [s]: the smoothstep blend `3τ² − 2τ³` from the
+    /// The gains the real loop uses at `t_s` \[s\]: the smoothstep blend `3τ² − 2τ³` from the
     /// previous to the target gains, `τ = (t − t_start)/blend_s` clamped to `[0, 1]`.
     ///
     /// Called every tick by the real-time loop: O(1), no allocation, no panic. Before the
@@ -165,7 +165,7 @@ impl IntelligentSwitch {
         self.to == self.cfg.linear
     }
 
-    /// Whether, at `t_s` [s], the gains in use are not yet the target (a blend is pending or
+    /// Whether, at `t_s` \[s\], the gains in use are not yet the target (a blend is pending or
     /// in progress). False for a NaN `t_s`, consistent with [`Self::gains_at`].
     pub fn is_blending(&self, t_s: f64) -> bool {
         self.from != self.to && self.tau(t_s) < 1.0
@@ -178,7 +178,7 @@ impl IntelligentSwitch {
         self.t_start_s = t_s;
     }
 
-    /// The end-of-window decision at `t_s` [s]; returns the ledger entry (the caller stores it).
+    /// The end-of-window decision at `t_s` \[s\]; returns the ledger entry (the caller stores it).
     ///
     /// In order: (1) off the linear gains, a real ISE above `linear_ise_est·(1 +
     /// rollback_margin_frac)`, or a non-finite real ISE or estimate, rolls back to the linear
@@ -306,7 +306,7 @@ impl IntelligentSwitch {
         }
     }
 
-    /// Test/ops hook: propose `v` at `t_s` [s] bypassing the margin (not the type: it is still
+    /// Test/ops hook: propose `v` at `t_s` \[s\] bypassing the margin (not the type: it is still
     /// [`Vetted`]), blending from the gains in use. Used to show rollback after a bad proposal.
     /// A non-finite `t_s` or gains that are not finite and >= 0 are rejected.
     pub fn force(&mut self, t_s: f64, v: Vetted, reason: &str) -> LedgerEntry {

@@ -22,6 +22,9 @@
 //! Tests steer it through the `fake_hd_*` exports (position, buttons, injected init and servo
 //! errors, counters). All state is process-global, as libHD's is: tests that use it must run
 //! one at a time and call `fake_hd_reset` first.
+//!
+//! One file, over 600 lines: every exported C symbol works on the one fake device state, and
+//! the exports together are the libHD surface the backend links against.
 
 // This crate is a C-ABI shared library: its exports must be `#[unsafe(no_mangle)]` and the
 // ones taking pointers are `unsafe extern "C" fn`s that write through them. Each unsafe block

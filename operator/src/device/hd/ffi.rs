@@ -128,10 +128,11 @@ pub fn error_name(code: u32) -> &'static str {
     }
 }
 
-/// Where [`HdDevice::open`] looks for libHD when [`HdConfig::library`] is `None`, in order:
-/// the loader's search path (`LD_LIBRARY_PATH`, `ld.so.cache`) under the development and the
-/// versioned run-time name of OpenHaptics 3.4 for Linux, then the places its installer and
-/// the 3.x developer edition put the library.
+/// Where [`HdDevice::open`](super::HdDevice::open) looks for libHD when
+/// [`HdConfig::library`](super::HdConfig::library) is `None`, in order: the loader's search
+/// path (`LD_LIBRARY_PATH`, `ld.so.cache`) under the development and the versioned run-time
+/// name of OpenHaptics 3.4 for Linux, then the places its installer and the 3.x developer
+/// edition put the library.
 pub const DEFAULT_LIBRARY_PATHS: [&str; 6] = [
     "libHD.so",
     "libHD.so.3.4",

@@ -9,9 +9,10 @@ use crate::script::{Deadman, Script};
 
 /// Where the operator wants the stylus over time, and when the buttons are held.
 ///
-/// `motion` positions are metres on the mapped device axis ([`SimConfig::axis`]) from the
-/// device centre. In serde (and [`Intent::from_toml`]) an intent reads and writes as
-/// [`Intent::EXAMPLE_TOML`] shows; it is validated on reading.
+/// `motion` positions are metres on the mapped device axis
+/// ([`SimConfig::axis`](super::SimConfig::axis)) from the device centre. In serde (and
+/// [`Intent::from_toml`]) an intent reads and writes as [`Intent::EXAMPLE_TOML`] shows; it is
+/// validated on reading.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "IntentFile", into = "IntentFile")]
 pub struct Intent {
@@ -25,21 +26,22 @@ pub struct Intent {
     /// A patient operator (with [`Deadman::PressAt`] only): when the robot has not armed
     /// `rearm_retry_s` after the press, release the deadman for [`RETRY_RELEASE_S`] and press
     /// again, at most [`MAX_RETRIES`] times, and only until the robot is first seen armed
-    /// (see [`HapticDevice::observe_robot`]). The robot counts a press only after its link has
-    /// been healthy for a while, so a press made during a start-up hiccup of the link is
-    /// dropped; an operator watching the display would press again. `None`: press once.
+    /// (see [`HapticDevice::observe_robot`](crate::device::HapticDevice::observe_robot)).
+    /// The robot counts a press only after its link has been healthy for a while, so a press
+    /// made during a start-up hiccup of the link is dropped; an operator watching the display
+    /// would press again. `None`: press once.
     pub rearm_retry_s: Option<f64>,
 }
 
 /// How long the patient operator of [`Intent::rearm_retry_s`] releases the deadman before
-/// pressing it again [s] (longer than a command period, shorter than the robot's 500 ms
+/// pressing it again \[s\] (longer than a command period, shorter than the robot's 500 ms
 /// healthy period so that a retry never waits for it twice).
 pub const RETRY_RELEASE_S: f64 = 0.3;
 
 /// Most re-presses of [`Intent::rearm_retry_s`].
 pub const MAX_RETRIES: u32 = 10;
 
-/// Re-arm retry in built-in intents [s].
+/// Re-arm retry in built-in intents \[s\].
 pub const BUILTIN_RETRY_S: f64 = 1.5;
 
 /// The deadman modes without a time, as written in an intent file.
@@ -141,10 +143,11 @@ impl Intent {
     /// The names of the built-in intents.
     pub const BUILTIN: [&'static str; 4] = ["hold", "sine", "contact-slow", "contact-fast"];
 
-    /// An intent file: top-level `deadman_at_s` (press time [s]) or `deadman` (`"held-throughout"`
-    /// or `"never"`), optional `clutch` intervals, optional `rearm_retry_s` (see
-    /// [`Intent::rearm_retry_s`]; absent: press once), and a `[motion]` table in the form of
-    /// [`Script`] (`kind` = `hold` / `sine` / `waypoints`). Unknown keys are refused.
+    /// An intent file: top-level `deadman_at_s` (press time \[s\]) or `deadman`
+    /// (`"held-throughout"` or `"never"`), optional `clutch` intervals, optional
+    /// `rearm_retry_s` (see [`Intent::rearm_retry_s`]; absent: press once), and a `[motion]`
+    /// table in the form of [`Script`] (`kind` = `hold` / `sine` / `waypoints`). Unknown keys
+    /// are refused.
     pub const EXAMPLE_TOML: &'static str = r#"# intent: the operator's hand, metres on the device axis from the device centre
 deadman_at_s = 0.7
 clutch = [[4.0, 5.0]]
@@ -208,7 +211,7 @@ points = [[1.5, 0.0], [6.5, 0.05], [11.5, 0.0]]
         toml::to_string(self).map_err(|e| format!("intent: {e}"))
     }
 
-    /// The intended position [m] and velocity [m/s] on the mapped axis at `t_s`.
+    /// The intended position \[m\] and velocity [m/s] on the mapped axis at `t_s`.
     pub fn at(&self, t_s: f64) -> (f64, f64) {
         self.motion.at(t_s)
     }

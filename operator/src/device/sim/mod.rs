@@ -32,11 +32,11 @@ mod tests;
 
 pub use self::intent::{BUILTIN_RETRY_S, Intent, MAX_RETRIES, RETRY_RELEASE_S};
 
-/// Longest integration step [s]: `read` intervals longer than `substeps × MAX_STEP_S` get more
+/// Longest integration step \[s\]: `read` intervals longer than `substeps × MAX_STEP_S` get more
 /// substeps.
 pub const MAX_STEP_S: f64 = 0.25e-3;
 
-/// Longest stretch of time one `read` integrates [s]: after a longer gap only the last
+/// Longest stretch of time one `read` integrates \[s\]: after a longer gap only the last
 /// `MAX_GAP_S` before `t_s` is integrated (at most 400 steps), so a stalled caller never hangs.
 pub const MAX_GAP_S: f64 = 0.1;
 
@@ -45,7 +45,7 @@ pub const MAX_GAP_S: f64 = 0.1;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HandConfig {
-    /// Moving mass: hand + PHANTOM arm at the tip [kg]. Default 0.4.
+    /// Moving mass: hand + PHANTOM arm at the tip \[kg\]. Default 0.4.
     pub mass_kg: f64,
     /// Grip/arm stiffness along the mapped axis [N/m]. Default 600 (a 3 N push moves the hand
     /// 5 mm). 0 allowed (a hand that only damps).
@@ -96,7 +96,7 @@ pub struct SimConfig {
     /// The device axis the intent moves: 0 = X (right), 1 = Y (up), 2 = Z (toward the user).
     /// Default 0.
     pub axis: usize,
-    /// Back-drive (Coulomb) friction of the device [N]. Default 0.2 (MODEL.md §4).
+    /// Back-drive (Coulomb) friction of the device \[N\]. Default 0.2 (MODEL.md §4).
     pub backdrive_friction_n: f64,
     /// Speed over which the friction rises to its full value, `F·tanh(|v| / this)` [m/s].
     /// Default 0.001 (1 mm/s). Below it friction acts like a damper of
@@ -104,13 +104,13 @@ pub struct SimConfig {
     /// `F` under the friction creeps at `friction_smoothing_mps · atanh(F / friction)`
     /// (0.55 mm/s for 0.1 N against 0.2 N).
     pub friction_smoothing_mps: f64,
-    /// Position resolution of the reading [mm]: every reading is a multiple of it. Default
+    /// Position resolution of the reading \[mm\]: every reading is a multiple of it. Default
     /// 0.007 (MODEL.md §4).
     pub resolution_mm: f64,
     /// Least number of integration steps per `read` interval (more are taken to keep each step
     /// ≤ [`MAX_STEP_S`]). Default 4 (0.25 ms at a 1 kHz read). 1 to 1000.
     pub substeps: u32,
-    /// Standard deviation of Gaussian sensor noise added to each reading's axes [mm] before
+    /// Standard deviation of Gaussian sensor noise added to each reading's axes \[mm\] before
     /// quantisation. Default 0 (none).
     pub sensor_noise_mm: f64,
     /// Seed of the noise generator (ChaCha8). Default 0.
@@ -160,17 +160,17 @@ impl Validate for SimConfig {
 /// The simulated device's state, for tests and recordings (SI units, device frame).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SimState {
-    /// Model time [s] (the last `read` that advanced it).
+    /// Model time \[s\] (the last `read` that advanced it).
     pub t_s: f64,
-    /// Stylus tip position [m] (unquantised, no noise).
+    /// Stylus tip position \[m\] (unquantised, no noise).
     pub pos_m: [f64; 3],
     /// Stylus tip velocity [m/s].
     pub vel_mps: [f64; 3],
-    /// Where the operator's hand wants the tip on the mapped axis at `t_s` [m].
+    /// Where the operator's hand wants the tip on the mapped axis at `t_s` \[m\].
     pub intent_pos_m: f64,
-    /// Force the device renders (the last command, clamped) [N].
+    /// Force the device renders (the last command, clamped) \[N\].
     pub force_n: [f64; 3],
-    /// Force of the hand's grip on the tip in the last step [N] (springs and dampers only).
+    /// Force of the hand's grip on the tip in the last step \[N\] (springs and dampers only).
     pub hand_force_n: [f64; 3],
 }
 

@@ -44,8 +44,8 @@ fn in_box(p_mm: [f64; 3]) -> bool {
 
 #[test]
 fn tracks_slow_intent_in_free_space() {
-    // Measured: 0.37 mm max error (friction 0.2 N / 600 N/m ≈ 0.33 mm while moving at
-    // 10 mm/s, plus the corners).
+    // While moving the error is about friction / stiffness (0.2 N / 600 N/m ≈ 0.33 mm), more
+    // at the corners; the test prints it.
     let mut d = dev(
         SimConfig::default(),
         Intent::builtin("contact-slow", 1.0).unwrap(),
@@ -53,7 +53,7 @@ fn tracks_slow_intent_in_free_space() {
     let e = max_tracking_error_mm(&mut d, 12.0, 0.0);
     eprintln!("contact-slow max tracking error {e:.3} mm");
     assert!(e < 1.0, "slow tracking error {e} mm");
-    // The fast one (±200 mm/s, reversing in an instant) lags more: measured 4.2 mm.
+    // The fast one (±200 mm/s, reversing in an instant) lags more.
     let mut d = dev(
         SimConfig::default(),
         Intent::builtin("contact-fast", 1.0).unwrap(),
@@ -80,7 +80,7 @@ fn tracks_slow_intent_in_free_space() {
 
 #[test]
 fn yields_by_force_over_stiffness() {
-    // Measured: 5.000 mm for 3 N against 600 N/m (−0.00 %), also off-axis.
+    // The yield is F/k (3 N against 600 N/m: 5 mm) within 2 %, on the mapped axis and off it.
     for (axis_f, f_n) in [(0usize, -3.0), (0, 2.0), (1, 3.0), (2, -1.5)] {
         let cfg = SimConfig::default();
         let k = if axis_f == cfg.axis {
@@ -181,8 +181,8 @@ fn backdrive_friction_holds_against_a_tiny_force() {
         }
         r.pos_mm[0] - r0.pos_mm[0]
     };
-    // Measured over 1 s: 0.1 N creeps 0.48 mm (the smoothing), 0.5 N moves 14.7 mm, and
-    // 0.1 N without friction 4.9 mm.
+    // Over 1 s a force below the friction only creeps (the smoothing), one above it moves, and
+    // without friction the small force moves freely; the test prints the distances.
     let tiny = travel_mm(0.1, 0.2);
     let moving = travel_mm(0.5, 0.2);
     let frictionless = travel_mm(0.1, 0.0);

@@ -106,39 +106,34 @@ fn assert_improves(params: AlgoParams, f: TestFn, bounds: Bounds, budget: usize,
     }
 }
 
-// Thresholds: the comments give what was observed, over seeds 0..40 and over the tests' seeds
-// 0..8; every assert sits above the 40-seed maximum (and median).
+// Thresholds: every assert sits above the maximum (and the median) over seeds 0..40, a wider
+// set than the tests' seeds 0..8; the figures are in docs/MEASUREMENTS.md.
 
 #[test]
 fn bfpso_sphere() {
-    // 40 seeds: max 1.4e-4, median 1.9e-5; seeds 0..8: max 7.0e-5
     assert_converges(bfpso_long(), sphere, sphere_box(), 10_000, 1e-3, 1e-4);
 }
 
 #[test]
 fn bfpso_default_sphere() {
-    // default parameters, natural run (~1.1-1.2k evals): 40 seeds max 3.3e-3, median 3.9e-4;
-    // seeds 0..8 max 1.4e-3
+    // Default parameters, natural run.
     let p = Algo::BfPso.default_params();
     assert_converges(p, sphere, sphere_box(), 10_000, 1e-2, 2e-3);
 }
 
 #[test]
 fn bfpso_rosenbrock() {
-    // 40 seeds: max 0.27, median 0.024; seeds 0..8: max 0.040
     assert_converges(bfpso_long(), rosenbrock, rosenbrock_box(), 10_000, 1.0, 0.2);
 }
 
 #[test]
 fn bfpso_rastrigin() {
-    // 40 seeds: max 1.99, median 0.018; seeds 0..8: max 1.01, median 0.997 (4 of 8 end in the
-    // basin next to the optimum, cost ~0.995)
+    // Some seeds end in the basin next to the optimum (cost about 1), hence the loose median.
     assert_converges(bfpso_long(), rastrigin, sphere_box(), 10_000, 3.0, 1.5);
 }
 
 #[test]
 fn pso_sphere() {
-    // budget 2000: 40 seeds max 1.2e-17
     assert_converges(
         Algo::Pso.default_params(),
         sphere,
@@ -151,7 +146,7 @@ fn pso_sphere() {
 
 #[test]
 fn pso_rosenbrock() {
-    // budget 2000: 40 seeds max 3.57 (one slow seed), median 0.093; seeds 0..8: max 0.30
+    // One slow seed of the 40 sets the maximum.
     assert_converges(
         Algo::Pso.default_params(),
         rosenbrock,
@@ -164,7 +159,6 @@ fn pso_rosenbrock() {
 
 #[test]
 fn pso_rastrigin() {
-    // budget 2000: 40 seeds max 2.98, median 1.3e-6; seeds 0..8: max 1.99
     assert_converges(
         Algo::Pso.default_params(),
         rastrigin,
@@ -177,8 +171,7 @@ fn pso_rastrigin() {
 
 #[test]
 fn bfo_sphere() {
-    // default parameters, natural run: 40 seeds max 0.041, median 0.011, best/initial-best
-    // at most 9.2e-3; seeds 0..8: max 0.033
+    // Default parameters, natural run; the last assert bounds best / initial best.
     let p = Algo::Bfo.default_params();
     assert_converges(p.clone(), sphere, sphere_box(), 10_000, 0.1, 0.03);
     assert_improves(p, sphere, sphere_box(), 10_000, 0.03);
@@ -186,7 +179,6 @@ fn bfo_sphere() {
 
 #[test]
 fn bfo_rosenbrock() {
-    // 40 seeds: max 1.32, median 0.35, best/initial-best at most 0.13; seeds 0..8: max 1.06
     let p = Algo::Bfo.default_params();
     assert_converges(p.clone(), rosenbrock, rosenbrock_box(), 10_000, 3.0, 1.0);
     assert_improves(p, rosenbrock, rosenbrock_box(), 10_000, 0.3);
@@ -194,7 +186,6 @@ fn bfo_rosenbrock() {
 
 #[test]
 fn bfo_rastrigin() {
-    // 40 seeds: max 8.1, median 4.2, best/initial-best at most 0.54; seeds 0..8: max 7.1
     let p = Algo::Bfo.default_params();
     assert_converges(p.clone(), rastrigin, sphere_box(), 10_000, 12.0, 7.0);
     assert_improves(p, rastrigin, sphere_box(), 10_000, 0.75);

@@ -6,6 +6,10 @@
 //!
 //! Nothing here sleeps to synchronise: every wait is on an event (a stdout line or a
 //! process exit) and bounded by a timeout.
+//!
+//! One file, over 600 lines: [`Station`] is one type whose methods (waits, signals, exit,
+//! context for a failure) share its reader thread and line buffer; the build, the bounds and
+//! the ports above it are what every station needs. The typed look-ups are in `events.rs`.
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
@@ -23,9 +27,11 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde_json::Value;
 pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
-use teleop_common::schema::operator::{OperatorStatus, OperatorSummary, RobotSafetyEvent};
-use teleop_common::schema::robot::{RobotStatus, RobotSummary, SafetyEvent};
 pub use teleop_common::schema::{OperatorEvent, RobotEvent, ShutdownFigures, StopFigures};
+
+mod events;
+
+pub use events::*;
 
 /// Upper bound for the one build of both binaries.
 pub const BUILD_TIMEOUT: Duration = Duration::from_secs(15 * 60);
@@ -263,101 +269,25 @@ fn wait_deadline(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
     }
 }
 
-/// A robot station's line as its typed event (None: not one; see `teleop_common::schema`).
-pub fn robot_event(v: &Value) -> Option<RobotEvent> {
-    serde_json::from_value(v.clone()).ok()
-}
+/// How long a station may take from its start to its link being up, and from the operator's
+/// start to the robot arming (both binaries built; the first Zenoh session on loopback).
+pub const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// An operator station's line as its typed event.
-pub fn operator_event(v: &Value) -> Option<OperatorEvent> {
-    serde_json::from_value(v.clone()).ok()
-}
-
-/// The robot's safety transition on this line, if it is one.
-pub fn safety(v: &Value) -> Option<SafetyEvent> {
-    match robot_event(v)? {
-        RobotEvent::Safety(s) => Some(s),
-        _ => None,
-    }
-}
-
-/// Is this a robot safety transition into `to`?
-pub fn is_safety_to(v: &Value, to: SafetyState) -> bool {
-    safety(v).is_some_and(|s| s.to == to)
-}
-
-/// Is this either station's link event into `state`?
-pub fn is_link(v: &Value, state: LinkState) -> bool {
-    match (robot_event(v), operator_event(v)) {
-        (Some(RobotEvent::Link(l)), _) => l.state == state,
-        (_, Some(OperatorEvent::Link(l))) => l.state == state,
-        _ => false,
-    }
-}
-
-/// Is this a link event (either station, any state)?
-pub fn is_any_link(v: &Value) -> bool {
-    matches!(robot_event(v), Some(RobotEvent::Link(_)))
-        || matches!(operator_event(v), Some(OperatorEvent::Link(_)))
-}
-
-/// The robot's status on this line, if it is one.
-pub fn robot_status(v: &Value) -> Option<RobotStatus> {
-    match robot_event(v)? {
-        RobotEvent::Status(s) => Some(s),
-        _ => None,
-    }
-}
-
-/// The operator's status on this line, if it is one.
-pub fn operator_status(v: &Value) -> Option<OperatorStatus> {
-    match operator_event(v)? {
-        OperatorEvent::Status(s) => Some(*s),
-        _ => None,
-    }
-}
-
-/// The robot's summary on this line, if it is one.
-pub fn robot_summary(v: &Value) -> Option<RobotSummary> {
-    match robot_event(v)? {
-        RobotEvent::Summary(s) => Some(*s),
-        _ => None,
-    }
-}
-
-/// The operator's summary on this line, if it is one.
-pub fn operator_summary(v: &Value) -> Option<OperatorSummary> {
-    match operator_event(v)? {
-        OperatorEvent::Summary(s) => Some(*s),
-        _ => None,
-    }
-}
-
-/// The figures of a robot `stop` event on this line, if it is one.
-pub fn stop_figures(v: &Value) -> Option<StopFigures> {
-    match robot_event(v)? {
-        RobotEvent::Stop { figures } => Some(figures),
-        _ => None,
-    }
-}
-
-/// The `shutdown` event on this line: its figures and whether the valve was centred.
-pub fn shutdown(v: &Value) -> Option<(ShutdownFigures, bool)> {
-    match robot_event(v)? {
-        RobotEvent::Shutdown {
-            figures,
-            valve_centred,
-        } => Some((figures, valve_centred)),
-        _ => None,
-    }
-}
-
-/// The operator's view of the robot's safety on this line, if it is one.
-pub fn robot_safety(v: &Value) -> Option<RobotSafetyEvent> {
-    match operator_event(v)? {
-        OperatorEvent::RobotSafety(r) => Some(r),
-        _ => None,
-    }
+/// Starts a robot listening on `tcp/127.0.0.1:{port}` with `robot_args` and, once its link
+/// monitor runs, an operator connected to it with `operator_args`; returns both once the
+/// robot is armed. Labels are `{name}-robot` and `{name}-operator`.
+pub fn armed_pair(
+    name: &str,
+    port: u16,
+    robot_args: &[&str],
+    operator_args: &[&str],
+) -> Result<(Station, Station), String> {
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let robot = Station::robot(&format!("{name}-robot"), name, &endpoint, robot_args)?;
+    robot.wait_for(ARM_TIMEOUT, is_any_link)?;
+    let op = Station::operator(&format!("{name}-operator"), name, &endpoint, operator_args)?;
+    robot.wait_for(ARM_TIMEOUT, |v| is_safety_to(v, SafetyState::Armed))?;
+    Ok((robot, op))
 }
 
 /// Why a wait ended without the awaited line.
