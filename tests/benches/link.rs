@@ -223,15 +223,14 @@ fn main() {
         t999 / raw999
     );
     let lp = &robot_sum.loop_;
+    // None: no tuner, or it did not end within the robot's exit bound.
+    let searches = robot_sum.searches.map_or_else(
+        || "no tuner count".to_owned(),
+        |n| format!("{n} tuner searches"),
+    );
     println!(
-        "robot loop over {} ticks ({:?} tuner searches): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
-        lp.ticks,
-        robot_sum.searches,
-        lp.late_p50_us,
-        lp.late_p99_us,
-        lp.late_max_us,
-        lp.overruns,
-        lp.realtime
+        "robot loop over {} ticks ({searches}): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
+        lp.ticks, lp.late_p50_us, lp.late_p99_us, lp.late_max_us, lp.overruns, lp.realtime
     );
 }
 

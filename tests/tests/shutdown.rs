@@ -204,7 +204,7 @@ fn a_second_signal_during_the_stop_centres_the_valve_at_once() {
     let (sd, _) = shutdown_lines(&robot);
     let (f, valve_centred) = sd;
     eprintln!(
-        "FIGURES {name}: valve centred after {} ms, exit {exit_ms:.0} ms",
+        "FIGURES {name}: valve centred after {:.1} ms, exit {exit_ms:.0} ms",
         f.stop_ms
     );
     assert_eq!(f.requests, 2, "{sd:?}");
