@@ -11,13 +11,11 @@ use std::path::Path;
 use std::time::Duration;
 
 use teleop_tests::harness::{
-    self, SafetyReason, SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to,
-    scratch_file,
+    self, ARM_TIMEOUT, SafetyReason, SafetyState, Station, exclusive, free_port, is_any_link,
+    is_safety_to, scratch_file,
 };
 use teleop_tests::impair::{self, Impairment, Protocol, ProxyConfig};
 
-/// Arming: link Healthy 500 ms + deadman + Zenoh session set-up; generous.
-const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 const STEP: Duration = Duration::from_secs(3);
 /// Runs of a paper test until one stays on a healthy link ([`paper_test`]).
 const HEALTHY_ATTEMPTS: u32 = 3;

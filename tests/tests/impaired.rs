@@ -13,15 +13,13 @@ use serde_json::Value;
 use teleop_common::schema::operator::OperatorSummary;
 use teleop_common::schema::robot::{LinkEvent, SafetyEvent};
 use teleop_tests::harness::{
-    LinkState, RobotEvent, SafetyReason, SafetyState, Station, exclusive, free_port, free_udp_port,
-    is_any_link, is_link, is_safety_to, operator_summary, robot_event, robot_status, robot_summary,
-    safety, stop_figures,
+    ARM_TIMEOUT, LinkState, RobotEvent, SafetyReason, SafetyState, Station, exclusive, free_port,
+    free_udp_port, is_any_link, is_link, is_safety_to, operator_summary, robot_event, robot_status,
+    robot_summary, safety, stop_figures,
 };
 use teleop_tests::impair::{self, Impairment, Protocol, ProxyConfig, ProxyHandle};
 use tokio::runtime::Runtime;
 
-/// Arming: link Healthy 500 ms + deadman at 0.7 s + Zenoh session set-up; generous.
-const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 /// Any single state change expected "soon".
 const STEP: Duration = Duration::from_secs(3);
 /// Allowed error of the RTT median on top of the loopback base [ms].

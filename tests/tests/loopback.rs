@@ -11,9 +11,10 @@ use serde_json::Value;
 use teleop_common::schema::operator::OperatorSummary;
 use teleop_common::schema::robot::{AuthorityEvent, RobotSummary, SafetyEvent};
 use teleop_tests::harness::{
-    LinkState, OperatorEvent, RobotEvent, SafetyReason, SafetyState, Station, armed_pair,
-    exclusive, free_port, is_any_link, is_link, is_safety_to, operator_event, operator_status,
-    operator_summary, robot_event, robot_safety, robot_status, robot_summary, safety, stop_figures,
+    ARM_TIMEOUT, LinkState, OperatorEvent, RobotEvent, SafetyReason, SafetyState, Station,
+    armed_pair, exclusive, free_port, is_any_link, is_link, is_safety_to, operator_event,
+    operator_status, operator_summary, robot_event, robot_safety, robot_status, robot_summary,
+    safety, stop_figures,
 };
 
 /// Robot `stale_ms` (default).
@@ -22,9 +23,6 @@ const STALE_MS: f64 = 20.0;
 const TICK_MS: f64 = 1.0;
 /// Scheduling slack allowed on top of `stale_ms + 1 tick` for the detection time.
 const DETECT_SLACK_MS: f64 = 5.0;
-/// Arming: link Healthy 500 ms + deadman at 0.7 s (the simulated operator presses again every
-/// 1.8 s while the robot does not arm) + Zenoh session set-up; generous.
-const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 /// Any single state change expected "soon".
 const STEP: Duration = Duration::from_secs(3);
 

@@ -9,11 +9,10 @@ use std::time::Duration;
 use teleop_common::msg::LinkReport;
 use teleop_common::telemetry::{Recording, read_recording, topics};
 use teleop_tests::harness::{
-    SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to, operator_summary,
-    robot_status, scratch_file,
+    ARM_TIMEOUT, SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to,
+    operator_summary, robot_status, scratch_file,
 };
 
-const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 const STEP: Duration = Duration::from_secs(3);
 
 fn count(rec: &Recording, topic: &str) -> usize {

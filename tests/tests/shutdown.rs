@@ -17,13 +17,11 @@ use teleop_common::schema::robot::RobotSummary;
 use teleop_common::shutdown::StopCause;
 use teleop_common::telemetry::{read_recording, topics};
 use teleop_tests::harness::{
-    SafetyReason, SafetyState, ShutdownFigures, Station, armed_pair, exclusive, exit_bounds,
-    free_port, is_any_link, is_safety_to, operator_summary, robot_status, robot_summary, safety,
-    scratch_file, shutdown, stop_figures,
+    ARM_TIMEOUT, SafetyReason, SafetyState, ShutdownFigures, Station, armed_pair, exclusive,
+    exit_bounds, free_port, is_any_link, is_safety_to, operator_summary, robot_status,
+    robot_summary, safety, scratch_file, shutdown, stop_figures,
 };
 
-/// Arming: link Healthy 500 ms + the simulated operator's deadman press + Zenoh set-up.
-const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 /// The robot's status period in these tests [s] (written into its station file).
 const STATUS_PERIOD_S: f64 = 0.05;
 /// Standstill after a stop request: the same bound as after a lost link.

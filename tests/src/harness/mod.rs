@@ -270,7 +270,9 @@ fn wait_deadline(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
 }
 
 /// How long a station may take from its start to its link being up, and from the operator's
-/// start to the robot arming (both binaries built; the first Zenoh session on loopback).
+/// start to the robot arming: the link Healthy for 500 ms, the deadman press (a patient
+/// operator's re-press 1.8 s later if the robot did not arm), the Zenoh session set-up;
+/// generous. The secured link's tests allow more for the TLS handshake.
 pub const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Starts a robot listening on `tcp/127.0.0.1:{port}` with `robot_args` and, once its link
