@@ -88,7 +88,8 @@ struct TunerCommon {
     /// Plant parameter file (TOML); default: the paper's values.
     #[arg(long)]
     params: Option<PathBuf>,
-    /// Emulated-rig file (TOML); default: built-in offsets and sensors.
+    /// Emulated-rig file (TOML: offsets, relative, parameters, drift, sensors, force_sensor; see
+    /// deploy/rigs/warm-oil.toml); default: built-in offsets and sensors.
     #[arg(long)]
     rig: Option<PathBuf>,
     /// Tuner file (TOML: [bfpso], [pso], [bfo], [bounds], [filtration], [switch]); default:
@@ -157,7 +158,7 @@ struct RunArgs {
     /// Plant parameter file (TOML).
     #[arg(long)]
     params: Option<PathBuf>,
-    /// Emulated-rig file (TOML).
+    /// Emulated-rig file (TOML; see deploy/rigs/warm-oil.toml); default: built-in.
     #[arg(long)]
     rig: Option<PathBuf>,
     /// Tuner search file (TOML, like deploy/config/tuner.toml); overrides the station file's.
@@ -251,7 +252,8 @@ struct SimulateArgs {
     /// Plant parameter file (TOML); default: the paper's values (deploy/config/plant.toml).
     #[arg(long)]
     params: Option<PathBuf>,
-    /// Emulated-rig file (TOML: offsets, sensors, force_sensor); default: built-in.
+    /// Emulated-rig file (TOML: offsets, relative, parameters, drift, sensors, force_sensor; see
+    /// deploy/rigs/warm-oil.toml); default: built-in.
     #[arg(long)]
     rig: Option<PathBuf>,
 }
@@ -486,10 +488,7 @@ fn run_station(a: RunArgs) -> Result<()> {
         Some(p) => config::load_toml(p)?,
         None => HydraulicParams::default(),
     };
-    let rig: RigConfig = match &a.rig {
-        Some(p) => config::load_toml(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = RigConfig::load(a.rig.as_deref(), &params)?;
     let scenario = match &a.scenario {
         Some(s) => Scenario::load(s)?,
         None => Scenario {
@@ -558,10 +557,7 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         }
         params.integrator.substeps = n;
     }
-    let rig: RigConfig = match &a.rig {
-        Some(p) => config::load_toml(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = RigConfig::load(a.rig.as_deref(), &params)?;
     let scenario = Scenario::load(&a.scenario)?;
     scenario.check_stroke(params.cylinder.stroke_m)?;
     let duration_s = a.duration_s.unwrap_or(scenario.duration_s);

@@ -210,7 +210,7 @@ impl SimConfig {
     pub fn build_plant(&self) -> EmulatedRig {
         let rig_cfg = match self.plant {
             PlantKind::Nominal => RigConfig::nominal(),
-            PlantKind::Emulated => self.rig,
+            PlantKind::Emulated => self.rig.clone(),
         };
         EmulatedRig::new(
             &self.params,

@@ -24,10 +24,7 @@ fn base_config(c: &TunerCommon) -> Result<(TuneConfig, TunerConfig, ThreadedRunn
         Some(p) => config::load_toml(p)?,
         None => HydraulicParams::default(),
     };
-    let rig: RigConfig = match &c.rig {
-        Some(p) => config::load_toml(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = RigConfig::load(c.rig.as_deref(), &params)?;
     let tuner: TunerConfig = match &c.tuner {
         Some(p) => config::load_toml(p)?,
         None => TunerConfig::default(),

@@ -5,16 +5,18 @@
 //! Pure: no I/O, no clock. Time enters as `dt_s`.
 
 mod fastmath;
+pub mod keys;
 pub mod lugre;
 pub mod model;
 pub mod orifice;
 pub mod params;
 
+pub use keys::{PARAM_KEYS, ParamTable};
 pub use model::{
     ConstantForce, Environment, FreeSpace, HydraulicModel, HydraulicState, Inputs, ModelOptions,
     Outputs,
 };
-pub use params::HydraulicParams;
+pub use params::{HydraulicParams, PriorRanges};
 
 #[cfg(test)]
 mod tests;

@@ -163,6 +163,7 @@ impl Default for ModelOptions {
 #[derive(Debug, Clone)]
 pub struct HydraulicModel {
     params: HydraulicParams,
+    opts: ModelOptions,
     orifice: Orifice,
     friction: LuGre,
     // Derived constants.
@@ -198,42 +199,86 @@ impl HydraulicModel {
 
     /// A model with friction and/or leakage switched off.
     pub fn with_options(params: HydraulicParams, opts: ModelOptions) -> Self {
+        let mut m = Self {
+            orifice: Orifice::new(params.valve.dp_tr_pa),
+            friction: LuGre::new(&params.friction, opts.friction),
+            opts,
+            k_wn2: 0.0,
+            two_zeta_wn: 0.0,
+            wn2: 0.0,
+            cs: 0.0,
+            u_max_v: 0.0,
+            a1: 0.0,
+            a2: 0.0,
+            stroke_m: 0.0,
+            v01: 0.0,
+            v02: 0.0,
+            pt: 0.0,
+            p_relief: 0.0,
+            li: 0.0,
+            l1: 0.0,
+            l2: 0.0,
+            beta_scale: 0.0,
+            beta_a2_over_pmax: 0.0,
+            beta_a3: 0.0,
+            ln: LnTable::new(),
+            k_stop: 0.0,
+            c_stop: 0.0,
+            substeps: 1,
+            params,
+        };
+        m.derive();
+        m
+    }
+
+    /// Changes parameters in place (`f` edits them) and recomputes what derives from them,
+    /// without allocating: the emulated rig's drifting parameters go through here each tick.
+    /// The caller keeps the parameters physical (a drift between validated end points).
+    pub fn update_params(&mut self, f: impl FnOnce(&mut HydraulicParams)) {
+        f(&mut self.params);
+        self.derive();
+    }
+
+    /// The derived constants from `self.params` and `self.opts`.
+    fn derive(&mut self) {
+        let params = &self.params;
         let v = &params.valve;
         let c = &params.cylinder;
         let l = &params.leakage;
         let f = &params.fluid;
-        let (li, l1, l2) = if opts.leakage {
+        let (li, l1, l2) = if self.opts.leakage {
             (l.li_m3_per_s_pa, l.l1_m3_per_s_pa, l.l2_m3_per_s_pa)
         } else {
             (0.0, 0.0, 0.0)
         };
-        Self {
-            orifice: Orifice::new(v.dp_tr_pa),
-            friction: LuGre::new(&params.friction, opts.friction),
-            k_wn2: v.gain * v.wn_rad_s * v.wn_rad_s,
-            two_zeta_wn: 2.0 * v.zeta * v.wn_rad_s,
-            wn2: v.wn_rad_s * v.wn_rad_s,
-            cs: v.cs_m3_per_s_v_sqrt_pa,
-            u_max_v: v.u_max_v,
-            a1: c.a1_m2,
-            a2: c.a2_m2,
-            stroke_m: c.stroke_m,
-            v01: c.v01_m3,
-            v02: c.v02_m3,
-            pt: params.supply.pt_pa,
-            p_relief: params.supply.p_relief_pa,
-            li,
-            l1,
-            l2,
-            beta_scale: f.a1 * f.emax_pa,
-            beta_a2_over_pmax: f.a2 / f.pmax_pa,
-            beta_a3: f.a3,
-            ln: LnTable::new(),
-            k_stop: params.end_stop.stiffness_n_per_m,
-            c_stop: params.end_stop.damping_n_s_per_m,
-            substeps: params.integrator.substeps,
-            params,
-        }
+        self.orifice = Orifice::new(v.dp_tr_pa);
+        self.friction = LuGre::new(&params.friction, self.opts.friction);
+        self.k_wn2 = v.gain * v.wn_rad_s * v.wn_rad_s;
+        self.two_zeta_wn = 2.0 * v.zeta * v.wn_rad_s;
+        self.wn2 = v.wn_rad_s * v.wn_rad_s;
+        self.cs = v.cs_m3_per_s_v_sqrt_pa;
+        self.u_max_v = v.u_max_v;
+        self.a1 = c.a1_m2;
+        self.a2 = c.a2_m2;
+        self.stroke_m = c.stroke_m;
+        self.v01 = c.v01_m3;
+        self.v02 = c.v02_m3;
+        self.pt = params.supply.pt_pa;
+        self.p_relief = params.supply.p_relief_pa;
+        self.li = li;
+        self.l1 = l1;
+        self.l2 = l2;
+        self.beta_scale = f.a1 * f.emax_pa;
+        self.beta_a2_over_pmax = f.a2 / f.pmax_pa;
+        self.beta_a3 = f.a3;
+        self.k_stop = params.end_stop.stiffness_n_per_m;
+        self.c_stop = params.end_stop.damping_n_s_per_m;
+        self.substeps = params.integrator.substeps;
+    }
+
+    /// Which parts of the model act.
+    pub fn options(&self) -> ModelOptions {
+        self.opts
     }
 
     /// The parameters this model was built from.

@@ -3,6 +3,8 @@
 //! Every value has the paper's figure as its default, so a TOML file may name only what
 //! it changes; unknown keys are refused and every value is checked ([`Validate`]).
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, finite, non_negative, positive};
 
@@ -26,6 +28,8 @@ pub struct HydraulicParams {
     pub end_stop: EndStopParams,
     /// Fixed-step integration.
     pub integrator: IntegratorParams,
+    /// Prior ranges of identification, by dotted key: the keys listed are identified.
+    pub ranges: PriorRanges,
 }
 
 /// Cylinder geometry and moving mass.
@@ -253,6 +257,81 @@ impl Default for IntegratorParams {
     }
 }
 
+/// The prior ranges of `teleop-robot identify`: `[low, high]` per dotted key of
+/// [`PARAM_KEYS`](super::keys::PARAM_KEYS), in the key's unit. The keys listed are the
+/// parameters identified (log-uniform prior between the bounds); the others are held at their
+/// values. A plant file's `[ranges]` table replaces the whole default set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct PriorRanges(pub BTreeMap<String, [f64; 2]>);
+
+/// The parameters identified by default and their ranges: about ×0.5 to ×2 of the nominal
+/// value (leakages ×0.25 to ×4; a3 from 1.198, since a3 > 1 keeps the bulk modulus positive at
+/// p = 0). Left out, with the reason: the areas and the stroke (geometry, measured from
+/// drawings); `fluid.a1` (it acts only through a1·Emax, so Emax carries both);
+/// `fluid.pmax_pa` (it acts only through a2/pmax); the supply and tank pressures (measured
+/// inputs); the end stops (not touched in an experiment); the unused and informational keys.
+const DEFAULT_RANGES: [(&str, f64, f64); 19] = [
+    ("cylinder.mass_kg", 105.0, 420.0),
+    ("cylinder.v01_m3", 5.35e-05, 2.14e-04),
+    ("cylinder.v02_m3", 5.35e-05, 2.14e-04),
+    ("fluid.a2", 24.59, 98.36),
+    ("fluid.a3", 1.198, 3.686),
+    ("fluid.emax_pa", 9.0e8, 3.6e9),
+    ("friction.fc_n", 37.4, 149.6),
+    ("friction.fs_n", 1460.0, 5842.0),
+    ("friction.kv_n_s_per_m", 43.87, 175.5),
+    ("friction.sigma0_n_per_m", 760.5, 3042.0),
+    ("friction.sigma1_n_s_per_m", 424.2, 1697.0),
+    ("friction.vs_mps", 0.0812, 0.3248),
+    ("leakage.l1_m3_per_s_pa", 2.595e-14, 4.152e-13),
+    ("leakage.l2_m3_per_s_pa", 2.121e-13, 3.394e-12),
+    ("leakage.li_m3_per_s_pa", 2.975e-13, 4.76e-12),
+    ("valve.cs_m3_per_s_v_sqrt_pa", 1.51e-08, 6.042e-08),
+    ("valve.gain", 0.4954, 1.981),
+    ("valve.wn_rad_s", 240.6, 962.6),
+    ("valve.zeta", 0.2794, 1.118),
+];
+
+impl Default for PriorRanges {
+    fn default() -> Self {
+        Self(
+            DEFAULT_RANGES
+                .iter()
+                .map(|&(k, lo, hi)| (k.to_owned(), [lo, hi]))
+                .collect(),
+        )
+    }
+}
+
+impl PriorRanges {
+    /// The identified keys in order (the order of `identify --list-params`).
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.0.keys().map(String::as_str)
+    }
+}
+
+impl Validate for PriorRanges {
+    fn validate(&self) -> Result<(), Invalid> {
+        let probe = HydraulicParams::default();
+        for (k, [lo, hi]) in &self.0 {
+            if probe.get(k).is_none() {
+                return Err(Invalid::new(
+                    k.as_str(),
+                    "is not a parameter of the plant file",
+                ));
+            }
+            if !(lo.is_finite() && hi.is_finite() && *lo > 0.0 && lo < hi) {
+                return Err(Invalid::new(
+                    k.as_str(),
+                    format!("range must be [low, high] with 0 < low < high, got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The shipped parameter file (`deploy/config/plant.toml`), which lists every default.
 pub const DEFAULT_PLANT_TOML: &str = include_str!("../../../deploy/config/plant.toml");
 
@@ -356,6 +435,7 @@ impl Validate for HydraulicParams {
         })()
         .map_err(|e| e.prefixed("end_stop"))?;
 
+        self.ranges.validate().map_err(|e| e.prefixed("ranges"))?;
         if self.integrator.substeps == 0 || self.integrator.substeps > 10_000 {
             return Err(Invalid::new(
                 "integrator.substeps",

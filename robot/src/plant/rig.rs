@@ -1,19 +1,26 @@
 //! The emulated rig: the stand-in for the real hydraulic system (MODEL.md §2).
 //!
 //! The same equations as the shadow simulator, but with "true" parameters that differ from
-//! the nominal ones by [`ParamOffsets`], sensor models, and the scenario's disturbances:
-//! supply-pressure changes, load mass, contact with the test ball.
+//! the nominal ones (group offsets, any key's relative offset or true value, drifts during the
+//! run), sensor models, and the scenario's disturbances: supply-pressure changes, load mass,
+//! contact with the test ball.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use teleop_common::config::{Invalid, Validate, in_range};
+use std::path::Path;
+
+use teleop_common::config::{
+    self, ConfigError, Invalid, Validate, above, finite, in_range, non_negative,
+};
 
 use super::contact::{ForceSensorParams, HuntCrossley};
 use super::scenario::{MassSchedule, Scenario, SupplyStep, supply_fraction};
 use super::sensors::{self, SensorParams};
 use super::{Measurement, Plant, PlantFault, Truth};
-use crate::hydraulics::{HydraulicModel, HydraulicParams, HydraulicState, Inputs, ModelOptions};
+use crate::hydraulics::{
+    HydraulicModel, HydraulicParams, HydraulicState, Inputs, ModelOptions, ParamTable,
+};
 
 /// Relative differences of the rig's true parameters from the nominal ones
 /// (0.05 means the true value is 5 % above nominal).
@@ -99,31 +106,245 @@ impl Validate for ParamOffsets {
 }
 
 /// How the emulated rig differs from the nominal model, and its sensors.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+///
+/// The true parameters are the nominal ones with, in this order: the group offsets of
+/// `[offsets]`, the relative offsets of `[relative]`, the true values of `[parameters]`; then
+/// the `[[drift]]` entries move some of them during the run. `[relative]` and `[parameters]`
+/// take any key of the plant file by its dotted name (`friction.kv_n_s_per_m`), flat or as
+/// sub-tables. A file that sets `[relative]`, `[parameters]` or `[[drift]]` and no `[offsets]`
+/// has no group offsets; a file with none of them has the built-in ones. A key that
+/// `[offsets]` does not name keeps its built-in offset, as before `[relative]` existed.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RigConfig {
-    /// True-versus-nominal parameter offsets.
-    pub offsets: ParamOffsets,
+    /// Group offsets (cs, friction, bulk modulus, all leakages, mass); when absent, the
+    /// built-in ones unless `relative`, `parameters` or `drift` is set.
+    pub offsets: Option<ParamOffsets>,
+    /// Relative offsets by dotted key: 0.3 is 30 % above nominal.
+    pub relative: ParamTable,
+    /// True values by dotted key.
+    pub parameters: ParamTable,
+    /// Parameters that move during the run.
+    pub drift: Vec<Drift>,
     /// Position, velocity, pressure and spool sensors.
     pub sensors: SensorParams,
     /// The force sensor.
     pub force_sensor: ForceSensorParams,
 }
 
+/// How a drifting parameter moves between its two values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DriftShape {
+    /// A straight line in time.
+    #[default]
+    Linear,
+    /// Geometric: the same factor in every equal interval (v0·(v1/v0)^fraction), as a
+    /// thermally driven viscosity or leakage changes.
+    Exponential,
+}
+
+/// A parameter that moves from its true value at `from_s` to another at `to_s`, and stays
+/// there. Exactly one of `to` and `factor` gives the end value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Drift {
+    /// The dotted key (`leakage.li_m3_per_s_pa`).
+    pub key: String,
+    /// Start of the change \[s\].
+    pub from_s: f64,
+    /// End of the change \[s\].
+    pub to_s: f64,
+    /// The end value, in the key's unit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub to: Option<f64>,
+    /// The end value as a factor of the value at `from_s` (2.0 doubles it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub factor: Option<f64>,
+    /// How it moves.
+    #[serde(default)]
+    pub shape: DriftShape,
+}
+
+impl Drift {
+    /// The end value, given the value at the start.
+    fn end_value(&self, start: f64) -> f64 {
+        match (self.to, self.factor) {
+            (Some(v), _) => v,
+            (None, Some(f)) => start * f,
+            (None, None) => start,
+        }
+    }
+
+    /// The value at `t_s`, given the value at the start.
+    pub fn value_at(&self, start: f64, t_s: f64) -> f64 {
+        let end = self.end_value(start);
+        let frac = ((t_s - self.from_s) / (self.to_s - self.from_s)).clamp(0.0, 1.0);
+        match self.shape {
+            DriftShape::Linear => start + (end - start) * frac,
+            DriftShape::Exponential => start * (end / start).powf(frac),
+        }
+    }
+}
+
 impl RigConfig {
     /// The nominal plant: no offsets, perfect sensors (for validation runs).
     pub fn nominal() -> Self {
         Self {
-            offsets: ParamOffsets::none(),
+            offsets: Some(ParamOffsets::none()),
+            relative: ParamTable::default(),
+            parameters: ParamTable::default(),
+            drift: Vec::new(),
             sensors: SensorParams::ideal(),
             force_sensor: ForceSensorParams::ideal(),
+        }
+    }
+
+    /// The rig file at `path` (the built-in rig when `None`), checked against the nominal
+    /// parameters it modifies: every true value it gives, at the start and at the ends of its
+    /// drifts, must be physical.
+    pub fn load(path: Option<&Path>, nominal: &HydraulicParams) -> Result<Self, ConfigError> {
+        let (cfg, origin) = match path {
+            Some(p) => (config::load_toml::<Self>(p)?, p.display().to_string()),
+            None => (Self::default(), "built-in rig".to_owned()),
+        };
+        cfg.check_against(nominal)
+            .map_err(|inv| ConfigError::Invalid {
+                origin,
+                key: inv.key,
+                reason: inv.reason,
+            })?;
+        Ok(cfg)
+    }
+
+    /// The group offsets in force.
+    pub fn group_offsets(&self) -> ParamOffsets {
+        match self.offsets {
+            Some(o) => o,
+            None if self.relative.is_empty()
+                && self.parameters.is_empty()
+                && self.drift.is_empty() =>
+            {
+                ParamOffsets::default()
+            }
+            None => ParamOffsets::none(),
+        }
+    }
+
+    /// The true parameters at the start of a run whose nominal parameters are `nominal`.
+    /// Keys were checked by [`Validate`]; an unknown one here is skipped.
+    pub fn true_params(&self, nominal: &HydraulicParams) -> HydraulicParams {
+        let mut p = self.group_offsets().apply(nominal);
+        for (k, rel) in &self.relative.0 {
+            if let Some(v) = p.get_mut(k) {
+                *v *= 1.0 + rel;
+            }
+        }
+        for (k, val) in &self.parameters.0 {
+            if let Some(v) = p.get_mut(k) {
+                *v = *val;
+            }
+        }
+        p
+    }
+
+    /// The true parameters at `t_s` (the drifts applied to [`RigConfig::true_params`]).
+    pub fn true_params_at(&self, nominal: &HydraulicParams, t_s: f64) -> HydraulicParams {
+        let mut p = self.true_params(nominal);
+        apply_drifts(&self.drift, &mut p, t_s);
+        p
+    }
+
+    /// Checks the true parameters that `nominal` and this file give, at the start and at the
+    /// end of every drift, and names the key of the first that is not physical.
+    pub fn check_against(&self, nominal: &HydraulicParams) -> Result<(), Invalid> {
+        let mut times = vec![0.0];
+        times.extend(self.drift.iter().flat_map(|d| [d.from_s, d.to_s]));
+        for t in times {
+            self.true_params_at(nominal, t).validate().map_err(|e| {
+                Invalid::new(
+                    e.key,
+                    format!("{} (the rig's true value at t = {t} s)", e.reason),
+                )
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Sets every drifting key of `p` to its value at `t_s`; each drift starts from the value
+/// the earlier ones left.
+fn apply_drifts(drifts: &[Drift], p: &mut HydraulicParams, t_s: f64) {
+    for d in drifts {
+        if let Some(v) = p.get_mut(&d.key) {
+            *v = d.value_at(*v, t_s);
         }
     }
 }
 
 impl Validate for RigConfig {
     fn validate(&self) -> Result<(), Invalid> {
-        self.offsets.validate().map_err(|e| e.prefixed("offsets"))?;
+        if let Some(o) = &self.offsets {
+            o.validate().map_err(|e| e.prefixed("offsets"))?;
+        }
+        for (section, table) in [
+            ("relative", &self.relative),
+            ("parameters", &self.parameters),
+        ] {
+            if let Some(k) = table.unknown_key() {
+                return Err(Invalid::new(
+                    format!("{section}.{k}"),
+                    "is not a parameter of the plant file (see deploy/config/plant.toml)",
+                ));
+            }
+            for (k, v) in &table.0 {
+                finite(&format!("{section}.{k}"), *v)?;
+            }
+        }
+        for (k, v) in &self.relative.0 {
+            in_range(&format!("relative.{k}"), *v, -0.9, 9.0)?;
+            if self.parameters.0.contains_key(k) {
+                return Err(Invalid::new(
+                    format!("relative.{k}"),
+                    "is also set in [parameters]: give the true value or the offset, not both",
+                ));
+            }
+        }
+        for (i, d) in self.drift.iter().enumerate() {
+            let key = format!("drift[{i}]");
+            (|| {
+                if HydraulicParams::default().get(&d.key).is_none() {
+                    return Err(Invalid::new(
+                        "key",
+                        format!("`{}` is not a parameter of the plant file", d.key),
+                    ));
+                }
+                non_negative("from_s", d.from_s)?;
+                above("to_s", d.to_s, "from_s", d.from_s)?;
+                match (d.to, d.factor) {
+                    (Some(v), None) => finite("to", v)?,
+                    (None, Some(f)) => in_range("factor", f, 0.01, 100.0)?,
+                    _ => return Err(Invalid::new("to", "give exactly one of `to` and `factor`")),
+                }
+                if d.shape == DriftShape::Exponential && d.to.is_some_and(|v| v <= 0.0) {
+                    return Err(Invalid::new(
+                        "to",
+                        "an exponential drift needs a positive end value",
+                    ));
+                }
+                Ok(())
+            })()
+            .map_err(|e| e.prefixed(&key))?;
+            let overlaps = self.drift[..i]
+                .iter()
+                .any(|o| o.key == d.key && o.to_s > d.from_s && d.to_s > o.from_s);
+            if overlaps {
+                return Err(Invalid::new(
+                    format!("{key}.from_s"),
+                    format!("overlaps an earlier drift of `{}`", d.key),
+                ));
+            }
+        }
         self.sensors.validate().map_err(|e| e.prefixed("sensors"))?;
         self.force_sensor
             .validate()
@@ -136,6 +357,8 @@ impl Validate for RigConfig {
 pub struct EmulatedRig {
     model: HydraulicModel,
     cfg: RigConfig,
+    /// The true parameters at the start (the drifts start from them).
+    truth_start: HydraulicParams,
     state: HydraulicState,
     t_s: f64,
     ps_nominal_pa: f64,
@@ -160,8 +383,8 @@ impl EmulatedRig {
         scenario: &Scenario,
         seed: u64,
     ) -> Self {
-        let truth = cfg.offsets.apply(nominal);
-        let model = HydraulicModel::with_options(truth, opts);
+        let truth = cfg.true_params(nominal);
+        let model = HydraulicModel::with_options(truth.clone(), opts);
         let x0 = scenario
             .initial
             .x_m
@@ -171,6 +394,7 @@ impl EmulatedRig {
             ps_nominal_pa: model.params().supply.ps_pa,
             model,
             cfg,
+            truth_start: truth,
             state,
             t_s: 0.0,
             supply: scenario.supply.clone(),
@@ -183,7 +407,12 @@ impl EmulatedRig {
         }
     }
 
-    /// The true model (true parameters).
+    /// The rig's configuration.
+    pub fn config(&self) -> &RigConfig {
+        &self.cfg
+    }
+
+    /// The true model (true parameters now).
     pub fn model(&self) -> &HydraulicModel {
         &self.model
     }
@@ -249,6 +478,17 @@ impl Plant for EmulatedRig {
             (0.0, true)
         };
         self.applied_u_v = u;
+        if !self.cfg.drift.is_empty() {
+            let (start, drifts, t_s) = (&self.truth_start, &self.cfg.drift, self.t_s);
+            self.model.update_params(|p| {
+                for d in drifts {
+                    if let (Some(v), Some(v0)) = (p.get_mut(&d.key), start.get(&d.key)) {
+                        *v = v0;
+                    }
+                }
+                apply_drifts(drifts, p, t_s);
+            });
+        }
         let inp = self.inputs(u);
         self.model
             .advance(&mut self.state, &inp, &self.contact, dt_s);
@@ -290,5 +530,207 @@ impl Plant for EmulatedRig {
             ps_pa: inp.ps_pa,
             load_mass_kg: inp.load_mass_kg,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hydraulics::PARAM_KEYS;
+    use teleop_common::config::parse_toml;
+
+    fn rig(text: &str) -> Result<RigConfig, ConfigError> {
+        let cfg: RigConfig = parse_toml(text, "rig.toml")?;
+        cfg.check_against(&HydraulicParams::default())
+            .map_err(|inv| ConfigError::Invalid {
+                origin: "rig.toml".into(),
+                key: inv.key,
+                reason: inv.reason,
+            })?;
+        Ok(cfg)
+    }
+
+    #[test]
+    fn legacy_offsets_files_keep_their_meaning() {
+        let nominal = HydraulicParams::default();
+        let cfg = rig("[offsets]\ncs = 0.1\nleakage = 1.0\n").unwrap();
+        let p = cfg.true_params(&nominal);
+        assert_eq!(
+            p.valve.cs_m3_per_s_v_sqrt_pa,
+            nominal.valve.cs_m3_per_s_v_sqrt_pa * 1.1
+        );
+        assert_eq!(
+            p.leakage.l2_m3_per_s_pa,
+            nominal.leakage.l2_m3_per_s_pa * 2.0
+        );
+        // Keys not named in [offsets] keep their built-in offsets.
+        assert_eq!(
+            p.friction.fc_n,
+            nominal.friction.fc_n * (1.0 + ParamOffsets::default().fc)
+        );
+        // No file: the built-in offsets.
+        let built_in = RigConfig::default().true_params(&nominal);
+        assert_eq!(built_in, ParamOffsets::default().apply(&nominal));
+        assert_ne!(built_in, nominal);
+    }
+
+    #[test]
+    fn every_plant_key_can_be_set_or_offset() {
+        let nominal = HydraulicParams::default();
+        for key in PARAM_KEYS {
+            let v0 = nominal.get(key).unwrap();
+            // A true value 10 % above nominal (or 1.0 for a key whose nominal is 0).
+            let target = if v0 == 0.0 { 1.0e-13 } else { v0 * 1.1 };
+            let cfg = rig(&format!("[parameters]\n\"{key}\" = {target:e}\n")).unwrap();
+            let got = cfg.true_params(&nominal).get(key).unwrap();
+            assert_eq!(got, target, "{key}");
+            let cfg = rig(&format!("[relative]\n\"{key}\" = 0.1\n")).unwrap();
+            let got = cfg.true_params(&nominal).get(key).unwrap();
+            assert_eq!(got, v0 * 1.1, "{key}");
+            // No group offsets once [relative] or [parameters] is given: the other keys
+            // keep their nominal values.
+            let other = if *key == "friction.fc_n" {
+                "valve.gain"
+            } else {
+                "friction.fc_n"
+            };
+            assert_eq!(
+                cfg.true_params(&nominal).get(other),
+                nominal.get(other),
+                "{key}"
+            );
+        }
+    }
+
+    #[test]
+    fn sub_tables_dotted_and_quoted_keys_are_the_same() {
+        let a = rig("[relative.friction]\nfc_n = 0.2\n").unwrap();
+        let b = rig("[relative]\nfriction.fc_n = 0.2\n").unwrap();
+        let c = rig("[relative]\n\"friction.fc_n\" = 0.2\n").unwrap();
+        assert_eq!(a, b);
+        assert_eq!(b, c);
+        let whole = rig("[parameters]\n\"cylinder.mass_kg\" = 250\n").unwrap();
+        assert_eq!(
+            whole
+                .true_params(&HydraulicParams::default())
+                .cylinder
+                .mass_kg,
+            250.0
+        );
+    }
+
+    #[test]
+    fn bad_rig_files_are_refused_with_the_key() {
+        for (text, key) in [
+            (
+                "[relative]\n\"friction.fcn\" = 0.1\n",
+                "relative.friction.fcn",
+            ),
+            (
+                "[parameters]\n\"valves.gain\" = 0.1\n",
+                "parameters.valves.gain",
+            ),
+            (
+                "[relative]\n\"valve.gain\" = -0.95\n",
+                "relative.valve.gain",
+            ),
+            ("[relative]\n\"valve.gain\" = nan\n", "relative.valve.gain"),
+            (
+                "[parameters]\n\"cylinder.mass_kg\" = -3.0\n",
+                "cylinder.mass_kg",
+            ),
+            (
+                "[relative]\n\"valve.gain\" = 0.1\n[parameters]\n\"valve.gain\" = 1.0\n",
+                "relative.valve.gain",
+            ),
+            (
+                "[[drift]]\nkey = \"friction.kv\"\nfrom_s = 0.0\nto_s = 1.0\nfactor = 2.0\n",
+                "drift[0].key",
+            ),
+            (
+                "[[drift]]\nkey = \"friction.kv_n_s_per_m\"\nfrom_s = 2.0\nto_s = 1.0\nfactor = 2.0\n",
+                "drift[0].to_s",
+            ),
+            (
+                "[[drift]]\nkey = \"friction.kv_n_s_per_m\"\nfrom_s = 0.0\nto_s = 1.0\n",
+                "drift[0].to",
+            ),
+            (
+                "[[drift]]\nkey = \"friction.kv_n_s_per_m\"\nfrom_s = 0.0\nto_s = 1.0\nto = 1.0\nfactor = 2.0\n",
+                "drift[0].to",
+            ),
+            (
+                "[[drift]]\nkey = \"friction.kv_n_s_per_m\"\nfrom_s = 0.0\nto_s = 10.0\nfactor = 2.0\n\
+                 [[drift]]\nkey = \"friction.kv_n_s_per_m\"\nfrom_s = 5.0\nto_s = 20.0\nfactor = 2.0\n",
+                "drift[1].from_s",
+            ),
+            (
+                "[[drift]]\nkey = \"cylinder.mass_kg\"\nfrom_s = 0.0\nto_s = 10.0\nto = -5.0\n",
+                "cylinder.mass_kg",
+            ),
+        ] {
+            let err = rig(text).unwrap_err().to_string();
+            assert!(err.contains(&format!("`{key}`")), "{text}: {err}");
+        }
+        let err = rig("[relative]\n\"valve.gain\" = \"x\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("valve.gain"), "{err}");
+    }
+
+    #[test]
+    fn drifts_ramp_between_their_times_and_hold_after() {
+        let nominal = HydraulicParams::default();
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/rigs/warm-oil.toml"
+        ))
+        .unwrap();
+        let cfg = rig(&text).unwrap();
+        let start = cfg.true_params(&nominal);
+        let li0 = start.leakage.li_m3_per_s_pa;
+        let kv0 = start.friction.kv_n_s_per_m;
+        let at = |t| cfg.true_params_at(&nominal, t);
+        assert_eq!(at(0.0).leakage.li_m3_per_s_pa, li0);
+        // Exponential: half-way is the geometric mean.
+        let mid = at(30.0).leakage.li_m3_per_s_pa;
+        assert!((mid / (li0 * 2f64.sqrt()) - 1.0).abs() < 1e-12, "{mid}");
+        assert!((at(60.0).leakage.li_m3_per_s_pa / (2.0 * li0) - 1.0).abs() < 1e-12);
+        assert!((at(600.0).friction.kv_n_s_per_m / (0.7 * kv0) - 1.0).abs() < 1e-12);
+
+        // The rig's model follows the same values as it steps.
+        let scenario = Scenario::load("sine").unwrap();
+        let mut r = EmulatedRig::new(&nominal, cfg.clone(), ModelOptions::default(), &scenario, 1);
+        for _ in 0..30_000 {
+            r.step(0.0, 1e-3).unwrap();
+        }
+        let li = r.model().params().leakage.li_m3_per_s_pa;
+        let want = at(30.0 - 1e-3).leakage.li_m3_per_s_pa;
+        assert!((li / want - 1.0).abs() < 1e-9, "{li} vs {want}");
+
+        // Linear drifts in sequence: the second starts where the first ended.
+        let lin = rig(
+            "[[drift]]\nkey = \"cylinder.mass_kg\"\nfrom_s = 0.0\nto_s = 10.0\nto = 300.0\n\
+             [[drift]]\nkey = \"cylinder.mass_kg\"\nfrom_s = 20.0\nto_s = 30.0\nfactor = 0.5\n",
+        )
+        .unwrap();
+        let m = |t| lin.true_params_at(&nominal, t).cylinder.mass_kg;
+        assert_eq!(m(5.0), 0.5 * (nominal.cylinder.mass_kg + 300.0));
+        assert_eq!(m(15.0), 300.0);
+        assert_eq!(m(25.0), 225.0);
+        assert_eq!(m(40.0), 150.0);
+    }
+
+    #[test]
+    fn shipped_rig_files_load() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/rigs");
+        let mut n = 0;
+        for e in std::fs::read_dir(dir).unwrap() {
+            let path = e.unwrap().path();
+            RigConfig::load(Some(&path), &HydraulicParams::default())
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            n += 1;
+        }
+        assert!(n >= 2);
     }
 }

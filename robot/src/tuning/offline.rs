@@ -170,7 +170,7 @@ pub fn run_with_hook(
     let shadow = Shadow::new(nominal.clone(), cfg.filtration);
     let mut rig = EmulatedRig::new(
         &cfg.params,
-        cfg.rig,
+        cfg.rig.clone(),
         ModelOptions::default(),
         &cfg.scenario,
         cfg.seed,
@@ -337,7 +337,7 @@ pub fn record_window(
     let nominal = HydraulicModel::with_options(cfg.params.clone(), ModelOptions::default());
     let mut rig = EmulatedRig::new(
         &cfg.params,
-        cfg.rig,
+        cfg.rig.clone(),
         ModelOptions::default(),
         &cfg.scenario,
         cfg.seed,
