@@ -4,10 +4,12 @@
 //! - [`plant`]: the [`plant::Plant`] trait, the emulated rig, contact, sensors, scenarios.
 //! - [`control`]: the linear controller (pure).
 //! - [`sim`]: offline simulation in simulated time (`teleop-robot simulate`).
+//! - [`identify`]: identification of the shadow simulator from experiments (MCMC).
 //! - [`tuning`]: BF-PSO, PSO, BFO, cost and filtration, shadow simulator, intelligent switch.
 
 pub mod control;
 pub mod hydraulics;
+pub mod identify;
 pub mod plant;
 pub mod report;
 pub mod runtime;

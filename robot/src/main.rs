@@ -74,6 +74,28 @@ enum Command {
     /// load the station will carry, as root or with an rtprio limit (without SCHED_FIFO the
     /// figures include normal scheduling).
     CheckHost(CheckHostArgs),
+    /// Run the identification experiments (paper §3.1) on the emulated rig and write what its
+    /// sensors measured, one CSV per experiment: steps (no load), multisine (150 kg load) and
+    /// PRBS (supply at 60 %) for identification, and a chirp (75 kg, supply at 80 %) held out
+    /// for validation. The valve input rides on a weak position loop that keeps the piston in
+    /// the stroke. Columns: t_s,u_v,ps_pa,pt_pa,load_kg,x_m,p1_pa,p2_pa,us_v,force_n; the
+    /// header comments hold the rig's true parameters and drifts.
+    Experiment(identify_cli::ExperimentArgs),
+    /// Identify the plant's parameters from experiment data by MCMC (paper §3.2): bounded
+    /// log-uniform priors from the plant file's [ranges], Gaussian errors per channel (x, p1,
+    /// p2, us) with σ integrated out and each channel weighed by its residuals'
+    /// autocorrelation time, the MAP by Levenberg–Marquardt, then DRAM chains (or the
+    /// affine-invariant ensemble) started around it. Writes the posterior table (MAP, mean,
+    /// sd, 95 % interval, R-hat, ESS, autocorrelation time), the correlation matrix, trace,
+    /// pair and posterior-predictive plots, and the identified plant file (loadable by
+    /// --params/--shadow-params) once the chains have converged (R-hat ≤ 1.01, ESS ≥ 400).
+    /// Exits non-zero, naming the parameters, when they have not (without --force).
+    Identify(identify_cli::IdentifyArgs),
+    /// Read parameter vectors on stdin, one per line (values in the order of `identify
+    /// --list-params`, separated by commas or spaces), and print each one's log posterior
+    /// (up to a constant; `-inf` outside the priors) over the data, one per line. Bad lines
+    /// print `error: line N: ...` in their place and make the exit status non-zero.
+    Loglik(identify_cli::LoglikArgs),
 }
 
 /// Where the scenario, parameters and tuner settings come from.
@@ -258,6 +280,7 @@ struct SimulateArgs {
     rig: Option<PathBuf>,
 }
 
+mod identify_cli;
 mod tune;
 
 fn parse_gains(s: &str) -> Result<Gains, String> {
@@ -391,6 +414,9 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
         Command::Optimize(args) => tune::optimize(args),
         Command::Export(args) => export(args),
         Command::Report(args) => report(args),
+        Command::Experiment(args) => identify_cli::experiment(args),
+        Command::Identify(args) => identify_cli::identify(args),
+        Command::Loglik(args) => identify_cli::loglik(args),
     };
     done.map(|()| std::process::ExitCode::SUCCESS)
 }

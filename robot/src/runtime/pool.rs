@@ -1,5 +1,6 @@
 //! Parallel evaluation of independent shadow runs on scoped threads.
 
+use crate::identify::{ParallelMap, Replayed, Series};
 use crate::tuning::shadow::{BatchRunner, Evaluation};
 
 /// Splits a batch over `threads` scoped threads (the calling thread takes one share).
@@ -28,8 +29,9 @@ impl ThreadedRunner {
     }
 }
 
-impl BatchRunner for ThreadedRunner {
-    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync)) {
+impl ThreadedRunner {
+    /// Fills `out[i] = f(i)` for every i, the indices spread over the workers.
+    pub fn map_into<T: Send>(&self, out: &mut [T], f: &(dyn Fn(usize) -> T + Sync)) {
         let n = out.len();
         if self.threads == 1 || n < 2 {
             for (i, o) in out.iter_mut().enumerate() {
@@ -39,7 +41,7 @@ impl BatchRunner for ThreadedRunner {
         }
         // Interleaved assignment (i ≡ t mod threads) balances candidates that stop early.
         let threads = self.threads.min(n);
-        let mut shares: Vec<Vec<(usize, Evaluation)>> = Vec::with_capacity(threads);
+        let mut shares: Vec<Vec<(usize, T)>> = Vec::with_capacity(threads);
         std::thread::scope(|scope| {
             let handles: Vec<_> = (1..threads)
                 .map(|t| {
@@ -63,6 +65,21 @@ impl BatchRunner for ThreadedRunner {
         for (i, e) in shares.into_iter().flatten() {
             out[i] = e;
         }
+    }
+}
+
+impl BatchRunner for ThreadedRunner {
+    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync)) {
+        self.map_into(out, f);
+    }
+}
+
+impl ParallelMap for ThreadedRunner {
+    fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync)) {
+        self.map_into(out, f);
+    }
+    fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync)) {
+        self.map_into(out, f);
     }
 }
 

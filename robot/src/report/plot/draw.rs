@@ -301,6 +301,32 @@ pub(super) fn render(path: &Path, panels: &[Panel]) -> Result<(), ReportError> {
     Ok(())
 }
 
+/// Draws `panels` onto a grid of `cols` columns of `cell_w × cell_h` pixels each, row by row.
+pub(super) fn render_grid(
+    path: &Path,
+    panels: &[Panel],
+    cols: usize,
+    cell_w: u32,
+    cell_h: u32,
+) -> Result<(), ReportError> {
+    let out = |message: String| ReportError::Output {
+        path: path.to_owned(),
+        message,
+    };
+    register_font().map_err(out)?;
+    let cols = cols.max(1);
+    let rows = panels.len().div_ceil(cols).max(1);
+    let root =
+        BitMapBackend::new(path, (cell_w * cols as u32, cell_h * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| out(e.to_string()))?;
+    let areas = root.split_evenly((rows, cols));
+    for (a, p) in areas.iter().zip(panels) {
+        draw_panel(a, p).map_err(out)?;
+    }
+    root.present().map_err(|e| out(e.to_string()))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,6 +9,7 @@ use teleop_common::msg::{LinkState, SafetyState, SwitchOutcome};
 use super::data::{ReportData, ReportError, is_change, percentile};
 
 mod draw;
+pub mod identify;
 
 use draw::{Kind, Panel, Series, render};
 

@@ -1,0 +1,280 @@
+//! The posterior's mode (MAP) by Levenberg–Marquardt on the weighted residuals, and the
+//! Laplace (Gauss–Newton) covariance there: the samplers' starting point and first proposal.
+//!
+//! Within the prior's box the log posterior is `Σ_c −(w_c·n_c/2)·ln SS_c(θ)`. Its stationary
+//! points are those of the weighted least squares `Σ_c (w_c·n_c/SS_c)·SS_c(θ)` with the
+//! weights held at the current SS_c (iteratively reweighted least squares), so each step is
+//! a Gauss–Newton step on the residuals scaled by `√(w_c·n_c/SS_c) = √w_c/σ̂_c`, damped as
+//! Marquardt (1963) with Nielsen's (1999) update of the damping, and kept in the box. The
+//! Jacobian is by forward differences in θ. The Gauss–Newton Hessian `JᵀJ` of the scaled
+//! residuals at the mode is the inverse of the Laplace covariance.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::posterior::Posterior;
+use super::replay::{self, N_CHANNELS};
+
+/// Settings of the fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitSettings {
+    /// Most Jacobian evaluations (iterations that improved).
+    pub max_iterations: usize,
+    /// Forward-difference step in θ (a relative step of the parameter).
+    pub fd_step: f64,
+    /// Stop when an accepted step improves the log posterior by less than this.
+    pub tol_log_post: f64,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        Self {
+            max_iterations: 400,
+            fd_step: 1e-5,
+            tol_log_post: 1e-3,
+        }
+    }
+}
+
+/// The fit's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fit {
+    /// The mode in θ.
+    pub theta: Vec<f64>,
+    /// The log posterior there.
+    pub log_post: f64,
+    /// The Laplace covariance of θ there (from the Gauss–Newton Hessian; regularised when
+    /// singular, see `singular`).
+    pub covariance: DMatrix<f64>,
+    /// Whether `JᵀJ` had to be regularised (some direction the data do not constrain).
+    pub singular: bool,
+    /// Accepted iterations.
+    pub iterations: usize,
+    /// Log-posterior evaluations spent (each replays every experiment).
+    pub evaluations: usize,
+}
+
+/// Residual vector of θ: every channel of every experiment, scaled by `scale[c]`; `None`
+/// when a replay diverges.
+fn residuals(post: &Posterior<'_>, theta: &[f64], scale: &[f64; N_CHANNELS]) -> Option<Vec<f64>> {
+    let params = post.params(theta);
+    let n: usize = post.data().iter().map(|d| d.len()).sum();
+    let mut out = Vec::with_capacity(n * N_CHANNELS);
+    for d in post.data() {
+        let model = replay::model_for(&params, d, post.substeps());
+        let ok = replay::replay(&model, d, |k, s| {
+            out.push(scale[0] * (s.x_m() - d.x_m[k]));
+            out.push(scale[1] * (s.p1_pa() - d.p1_pa[k]));
+            out.push(scale[2] * (s.p2_pa() - d.p2_pa[k]));
+            out.push(scale[3] * (s.us_v() - d.us_v[k]));
+        });
+        if !ok {
+            return None;
+        }
+    }
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// The per-channel scale √(w_c·n_c/SS_c) of residuals `r` (channel-interleaved) at weights `w`.
+fn scales(r: &[f64], w: &[f64; N_CHANNELS]) -> [f64; N_CHANNELS] {
+    let mut ss = [0.0; N_CHANNELS];
+    for chunk in r.chunks_exact(N_CHANNELS) {
+        for c in 0..N_CHANNELS {
+            ss[c] += chunk[c] * chunk[c];
+        }
+    }
+    let n = (r.len() / N_CHANNELS).max(1) as f64;
+    let mut s = [0.0; N_CHANNELS];
+    for c in 0..N_CHANNELS {
+        s[c] = (w[c] * n / ss[c].max(f64::MIN_POSITIVE)).sqrt();
+    }
+    s
+}
+
+/// The Jacobian of the scaled residuals at θ (one column per parameter, forward differences
+/// inward from the box's upper face), the columns replayed in one batch on the posterior's
+/// runner; the column of a diverged replay is zero.
+fn jacobian(
+    post: &Posterior<'_>,
+    theta: &[f64],
+    r0: &[f64],
+    scale: &[f64; N_CHANNELS],
+    step: f64,
+) -> DMatrix<f64> {
+    let d = theta.len();
+    let (_, hi) = post.bounds();
+    let steps: Vec<f64> = (0..d)
+        .map(|j| {
+            if theta[j] + step <= hi[j] {
+                step
+            } else {
+                -step
+            }
+        })
+        .collect();
+    let mut cols: Vec<Option<Vec<f64>>> = vec![None; d];
+    post.runner().map_vec(&mut cols, &|j| {
+        let mut t = theta.to_vec();
+        t[j] += steps[j];
+        residuals(post, &t, scale)
+    });
+    let m = r0.len();
+    let mut jac = DMatrix::<f64>::zeros(m, d);
+    for (j, col) in cols.into_iter().enumerate() {
+        if let Some(rj) = col {
+            for i in 0..m {
+                jac[(i, j)] = (rj[i] - r0[i]) / steps[j];
+            }
+        }
+    }
+    jac
+}
+
+/// Sums of squares per channel of channel-interleaved residuals.
+fn channel_ss(r: &[f64]) -> [f64; N_CHANNELS] {
+    let mut ss = [0.0; N_CHANNELS];
+    for chunk in r.chunks_exact(N_CHANNELS) {
+        for c in 0..N_CHANNELS {
+            ss[c] += chunk[c] * chunk[c];
+        }
+    }
+    ss
+}
+
+/// Finds the posterior's mode from `start` (clamped into the box); `None` when the model
+/// diverges at the start.
+pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> Option<Fit> {
+    let d = post.dim();
+    let (lo, hi) = post.bounds();
+    let clamp = |t: &mut [f64]| {
+        for j in 0..d {
+            t[j] = t[j].clamp(lo[j], hi[j]);
+        }
+    };
+    let w = post.weights();
+    let mut theta = start.to_vec();
+    clamp(&mut theta);
+    let mut raw = residuals(post, &theta, &[1.0; N_CHANNELS])?;
+    let mut evaluations = 1;
+    let mut lp = post.log_posterior_from_ss(&channel_ss(&raw));
+    let mut scale = scales(&raw, &w);
+    let mut r = raw.clone();
+    rescale(&mut r, &scale);
+    // Marquardt's damping, relative to diag(JᵀJ); Nielsen's update.
+    let mut mu = 1e-3;
+    let mut nu = 2.0;
+    let mut iterations = 0;
+    let mut jac = jacobian(post, &theta, &r, &scale, settings.fd_step);
+    evaluations += d;
+    while iterations < settings.max_iterations {
+        let rv = DVector::from_column_slice(&r);
+        let a = jac.transpose() * &jac;
+        let g = jac.transpose() * &rv;
+        let mut m = a.clone();
+        for j in 0..d {
+            m[(j, j)] += mu * a[(j, j)].max(1e-300);
+        }
+        let Some(chol) = m.cholesky() else {
+            mu *= nu;
+            nu *= 2.0;
+            continue;
+        };
+        let delta = chol.solve(&(-&g));
+        let mut cand: Vec<f64> = theta.iter().zip(delta.iter()).map(|(t, s)| t + s).collect();
+        clamp(&mut cand);
+        let step: DVector<f64> =
+            DVector::from_iterator(d, cand.iter().zip(&theta).map(|(c, t)| c - t));
+        let cand_raw = residuals(post, &cand, &[1.0; N_CHANNELS]);
+        evaluations += 1;
+        let accepted = cand_raw.and_then(|cr| {
+            let lp_new = post.log_posterior_from_ss(&channel_ss(&cr));
+            (lp_new.is_finite() && lp_new > lp).then_some((cr, lp_new))
+        });
+        match accepted {
+            Some((cr, lp_new)) => {
+                // Gain ratio: actual over predicted decrease of ½‖r‖² at the old scale.
+                let mut r_old_scale = cr.clone();
+                rescale(&mut r_old_scale, &scale);
+                let f_old = 0.5 * rv.norm_squared();
+                let f_new = 0.5 * r_old_scale.iter().map(|v| v * v).sum::<f64>();
+                let predicted = -(step.dot(&g)) - 0.5 * (step.transpose() * &a * &step)[(0, 0)];
+                let rho = if predicted > 0.0 {
+                    (f_old - f_new) / predicted
+                } else {
+                    0.0
+                };
+                mu *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                nu = 2.0;
+                let gain = lp_new - lp;
+                theta = cand;
+                lp = lp_new;
+                raw = cr;
+                scale = scales(&raw, &w);
+                r = raw.clone();
+                rescale(&mut r, &scale);
+                iterations += 1;
+                if gain < settings.tol_log_post {
+                    break;
+                }
+                jac = jacobian(post, &theta, &r, &scale, settings.fd_step);
+                evaluations += d;
+            }
+            None => {
+                mu *= nu;
+                nu *= 2.0;
+                if mu > 1e12 {
+                    break;
+                }
+            }
+        }
+    }
+    // The Laplace covariance at the mode from a fresh Jacobian.
+    let jac = jacobian(post, &theta, &r, &scale, settings.fd_step);
+    evaluations += d;
+    let h = jac.transpose() * &jac;
+    let (covariance, singular) = invert_spd(&h, lo, hi);
+    Some(Fit {
+        theta,
+        log_post: lp,
+        covariance,
+        singular,
+        iterations,
+        evaluations,
+    })
+}
+
+fn rescale(r: &mut [f64], scale: &[f64; N_CHANNELS]) {
+    for chunk in r.chunks_exact_mut(N_CHANNELS) {
+        for c in 0..N_CHANNELS {
+            chunk[c] *= scale[c];
+        }
+    }
+}
+
+/// The inverse of a symmetric positive semi-definite `h`, regularised by a ridge of the
+/// prior's precision (a uniform prior of width w has variance w²/12) where `h` is singular:
+/// returns it and whether the ridge was needed.
+fn invert_spd(h: &DMatrix<f64>, lo: &[f64], hi: &[f64]) -> (DMatrix<f64>, bool) {
+    let d = h.nrows();
+    if let Some(c) = h.clone().cholesky() {
+        let inv = c.inverse();
+        if inv.iter().all(|v| v.is_finite()) {
+            return (inv, false);
+        }
+    }
+    let mut m = h.clone();
+    for j in 0..d {
+        let w = hi[j] - lo[j];
+        m[(j, j)] += 12.0 / (w * w);
+    }
+    match m.cholesky() {
+        Some(c) => (c.inverse(), true),
+        None => {
+            let mut diag = DMatrix::<f64>::zeros(d, d);
+            for j in 0..d {
+                let w = hi[j] - lo[j];
+                diag[(j, j)] = w * w / 12.0;
+            }
+            (diag, true)
+        }
+    }
+}

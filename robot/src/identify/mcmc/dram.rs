@@ -1,0 +1,1118 @@
+//! Delayed-rejection adaptive Metropolis (DRAM) with several chains advanced
+//! in lockstep.
+//!
+//! The method is that of Haario, Laine, Mira & Saksman (2006), "DRAM:
+//! Efficient adaptive MCMC", Statistics and Computing 16:339–354, as in
+//! Laine's mcmcstat and its Python port pymcmcstat:
+//!
+//! - **Adaptive Metropolis** (Haario, Saksman & Tamminen 2001, Bernoulli
+//!   7:223–242). The stage-1 proposal is N(x, C) with
+//!   C = s_d · Cov + s_d · ε · I and s_d = 2.4²/d. Before `adapt_start`
+//!   iterations C = s_d · Σ₀ with Σ₀ the caller's initial covariance. From
+//!   iteration `adapt_start` on, C is refreshed every `adapt_interval`
+//!   iterations from the running mean and covariance of all stored draws
+//!   (those before `adapt_start` included), updated recursively after
+//!   every iteration. All chains share one
+//!   proposal estimated from their pooled draws (inter-chain adaptation in
+//!   the sense of Craiu, Rosenthal & Yang 2009).
+//! - **Two-stage delayed rejection** (Tierney & Mira 1999; Mira 2001). After
+//!   a stage-1 rejection of y₁ the chain proposes y₂ ~ N(x, γ C) with
+//!   γ = `dr_scale` and accepts it with
+//!
+//!   α₂ = min(1, [π(y₂) q₁(y₂, y₁) (1 − α₁(y₂, y₁))] / [π(x) q₁(x, y₁) (1 − α₁(x, y₁))]),
+//!
+//!   where α₁(a, b) = min(1, π(b)/π(a)) and q₁(a, b) is the stage-1 proposal
+//!   density of b from a. The stage-2 densities cancel because N(x, γC) is
+//!   symmetric in x and y₂; the q₁ ratio does not, and it is the `qfun` term
+//!   of mcmcstat's `alphafun`.
+//!
+//! Every iteration evaluates the stage-1 proposals of all chains in one
+//! [`LogDensity::log_density_batch`] call and the stage-2 proposals of the
+//! chains rejected at stage 1 in a second call. Chain `c` draws its random
+//! numbers from its own ChaCha8 stream `c` of the seed, in the fixed order
+//! stage-1 normals, stage-1 uniform, stage-2 normals, stage-2 uniform.
+
+use super::{
+    Draws, LogDensity, McmcError, Progress, check_target_dim, cholesky_factor, correlated_step,
+    diagnostics, evaluate_batch, evaluate_starts, fill_standard_normal, report_progress,
+    seeded_rng, validate_starts,
+};
+use nalgebra::{DMatrix, DVector};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// Minimum number of chains of a [`MultiDram`]; Vehtari et al. (2021)
+/// recommend at least four chains for R-hat.
+pub const MIN_CHAINS: usize = 4;
+
+/// Smallest jitter tried, relative to the mean diagonal of the proposal covariance.
+const FIRST_JITTER: f64 = 1e-12;
+
+/// Factor between successive jitter attempts.
+const JITTER_GROWTH: f64 = 10.0;
+
+/// Settings of a [`MultiDram`] run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DramConfig {
+    /// The proposal is refreshed after iteration t (counted from one over
+    /// all calls to `run`) whenever t ≥ `adapt_start` and t − `adapt_start`
+    /// is a multiple of `adapt_interval`; before the first refresh it is
+    /// s_d times the initial covariance.
+    pub adapt_start: usize,
+    /// Iterations between refreshes of the adapted proposal; at least one.
+    pub adapt_interval: usize,
+    /// The regularisation ε of C = s_d · Cov + s_d · ε · I, in squared
+    /// parameter units; finite and non-negative. It should be small against
+    /// the smallest posterior variance, which is easiest when the parameters
+    /// are scaled to comparable magnitudes.
+    pub regularisation: f64,
+    /// Whether a stage-1 rejection is followed by a second, smaller proposal.
+    pub delayed_rejection: bool,
+    /// Factor γ of the stage-2 proposal covariance γ C; finite and positive.
+    /// The default 1/25 is mcmcstat's and pymcmcstat's, whose `drscale = 5`
+    /// divides the Cholesky factor, and so the covariance by 25.
+    pub dr_scale: f64,
+    /// The progress callback runs every `progress_every` iterations and after
+    /// the last one; at least one.
+    pub progress_every: usize,
+}
+
+impl Default for DramConfig {
+    fn default() -> Self {
+        Self {
+            adapt_start: 500,
+            adapt_interval: 100,
+            regularisation: 1e-10,
+            delayed_rejection: true,
+            dr_scale: 1.0 / 25.0,
+            progress_every: 500,
+        }
+    }
+}
+
+impl DramConfig {
+    fn validate(&self) -> Result<(), McmcError> {
+        if self.adapt_interval == 0 {
+            return Err(McmcError::InvalidArgument(
+                "adapt_interval must be at least one",
+            ));
+        }
+        if !(self.regularisation.is_finite() && self.regularisation >= 0.0) {
+            return Err(McmcError::InvalidArgument(
+                "regularisation must be finite and non-negative",
+            ));
+        }
+        if !(self.dr_scale.is_finite() && self.dr_scale > 0.0) {
+            return Err(McmcError::InvalidArgument(
+                "dr_scale must be finite and positive",
+            ));
+        }
+        if self.progress_every == 0 {
+            return Err(McmcError::InvalidArgument(
+                "progress_every must be at least one",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Several DRAM chains that share one adapted proposal and advance in
+/// lockstep, so that each proposal stage of all chains is one batch.
+///
+/// [`MultiDram::run`] may be called repeatedly; a run of `a` iterations
+/// followed by one of `b` gives the same draws as a single run of `a + b`.
+#[derive(Debug, Clone)]
+pub struct MultiDram {
+    config: DramConfig,
+    dim: usize,
+    /// s_d = 2.4² / d.
+    scale_factor: f64,
+    states: Vec<Vec<f64>>,
+    /// Log densities of `states`; `None` until the first `run` evaluates the starts.
+    state_log_densities: Option<Vec<f64>>,
+    rngs: Vec<ChaCha8Rng>,
+    proposal_covariance: DMatrix<f64>,
+    proposal_factor: DMatrix<f64>,
+    moments: RunningMoments,
+    draws: Draws,
+    draw_log_densities: Vec<Vec<f64>>,
+    iterations: usize,
+    stage1_accepted: Vec<usize>,
+    stage2_proposed: Vec<usize>,
+    stage2_accepted: Vec<usize>,
+    jittered_adaptations: usize,
+    skipped_adaptations: usize,
+    scratch: Scratch,
+}
+
+/// Buffers reused by every iteration.
+#[derive(Debug, Clone)]
+struct Scratch {
+    stage1_normals: Vec<Vec<f64>>,
+    stage1_proposals: Vec<Vec<f64>>,
+    stage1_log_densities: Vec<f64>,
+    stage1_accept: Vec<bool>,
+    stage2_normals: Vec<Vec<f64>>,
+    stage2_proposals: Vec<Vec<f64>>,
+    stage2_log_densities: Vec<f64>,
+    stage2_chains: Vec<usize>,
+}
+
+impl MultiDram {
+    /// Sets up `starts.len()` chains (at least [`MIN_CHAINS`]) at the given
+    /// starting points.
+    ///
+    /// `initial_cov` is an estimate of the posterior covariance, for example
+    /// the Laplace covariance of [`super::map::laplace_approximation`]; the
+    /// proposal before adaptation is s_d · `initial_cov`, the same scaling
+    /// that the adapted proposal applies to the sample covariance. It must
+    /// be finite, symmetric and positive definite. The starts are evaluated
+    /// by the first call to [`MultiDram::run`].
+    pub fn new(
+        config: DramConfig,
+        starts: Vec<Vec<f64>>,
+        initial_cov: DMatrix<f64>,
+        seed: u64,
+    ) -> Result<Self, McmcError> {
+        config.validate()?;
+        if starts.len() < MIN_CHAINS {
+            return Err(McmcError::TooFewChains {
+                required: MIN_CHAINS,
+                found: starts.len(),
+            });
+        }
+        let dim = validate_starts(&starts)?;
+        if initial_cov.nrows() != dim || initial_cov.ncols() != dim {
+            return Err(McmcError::DimensionMismatch {
+                context: "initial covariance",
+                expected: dim,
+                found: initial_cov.nrows().max(initial_cov.ncols()),
+            });
+        }
+        let scale_factor = 2.4 * 2.4 / dim as f64;
+        let proposal_covariance = initial_cov * scale_factor;
+        let proposal_factor = cholesky_factor(&proposal_covariance, "the initial covariance")?;
+        let n_chains = starts.len();
+        let rngs = (0..n_chains)
+            .map(|chain| seeded_rng(seed, chain as u64))
+            .collect();
+        let per_chain_vectors = vec![vec![0.0; dim]; n_chains];
+        Ok(Self {
+            config,
+            dim,
+            scale_factor,
+            states: starts,
+            state_log_densities: None,
+            rngs,
+            proposal_covariance,
+            proposal_factor,
+            moments: RunningMoments::new(dim),
+            draws: Draws::empty(dim, n_chains),
+            draw_log_densities: vec![Vec::new(); n_chains],
+            iterations: 0,
+            stage1_accepted: vec![0; n_chains],
+            stage2_proposed: vec![0; n_chains],
+            stage2_accepted: vec![0; n_chains],
+            jittered_adaptations: 0,
+            skipped_adaptations: 0,
+            scratch: Scratch {
+                stage1_normals: per_chain_vectors.clone(),
+                stage1_proposals: per_chain_vectors.clone(),
+                stage1_log_densities: vec![f64::NEG_INFINITY; n_chains],
+                stage1_accept: vec![false; n_chains],
+                stage2_normals: per_chain_vectors.clone(),
+                stage2_proposals: per_chain_vectors,
+                stage2_log_densities: vec![f64::NEG_INFINITY; n_chains],
+                stage2_chains: Vec::with_capacity(n_chains),
+            },
+        })
+    }
+
+    /// Advances every chain by `n_iter` iterations, storing one draw per
+    /// chain and iteration.
+    ///
+    /// The first call evaluates the starts and fails with
+    /// [`McmcError::StartOutsideSupport`] if one has a non-finite log
+    /// density. On an error the stored draws and current states are those
+    /// after the last complete iteration.
+    pub fn run<T: LogDensity + ?Sized>(
+        &mut self,
+        target: &T,
+        n_iter: usize,
+        mut progress: Option<&mut dyn FnMut(&Progress)>,
+    ) -> Result<(), McmcError> {
+        check_target_dim(target, self.dim)?;
+        let mut log_densities = match self.state_log_densities.take() {
+            Some(values) => values,
+            None => evaluate_starts(target, &self.states)?,
+        };
+        let mut outcome = Ok(());
+        for done in 1..=n_iter {
+            if let Err(error) = self.iterate(target, &mut log_densities) {
+                outcome = Err(error);
+                break;
+            }
+            report_progress(
+                &mut progress,
+                self.config.progress_every,
+                done,
+                n_iter,
+                || self.progress(done, n_iter),
+            );
+        }
+        self.state_log_densities = Some(log_densities);
+        outcome
+    }
+
+    /// One lockstep iteration of all chains.
+    fn iterate<T: LogDensity + ?Sized>(
+        &mut self,
+        target: &T,
+        log_densities: &mut [f64],
+    ) -> Result<(), McmcError> {
+        let scratch = &mut self.scratch;
+        for (chain, rng) in self.rngs.iter_mut().enumerate() {
+            fill_standard_normal(rng, &mut scratch.stage1_normals[chain]);
+            correlated_step(
+                &mut scratch.stage1_proposals[chain],
+                &self.states[chain],
+                &self.proposal_factor,
+                &scratch.stage1_normals[chain],
+                1.0,
+            );
+        }
+        evaluate_batch(
+            target,
+            &scratch.stage1_proposals,
+            &mut scratch.stage1_log_densities,
+        )?;
+
+        let stage2_step = self.config.dr_scale.sqrt();
+        scratch.stage2_chains.clear();
+        for (chain, rng) in self.rngs.iter_mut().enumerate() {
+            let log_ratio = scratch.stage1_log_densities[chain] - log_densities[chain];
+            let accept = rng.random::<f64>().ln() < log_ratio;
+            scratch.stage1_accept[chain] = accept;
+            if !accept && self.config.delayed_rejection {
+                let slot = scratch.stage2_chains.len();
+                fill_standard_normal(rng, &mut scratch.stage2_normals[chain]);
+                correlated_step(
+                    &mut scratch.stage2_proposals[slot],
+                    &self.states[chain],
+                    &self.proposal_factor,
+                    &scratch.stage2_normals[chain],
+                    stage2_step,
+                );
+                scratch.stage2_chains.push(chain);
+            }
+        }
+        let n_stage2 = scratch.stage2_chains.len();
+        if n_stage2 > 0 {
+            evaluate_batch(
+                target,
+                &scratch.stage2_proposals[..n_stage2],
+                &mut scratch.stage2_log_densities[..n_stage2],
+            )?;
+        }
+
+        for (chain, &accept) in scratch.stage1_accept.iter().enumerate() {
+            if accept {
+                std::mem::swap(
+                    &mut self.states[chain],
+                    &mut scratch.stage1_proposals[chain],
+                );
+                log_densities[chain] = scratch.stage1_log_densities[chain];
+                self.stage1_accepted[chain] += 1;
+            }
+        }
+        for (slot, &chain) in scratch.stage2_chains.iter().enumerate() {
+            self.stage2_proposed[chain] += 1;
+            let log_q1_ratio = stage1_log_density_ratio(
+                &scratch.stage1_normals[chain],
+                &scratch.stage2_normals[chain],
+                stage2_step,
+            );
+            let log_alpha = stage2_log_acceptance(
+                log_densities[chain],
+                scratch.stage1_log_densities[chain],
+                scratch.stage2_log_densities[slot],
+                log_q1_ratio,
+            );
+            if self.rngs[chain].random::<f64>().ln() < log_alpha {
+                std::mem::swap(&mut self.states[chain], &mut scratch.stage2_proposals[slot]);
+                log_densities[chain] = scratch.stage2_log_densities[slot];
+                self.stage2_accepted[chain] += 1;
+            }
+        }
+
+        self.draws.push(&self.states);
+        for ((stored, &value), state) in self
+            .draw_log_densities
+            .iter_mut()
+            .zip(log_densities.iter())
+            .zip(&self.states)
+        {
+            stored.push(value);
+            self.moments.push(state);
+        }
+        self.iterations += 1;
+        if self.iterations >= self.config.adapt_start
+            && (self.iterations - self.config.adapt_start)
+                .is_multiple_of(self.config.adapt_interval)
+        {
+            self.adapt();
+        }
+        Ok(())
+    }
+
+    /// Refreshes the stage-1 proposal from the pooled running covariance.
+    fn adapt(&mut self) {
+        let Some(covariance) = self.moments.covariance() else {
+            return;
+        };
+        let mut proposal = covariance * self.scale_factor;
+        for i in 0..self.dim {
+            proposal[(i, i)] += self.scale_factor * self.config.regularisation;
+        }
+        match cholesky_with_jitter(proposal) {
+            Some(factorised) => {
+                if factorised.jittered {
+                    self.jittered_adaptations += 1;
+                }
+                self.proposal_covariance = factorised.matrix;
+                self.proposal_factor = factorised.factor;
+            }
+            None => self.skipped_adaptations += 1,
+        }
+    }
+
+    fn progress(&self, iterations_done: usize, iterations_total: usize) -> Progress {
+        Progress {
+            iterations_done,
+            iterations_total,
+            iterations_overall: self.iterations,
+            acceptance_rate: self.acceptance_rate(),
+            max_split_rhat: diagnostics::progress_split_rhat(&self.draws),
+        }
+    }
+
+    /// The configuration the sampler was built with.
+    pub fn config(&self) -> &DramConfig {
+        &self.config
+    }
+
+    /// Number of parameters.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of chains.
+    pub fn n_chains(&self) -> usize {
+        self.states.len()
+    }
+
+    /// Iterations completed, which equals the number of stored draws per chain.
+    pub fn iterations(&self) -> usize {
+        self.iterations
+    }
+
+    /// All stored draws.
+    pub fn samples(&self) -> &Draws {
+        &self.draws
+    }
+
+    /// The stored draws without the first `burn` of every chain.
+    pub fn samples_after(&self, burn: usize) -> Draws {
+        self.draws.after(burn)
+    }
+
+    /// Log density of every stored draw, per chain.
+    pub fn log_densities(&self) -> &[Vec<f64>] {
+        &self.draw_log_densities
+    }
+
+    /// Log densities of the stored draws without the first `burn` of every chain.
+    pub fn log_densities_after(&self, burn: usize) -> Vec<Vec<f64>> {
+        self.draw_log_densities
+            .iter()
+            .map(|chain| chain[burn.min(chain.len())..].to_vec())
+            .collect()
+    }
+
+    /// Current state of every chain.
+    pub fn current_states(&self) -> &[Vec<f64>] {
+        &self.states
+    }
+
+    /// Stage-1 acceptances per chain.
+    pub fn stage1_accepted(&self) -> &[usize] {
+        &self.stage1_accepted
+    }
+
+    /// Stage-2 proposals per chain (the stage-1 rejections when delayed
+    /// rejection is enabled).
+    pub fn stage2_proposed(&self) -> &[usize] {
+        &self.stage2_proposed
+    }
+
+    /// Stage-2 acceptances per chain.
+    pub fn stage2_accepted(&self) -> &[usize] {
+        &self.stage2_accepted
+    }
+
+    /// Fraction of chain-iterations that moved the chain at either stage;
+    /// zero before the first iteration.
+    pub fn acceptance_rate(&self) -> f64 {
+        let moves: usize =
+            self.stage1_accepted.iter().sum::<usize>() + self.stage2_accepted.iter().sum::<usize>();
+        let attempts = self.iterations * self.states.len();
+        if attempts == 0 {
+            0.0
+        } else {
+            moves as f64 / attempts as f64
+        }
+    }
+
+    /// Covariance C of the current stage-1 proposal; the stage-2 proposal
+    /// uses `dr_scale` · C.
+    pub fn proposal_covariance(&self) -> &DMatrix<f64> {
+        &self.proposal_covariance
+    }
+
+    /// Sample covariance (divisor n − 1) of all stored draws of all chains,
+    /// the estimate the adaptation uses; `None` before two draws exist.
+    pub fn running_covariance(&self) -> Option<DMatrix<f64>> {
+        self.moments.covariance()
+    }
+
+    /// Adaptations whose covariance needed added jitter on the diagonal to
+    /// become positive definite.
+    pub fn jittered_adaptations(&self) -> usize {
+        self.jittered_adaptations
+    }
+
+    /// Adaptations that kept the previous proposal because the pooled
+    /// covariance was zero, non-finite, or not made positive definite by
+    /// jitter up to its own mean diagonal.
+    pub fn skipped_adaptations(&self) -> usize {
+        self.skipped_adaptations
+    }
+}
+
+/// Running mean and scatter matrix of a stream of points (Welford's update).
+#[derive(Debug, Clone)]
+struct RunningMoments {
+    count: usize,
+    mean: DVector<f64>,
+    /// Σ (x − mean)(x − mean)ᵀ over the points seen.
+    scatter: DMatrix<f64>,
+}
+
+impl RunningMoments {
+    fn new(dim: usize) -> Self {
+        Self {
+            count: 0,
+            mean: DVector::zeros(dim),
+            scatter: DMatrix::zeros(dim, dim),
+        }
+    }
+
+    fn push(&mut self, point: &[f64]) {
+        self.count += 1;
+        let n = self.count as f64;
+        let delta = DVector::from_column_slice(point) - &self.mean;
+        // M₂ ← M₂ + (n − 1)/n · δδᵀ with δ the deviation from the old mean;
+        // the rank-one update keeps the matrix exactly symmetric.
+        self.scatter.ger((n - 1.0) / n, &delta, &delta, 1.0);
+        self.mean.axpy(1.0 / n, &delta, 1.0);
+    }
+
+    fn covariance(&self) -> Option<DMatrix<f64>> {
+        (self.count >= 2).then(|| &self.scatter / (self.count as f64 - 1.0))
+    }
+}
+
+/// A positive-definite matrix and its lower Cholesky factor.
+#[derive(Debug)]
+struct Factorised {
+    matrix: DMatrix<f64>,
+    factor: DMatrix<f64>,
+    jittered: bool,
+}
+
+/// Cholesky factor of `matrix`, adding τ·I with τ = 10⁻¹², 10⁻¹¹, … up to
+/// 1 times the mean diagonal when the plain factorisation fails. `None` if
+/// the matrix is not finite, has a non-positive mean diagonal, or stays
+/// indefinite.
+fn cholesky_with_jitter(matrix: DMatrix<f64>) -> Option<Factorised> {
+    if matrix.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    if let Some(cholesky) = nalgebra::Cholesky::new(matrix.clone()) {
+        return Some(Factorised {
+            factor: cholesky.l(),
+            matrix,
+            jittered: false,
+        });
+    }
+    let dim = matrix.nrows();
+    let mean_diagonal = matrix.trace() / dim as f64;
+    if mean_diagonal <= 0.0 {
+        return None;
+    }
+    let mut jitter = FIRST_JITTER * mean_diagonal;
+    while jitter <= mean_diagonal {
+        let mut jittered = matrix.clone();
+        for i in 0..dim {
+            jittered[(i, i)] += jitter;
+        }
+        if let Some(cholesky) = nalgebra::Cholesky::new(jittered.clone()) {
+            return Some(Factorised {
+                factor: cholesky.l(),
+                matrix: jittered,
+                jittered: true,
+            });
+        }
+        jitter *= JITTER_GROWTH;
+    }
+    None
+}
+
+/// ln q₁(y₂, y₁) − ln q₁(x, y₁) for y₁ = x + L z₁ and y₂ = x + s L z₂ with
+/// q₁ = N(·, L Lᵀ): since L⁻¹(y₁ − y₂) = z₁ − s z₂ and L⁻¹(y₁ − x) = z₁,
+/// the ratio is −½ (‖z₁ − s z₂‖² − ‖z₁‖²) and needs no triangular solve.
+fn stage1_log_density_ratio(stage1_normals: &[f64], stage2_normals: &[f64], step: f64) -> f64 {
+    let (from_y2, from_x) = stage1_normals.iter().zip(stage2_normals).fold(
+        (0.0, 0.0),
+        |(from_y2, from_x), (&z1, &z2)| {
+            let offset = z1 - step * z2;
+            (from_y2 + offset * offset, from_x + z1 * z1)
+        },
+    );
+    -0.5 * (from_y2 - from_x)
+}
+
+/// ln α₂ of two-stage delayed rejection with a stage-2 proposal symmetric in
+/// x and y₂:
+///
+/// ln α₂ = min(0, ln π(y₂) − ln π(x) + `log_q1_ratio`
+///               + ln(1 − α₁(y₂, y₁)) − ln(1 − α₁(x, y₁)))
+///
+/// with α₁(a, b) = min(1, π(b)/π(a)) and `log_q1_ratio` =
+/// ln q₁(y₂, y₁) − ln q₁(x, y₁). Requires ln π(x) finite and y₁ rejected
+/// from x, so that α₁(x, y₁) < 1.
+fn stage2_log_acceptance(log_x: f64, log_y1: f64, log_y2: f64, log_q1_ratio: f64) -> f64 {
+    if log_y2 == f64::NEG_INFINITY {
+        return f64::NEG_INFINITY;
+    }
+    let log_not_alpha1_from_y2 = ln_one_minus_exp((log_y1 - log_y2).min(0.0));
+    let log_not_alpha1_from_x = ln_one_minus_exp((log_y1 - log_x).min(0.0));
+    (log_y2 - log_x + log_q1_ratio + log_not_alpha1_from_y2 - log_not_alpha1_from_x).min(0.0)
+}
+
+/// ln(1 − eᵃ) for a ≤ 0, accurate near both ends (Mächler 2012); −∞ at a = 0.
+fn ln_one_minus_exp(a: f64) -> f64 {
+    if a > -std::f64::consts::LN_2 {
+        (-a.exp_m1()).ln()
+    } else {
+        (-a.exp()).ln_1p()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+    use crate::identify::mcmc::test_support::{BatchRecorder, GaussianTarget};
+    use rand::Rng;
+    use rand_distr::StandardNormal;
+
+    fn standard_starts(count: usize, dim: usize) -> Vec<Vec<f64>> {
+        (0..count)
+            .map(|c| (0..dim).map(|i| 0.1 * (c + i) as f64 - 0.2).collect())
+            .collect()
+    }
+
+    fn gaussian_2d() -> GaussianTarget {
+        GaussianTarget::new(
+            vec![1.0, -2.0],
+            DMatrix::from_row_slice(2, 2, &[1.0, 0.6, 0.6, 2.0]),
+        )
+    }
+
+    fn log_gaussian_density(point: &[f64], centre: &[f64], variance: f64) -> f64 {
+        -0.5 * point
+            .iter()
+            .zip(centre)
+            .map(|(p, c)| (p - c).powi(2))
+            .sum::<f64>()
+            / variance
+    }
+
+    /// Checks the detailed-balance identity of the two-stage kernel for
+    /// random triples (x, y₁, y₂) of a 2-d Gaussian target with isotropic
+    /// proposals, using `log_alpha2` as the stage-2 rule. The stage-2
+    /// proposal density is symmetric in x and y₂, so it cancels from both
+    /// sides. Returns the largest absolute difference between the two sides
+    /// on the log scale.
+    fn worst_detailed_balance_error(log_alpha2: impl Fn(f64, f64, f64, f64) -> f64) -> f64 {
+        let target = gaussian_2d();
+        let mut rng = crate::identify::mcmc::seeded_rng(99, 0);
+        let stage1_variance = 4.0;
+        let mut worst: f64 = 0.0;
+        let mut checked = 0;
+        while checked < 2000 {
+            let mut point = || -> Vec<f64> {
+                (0..2)
+                    .map(|_| 3.0 * rng.sample::<f64, _>(StandardNormal))
+                    .collect()
+            };
+            let (x, y1, y2) = (point(), point(), point());
+            let (lx, ly1, ly2) = (
+                target.log_density(&x),
+                target.log_density(&y1),
+                target.log_density(&y2),
+            );
+            // The forward path needs y₁ rejectable from x and the reverse
+            // path needs it rejectable from y₂.
+            if ly1 >= lx || ly1 >= ly2 {
+                continue;
+            }
+            checked += 1;
+            let q1 = |from: &[f64], to: &[f64]| log_gaussian_density(to, from, stage1_variance);
+            let forward_q1_ratio = q1(&y2, &y1) - q1(&x, &y1);
+            let reverse_q1_ratio = q1(&x, &y1) - q1(&y2, &y1);
+            let log_not_alpha1 = |from: f64, to: f64| ln_one_minus_exp((to - from).min(0.0));
+            // π(x) q₁(x,y₁) (1 − α₁(x,y₁)) q₂(x,y₂) α₂(x,y₁,y₂) with the
+            // symmetric q₂ dropped from both sides.
+            let forward = lx
+                + q1(&x, &y1)
+                + log_not_alpha1(lx, ly1)
+                + log_alpha2(lx, ly1, ly2, forward_q1_ratio);
+            let reverse = ly2
+                + q1(&y2, &y1)
+                + log_not_alpha1(ly2, ly1)
+                + log_alpha2(ly2, ly1, lx, reverse_q1_ratio);
+            worst = worst.max((forward - reverse).abs());
+        }
+        worst
+    }
+
+    #[test]
+    fn stage2_acceptance_satisfies_detailed_balance() {
+        let worst = worst_detailed_balance_error(stage2_log_acceptance);
+        assert!(worst < 1e-9, "detailed balance violated by {worst}");
+    }
+
+    #[test]
+    fn stage2_acceptance_without_q1_ratio_violates_detailed_balance() {
+        // The same check applied to the rule without the q₁ ratio (a common
+        // mistake) must fail, which shows that the check has power.
+        let without_q1 =
+            |lx: f64, ly1: f64, ly2: f64, _ratio: f64| stage2_log_acceptance(lx, ly1, ly2, 0.0);
+        let worst = worst_detailed_balance_error(without_q1);
+        assert!(worst > 0.1, "the q1-free rule passed with error {worst}");
+    }
+
+    #[test]
+    fn stage1_ratio_matches_direct_gaussian_densities() {
+        let factor = DMatrix::from_row_slice(2, 2, &[1.5, 0.0, 0.4, 0.7]);
+        let covariance = &factor * factor.transpose();
+        let precision = covariance.clone().try_inverse().unwrap();
+        let x = [0.3, -1.0];
+        let z1 = [0.8, -1.3];
+        let z2 = [-0.4, 0.9];
+        let step = 0.2;
+        let mut y1 = vec![0.0; 2];
+        let mut y2 = vec![0.0; 2];
+        correlated_step(&mut y1, &x, &factor, &z1, 1.0);
+        correlated_step(&mut y2, &x, &factor, &z2, step);
+        let log_q = |from: &[f64], to: &[f64]| {
+            let d = DVector::from_iterator(2, to.iter().zip(from).map(|(t, f)| t - f));
+            -0.5 * (d.transpose() * &precision * &d)[(0, 0)]
+        };
+        let expected = log_q(&y2, &y1) - log_q(&x, &y1);
+        let value = stage1_log_density_ratio(&z1, &z2, step);
+        assert!((value - expected).abs() < 1e-12, "{value} vs {expected}");
+    }
+
+    #[test]
+    fn ln_one_minus_exp_is_accurate_at_both_ends() {
+        assert_eq!(ln_one_minus_exp(0.0), f64::NEG_INFINITY);
+        assert_eq!(ln_one_minus_exp(f64::NEG_INFINITY), 0.0);
+        assert!((ln_one_minus_exp(-1e-20) - (1e-20f64).ln()).abs() < 1e-12);
+        assert!((ln_one_minus_exp(-50.0) + (-50.0f64).exp()).abs() < 1e-30);
+        assert!((ln_one_minus_exp(-1.0) - (1.0 - (-1.0f64).exp()).ln()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn cholesky_with_jitter_repairs_singular_and_rejects_hopeless_matrices() {
+        let singular = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]);
+        let repaired = cholesky_with_jitter(singular.clone()).unwrap();
+        assert!(repaired.jittered);
+        assert!((&repaired.factor * repaired.factor.transpose() - &repaired.matrix).amax() < 1e-12);
+        assert!((&repaired.matrix - &singular).amax() <= 1.0);
+        let definite = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 1.0]);
+        assert!(!cholesky_with_jitter(definite).unwrap().jittered);
+        assert!(cholesky_with_jitter(DMatrix::zeros(2, 2)).is_none());
+        let negative = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, -5.0]);
+        assert!(cholesky_with_jitter(negative).is_none());
+        let mut with_nan = DMatrix::identity(2, 2);
+        with_nan[(0, 1)] = f64::NAN;
+        assert!(cholesky_with_jitter(with_nan).is_none());
+    }
+
+    #[test]
+    fn running_moments_match_two_pass_estimates() {
+        let points = [[1.0, 2.0], [3.0, -1.0], [0.5, 0.5], [2.0, 4.0], [-1.0, 0.0]];
+        let mut moments = RunningMoments::new(2);
+        for p in &points {
+            moments.push(p);
+        }
+        let n = points.len() as f64;
+        let mean: Vec<f64> = (0..2)
+            .map(|j| points.iter().map(|p| p[j]).sum::<f64>() / n)
+            .collect();
+        let covariance = moments.covariance().unwrap();
+        for i in 0..2 {
+            for j in 0..2 {
+                let expected = points
+                    .iter()
+                    .map(|p| (p[i] - mean[i]) * (p[j] - mean[j]))
+                    .sum::<f64>()
+                    / (n - 1.0);
+                assert!((covariance[(i, j)] - expected).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_gives_identical_draws_and_other_seed_differs() {
+        let target = gaussian_2d();
+        let cov = DMatrix::identity(2, 2);
+        let config = DramConfig {
+            adapt_start: 50,
+            adapt_interval: 20,
+            ..DramConfig::default()
+        };
+        let run = |seed: u64| {
+            let mut sampler =
+                MultiDram::new(config.clone(), standard_starts(4, 2), cov.clone(), seed).unwrap();
+            sampler.run(&target, 400, None).unwrap();
+            sampler
+        };
+        let first = run(7);
+        let second = run(7);
+        let other = run(8);
+        let bits = |s: &MultiDram| -> Vec<u64> {
+            s.samples()
+                .to_nested()
+                .iter()
+                .flatten()
+                .flatten()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        assert_eq!(bits(&first), bits(&second));
+        assert_eq!(first.log_densities(), second.log_densities());
+        assert_eq!(first.stage1_accepted(), second.stage1_accepted());
+        assert_ne!(bits(&first), bits(&other));
+    }
+
+    #[test]
+    fn running_in_blocks_equals_one_run() {
+        let target = gaussian_2d();
+        let config = DramConfig {
+            adapt_start: 30,
+            adapt_interval: 7,
+            ..DramConfig::default()
+        };
+        let make = || {
+            MultiDram::new(
+                config.clone(),
+                standard_starts(4, 2),
+                DMatrix::identity(2, 2),
+                3,
+            )
+            .unwrap()
+        };
+        let mut whole = make();
+        whole.run(&target, 300, None).unwrap();
+        let mut blocks = make();
+        blocks.run(&target, 100, None).unwrap();
+        blocks.run(&target, 0, None).unwrap();
+        blocks.run(&target, 200, None).unwrap();
+        assert_eq!(whole.samples(), blocks.samples());
+        assert_eq!(whole.proposal_covariance(), blocks.proposal_covariance());
+        assert_eq!(blocks.iterations(), 300);
+        assert_eq!(blocks.samples().n_draws(), 300);
+    }
+
+    #[test]
+    fn stages_are_evaluated_as_one_batch_each() {
+        let recorder = BatchRecorder::new(gaussian_2d());
+        // A proposal far too wide forces many stage-2 proposals.
+        let mut sampler = MultiDram::new(
+            DramConfig {
+                adapt_start: 10_000,
+                ..DramConfig::default()
+            },
+            standard_starts(6, 2),
+            DMatrix::identity(2, 2) * 25.0,
+            1,
+        )
+        .unwrap();
+        sampler.run(&recorder, 0, None).unwrap();
+        assert_eq!(recorder.batch_sizes(), vec![6], "the starts form one batch");
+        let mut iterations_with_stage2 = 0;
+        for _ in 0..50 {
+            let calls_before = recorder.batch_sizes().len();
+            let stage2_before: usize = sampler.stage2_proposed().iter().sum();
+            sampler.run(&recorder, 1, None).unwrap();
+            let new_calls = recorder.batch_sizes()[calls_before..].to_vec();
+            let stage2_new = sampler.stage2_proposed().iter().sum::<usize>() - stage2_before;
+            if stage2_new == 0 {
+                assert_eq!(new_calls, vec![6]);
+            } else {
+                assert_eq!(new_calls, vec![6, stage2_new]);
+                iterations_with_stage2 += 1;
+            }
+        }
+        assert!(iterations_with_stage2 > 25, "expected many stage-2 batches");
+    }
+
+    #[test]
+    fn progress_is_reported_every_n_iterations_and_at_the_end() {
+        let target = gaussian_2d();
+        let mut sampler = MultiDram::new(
+            DramConfig {
+                progress_every: 250,
+                ..DramConfig::default()
+            },
+            standard_starts(4, 2),
+            DMatrix::identity(2, 2),
+            0,
+        )
+        .unwrap();
+        let mut reports = Vec::new();
+        {
+            let mut record = |progress: &Progress| reports.push(*progress);
+            sampler.run(&target, 1_100, Some(&mut record)).unwrap();
+        }
+        let done: Vec<usize> = reports.iter().map(|p| p.iterations_done).collect();
+        assert_eq!(done, vec![250, 500, 750, 1_000, 1_100]);
+        assert!(reports.iter().all(|p| p.iterations_total == 1_100));
+        let last = reports.last().unwrap();
+        assert_eq!(last.iterations_overall, 1_100);
+        assert_eq!(last.acceptance_rate, sampler.acceptance_rate());
+        let rhat = last.max_split_rhat.unwrap();
+        assert!(rhat > 0.99 && rhat < 1.1, "rhat {rhat}");
+        // A second block counts its own iterations and the overall total.
+        let mut overall = Vec::new();
+        {
+            let mut record = |progress: &Progress| {
+                overall.push((progress.iterations_done, progress.iterations_overall));
+            };
+            sampler.run(&target, 300, Some(&mut record)).unwrap();
+        }
+        assert_eq!(overall, vec![(250, 1_350), (300, 1_400)]);
+    }
+
+    #[test]
+    fn delayed_rejection_can_be_disabled() {
+        let target = gaussian_2d();
+        let mut sampler = MultiDram::new(
+            DramConfig {
+                delayed_rejection: false,
+                ..DramConfig::default()
+            },
+            standard_starts(4, 2),
+            DMatrix::identity(2, 2) * 25.0,
+            2,
+        )
+        .unwrap();
+        sampler.run(&target, 200, None).unwrap();
+        assert!(sampler.stage2_proposed().iter().all(|&n| n == 0));
+        assert!(sampler.stage1_accepted().iter().sum::<usize>() > 0);
+    }
+
+    #[test]
+    fn zero_pooled_covariance_keeps_the_previous_proposal() {
+        // Only the exact start has a finite density, so no proposal is ever
+        // accepted and every draw equals the start.
+        struct SinglePoint;
+        impl LogDensity for SinglePoint {
+            fn dim(&self) -> usize {
+                2
+            }
+            fn log_density_batch(&self, thetas: &[Vec<f64>], out: &mut [f64]) {
+                for (theta, value) in thetas.iter().zip(out.iter_mut()) {
+                    *value = if theta == &[0.5, 0.5] {
+                        0.0
+                    } else {
+                        f64::NEG_INFINITY
+                    };
+                }
+            }
+        }
+        let initial = DMatrix::identity(2, 2);
+        let mut sampler = MultiDram::new(
+            DramConfig {
+                adapt_start: 5,
+                adapt_interval: 5,
+                regularisation: 0.0,
+                ..DramConfig::default()
+            },
+            vec![vec![0.5, 0.5]; 4],
+            initial.clone(),
+            4,
+        )
+        .unwrap();
+        sampler.run(&SinglePoint, 20, None).unwrap();
+        assert_eq!(sampler.acceptance_rate(), 0.0);
+        assert_eq!(sampler.skipped_adaptations(), 4);
+        assert_eq!(
+            sampler.proposal_covariance(),
+            &(initial * (2.4 * 2.4 / 2.0))
+        );
+        assert!(
+            sampler
+                .samples()
+                .to_nested()
+                .iter()
+                .flatten()
+                .all(|draw| draw == &[0.5, 0.5])
+        );
+    }
+
+    #[test]
+    fn rank_deficient_pooled_covariance_is_jittered() {
+        // With regularisation 0 and four chains in five dimensions, the
+        // pooled covariance after one iteration has rank at most three.
+        let target = GaussianTarget::new(vec![0.0; 5], DMatrix::identity(5, 5));
+        let mut sampler = MultiDram::new(
+            DramConfig {
+                adapt_start: 1,
+                adapt_interval: 1_000,
+                regularisation: 0.0,
+                ..DramConfig::default()
+            },
+            standard_starts(4, 5),
+            DMatrix::identity(5, 5),
+            5,
+        )
+        .unwrap();
+        sampler.run(&target, 1, None).unwrap();
+        assert_eq!(
+            sampler.jittered_adaptations() + sampler.skipped_adaptations(),
+            1
+        );
+        sampler.run(&target, 100, None).unwrap();
+        assert!(
+            sampler
+                .samples()
+                .to_nested()
+                .iter()
+                .flatten()
+                .flatten()
+                .all(|v| v.is_finite())
+        );
+    }
+
+    #[test]
+    fn invalid_inputs_are_rejected() {
+        let cov = DMatrix::identity(2, 2);
+        assert_eq!(
+            MultiDram::new(DramConfig::default(), standard_starts(3, 2), cov.clone(), 0).err(),
+            Some(McmcError::TooFewChains {
+                required: 4,
+                found: 3
+            })
+        );
+        let not_definite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        assert_eq!(
+            MultiDram::new(
+                DramConfig::default(),
+                standard_starts(4, 2),
+                not_definite,
+                0
+            )
+            .err(),
+            Some(McmcError::NotPositiveDefinite("the initial covariance"))
+        );
+        let asymmetric = DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 1.0]);
+        assert!(
+            MultiDram::new(DramConfig::default(), standard_starts(4, 2), asymmetric, 0).is_err()
+        );
+        assert!(matches!(
+            MultiDram::new(DramConfig::default(), standard_starts(4, 3), cov.clone(), 0),
+            Err(McmcError::DimensionMismatch { .. })
+        ));
+        assert!(
+            MultiDram::new(
+                DramConfig {
+                    dr_scale: 0.0,
+                    ..DramConfig::default()
+                },
+                standard_starts(4, 2),
+                cov.clone(),
+                0
+            )
+            .is_err()
+        );
+        let mut sampler =
+            MultiDram::new(DramConfig::default(), standard_starts(4, 2), cov, 0).unwrap();
+        let wrong_dim = GaussianTarget::new(vec![0.0; 3], DMatrix::identity(3, 3));
+        assert!(matches!(
+            sampler.run(&wrong_dim, 10, None),
+            Err(McmcError::DimensionMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn start_outside_support_is_an_error() {
+        let target = gaussian_2d().with_box(vec![-1.0, -1.0], vec![1.0, 1.0]);
+        let mut starts = standard_starts(4, 2);
+        starts[2] = vec![5.0, 0.0];
+        let mut sampler =
+            MultiDram::new(DramConfig::default(), starts, DMatrix::identity(2, 2), 0).unwrap();
+        assert_eq!(
+            sampler.run(&target, 10, None),
+            Err(McmcError::StartOutsideSupport {
+                chain: 2,
+                value: f64::NEG_INFINITY
+            })
+        );
+        assert_eq!(sampler.iterations(), 0);
+    }
+
+    #[test]
+    fn positive_infinite_log_density_is_an_error() {
+        struct Broken;
+        impl LogDensity for Broken {
+            fn dim(&self) -> usize {
+                1
+            }
+            fn log_density_batch(&self, thetas: &[Vec<f64>], out: &mut [f64]) {
+                for (theta, value) in thetas.iter().zip(out.iter_mut()) {
+                    *value = if theta[0] > 2.0 { f64::INFINITY } else { 0.0 };
+                }
+            }
+        }
+        let mut sampler = MultiDram::new(
+            DramConfig::default(),
+            vec![vec![0.0]; 4],
+            DMatrix::identity(1, 1),
+            0,
+        )
+        .unwrap();
+        assert_eq!(
+            sampler.run(&Broken, 1000, None),
+            Err(McmcError::PositiveInfiniteLogDensity)
+        );
+        let completed = sampler.iterations();
+        assert_eq!(sampler.samples().n_draws(), completed);
+        assert!(sampler.current_states().iter().all(|s| s[0] <= 2.0));
+    }
+}

@@ -1,0 +1,94 @@
+//! Identification of the shadow simulator from the rig's own data (paper §3.1–3.2): the
+//! experiments, their data files, the posterior of the model's parameters given them, and
+//! its sampling.
+//!
+//! Pure and seeded: no threads of its own (batches of replays go to a [`ParallelMap`] the
+//! caller provides), no clock, no I/O but the data files' text.
+//!
+//! - [`experiment`]: the three identification experiments and the held-out one, run on any
+//!   [`crate::plant::Plant`].
+//! - [`data`]: the CSV they write and its checks (file, line and column named).
+//! - [`replay`]: the model replayed open loop over an experiment; residuals and RMS errors.
+//! - [`posterior`]: prior, likelihood with σ integrated out, channel weights from the
+//!   residuals' autocorrelation.
+//! - [`fit`]: the MAP by Levenberg–Marquardt and the Laplace covariance there.
+//! - [`run`]: one identification: fits, channel weights, sampling, diagnostics, verdicts.
+//! - [`predictive`]: posterior-predictive bands and prediction errors.
+//! - [`output`]: the posterior table, correlations, the identified plant file, the summary.
+//! - [`mcmc`]: the samplers (DRAM, the affine-invariant ensemble), a bounded Nelder–Mead and
+//!   a finite-difference Laplace approximation for any density, and the diagnostics (split
+//!   R-hat, bulk and tail ESS, autocorrelation time, summaries, SBC); generic, tested on
+//!   posteriors known in closed form.
+
+pub mod data;
+pub mod experiment;
+pub mod fit;
+pub mod mcmc;
+pub mod output;
+pub mod posterior;
+pub mod predictive;
+pub mod replay;
+pub mod run;
+
+pub use data::{DataError, DataRules, ExperimentData};
+pub use posterior::Posterior;
+
+/// One replay's sums of squared residuals per channel, `None` when the model diverged.
+pub type Replayed = Option<[f64; replay::N_CHANNELS]>;
+
+/// A whole residual series (for Jacobians), `None` when the model diverged.
+pub type Series = Option<Vec<f64>>;
+
+/// Runs independent replays, possibly in parallel: fills `out[i] = f(i)` for every i.
+pub trait ParallelMap: Sync + std::fmt::Debug {
+    /// Fills `out[i] = f(i)` for every i.
+    fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync));
+    /// Fills `out[i] = f(i)` for every i.
+    fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync));
+}
+
+/// Every replay on the calling thread.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Serial;
+
+impl ParallelMap for Serial {
+    fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync)) {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = f(i);
+        }
+    }
+    fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync)) {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = f(i);
+        }
+    }
+}
+
+/// Why identification cannot proceed.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyError {
+    /// No data files were given.
+    #[error("no experiment data given")]
+    NoData,
+    /// The plant file's `[ranges]` is empty.
+    #[error("the plant file's [ranges] lists no parameter to identify")]
+    NothingToIdentify,
+    /// A `[ranges]` key is not a plant parameter.
+    #[error("ranges: `{0}` is not a parameter of the plant file")]
+    UnknownKey(String),
+    /// The starting value lies outside its own prior range.
+    #[error("ranges: `{key}` = {value} lies outside its range [{lo}, {hi}]")]
+    OutsideRange {
+        /// The key.
+        key: String,
+        /// Its value in the plant file.
+        value: f64,
+        /// Range low.
+        lo: f64,
+        /// Range high.
+        hi: f64,
+    },
+    /// A data file was refused.
+    #[error(transparent)]
+    Data(#[from] DataError),
+}

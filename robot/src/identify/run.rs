@@ -1,0 +1,395 @@
+//! One identification from data to identified plant: the MAP, the channel weights from the
+//! residuals' autocorrelation, the chains started around the MAP, the diagnostics, and the
+//! verdicts (converged or not, weakly identified parameters).
+
+use nalgebra::DMatrix;
+
+use super::fit::{self, Fit, FitSettings};
+use super::mcmc::diagnostics::{self, ConvergenceDiagnostics};
+use super::mcmc::dram::{DramConfig, MultiDram};
+use super::mcmc::ensemble::{EnsembleConfig, EnsembleSampler};
+use super::mcmc::{self, Draws, McmcError, Progress};
+use super::posterior::Posterior;
+use super::replay::{self, CHANNELS, N_CHANNELS};
+use crate::hydraulics::HydraulicParams;
+
+/// Which sampler draws the posterior.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SamplerKind {
+    /// Delayed-rejection adaptive Metropolis, several chains in lockstep.
+    #[default]
+    Dram,
+    /// The affine-invariant ensemble sampler (stretch move).
+    Ensemble,
+}
+
+/// Settings of one identification.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdentifySettings {
+    /// The sampler.
+    pub sampler: SamplerKind,
+    /// DRAM chains (at least 4).
+    pub chains: usize,
+    /// Ensemble walkers (even, at least twice the dimension); `None`: 2·d + 2.
+    pub walkers: Option<usize>,
+    /// Iterations per chain or walker, burn-in included.
+    pub iterations: usize,
+    /// Fraction of the iterations dropped as burn-in.
+    pub burn_in_fraction: f64,
+    /// Seed of the starts and of the sampler.
+    pub seed: u64,
+    /// The starts are drawn from N(MAP, spread²·Laplace covariance): over-dispersed so that
+    /// R-hat can see chains that have not mixed.
+    pub start_spread: f64,
+    /// The fit.
+    pub fit: FitSettings,
+    /// Convergence requires R-hat at most this for every parameter.
+    pub rhat_max: f64,
+    /// Convergence requires bulk and tail ESS at least this for every parameter.
+    pub ess_min: f64,
+    /// A parameter whose posterior sd exceeds this fraction of its prior sd is weakly
+    /// identified.
+    pub weak_ratio: f64,
+    /// The progress callback runs every this many iterations.
+    pub progress_every: usize,
+}
+
+impl Default for IdentifySettings {
+    fn default() -> Self {
+        Self {
+            sampler: SamplerKind::Dram,
+            chains: 4,
+            walkers: None,
+            iterations: 6000,
+            burn_in_fraction: 0.5,
+            seed: 1,
+            start_spread: 2.0,
+            fit: FitSettings::default(),
+            rhat_max: 1.01,
+            ess_min: 400.0,
+            weak_ratio: 0.5,
+            progress_every: 100,
+        }
+    }
+}
+
+/// One parameter's posterior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamPosterior {
+    /// The dotted key.
+    pub key: String,
+    /// The value the identification started from (the plant file's).
+    pub start: f64,
+    /// The rig's true value, when the data say it (an emulated rig).
+    pub truth: Option<f64>,
+    /// MAP \[key's unit\].
+    pub map: f64,
+    /// Posterior mean \[key's unit\].
+    pub mean: f64,
+    /// Posterior sd \[key's unit\].
+    pub sd: f64,
+    /// 2.5 % quantile \[key's unit\].
+    pub q025: f64,
+    /// 97.5 % quantile \[key's unit\].
+    pub q975: f64,
+    /// Rank-normalised split R-hat.
+    pub rhat: f64,
+    /// Bulk effective sample size.
+    pub ess_bulk: f64,
+    /// Tail effective sample size.
+    pub ess_tail: f64,
+    /// Integrated autocorrelation time [iterations].
+    pub iat: f64,
+    /// Posterior sd over prior sd, both of ln(value).
+    pub sd_ratio: f64,
+    /// sd_ratio above the weak-identification threshold.
+    pub weak: bool,
+}
+
+impl ParamPosterior {
+    /// Whether the 95 % interval holds the true value (`None` without a true value).
+    pub fn covers_truth(&self) -> Option<bool> {
+        self.truth.map(|t| self.q025 <= t && t <= self.q975)
+    }
+}
+
+/// The result of one identification.
+#[derive(Debug, Clone)]
+pub struct Identification {
+    /// Per parameter, in the posterior's key order.
+    pub params: Vec<ParamPosterior>,
+    /// Correlation matrix of ln(value) over the draws.
+    pub correlation: DMatrix<f64>,
+    /// Residual sd per channel ([`CHANNELS`]) at the identified point.
+    pub sigma: [f64; N_CHANNELS],
+    /// Integrated autocorrelation time of each channel's residuals at the first MAP.
+    pub residual_tau: [f64; N_CHANNELS],
+    /// The first fit (unit weights) and the final one (weights 1/τ).
+    pub fits: [Fit; 2],
+    /// The identified point in θ: the highest log posterior found (the MAP or a draw).
+    pub best_theta: Vec<f64>,
+    /// Its log posterior.
+    pub best_log_post: f64,
+    /// The identified plant: the start's parameters with the identified keys at `best_theta`.
+    pub identified: HydraulicParams,
+    /// Draws after burn-in (θ).
+    pub draws: Draws,
+    /// Log posterior of every draw after burn-in.
+    pub draw_log_post: Vec<Vec<f64>>,
+    /// Draws per chain before burn-in was dropped.
+    pub iterations: usize,
+    /// Acceptance rate (DRAM: either stage; ensemble: mean fraction).
+    pub acceptance: f64,
+    /// Log-posterior evaluations by the sampler.
+    pub sampler_evaluations: usize,
+    /// Every R-hat ≤ max and ESS ≥ min.
+    pub converged: bool,
+    /// Parameters that failed the convergence thresholds, with why.
+    pub not_converged: Vec<String>,
+    /// Parameters the data do not pin down.
+    pub weak: Vec<String>,
+}
+
+/// Why identification failed outright (not a non-convergence, which is a result).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The model diverged at the starting parameters.
+    #[error("the model diverges on the data at the starting parameters")]
+    StartDiverges,
+    /// The sampler refused its inputs.
+    #[error("sampler: {0}")]
+    Sampler(#[from] McmcError),
+}
+
+/// The integrated autocorrelation time of each channel's residuals at θ (the experiments as
+/// separate series).
+pub fn residual_taus(post: &Posterior<'_>, theta: &[f64]) -> [f64; N_CHANNELS] {
+    let params = post.params(theta);
+    let mut out = [1.0; N_CHANNELS];
+    for (c, o) in out.iter_mut().enumerate() {
+        let series: Vec<Vec<f64>> = post
+            .data()
+            .iter()
+            .map(|d| replay::residuals(&replay::model_for(&params, d, post.substeps()), d, c))
+            .collect();
+        if let Ok(t) = diagnostics::integrated_autocorr_time(&series)
+            && t.tau.is_finite()
+        {
+            *o = t.tau.max(1.0);
+        }
+    }
+    out
+}
+
+/// Identifies `post`'s parameters; `start` is the plant they start from (its values are the
+/// first guess) and `truth` the rig's true parameters by key where known.
+pub fn identify(
+    post: &mut Posterior<'_>,
+    start: &HydraulicParams,
+    truth: &std::collections::BTreeMap<String, f64>,
+    settings: &IdentifySettings,
+    progress: &mut dyn FnMut(Stage, &Progress),
+) -> Result<Identification, RunError> {
+    let d = post.dim();
+    let theta0 = post.theta_of(start);
+    progress(Stage::Fit, &idle_progress(0, 2));
+    let fit1 = fit::fit_map(post, &theta0, &settings.fit).ok_or(RunError::StartDiverges)?;
+    let residual_tau = residual_taus(post, &fit1.theta);
+    post.set_weights(residual_tau.map(|t| 1.0 / t));
+    progress(Stage::Fit, &idle_progress(1, 2));
+    let fit2 = fit::fit_map(post, &fit1.theta, &settings.fit).ok_or(RunError::StartDiverges)?;
+    progress(Stage::Fit, &idle_progress(2, 2));
+
+    let n_starts = match settings.sampler {
+        SamplerKind::Dram => settings.chains.max(mcmc::dram::MIN_CHAINS),
+        SamplerKind::Ensemble => settings.walkers.unwrap_or(2 * d + 2),
+    };
+    let starts = starts_in_support(post, &fit2, settings, n_starts)?;
+    let mut cb = |p: &Progress| progress(Stage::Sample, p);
+    let burn = ((settings.iterations as f64) * settings.burn_in_fraction) as usize;
+    let (draws, draw_log_post, acceptance, sampler_evaluations) = match settings.sampler {
+        SamplerKind::Dram => {
+            let cfg = DramConfig {
+                regularisation: 1e-12,
+                progress_every: settings.progress_every.max(1),
+                ..DramConfig::default()
+            };
+            let mut s = MultiDram::new(cfg, starts, fit2.covariance.clone(), settings.seed)?;
+            s.run(&*post, settings.iterations, Some(&mut cb))?;
+            let evals = s.stage1_accepted().len() * settings.iterations
+                + s.stage2_proposed().iter().sum::<usize>();
+            (
+                s.samples_after(burn),
+                s.log_densities_after(burn),
+                s.acceptance_rate(),
+                evals,
+            )
+        }
+        SamplerKind::Ensemble => {
+            let cfg = EnsembleConfig {
+                progress_every: settings.progress_every.max(1),
+                ..EnsembleConfig::default()
+            };
+            let mut s = EnsembleSampler::new(cfg, starts, settings.seed)?;
+            s.run(&*post, settings.iterations, Some(&mut cb))?;
+            let evals = s.n_walkers() * (settings.iterations + 1);
+            (
+                s.samples_after(burn),
+                s.log_densities_after(burn),
+                s.mean_acceptance_fraction(),
+                evals,
+            )
+        }
+    };
+
+    let conv = diagnostics::convergence(&draws)?;
+    let summaries = diagnostics::summarise(&draws)?;
+    let taus = diagnostics::integrated_autocorr_times(&draws)?;
+    let correlation = diagnostics::correlation_matrix(&draws)?;
+    let (lo, hi) = post.bounds();
+
+    // The identified point: the best of the MAP and every draw.
+    let mut best_theta = fit2.theta.clone();
+    let mut best_log_post = fit2.log_post;
+    for (c, lps) in draw_log_post.iter().enumerate() {
+        for (i, lp) in lps.iter().enumerate() {
+            if *lp > best_log_post
+                && let Some(t) = draws.draw(c, i)
+            {
+                best_log_post = *lp;
+                best_theta = t.to_vec();
+            }
+        }
+    }
+
+    let mut params = Vec::with_capacity(d);
+    let mut not_converged = Vec::new();
+    let mut weak = Vec::new();
+    for (j, key) in post.keys().iter().enumerate() {
+        let traces = draws.parameter_traces(j).unwrap_or_default();
+        let mut values: Vec<f64> = traces.iter().flatten().map(|t| t.exp()).collect();
+        values.sort_by(f64::total_cmp);
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let sd =
+            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+        let prior_sd = (hi[j] - lo[j]) / 12f64.sqrt();
+        let sd_ratio = summaries[j].sd / prior_sd;
+        let ConvergenceDiagnostics {
+            rhat,
+            ess_bulk,
+            ess_tail,
+            ..
+        } = conv[j];
+        let p = ParamPosterior {
+            key: key.clone(),
+            start: start.get(key).unwrap_or(f64::NAN),
+            truth: truth.get(key).copied(),
+            map: best_theta[j].exp(),
+            mean,
+            sd,
+            q025: diagnostics::quantile_of_sorted(&values, 0.025),
+            q975: diagnostics::quantile_of_sorted(&values, 0.975),
+            rhat,
+            ess_bulk,
+            ess_tail,
+            iat: taus[j].tau,
+            sd_ratio,
+            weak: sd_ratio > settings.weak_ratio,
+        };
+        let mut why = Vec::new();
+        if rhat.is_nan() || rhat > settings.rhat_max {
+            why.push(format!("R-hat {rhat:.3}"));
+        }
+        let ess = ess_bulk.min(ess_tail);
+        if ess.is_nan() || ess < settings.ess_min {
+            why.push(format!("ESS {ess:.0}"));
+        }
+        if !why.is_empty() {
+            not_converged.push(format!("{key} ({})", why.join(", ")));
+        }
+        if p.weak {
+            weak.push(key.clone());
+        }
+        params.push(p);
+    }
+    let mut identified = post.params(&best_theta);
+    identified.ranges = start.ranges.clone();
+    let sigma = post.sigma(&best_theta);
+    Ok(Identification {
+        params,
+        correlation,
+        sigma,
+        residual_tau,
+        fits: [fit1, fit2],
+        best_theta,
+        best_log_post,
+        identified,
+        draws,
+        draw_log_post,
+        iterations: settings.iterations,
+        acceptance,
+        sampler_evaluations,
+        converged: not_converged.is_empty(),
+        not_converged,
+        weak,
+    })
+}
+
+/// The stage an identification is in, for progress display.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Finding the MAP (two fits).
+    Fit,
+    /// Sampling.
+    Sample,
+}
+
+fn idle_progress(done: usize, total: usize) -> Progress {
+    Progress {
+        iterations_done: done,
+        iterations_total: total,
+        iterations_overall: done,
+        acceptance_rate: 0.0,
+        max_split_rhat: None,
+    }
+}
+
+/// `n` starts from N(MAP, spread²·cov), each redrawn (up to 100 times) until it lies in the
+/// prior's box with a finite posterior; the MAP itself if none does.
+fn starts_in_support(
+    post: &Posterior<'_>,
+    fit: &Fit,
+    settings: &IdentifySettings,
+    n: usize,
+) -> Result<Vec<Vec<f64>>, RunError> {
+    let mut out = Vec::with_capacity(n);
+    let mut round = 0u64;
+    while out.len() < n && round < 100 {
+        let cand = mcmc::gaussian_ball(
+            &fit.theta,
+            &fit.covariance,
+            settings.start_spread,
+            n - out.len(),
+            settings.seed.wrapping_add(round.wrapping_mul(0x9e37_79b9)),
+        )?;
+        let mut lp = vec![0.0; cand.len()];
+        post.log_posterior_batch(&cand, &mut lp);
+        out.extend(
+            cand.into_iter()
+                .zip(lp)
+                .filter(|(_, l)| l.is_finite())
+                .map(|(c, _)| c),
+        );
+        round += 1;
+    }
+    while out.len() < n {
+        out.push(fit.theta.clone());
+    }
+    Ok(out)
+}
+
+/// The channel names, for reports.
+pub fn channel_names() -> [&'static str; N_CHANNELS] {
+    CHANNELS
+}

@@ -1,0 +1,461 @@
+//! `experiment`, `identify` and `loglik`: learning the shadow simulator from the rig's data.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use teleop_common::config;
+use teleop_robot::hydraulics::HydraulicParams;
+use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
+use teleop_robot::identify::{DataRules, data};
+use teleop_robot::plant::RigConfig;
+use teleop_robot::runtime::ThreadedRunner;
+
+/// `teleop-robot experiment`.
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// Directory for the data files (created): one `<experiment>.csv` per experiment.
+    #[arg(long)]
+    out: PathBuf,
+    /// Nominal plant parameters (TOML); default: the paper's values.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Emulated-rig file (TOML; see deploy/rigs/); default: the built-in rig.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Seed of the rig's sensor noise and of the PRBS.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Length of each experiment [s].
+    #[arg(long, default_value_t = 5.0)]
+    duration_s: f64,
+    /// Run only these experiments (comma-separated names; default: all four).
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+}
+
+pub fn experiment(a: ExperimentArgs) -> Result<()> {
+    let nominal: HydraulicParams = match &a.params {
+        Some(p) => config::load_toml(p)?,
+        None => HydraulicParams::default(),
+    };
+    let rig = RigConfig::load(a.rig.as_deref(), &nominal)?;
+    if !(a.duration_s.is_finite() && (1.0..=600.0).contains(&a.duration_s)) {
+        bail!("--duration-s must be in [1, 600], got {}", a.duration_s);
+    }
+    for name in &a.only {
+        if experiment::by_name(name).is_none() {
+            let names: Vec<&str> = EXPERIMENTS.iter().map(|e| e.name).collect();
+            bail!(
+                "--only: no experiment `{name}` (there are: {})",
+                names.join(", ")
+            );
+        }
+    }
+    let settings = ExperimentSettings {
+        duration_s: a.duration_s,
+        ..ExperimentSettings::default()
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    for spec in EXPERIMENTS
+        .iter()
+        .filter(|s| a.only.is_empty() || a.only.iter().any(|n| n == s.name))
+    {
+        let mut plant = experiment::emulated_rig(spec, &settings, &nominal, &rig, a.seed);
+        let truth = experiment::truth_metadata(&plant);
+        let pt_pa = plant.model().params().supply.pt_pa;
+        let mut data = experiment::run(spec, &settings, &mut plant, pt_pa, a.seed)?;
+        data.meta.insert("rig".into(), "emulated".into());
+        data.meta.extend(truth);
+        let path = a.out.join(format!("{}.csv", spec.name));
+        std::fs::write(&path, data.to_csv())
+            .with_context(|| format!("writing {}", path.display()))?;
+        let (lo, hi) = data
+            .x_m
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+                (l.min(x), h.max(x))
+            });
+        println!(
+            "{:<14} {} rows  x {lo:.3}..{hi:.3} m  {}{}",
+            spec.name,
+            data.len(),
+            path.display(),
+            if spec.held_out { "  (held out)" } else { "" }
+        );
+    }
+    Ok(())
+}
+
+/// `teleop-robot identify`.
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// Experiment data (CSV, see `teleop-robot experiment`); repeatable. A file whose header
+    /// says `held_out = true` is used for validation only.
+    #[arg(long, num_args = 1.., required_unless_present = "list_params")]
+    data: Vec<PathBuf>,
+    /// More validation-only files (never in the likelihood).
+    #[arg(long, num_args = 1..)]
+    held_out: Vec<PathBuf>,
+    /// Output directory (created): posterior.md, summary.json, correlation.csv,
+    /// identified.toml, traces.png, pairs.png, predictive_<experiment>.png.
+    #[arg(long, required_unless_present = "list_params")]
+    out: Option<PathBuf>,
+    /// Plant file to start from: its values are the first guess and its [ranges] the priors
+    /// (the keys listed are identified); default: deploy/config/plant.toml's values.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Print the identified parameters, in θ's order (the order `loglik` reads), and exit.
+    #[arg(long)]
+    list_params: bool,
+    /// Sampler: dram | ensemble.
+    #[arg(long, default_value = "dram")]
+    sampler: String,
+    /// DRAM chains (at least 4).
+    #[arg(long, default_value_t = 4)]
+    chains: usize,
+    /// Ensemble walkers (even, at least twice the number of parameters); default 2·d + 2.
+    #[arg(long)]
+    walkers: Option<usize>,
+    /// Iterations per chain or walker, burn-in included.
+    #[arg(long, default_value_t = 12_000)]
+    iterations: usize,
+    /// Fraction of the iterations dropped as burn-in.
+    #[arg(long, default_value_t = 0.5)]
+    burn_in_fraction: f64,
+    /// Seed of the chains' starts and of the sampler.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// RK4 steps per sample in the likelihood (the shadow uses the plant file's own).
+    #[arg(long, default_value_t = 2)]
+    substeps: u32,
+    /// The data's sampling period [ms]; a file with another is refused.
+    #[arg(long, default_value_t = 1.0)]
+    dt_ms: f64,
+    /// Shortest usable file [s].
+    #[arg(long, default_value_t = 1.0)]
+    min_duration_s: f64,
+    /// Write identified.toml even when the chains have not converged.
+    #[arg(long)]
+    force: bool,
+    /// Threads for the replays (default: one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// `teleop-robot loglik`.
+#[derive(Debug, Args)]
+pub struct LoglikArgs {
+    /// Experiment data (CSV), as for `identify`.
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// Plant file (the values of the keys not identified, and the [ranges]).
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// RK4 steps per sample.
+    #[arg(long, default_value_t = 2)]
+    substeps: u32,
+    /// Residual autocorrelation times x,p1,p2,us (identify's posterior.md and summary.json
+    /// give them); the likelihood weighs each channel by 1/τ. Default 1,1,1,1.
+    #[arg(long, value_delimiter = ',', num_args = 4)]
+    tau: Vec<f64>,
+    /// The data's sampling period [ms].
+    #[arg(long, default_value_t = 1.0)]
+    dt_ms: f64,
+}
+
+fn load_start(params: &Option<PathBuf>) -> Result<HydraulicParams> {
+    Ok(match params {
+        Some(p) => config::load_toml(p)?,
+        None => HydraulicParams::default(),
+    })
+}
+
+fn data_rules(dt_ms: f64, min_duration_s: f64) -> Result<DataRules> {
+    if !(dt_ms.is_finite() && dt_ms > 0.0 && dt_ms <= 1000.0) {
+        bail!("--dt-ms must be in (0, 1000], got {dt_ms}");
+    }
+    if !(min_duration_s.is_finite() && min_duration_s >= 0.0) {
+        bail!("--min-duration-s must be ≥ 0, got {min_duration_s}");
+    }
+    Ok(DataRules {
+        dt_s: dt_ms * 1e-3,
+        min_duration_s,
+        ..DataRules::default()
+    })
+}
+
+pub fn identify(a: IdentifyArgs) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    use teleop_robot::identify::run::{self, IdentifySettings, SamplerKind, Stage};
+    use teleop_robot::identify::{Posterior, output, predictive};
+    use teleop_robot::report::plot::identify as plots;
+
+    let start = load_start(&a.params)?;
+    if a.list_params {
+        for k in start.ranges.keys() {
+            println!("{k}");
+        }
+        return Ok(());
+    }
+    let Some(out) = a.out.clone() else {
+        bail!("--out is required");
+    };
+    let sampler = match a.sampler.as_str() {
+        "dram" => SamplerKind::Dram,
+        "ensemble" => SamplerKind::Ensemble,
+        other => bail!("--sampler must be dram or ensemble, got `{other}`"),
+    };
+    if a.chains < 4 {
+        bail!(
+            "--chains must be at least 4 (R-hat needs several chains), got {}",
+            a.chains
+        );
+    }
+    if a.iterations < 100 {
+        bail!("--iterations must be at least 100, got {}", a.iterations);
+    }
+    if !(a.burn_in_fraction.is_finite() && (0.0..0.95).contains(&a.burn_in_fraction)) {
+        bail!(
+            "--burn-in-fraction must be in [0, 0.95), got {}",
+            a.burn_in_fraction
+        );
+    }
+    if a.substeps == 0 || a.substeps > 100 {
+        bail!("--substeps must be in 1..=100, got {}", a.substeps);
+    }
+    let rules = data_rules(a.dt_ms, a.min_duration_s)?;
+    let runner = match a.threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => ThreadedRunner::new(n),
+        None => ThreadedRunner::per_core(),
+    };
+    // Every file is read and checked before any sampling.
+    let mut fit_data = Vec::new();
+    let mut held_out = Vec::new();
+    for p in &a.data {
+        let d = data::read_csv(p, &rules)?;
+        if d.meta.get("held_out").is_some_and(|v| v == "true") {
+            held_out.push(d);
+        } else {
+            fit_data.push(d);
+        }
+    }
+    for p in &a.held_out {
+        held_out.push(data::read_csv(p, &rules)?);
+    }
+    if fit_data.is_empty() {
+        bail!("every --data file is marked held_out: nothing to identify from");
+    }
+    let truth = fit_data[0].truth();
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let mut post = Posterior::new(&start, &fit_data, a.substeps, &runner)?;
+    let settings = IdentifySettings {
+        sampler,
+        chains: a.chains,
+        walkers: a.walkers,
+        iterations: a.iterations,
+        burn_in_fraction: a.burn_in_fraction,
+        seed: a.seed,
+        ..IdentifySettings::default()
+    };
+    eprintln!(
+        "identifying {} parameters from {} file(s) ({} held out)",
+        post.dim(),
+        fit_data.len(),
+        held_out.len()
+    );
+    let bar = ProgressBar::new(a.iterations as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>8} [{bar:36}] {pos}/{len} {elapsed_precise} ETA {eta_precise} {msg}",
+        )
+        .map_err(|e| anyhow::anyhow!("progress bar template: {e}"))?
+        .progress_chars("=> "),
+    );
+    bar.set_prefix("MAP");
+    let t0 = Instant::now();
+    let id = run::identify(
+        &mut post,
+        &start,
+        &truth,
+        &settings,
+        &mut |stage, p| match stage {
+            Stage::Fit => {
+                bar.set_prefix("MAP");
+                bar.set_message(format!("fit {}/{}", p.iterations_done, p.iterations_total));
+            }
+            Stage::Sample => {
+                bar.set_prefix("sampling");
+                bar.set_position(p.iterations_overall as u64);
+                let rhat = p
+                    .max_split_rhat
+                    .map_or("—".to_owned(), |r| format!("{r:.3}"));
+                bar.set_message(format!("acc {:.2} R-hat {rhat}", p.acceptance_rate));
+            }
+        },
+    )?;
+    bar.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+
+    let mut files = Vec::new();
+    let mut predictions = Vec::new();
+    for (d, held) in fit_data
+        .iter()
+        .map(|d| (d, false))
+        .chain(held_out.iter().map(|d| (d, true)))
+    {
+        let b = predictive::band(&id, &post, &start, d, 100, a.seed);
+        predictions.push(predictive::prediction_line(
+            &b,
+            d,
+            &id.identified,
+            &start,
+            held,
+        ));
+        files.push(plots::predictive(&b, d, held, &out)?);
+    }
+    let info = output::RunInfo {
+        data: fit_data
+            .iter()
+            .map(|d| d.path.display().to_string())
+            .collect(),
+        held_out: held_out
+            .iter()
+            .map(|d| d.path.display().to_string())
+            .collect(),
+        sampler: a.sampler.clone(),
+        chains: id.draws.n_chains(),
+        iterations: a.iterations,
+        burn_in: (a.iterations as f64 * a.burn_in_fraction) as usize,
+        substeps: a.substeps,
+        seed: a.seed,
+        wall_s,
+    };
+    let summary = output::summary(&id, info, predictions);
+    let table = output::table(&summary, &id);
+    let write = |name: &str, text: &str, files: &mut Vec<PathBuf>| -> Result<()> {
+        let p = out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+        files.push(p);
+        Ok(())
+    };
+    write("posterior.md", &table, &mut files)?;
+    write(
+        "summary.json",
+        &serde_json::to_string_pretty(&summary).context("summary as JSON")?,
+        &mut files,
+    )?;
+    write("correlation.csv", &output::correlation_csv(&id), &mut files)?;
+    let traces = out.join("traces.png");
+    plots::traces(&id, &traces)?;
+    files.push(traces);
+    let pairs = out.join("pairs.png");
+    plots::pairs(&id, &pairs)?;
+    files.push(pairs);
+    let toml_path = out.join("identified.toml");
+    if id.converged || a.force {
+        let text = output::plant_toml(&id.identified, &summary).context("identified plant")?;
+        write("identified.toml", &text, &mut files)?;
+    } else if toml_path.exists() {
+        // An older run's file would be mistaken for this one's.
+        std::fs::remove_file(&toml_path)
+            .with_context(|| format!("removing the stale {}", toml_path.display()))?;
+    }
+    print!("{table}");
+    for f in &files {
+        println!("wrote {}", f.display());
+    }
+    if !id.converged {
+        let msg = format!(
+            "the chains have not converged: {}",
+            id.not_converged.join("; ")
+        );
+        if a.force {
+            eprintln!("warning: {msg}; identified.toml written anyway (--force)");
+        } else {
+            bail!("{msg}; no identified.toml written (run longer with --iterations, or --force)");
+        }
+    }
+    Ok(())
+}
+
+pub fn loglik(a: LoglikArgs) -> Result<()> {
+    use std::io::{BufRead, Write};
+    use teleop_robot::identify::Posterior;
+
+    let start = load_start(&a.params)?;
+    let rules = data_rules(a.dt_ms, 0.0)?;
+    if a.substeps == 0 || a.substeps > 100 {
+        bail!("--substeps must be in 1..=100, got {}", a.substeps);
+    }
+    let data = a
+        .data
+        .iter()
+        .map(|p| data::read_csv(p, &rules))
+        .collect::<Result<Vec<_>, _>>()?;
+    let runner = ThreadedRunner::per_core();
+    let mut post = Posterior::new(&start, &data, a.substeps, &runner)?;
+    if !a.tau.is_empty() {
+        if let Some(t) = a.tau.iter().find(|t| !(t.is_finite() && **t >= 1.0)) {
+            bail!("--tau: every value must be ≥ 1, got {t}");
+        }
+        post.set_weights([
+            1.0 / a.tau[0],
+            1.0 / a.tau[1],
+            1.0 / a.tau[2],
+            1.0 / a.tau[3],
+        ]);
+    }
+    let d = post.dim();
+    let stdin = std::io::stdin();
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let mut bad = 0usize;
+    for (i, line) in stdin.lock().lines().enumerate() {
+        let line = line.context("reading stdin")?;
+        let t = line.trim();
+        if t.is_empty() || t.starts_with('#') {
+            continue;
+        }
+        let values: Result<Vec<f64>, String> = t
+            .split([',', ' ', '\t'])
+            .filter(|s| !s.is_empty())
+            .map(|s| {
+                s.parse::<f64>()
+                    .map_err(|_| format!("`{s}` is not a number"))
+            })
+            .collect();
+        let result = values.and_then(|v| {
+            if v.len() != d {
+                return Err(format!(
+                    "{} values, {d} expected (in the order of `identify --list-params`)",
+                    v.len()
+                ));
+            }
+            if let Some(x) = v.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+                return Err(format!("{x} is not a positive parameter value"));
+            }
+            Ok(v.iter().map(|x| x.ln()).collect::<Vec<f64>>())
+        });
+        match result {
+            Ok(theta) => {
+                let lp = post.log_posterior(&theta);
+                if lp.is_finite() {
+                    writeln!(out, "{lp:.6}")?;
+                } else {
+                    writeln!(out, "-inf")?;
+                }
+            }
+            Err(e) => {
+                bad += 1;
+                writeln!(out, "error: line {}: {e}", i + 1)?;
+            }
+        }
+    }
+    out.flush().context("writing stdout")?;
+    if bad > 0 {
+        bail!("{bad} bad line(s)");
+    }
+    Ok(())
+}
