@@ -119,10 +119,10 @@ pub struct IdentifyArgs {
     #[arg(long)]
     walkers: Option<usize>,
     /// Iterations per chain or walker, burn-in included.
-    #[arg(long, default_value_t = 12_000)]
+    #[arg(long, default_value_t = 16_000)]
     iterations: usize,
-    /// Fraction of the iterations dropped as burn-in.
-    #[arg(long, default_value_t = 0.5)]
+    /// Fraction of the iterations dropped as burn-in (the chains start near the MAP).
+    #[arg(long, default_value_t = 0.25)]
     burn_in_fraction: f64,
     /// Seed of the chains' starts and of the sampler.
     #[arg(long, default_value_t = 1)]

@@ -114,6 +114,10 @@ struct TunerCommon {
     /// deploy/rigs/warm-oil.toml); default: built-in offsets and sensors.
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// The shadow simulator's plant file (e.g. `identify`'s identified.toml); default: the
+    /// --params file (the rig's nominal parameters).
+    #[arg(long)]
+    shadow_params: Option<PathBuf>,
     /// Tuner file (TOML: [bfpso], [pso], [bfo], [bounds], [filtration], [switch]); default:
     /// deploy/config/tuner.toml's values.
     #[arg(long)]
@@ -183,6 +187,10 @@ struct RunArgs {
     /// Emulated-rig file (TOML; see deploy/rigs/warm-oil.toml); default: built-in.
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// The shadow simulator's plant file (e.g. `identify`'s identified.toml); overrides the
+    /// station file's tuner.shadow_params; default: the --params file.
+    #[arg(long)]
+    shadow_params: Option<PathBuf>,
     /// Tuner search file (TOML, like deploy/config/tuner.toml); overrides the station file's.
     #[arg(long)]
     tuner: Option<PathBuf>,
@@ -515,6 +523,14 @@ fn run_station(a: RunArgs) -> Result<()> {
         None => HydraulicParams::default(),
     };
     let rig = RigConfig::load(a.rig.as_deref(), &params)?;
+    let shadow_file =
+        a.shadow_params
+            .clone()
+            .or(cfg.tuner.shadow_params.clone().map(PathBuf::from));
+    let shadow: HydraulicParams = match &shadow_file {
+        Some(p) => config::load_toml(p)?,
+        None => params.clone(),
+    };
     let scenario = match &a.scenario {
         Some(s) => Scenario::load(s)?,
         None => Scenario {
@@ -554,7 +570,7 @@ fn run_station(a: RunArgs) -> Result<()> {
             overrides: Vec::new(),
         },
         search,
-        nominal: params,
+        nominal: shadow,
         plant: Box::new(plant),
         duration_s: a.duration_s,
         requests,

@@ -103,6 +103,9 @@ pub struct LiveTuner {
     /// Optimiser, bounds, filtration and switch settings: a tuner file (like
     /// `deploy/config/tuner.toml`); its defaults when absent.
     pub search_file: Option<String>,
+    /// The shadow simulator's plant file (e.g. `identify`'s `identified.toml`), apart from
+    /// the rig's; the rig's nominal parameters when absent.
+    pub shadow_params: Option<String>,
 }
 
 impl Default for LiveTuner {
@@ -116,6 +119,7 @@ impl Default for LiveTuner {
             busy_frac: 0.5,
             seed: 1,
             search_file: None,
+            shadow_params: None,
         }
     }
 }

@@ -25,6 +25,10 @@ fn base_config(c: &TunerCommon) -> Result<(TuneConfig, TunerConfig, ThreadedRunn
         None => HydraulicParams::default(),
     };
     let rig = RigConfig::load(c.rig.as_deref(), &params)?;
+    let shadow_params: Option<HydraulicParams> = match &c.shadow_params {
+        Some(p) => Some(config::load_toml(p)?),
+        None => None,
+    };
     let tuner: TunerConfig = match &c.tuner {
         Some(p) => config::load_toml(p)?,
         None => TunerConfig::default(),
@@ -38,6 +42,7 @@ fn base_config(c: &TunerCommon) -> Result<(TuneConfig, TunerConfig, ThreadedRunn
     };
     let cfg = TuneConfig {
         params,
+        shadow_params,
         rig,
         bounds: tuner.bounds,
         filtration: tuner.filtration,
@@ -219,7 +224,7 @@ fn window_and_shadow(
         );
     }
     let window = offline::record_window(&cfg, w.window_start_s, w.window_s)?;
-    let nominal = teleop_robot::hydraulics::HydraulicModel::new(cfg.params.clone());
+    let nominal = teleop_robot::hydraulics::HydraulicModel::new(cfg.shadow_params().clone());
     let filtration: FiltrationConfig = cfg.filtration;
     Ok((cfg, tuner, runner, window, Shadow::new(nominal, filtration)))
 }

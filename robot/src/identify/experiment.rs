@@ -139,6 +139,12 @@ pub struct ExperimentSettings {
     pub duration_s: f64,
     /// Sampling (and control) period \[s\].
     pub dt_s: f64,
+    /// The experiment opens with this long at rest (the loop holding the centre, no
+    /// excitation): the replay starts from the mean of these samples, so that the sensors'
+    /// noise does not set its initial pressures \[s\].
+    pub rest_s: f64,
+    /// The emulated rig holds the centre this long, unrecorded, before the experiment \[s\].
+    pub settle_s: f64,
     /// Centre of the position loop \[m\].
     pub centre_m: f64,
     /// The loop's setpoint sweeps `centre ± sweep_m` once per experiment (a sine), so that
@@ -156,6 +162,8 @@ impl Default for ExperimentSettings {
         Self {
             duration_s: 5.0,
             dt_s: 1e-3,
+            rest_s: 0.2,
+            settle_s: 3.0,
             centre_m: 0.5,
             sweep_m: 0.2,
             kp_v_per_m: 30.0,
@@ -316,6 +324,17 @@ pub fn emulated_rig(
     at_supply.supply.ps_pa *= spec.supply_fraction;
     let rest = crate::hydraulics::HydraulicModel::new(at_supply).rest_state(settings.centre_m);
     r.set_state(rest);
+    // Let the pressures settle under the holding loop before anything is recorded, as a rig
+    // that has stood at this supply has (the null-point balance is not the equilibrium once
+    // leakage and friction act).
+    let settle_ticks = (settings.settle_s / settings.dt_s).round() as usize;
+    for _ in 0..settle_ticks {
+        let m = r.measure();
+        let u_v = settings.kp_v_per_m * (settings.centre_m - m.x_m);
+        if r.step(u_v, settings.dt_s).is_err() {
+            break;
+        }
+    }
     r
 }
 
@@ -366,6 +385,7 @@ pub fn run(
         ("held_out", spec.held_out.to_string()),
         ("kp_v_per_m", format!("{}", settings.kp_v_per_m)),
         ("sweep_m", format!("{}", settings.sweep_m)),
+        ("rest_s", format!("{}", settings.rest_s)),
     ] {
         d.meta.insert(k.to_owned(), v);
     }
@@ -383,10 +403,18 @@ pub fn run(
                 max_m: settings.max_excursion_m,
             });
         }
-        let setpoint_m = settings.centre_m
-            + settings.sweep_m * (std::f64::consts::TAU * t_s / settings.duration_s).sin();
-        let u_v = settings.kp_v_per_m * (setpoint_m - m.x_m)
-            + spec.input.at(t_s, settings.duration_s, &mut lfsr);
+        // After the rest: the sweep and the excitation, on their own clock.
+        let te_s = t_s - settings.rest_s;
+        let (sweep_m, excitation_v) = if te_s < 0.0 {
+            (0.0, 0.0)
+        } else {
+            let span_s = (settings.duration_s - settings.rest_s).max(1e-9);
+            (
+                settings.sweep_m * (std::f64::consts::TAU * te_s / span_s).sin(),
+                spec.input.at(te_s, span_s, &mut lfsr),
+            )
+        };
+        let u_v = settings.kp_v_per_m * (settings.centre_m + sweep_m - m.x_m) + excitation_v;
         d.push(Sample {
             t_s,
             u_v,

@@ -1,6 +1,6 @@
 //! The model replayed open loop over an experiment: the recorded valve command, supply
-//! pressure and load drive it from the measured initial state, and its outputs are compared
-//! with the measured ones sample by sample.
+//! pressure (smoothed, see [`supply_input`]) and load drive it from the measured initial
+//! state, and its outputs are compared with the measured ones sample by sample.
 
 use super::data::ExperimentData;
 use crate::hydraulics::{FreeSpace, HydraulicModel, HydraulicParams, HydraulicState, Inputs};
@@ -24,19 +24,78 @@ pub struct Prediction {
     pub us_v: Vec<f64>,
 }
 
-/// The state the replay starts from: position, pressures and spool as measured at the first
-/// sample, at rest (velocity, spool rate and bristle deflection 0: every experiment starts
-/// standing still).
-pub fn initial_state(d: &ExperimentData) -> HydraulicState {
-    HydraulicState::new(
-        d.us_v.first().copied().unwrap_or(0.0),
-        0.0,
-        d.x_m.first().copied().unwrap_or(0.0),
-        0.0,
-        d.p1_pa.first().copied().unwrap_or(0.0),
-        d.p2_pa.first().copied().unwrap_or(0.0),
-        0.0,
-    )
+/// The state the replay starts from. Every experiment starts standing still: velocity and
+/// spool rate 0; position, pressures and spool each the value at the first sample of a
+/// straight line fitted over the experiment's opening rest (`rest_s` in its header; the first
+/// sample alone when it has none), since with σ0 as small as the plant's a 20 kPa error in the
+/// initial pressures moves the piston by micrometres, and the pressures still creep during the
+/// rest (a mean would lag them). The bristle deflection, which no sensor sees, is the one that
+/// holds the piston still: at rest the friction σ0·z carries the net pressure force, so
+/// z = (p1·A1 − p2·A2)/σ0 under `model`'s parameters.
+pub fn initial_state(model: &HydraulicModel, d: &ExperimentData) -> HydraulicState {
+    let rest_s: f64 = d
+        .meta
+        .get("rest_s")
+        .and_then(|v| v.parse().ok())
+        .filter(|v: &f64| v.is_finite() && *v > 0.0)
+        .unwrap_or(0.0);
+    let n = ((rest_s / d.dt_s).floor() as usize).clamp(1, d.len().max(1));
+    // Least-squares line over the first n samples, evaluated at sample 0.
+    let mean = |v: &[f64]| -> f64 {
+        let k = n.min(v.len());
+        if k == 0 {
+            return 0.0;
+        }
+        if k < 3 {
+            return v[0];
+        }
+        let kf = k as f64;
+        let t_mean = (kf - 1.0) / 2.0;
+        let y_mean = v[..k].iter().sum::<f64>() / kf;
+        let (mut sty, mut stt) = (0.0, 0.0);
+        for (i, y) in v[..k].iter().enumerate() {
+            let dt = i as f64 - t_mean;
+            sty += dt * (y - y_mean);
+            stt += dt * dt;
+        }
+        y_mean - (sty / stt) * t_mean
+    };
+    let (p1, p2) = (mean(&d.p1_pa), mean(&d.p2_pa));
+    let c = &model.params().cylinder;
+    let sigma0 = model.params().friction.sigma0_n_per_m;
+    let z = if model.friction().enabled() && sigma0 > 0.0 {
+        (p1 * c.a1_m2 - p2 * c.a2_m2) / sigma0
+    } else {
+        0.0
+    };
+    HydraulicState::new(mean(&d.us_v), 0.0, mean(&d.x_m), 0.0, p1, p2, z)
+}
+
+/// Half-width of the centred moving average the supply pressure enters through [samples].
+pub const SUPPLY_SMOOTHING_HALF_WIDTH: usize = 50;
+
+/// The supply pressure as the model's input: the measured one smoothed by a centred moving
+/// average of 2·[`SUPPLY_SMOOTHING_HALF_WIDTH`] + 1 samples (0.1 s at 1 kHz), shorter at the
+/// ends. The supply is a slow input measured with noise; fed raw, its noise would drive the
+/// valve flow and so enter the position as a random walk the model cannot explain (errors in
+/// the variables), biasing the flow coefficient and narrowing the intervals.
+pub fn supply_input(d: &ExperimentData) -> Vec<f64> {
+    let n = d.ps_pa.len();
+    let h = SUPPLY_SMOOTHING_HALF_WIDTH;
+    let mut prefix = Vec::with_capacity(n + 1);
+    prefix.push(0.0);
+    let mut acc = 0.0;
+    for v in &d.ps_pa {
+        acc += v;
+        prefix.push(acc);
+    }
+    (0..n)
+        .map(|k| {
+            let lo = k.saturating_sub(h);
+            let hi = (k + h + 1).min(n);
+            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
+        })
+        .collect()
 }
 
 /// The model for `params` with the experiment's tank pressure.
@@ -57,13 +116,14 @@ pub fn replay(
     d: &ExperimentData,
     mut visit: impl FnMut(usize, &HydraulicState),
 ) -> bool {
-    let mut s = initial_state(d);
-    for k in 0..d.len() {
+    let mut s = initial_state(model, d);
+    let ps = supply_input(d);
+    for (k, ((u_v, ps_pa), load_mass_kg)) in d.u_v.iter().zip(&ps).zip(&d.load_kg).enumerate() {
         visit(k, &s);
         let inp = Inputs {
-            u_v: d.u_v[k],
-            ps_pa: d.ps_pa[k],
-            load_mass_kg: d.load_kg[k],
+            u_v: *u_v,
+            ps_pa: *ps_pa,
+            load_mass_kg: *load_mass_kg,
         };
         model.advance(&mut s, &inp, &FreeSpace, d.dt_s);
         if !s.is_finite() {
@@ -140,8 +200,12 @@ mod tests {
     use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
     use crate::plant::{RigConfig, SensorParams};
 
+    /// With perfect sensors the true model replays the rig to within a micrometre and a
+    /// kilopascal (not exactly: the initial state is estimated from the opening rest, where
+    /// the pressures still creep, and the unmeasured velocity and spool rate are taken as 0);
+    /// the nominal model is millimetres and megapascals off.
     #[test]
-    fn the_true_model_replays_an_ideal_rig_exactly_and_the_nominal_does_not() {
+    fn the_true_model_replays_an_ideal_rig_and_the_nominal_does_not() {
         let nominal = HydraulicParams::default();
         let settings = ExperimentSettings::default();
         let mut rig_cfg: RigConfig = teleop_common::config::parse_toml(
@@ -156,8 +220,9 @@ mod tests {
         let d = experiment::run(spec, &settings, &mut rig, nominal.supply.pt_pa, 1).unwrap();
         let exact = rms_errors(&model_for(&truth, &d, 10), &d);
         let off = rms_errors(&model_for(&nominal, &d, 10), &d);
-        assert!(exact[0] < 1e-9, "{exact:?}");
-        assert!(exact[1] < 1e-3, "{exact:?}");
+        assert!(exact[0] < 1e-6, "{exact:?}");
+        assert!(exact[1] < 1e3 && exact[2] < 1e3, "{exact:?}");
+        assert!(exact[3] < 1e-4, "{exact:?}");
         assert!(off[0] > 1e-3, "{off:?}");
         assert!(off[1] > 1e4, "{off:?}");
     }

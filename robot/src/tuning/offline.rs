@@ -27,8 +27,11 @@ pub struct TuneConfig {
     pub scenario: Scenario,
     /// Run length \[s\].
     pub duration_s: f64,
-    /// Nominal parameters (the shadow's model; the rig applies its offsets to them).
+    /// Nominal parameters: the rig applies its offsets to them, and the shadow runs them
+    /// unless `shadow_params` is given.
     pub params: HydraulicParams,
+    /// The shadow's own parameters (an identified plant); `params` when `None`.
+    pub shadow_params: Option<HydraulicParams>,
     /// The emulated rig's offsets and sensors.
     pub rig: RigConfig,
     /// Controller settings.
@@ -52,12 +55,18 @@ pub struct TuneConfig {
 }
 
 impl TuneConfig {
+    /// The parameters the shadow (and the state observer) run.
+    pub fn shadow_params(&self) -> &HydraulicParams {
+        self.shadow_params.as_ref().unwrap_or(&self.params)
+    }
+
     /// Defaults: BF-PSO, 2 s windows, the paper's gains A as the linear controller.
     pub fn new(scenario: Scenario) -> Self {
         Self {
             duration_s: scenario.duration_s,
             scenario,
             params: HydraulicParams::default(),
+            shadow_params: None,
             rig: RigConfig::default(),
             pid: PidConfig::default(),
             algo: Some(AlgoParams::BfPso(Default::default())),
@@ -166,7 +175,8 @@ pub fn run_with_hook(
         seed: cfg.seed,
         record_rejections: cfg.record_rejections,
     };
-    let nominal = HydraulicModel::with_options(cfg.params.clone(), ModelOptions::default());
+    let nominal =
+        HydraulicModel::with_options(cfg.shadow_params().clone(), ModelOptions::default());
     let shadow = Shadow::new(nominal.clone(), cfg.filtration);
     let mut rig = EmulatedRig::new(
         &cfg.params,
@@ -334,7 +344,8 @@ pub fn record_window(
     if !start_s.is_finite() || start_s < 0.0 || !window_s.is_finite() || window_ticks < 2 {
         return Err(TuneError::Window(window_s));
     }
-    let nominal = HydraulicModel::with_options(cfg.params.clone(), ModelOptions::default());
+    let nominal =
+        HydraulicModel::with_options(cfg.shadow_params().clone(), ModelOptions::default());
     let mut rig = EmulatedRig::new(
         &cfg.params,
         cfg.rig.clone(),
