@@ -146,7 +146,8 @@ struct TuneArgs {
     /// Write the switch ledger here (JSON lines, one decision per line).
     #[arg(long)]
     ledger: Option<PathBuf>,
-    /// Write per-window figures here (CSV: window,t_s,k1,k2,k3,real_ise,shadow_ise,switched).
+    /// Write per-window figures here (CSV: window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,
+    /// current_shadow_ise: the shadow ISE of the best candidate and of the gains in the loop).
     #[arg(long)]
     csv: Option<PathBuf>,
 }

@@ -164,6 +164,45 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         t.cut_short,
         t.improvements
     )?;
+    // How well the shadow predicts the real loop: its ISE for the gains in the loop against
+    // the real ISE, over the second half's windows in which no blend ran.
+    let mut errs: Vec<f64> = report
+        .windows
+        .iter()
+        .zip(std::iter::once(None).chain(report.windows.iter().map(|w| Some(w.outcome))))
+        .filter(|(w, before)| {
+            w.t_s > half
+                && w.real_ise_m2s > 0.0
+                && w.current_shadow_ise_m2s.is_finite()
+                && !matches!(
+                    before,
+                    Some(SwitchOutcome::Switched | SwitchOutcome::RolledBack)
+                )
+        })
+        .map(|(w, _)| (w.current_shadow_ise_m2s / w.real_ise_m2s - 1.0).abs())
+        .collect();
+    errs.sort_by(f64::total_cmp);
+    let rollbacks = report
+        .windows
+        .iter()
+        .filter(|w| w.outcome == SwitchOutcome::RolledBack)
+        .count();
+    if errs.is_empty() {
+        writeln!(
+            out,
+            "shadow vs real ISE: no second-half window without a blend"
+        )?;
+    } else {
+        writeln!(
+            out,
+            "shadow vs real ISE of the gains in the loop, second half: median |shadow/real - 1| \
+             {:.1} %, max {:.1} %, within 15 % in {} of {} windows | rollbacks {rollbacks}",
+            100.0 * errs[errs.len() / 2],
+            100.0 * errs[errs.len() - 1],
+            errs.iter().filter(|e| **e <= 0.15).count(),
+            errs.len()
+        )?;
+    }
     if let Some(f) = report.fault {
         writeln!(out, "plant fault: {f}")?;
     }
@@ -183,11 +222,14 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         let mut w = BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
         );
-        writeln!(w, "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched")?;
+        writeln!(
+            w,
+            "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,current_shadow_ise"
+        )?;
         for r in &report.windows {
             writeln!(
                 w,
-                "{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{}",
                 r.window,
                 r.t_s,
                 r.gains.k1,
@@ -195,7 +237,8 @@ pub fn tune(a: TuneArgs) -> Result<()> {
                 r.gains.k3,
                 r.real_ise_m2s,
                 r.shadow_ise_m2s.map_or(String::new(), |v| v.to_string()),
-                u8::from(r.outcome == SwitchOutcome::Switched)
+                u8::from(r.outcome == SwitchOutcome::Switched),
+                r.current_shadow_ise_m2s
             )?;
         }
         w.flush()

@@ -140,10 +140,14 @@ pub struct ExperimentSettings {
     /// Sampling (and control) period \[s\].
     pub dt_s: f64,
     /// The experiment opens with this long at rest (the loop holding the centre, no
-    /// excitation): the replay starts from the mean of these samples, so that the sensors'
-    /// noise does not set its initial pressures \[s\].
+    /// excitation); the replay starts from a line fitted over these samples. 0 by default:
+    /// from the null-point balance the pressures creep during a rest in a way a line does not
+    /// follow, and the first sample alone gave the better start on the emulated rig.
     pub rest_s: f64,
     /// The emulated rig holds the centre this long, unrecorded, before the experiment \[s\].
+    /// 0 by default: the rig then starts standing in its null-point balance (velocity 0,
+    /// bristles relaxed), the state the replay's start assumes; after a hold the pressures
+    /// still creep and the piston is not quite still, which the replay cannot see.
     pub settle_s: f64,
     /// Centre of the position loop \[m\].
     pub centre_m: f64,
@@ -162,8 +166,8 @@ impl Default for ExperimentSettings {
         Self {
             duration_s: 5.0,
             dt_s: 1e-3,
-            rest_s: 0.2,
-            settle_s: 3.0,
+            rest_s: 0.0,
+            settle_s: 0.0,
             centre_m: 0.5,
             sweep_m: 0.2,
             kp_v_per_m: 30.0,
@@ -324,9 +328,7 @@ pub fn emulated_rig(
     at_supply.supply.ps_pa *= spec.supply_fraction;
     let rest = crate::hydraulics::HydraulicModel::new(at_supply).rest_state(settings.centre_m);
     r.set_state(rest);
-    // Let the pressures settle under the holding loop before anything is recorded, as a rig
-    // that has stood at this supply has (the null-point balance is not the equilibrium once
-    // leakage and friction act).
+    // Hold the centre, unrecorded, for `settle_s` (0 by default, see there).
     let settle_ticks = (settings.settle_s / settings.dt_s).round() as usize;
     for _ in 0..settle_ticks {
         let m = r.measure();

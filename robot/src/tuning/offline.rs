@@ -96,6 +96,9 @@ pub struct WindowRecord {
     pub shadow_ise_m2s: Option<f64>,
     /// Shadow ISE of the linear gains on the window [m²·s].
     pub linear_ise_est_m2s: f64,
+    /// Shadow ISE of the gains the switch had in the loop over the window, the shadow's
+    /// prediction of `real_ise_m2s` when no blend ran in it [m²·s] (∞: rejected).
+    pub current_shadow_ise_m2s: f64,
     /// The switch's decision at the window's end.
     pub outcome: SwitchOutcome,
     /// Real evaluations the search spent.
@@ -251,6 +254,7 @@ pub fn run_with_hook(
         let evaluations = judged.evaluations;
         let counts = judged.counts;
         let linear_ise_est_m2s = judged.linear_ise_est_m2s;
+        let current_shadow_ise_m2s = judged.current_shadow_ise_m2s;
         report.totals.add(&counts);
         report.rejected.extend(judged.rejected.iter().copied());
         report.convergence.push(judged.history.clone());
@@ -270,6 +274,7 @@ pub fn run_with_hook(
             real_ise_m2s: real_ise,
             shadow_ise_m2s: best.map(|b| b.shadow_ise_m2s()),
             linear_ise_est_m2s,
+            current_shadow_ise_m2s,
             outcome: entry.outcome,
             evaluations,
             counts,
