@@ -53,14 +53,16 @@ pub struct Fit {
     pub evaluations: usize,
 }
 
-/// Residual vector of θ: every channel of every experiment, scaled by `scale[c]`; `None`
-/// when a replay diverges.
+/// Residual vector of θ: every channel of every experiment, scaled by `scale[c]`, the
+/// position's about its mean per experiment (as [`replay::sums_of_squares`]); `None` when a
+/// replay diverges.
 fn residuals(post: &Posterior<'_>, theta: &[f64], scale: &[f64; N_CHANNELS]) -> Option<Vec<f64>> {
     let params = post.params(theta);
     let n: usize = post.data().iter().map(|d| d.len()).sum();
     let mut out = Vec::with_capacity(n * N_CHANNELS);
     for d in post.data() {
         let model = replay::model_for(&params, d, post.substeps());
+        let start = out.len();
         let ok = replay::replay(&model, d, |k, s| {
             out.push(scale[0] * (s.x_m() - d.x_m[k]));
             out.push(scale[1] * (s.p1_pa() - d.p1_pa[k]));
@@ -69,6 +71,14 @@ fn residuals(post: &Posterior<'_>, theta: &[f64], scale: &[f64; N_CHANNELS]) -> 
         });
         if !ok {
             return None;
+        }
+        // The position's offset is profiled out, as in the likelihood.
+        {
+            let n = (out.len() - start) / N_CHANNELS;
+            let mean = out[start..].iter().step_by(N_CHANNELS).sum::<f64>() / n.max(1) as f64;
+            for v in out[start..].iter_mut().step_by(N_CHANNELS) {
+                *v -= mean;
+            }
         }
     }
     out.iter().all(|v| v.is_finite()).then_some(out)

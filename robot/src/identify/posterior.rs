@@ -5,7 +5,8 @@
 //! - Prior: log-uniform within each range, i.e. uniform in θ; −∞ outside.
 //! - Likelihood: independent Gaussian errors per measured channel c (x, p1, p2, us) with an
 //!   unknown σ_c common to every experiment, the model replayed open loop from the measured
-//!   initial state. With Jeffreys' prior p(σ_c) ∝ 1/σ_c, σ_c integrates out in closed form:
+//!   initial state; the position's offset per experiment is profiled out
+//!   ([`replay::sums_of_squares`]). With Jeffreys' prior p(σ_c) ∝ 1/σ_c, σ_c integrates out in closed form:
 //!   `∫ σ^−n exp(−SS/2σ²) dσ/σ ∝ SS^(−n/2)`, so
 //!   `log p(θ | y) = Σ_c −(w_c·n_c/2)·ln SS_c(θ) + const`.
 //!   σ_c's posterior given θ is the inverse gamma `σ_c² | θ ~ InvGamma(w_c·n_c/2, w_c·SS_c/2)`

@@ -133,10 +133,22 @@ pub fn replay(
     true
 }
 
-/// The sums of squared residuals per channel ([`CHANNELS`] order), or `None` when the model
-/// went non-finite.
+/// The likelihood's sums of squared residuals per channel ([`CHANNELS`] order), or `None`
+/// when the model went non-finite. The position's residuals enter about their mean: each
+/// experiment's position offset (the transducer's zero, and the few micrometres the piston
+/// moves before the noisily measured initial pressures settle) is a nuisance profiled out, so
+/// that it cannot pull the parameters.
 pub fn sums_of_squares(model: &HydraulicModel, d: &ExperimentData) -> Option<[f64; N_CHANNELS]> {
+    let (mut ss, x_sum) = sums(model, d)?;
+    ss[0] = (ss[0] - x_sum * x_sum / d.len().max(1) as f64).max(0.0);
+    Some(ss)
+}
+
+/// The plain sums of squared residuals per channel and the sum of the position residuals, or
+/// `None` when the model went non-finite.
+fn sums(model: &HydraulicModel, d: &ExperimentData) -> Option<([f64; N_CHANNELS], f64)> {
     let mut ss = [0.0; N_CHANNELS];
+    let mut x_sum = 0.0;
     let ok = replay(model, d, |k, s| {
         let r = [
             s.x_m() - d.x_m[k],
@@ -144,11 +156,12 @@ pub fn sums_of_squares(model: &HydraulicModel, d: &ExperimentData) -> Option<[f6
             s.p2_pa() - d.p2_pa[k],
             s.us_v() - d.us_v[k],
         ];
+        x_sum += r[0];
         for (a, r) in ss.iter_mut().zip(r) {
             *a += r * r;
         }
     });
-    (ok && ss.iter().all(|v| v.is_finite())).then_some(ss)
+    (ok && ss.iter().all(|v| v.is_finite()) && x_sum.is_finite()).then_some((ss, x_sum))
 }
 
 /// The whole predicted trajectory (for plots and prediction errors); non-finite samples after
@@ -170,11 +183,11 @@ pub fn predict(model: &HydraulicModel, d: &ExperimentData) -> Prediction {
     p
 }
 
-/// Root-mean-square prediction error per channel ([`CHANNELS`] order); infinite when the
-/// model went non-finite.
+/// Root-mean-square prediction error per channel ([`CHANNELS`] order), the position's
+/// offset included; infinite when the model went non-finite.
 pub fn rms_errors(model: &HydraulicModel, d: &ExperimentData) -> [f64; N_CHANNELS] {
-    match sums_of_squares(model, d) {
-        Some(ss) => ss.map(|v| (v / d.len().max(1) as f64).sqrt()),
+    match sums(model, d) {
+        Some((ss, _)) => ss.map(|v| (v / d.len().max(1) as f64).sqrt()),
         None => [f64::INFINITY; N_CHANNELS],
     }
 }
