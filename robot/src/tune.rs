@@ -196,7 +196,7 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         writeln!(
             out,
             "shadow vs real ISE of the gains in the loop, second half: median |shadow/real - 1| \
-             {:.1} %, max {:.1} %, within 15 % in {} of {} windows | rollbacks {rollbacks}",
+             {:.2} %, max {:.2} %, within 15 % in {} of {} windows | rollbacks {rollbacks}",
             100.0 * errs[errs.len() / 2],
             100.0 * errs[errs.len() - 1],
             errs.iter().filter(|e| **e <= 0.15).count(),

@@ -71,7 +71,7 @@ pub fn initial_state(model: &HydraulicModel, d: &ExperimentData) -> HydraulicSta
     HydraulicState::new(mean(&d.us_v), 0.0, mean(&d.x_m), 0.0, p1, p2, z)
 }
 
-/// Half-width of the centred moving average the supply pressure enters through [samples].
+/// Half-width of the centred moving average the supply pressure enters through \[samples\].
 pub const SUPPLY_SMOOTHING_HALF_WIDTH: usize = 50;
 
 /// The supply pressure as the model's input: the measured one smoothed by a centred moving

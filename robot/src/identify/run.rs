@@ -98,7 +98,7 @@ pub struct ParamPosterior {
     pub ess_bulk: f64,
     /// Tail effective sample size.
     pub ess_tail: f64,
-    /// Integrated autocorrelation time [iterations].
+    /// Integrated autocorrelation time \[iterations\].
     pub iat: f64,
     /// Posterior sd over prior sd, both of ln(value).
     pub sd_ratio: f64,

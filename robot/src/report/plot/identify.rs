@@ -97,7 +97,7 @@ pub fn pairs(id: &Identification, path: &Path) -> Result<(), ReportError> {
     render_grid(path, &panels, 3, 640, 520)
 }
 
-/// predictive_<experiment>.png: x, p1 and p2 measured, the 95 % posterior-predictive band,
+/// `predictive_<experiment>.png`: x, p1 and p2 measured, the 95 % posterior-predictive band,
 /// the identified and the nominal prediction.
 pub fn predictive(
     band: &Band,
