@@ -1,5 +1,9 @@
 //! Convergence diagnostics, posterior summaries and simulation-based calibration.
 //!
+//! One file, over 600 lines: R-hat, the ESS and τ share the splitting, rank normalisation and
+//! autocovariance helpers below, and the SBC test and the normal scores share the special
+//! functions; apart, each part would need the others' private helpers.
+//!
 //! - R-hat and effective sample sizes follow Vehtari, Gelman, Simpson,
 //!   Carpenter & Bürkner (2021), "Rank-normalization, folding, and
 //!   localization: an improved R-hat for assessing convergence of MCMC",

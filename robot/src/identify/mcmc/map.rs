@@ -1,5 +1,8 @@
 //! Maximum a posteriori search on a box and the Laplace covariance there.
 //!
+//! One file, about 600 lines: the simplex search and the Laplace Hessian share the box
+//! handling and the batched evaluation.
+//!
 //! [`find_map`] minimises −log π by the Nelder–Mead simplex method in the
 //! form of Lagarias, Reeds, Wright & Wright (1998), SIAM J. Optim. 9:112–147,
 //! with the dimension-dependent coefficients of Gao & Han (2012),
