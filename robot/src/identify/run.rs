@@ -10,7 +10,7 @@ use super::mcmc::dram::{DramConfig, MultiDram};
 use super::mcmc::ensemble::{EnsembleConfig, EnsembleSampler};
 use super::mcmc::{self, Draws, McmcError, Progress};
 use super::posterior::Posterior;
-use super::replay::{self, CHANNELS, N_CHANNELS};
+use super::replay::{self, N_CHANNELS};
 use crate::hydraulics::HydraulicParams;
 
 /// Which sampler draws the posterior.
@@ -120,7 +120,7 @@ pub struct Identification {
     pub params: Vec<ParamPosterior>,
     /// Correlation matrix of ln(value) over the draws.
     pub correlation: DMatrix<f64>,
-    /// Residual sd per channel ([`CHANNELS`]) at the identified point.
+    /// Residual sd per channel ([`replay::CHANNELS`](super::replay::CHANNELS)) at the identified point.
     pub sigma: [f64; N_CHANNELS],
     /// Integrated autocorrelation time of each channel's residuals at the first MAP.
     pub residual_tau: [f64; N_CHANNELS],
@@ -387,9 +387,4 @@ fn starts_in_support(
         out.push(fit.theta.clone());
     }
     Ok(out)
-}
-
-/// The channel names, for reports.
-pub fn channel_names() -> [&'static str; N_CHANNELS] {
-    CHANNELS
 }
