@@ -120,7 +120,7 @@ pub struct Identification {
     pub params: Vec<ParamPosterior>,
     /// Correlation matrix of ln(value) over the draws.
     pub correlation: DMatrix<f64>,
-    /// Residual sd per channel ([`replay::CHANNELS`](super::replay::CHANNELS)) at the identified point.
+    /// Residual sd per channel ([`replay::CHANNELS`]) at the identified point.
     pub sigma: [f64; N_CHANNELS],
     /// Integrated autocorrelation time of each channel's residuals at the first MAP.
     pub residual_tau: [f64; N_CHANNELS],
