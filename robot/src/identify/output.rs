@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use serde::Serialize;
 
 use super::replay::CHANNELS;
-use super::run::Identification;
+use super::run::{Identification, ParamPosterior};
 use crate::hydraulics::HydraulicParams;
 
 /// Correlations at least this strong are listed as pairs the data cannot separate well.
@@ -35,37 +35,13 @@ pub struct RunInfo {
     pub wall_s: f64,
 }
 
-/// One parameter's line of the machine-readable summary.
+/// One parameter's line of the machine-readable summary: its posterior and whether the
+/// interval holds the true value.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ParamLine {
-    /// Dotted key.
-    pub key: String,
-    /// Value started from.
-    pub start: f64,
-    /// True value (emulated rig).
-    pub truth: Option<f64>,
-    /// MAP.
-    pub map: f64,
-    /// Mean.
-    pub mean: f64,
-    /// Sd.
-    pub sd: f64,
-    /// 2.5 %.
-    pub q025: f64,
-    /// 97.5 %.
-    pub q975: f64,
-    /// R-hat.
-    pub rhat: f64,
-    /// Bulk ESS.
-    pub ess_bulk: f64,
-    /// Tail ESS.
-    pub ess_tail: f64,
-    /// Autocorrelation time.
-    pub iat: f64,
-    /// Posterior sd over prior sd.
-    pub sd_ratio: f64,
-    /// Weakly identified.
-    pub weak: bool,
+    /// The posterior.
+    #[serde(flatten)]
+    pub posterior: ParamPosterior,
     /// Interval holds the true value.
     pub covers_truth: Option<bool>,
 }
@@ -121,20 +97,7 @@ pub fn summary(id: &Identification, run: RunInfo, predictions: Vec<PredictionLin
             .params
             .iter()
             .map(|p| ParamLine {
-                key: p.key.clone(),
-                start: p.start,
-                truth: p.truth,
-                map: p.map,
-                mean: p.mean,
-                sd: p.sd,
-                q025: p.q025,
-                q975: p.q975,
-                rhat: p.rhat,
-                ess_bulk: p.ess_bulk,
-                ess_tail: p.ess_tail,
-                iat: p.iat,
-                sd_ratio: p.sd_ratio,
-                weak: p.weak,
+                posterior: p.clone(),
                 covers_truth: p.covers_truth(),
             })
             .collect(),
@@ -201,7 +164,7 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             s.weak.join(", ")
         );
     }
-    let has_truth = s.params.iter().any(|p| p.truth.is_some());
+    let has_truth = s.params.iter().any(|l| l.posterior.truth.is_some());
     let _ = writeln!(o);
     if has_truth {
         let _ = writeln!(
@@ -219,11 +182,12 @@ pub fn table(s: &Summary, id: &Identification) -> String {
         );
         let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     }
-    for p in &s.params {
+    for l in &s.params {
+        let p = &l.posterior;
         let verdict = if p.weak {
             "weakly identified".to_owned()
         } else {
-            match p.covers_truth {
+            match l.covers_truth {
                 Some(true) => "recovered".to_owned(),
                 Some(false) => "true value outside the 95 % interval".to_owned(),
                 None => "identified".to_owned(),
@@ -255,7 +219,7 @@ pub fn table(s: &Summary, id: &Identification) -> String {
         let covered = s
             .params
             .iter()
-            .filter(|p| p.covers_truth == Some(true))
+            .filter(|l| l.covers_truth == Some(true))
             .count();
         let _ = writeln!(
             o,

@@ -74,7 +74,7 @@ impl Default for IdentifySettings {
 }
 
 /// One parameter's posterior.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ParamPosterior {
     /// The dotted key.
     pub key: String,
