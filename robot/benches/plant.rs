@@ -9,6 +9,9 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use teleop_robot::control::{Gains, Pid, PidConfig};
+use teleop_robot::hydraulics::batch::{
+    self, BatchInputs, BatchModel, BatchState, LANES, Steps, VectorKernel,
+};
 use teleop_robot::hydraulics::{FreeSpace, HydraulicModel, HydraulicParams};
 use teleop_robot::plant::Scenario;
 use teleop_robot::sim::{self, SimConfig};
@@ -35,6 +38,48 @@ fn model_bench(c: &mut Criterion) {
             }
         })
     });
+    g.finish();
+
+    // The same step in LANES models at once (structure of arrays), per lane: against
+    // `model/rk4_step`, the batch's gain per core.
+    let mut g = c.benchmark_group("batch");
+    g.throughput(Throughput::Elements(100 * LANES as u64));
+    let models: Vec<HydraulicModel> = (0..LANES)
+        .map(|i| {
+            let mut p = HydraulicParams::default();
+            p.cylinder.mass_kg *= 1.0 + 0.05 * i as f64;
+            HydraulicModel::new(p)
+        })
+        .collect();
+    let refs: Vec<&HydraulicModel> = models.iter().collect();
+    let bm = BatchModel::<LANES>::new(&refs).expect("models of one kind");
+    let mut start: BatchState<LANES> = [[0.0; LANES]; 7];
+    for (j, row) in start.iter_mut().enumerate() {
+        *row = [moving.0[j]; LANES];
+    }
+    let binp = BatchInputs::<LANES>::splat(inp.u_v, inp.ps_pa, 0.0);
+    for (name, wide) in [("rk4_step_target", false), ("rk4_step_vector_unit", true)] {
+        g.bench_function(name, |b| {
+            let mut s = start;
+            b.iter(|| {
+                let k = Steps {
+                    model: &bm,
+                    state: &mut s,
+                    inputs: black_box(&binp),
+                    h_s: 1e-4,
+                    steps: 100,
+                };
+                if wide {
+                    batch::run_vectorised(k)
+                } else {
+                    k.run()
+                }
+                if s[2][0] > 0.9 {
+                    s = start;
+                }
+            })
+        });
+    }
     g.finish();
 
     // One simulated second of the closed loop on the bare model (the shadow's hot path).

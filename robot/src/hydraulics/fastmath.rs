@@ -76,6 +76,38 @@ impl Exp2Table {
         let p = ((1.0 + E1 * r) + r2 * (E2 + E3 * r)) + r4 * (E4 + E5 * r);
         if n <= N_MIN { 0.0 } else { (a * scale) * p }
     }
+
+    /// [`Self::mul_exp2_n128`] in each of `L` lanes, the same operations lane by lane, each
+    /// step a loop over the lanes (vector instructions once inlined), the table read lane by
+    /// lane.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lane loops by index, as in `batch`
+    pub fn mul_exp2_n128_lanes<const L: usize>(&self, a: [f64; L], n: [f64; L]) -> [f64; L] {
+        const SHIFT: f64 = 6_755_399_441_055_744.0;
+        const N_MIN: f64 = -1020.0 * 128.0;
+        let mut kbits = [0u64; L];
+        let mut r = [0.0; L];
+        for i in 0..L {
+            let kd = n[i] + SHIFT;
+            kbits[i] = kd.to_bits();
+            r[i] = n[i] - (kd - SHIFT);
+        }
+        let mut scale = [0.0; L];
+        for i in 0..L {
+            let j = (kbits[i] % N as u64) as usize;
+            scale[i] = f64::from_bits(self.bits[j].wrapping_add(kbits[i] << 45));
+        }
+        let mut out = [0.0; L];
+        for i in 0..L {
+            let r = r[i];
+            let r2 = r * r;
+            let r4 = r2 * r2;
+            let p = ((1.0 + E1 * r) + r2 * (E2 + E3 * r)) + r4 * (E4 + E5 * r);
+            let v = (a[i] * scale[i]) * p;
+            out[i] = if n[i] <= N_MIN { 0.0 } else { v };
+        }
+        out
+    }
 }
 
 /// Coefficients of `ln(1 + r) − r` over r² (Taylor; the degree-7 term is below 2e-18 for
@@ -138,6 +170,42 @@ impl LnTable {
         let r4 = r2 * r2;
         ((hi + r) + r2 * (L2 + L3 * r)) + r4 * ((L4 + L5 * r) + r2 * L6)
     }
+
+    /// [`Self::ln`] in each of `L` lanes, the same operations lane by lane, each step a loop
+    /// over the lanes (vector instructions once inlined), the table read lane by lane.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lane loops by index, as in `batch`
+    pub fn ln_lanes<const L: usize>(&self, x: [f64; L]) -> [f64; L] {
+        const MANTISSA: u64 = (1 << 52) - 1;
+        const ONE: u64 = 0x3ff0_0000_0000_0000;
+        // 2^52 as f64: `from_bits(e | bits(2^52)) − 2^52` is e exactly for e < 2^52, the
+        // integer-to-float conversion AVX2 lacks for 64-bit lanes.
+        const TWO52_BITS: u64 = 0x4330_0000_0000_0000;
+        const TWO52: f64 = 4_503_599_627_370_496.0;
+        let mut idx = [0usize; L];
+        let mut k = [0.0; L];
+        let mut m = [0.0; L];
+        for i in 0..L {
+            let bits = x[i].to_bits();
+            idx[i] = ((bits >> 45) % N as u64) as usize;
+            k[i] = (f64::from_bits((bits >> 52) | TWO52_BITS) - TWO52) - 1023.0;
+            m[i] = f64::from_bits((bits & MANTISSA) | ONE);
+        }
+        let mut inv_c = [0.0; L];
+        let mut log_c = [0.0; L];
+        for i in 0..L {
+            [inv_c[i], log_c[i]] = self.tab[idx[i]];
+        }
+        let mut out = [0.0; L];
+        for i in 0..L {
+            let r = m[i] * inv_c[i] - 1.0;
+            let hi = k[i] * LN_2 + log_c[i];
+            let r2 = r * r;
+            let r4 = r2 * r2;
+            out[i] = ((hi + r) + r2 * (L2 + L3 * r)) + r4 * ((L4 + L5 * r) + r2 * L6);
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -194,5 +262,39 @@ mod tests {
         eprintln!("ln: worst {worst:.2} ulp, {worst_abs:.2e} below 1.5");
         assert!(worst_abs <= 2.5e-16, "{worst_abs}");
         assert!(worst <= 3.0, "{worst} ulp");
+    }
+
+    /// The lane forms give the scalar forms' results bit for bit, the ends of the ranges,
+    /// NaN and infinities included.
+    #[test]
+    fn lanes_match_the_scalar_forms_bit_for_bit() {
+        let e = Exp2Table::new();
+        let l = LnTable::new();
+        let mut n = vec![
+            0.0,
+            -0.5,
+            -131_000.0,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            -1020.0 * 128.0,
+        ];
+        let mut x = vec![1.0, 1.5, 2.0, 63.9, 1e-300, f64::INFINITY, f64::NAN, 0.75];
+        for i in 0..4000u32 {
+            n.push(-f64::from(i) * 0.731);
+            x.push(1.0 + f64::from(i) * 0.0157);
+        }
+        for c in n.chunks_exact(2) {
+            let a = [1.5, -2.0];
+            let got = e.mul_exp2_n128_lanes(a, [c[0], c[1]]);
+            for k in 0..2 {
+                assert_eq!(got[k].to_bits(), e.mul_exp2_n128(a[k], c[k]).to_bits());
+            }
+        }
+        for c in x.chunks_exact(4) {
+            let got = l.ln_lanes([c[0], c[1], c[2], c[3]]);
+            for k in 0..4 {
+                assert_eq!(got[k].to_bits(), l.ln(c[k]).to_bits(), "{}", c[k]);
+            }
+        }
     }
 }

@@ -9,16 +9,16 @@ use super::params::FrictionParams;
 /// A disabled friction model (for validation runs) gives `Ff = 0` and `z' = 0`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LuGre {
-    enabled: bool,
-    fc_n: f64,
-    dfs_n: f64,
-    kv: f64,
+    pub(super) enabled: bool,
+    pub(super) fc_n: f64,
+    pub(super) dfs_n: f64,
+    pub(super) kv: f64,
     /// −128/(vs²·ln2): exp(−(v/vs)²) = 2^(v²·this/128).
-    n128_per_v2: f64,
-    exp2: Exp2Table,
-    sigma0: f64,
-    sigma1: f64,
-    sigma1_plus_kv: f64,
+    pub(super) n128_per_v2: f64,
+    pub(super) exp2: Exp2Table,
+    pub(super) sigma0: f64,
+    pub(super) sigma1: f64,
+    pub(super) sigma1_plus_kv: f64,
 }
 
 /// Friction force and bristle rate at one state.

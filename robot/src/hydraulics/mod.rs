@@ -4,6 +4,7 @@
 //!
 //! Pure: no I/O, no clock. Time enters as `dt_s`.
 
+pub mod batch;
 mod fastmath;
 pub mod keys;
 pub mod lugre;
@@ -11,6 +12,7 @@ pub mod model;
 pub mod orifice;
 pub mod params;
 
+pub use batch::{BatchInputs, BatchModel, BatchState, LANES};
 pub use keys::{PARAM_KEYS, ParamTable};
 pub use model::{
     ConstantForce, Environment, FreeSpace, HydraulicModel, HydraulicState, Inputs, ModelOptions,

@@ -162,33 +162,33 @@ impl Default for ModelOptions {
 /// The hydraulic model: parameters with their derived constants precomputed.
 #[derive(Debug, Clone)]
 pub struct HydraulicModel {
-    params: HydraulicParams,
-    opts: ModelOptions,
-    orifice: Orifice,
-    friction: LuGre,
+    pub(super) params: HydraulicParams,
+    pub(super) opts: ModelOptions,
+    pub(super) orifice: Orifice,
+    pub(super) friction: LuGre,
     // Derived constants.
-    k_wn2: f64,
-    two_zeta_wn: f64,
-    wn2: f64,
-    cs: f64,
-    u_max_v: f64,
-    a1: f64,
-    a2: f64,
-    stroke_m: f64,
-    v01: f64,
-    v02: f64,
-    pt: f64,
-    p_relief: f64,
-    li: f64,
-    l1: f64,
-    l2: f64,
-    beta_scale: f64,
-    beta_a2_over_pmax: f64,
-    beta_a3: f64,
-    ln: LnTable,
-    k_stop: f64,
-    c_stop: f64,
-    substeps: u32,
+    pub(super) k_wn2: f64,
+    pub(super) two_zeta_wn: f64,
+    pub(super) wn2: f64,
+    pub(super) cs: f64,
+    pub(super) u_max_v: f64,
+    pub(super) a1: f64,
+    pub(super) a2: f64,
+    pub(super) stroke_m: f64,
+    pub(super) v01: f64,
+    pub(super) v02: f64,
+    pub(super) pt: f64,
+    pub(super) p_relief: f64,
+    pub(super) li: f64,
+    pub(super) l1: f64,
+    pub(super) l2: f64,
+    pub(super) beta_scale: f64,
+    pub(super) beta_a2_over_pmax: f64,
+    pub(super) beta_a3: f64,
+    pub(super) ln: LnTable,
+    pub(super) k_stop: f64,
+    pub(super) c_stop: f64,
+    pub(super) substeps: u32,
 }
 
 impl HydraulicModel {
@@ -423,8 +423,10 @@ impl HydraulicModel {
         let (v_dot, z_rate) = match self.friction.split(v, z) {
             Some(fr) => {
                 let a = (p1 * self.a1 - p2 * self.a2 - fr.linear_n - f_ext - f_stop) * inv_mass;
-                let v_dot = a + fr.sigma1_n_s_per_m * inv_mass * fr.bristle_n_mps / fr.stribeck_n;
-                let z_rate = v - fr.bristle_n_mps / fr.stribeck_n;
+                // One division for both: q = |v|·z·σ0/g(v).
+                let q = fr.bristle_n_mps / fr.stribeck_n;
+                let v_dot = a + fr.sigma1_n_s_per_m * inv_mass * q;
+                let z_rate = v - q;
                 (v_dot, z_rate)
             }
             None => (

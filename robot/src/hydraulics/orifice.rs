@@ -8,9 +8,9 @@
 /// from becoming stiff when a chamber pressure approaches the supply or tank pressure.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Orifice {
-    dp_tr_pa: f64,
-    inv_dp_tr: f64,
-    half_inv_sqrt_dp_tr: f64,
+    pub(super) dp_tr_pa: f64,
+    pub(super) inv_dp_tr: f64,
+    pub(super) half_inv_sqrt_dp_tr: f64,
 }
 
 impl Orifice {
