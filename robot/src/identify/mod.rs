@@ -39,12 +39,18 @@ pub type Replayed = Option<[f64; replay::N_CHANNELS]>;
 /// A whole residual series (for Jacobians), `None` when the model diverged.
 pub type Series = Option<Vec<f64>>;
 
+/// The replays of one batch of parameter vectors over one experiment (up to
+/// [`crate::hydraulics::LANES`] of them).
+pub type Lanes = Vec<Replayed>;
+
 /// Runs independent replays, possibly in parallel: fills `out[i] = f(i)` for every i.
 pub trait ParallelMap: Sync + std::fmt::Debug {
     /// Fills `out[i] = f(i)` for every i.
     fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync));
     /// Fills `out[i] = f(i)` for every i.
     fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync));
+    /// Fills `out[i] = f(i)` for every i.
+    fn map_lanes(&self, out: &mut [Lanes], f: &(dyn Fn(usize) -> Lanes + Sync));
 }
 
 /// Every replay on the calling thread.
@@ -58,6 +64,11 @@ impl ParallelMap for Serial {
         }
     }
     fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync)) {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = f(i);
+        }
+    }
+    fn map_lanes(&self, out: &mut [Lanes], f: &(dyn Fn(usize) -> Lanes + Sync)) {
         for (i, o) in out.iter_mut().enumerate() {
             *o = f(i);
         }

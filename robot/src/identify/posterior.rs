@@ -19,8 +19,8 @@
 
 use super::data::ExperimentData;
 use super::replay::{self, N_CHANNELS};
-use super::{IdentifyError, ParallelMap, Replayed};
-use crate::hydraulics::HydraulicParams;
+use super::{IdentifyError, Lanes, ParallelMap};
+use crate::hydraulics::{HydraulicParams, LANES};
 
 /// The posterior of the identified parameters over some experiments.
 #[derive(Debug)]
@@ -199,32 +199,42 @@ impl<'a> Posterior<'a> {
         self.log_posterior_from_ss(&total)
     }
 
-    /// The log posterior of every θ in `thetas` into `out`, the (θ, experiment) replays spread
-    /// over the runner.
+    /// The log posterior of every θ in `thetas` into `out`. The θ in the prior's box go in
+    /// groups of [`LANES`], each group replayed over each experiment in one batched pass
+    /// ([`replay::sums_of_squares_lanes`]), the (group, experiment) passes spread over the
+    /// runner.
     pub fn log_posterior_batch(&self, thetas: &[Vec<f64>], out: &mut [f64]) {
         let e_n = self.data.len();
-        let jobs: Vec<(usize, usize)> = thetas
-            .iter()
-            .enumerate()
-            .filter(|(_, t)| self.in_support(t))
-            .flat_map(|(i, _)| (0..e_n).map(move |e| (i, e)))
+        let inside: Vec<usize> = (0..thetas.len())
+            .filter(|&i| self.in_support(&thetas[i]))
             .collect();
-        let mut replayed: Vec<Replayed> = vec![None; jobs.len()];
-        self.runner.map(&mut replayed, &|j| {
-            let (i, e) = jobs[j];
-            self.experiment_ss(&thetas[i], e)
+        let groups: Vec<&[usize]> = inside.chunks(LANES).collect();
+        let jobs: Vec<(usize, usize)> = (0..groups.len())
+            .flat_map(|g| (0..e_n).map(move |e| (g, e)))
+            .collect();
+        let mut replayed: Vec<Lanes> = vec![Vec::new(); jobs.len()];
+        self.runner.map_lanes(&mut replayed, &|j| {
+            let (g, e) = jobs[j];
+            let d = &self.data[e];
+            let models: Vec<_> = groups[g]
+                .iter()
+                .map(|&i| replay::model_for(&self.params(&thetas[i]), d, self.substeps))
+                .collect();
+            replay::sums_of_squares_lanes(&models, d)
         });
         let mut totals: Vec<Option<[f64; N_CHANNELS]>> = vec![None; thetas.len()];
         let mut failed = vec![false; thetas.len()];
-        for (&(i, _), r) in jobs.iter().zip(&replayed) {
-            match r {
-                Some(ss) => {
-                    let t = totals[i].get_or_insert([0.0; N_CHANNELS]);
-                    for (a, s) in t.iter_mut().zip(ss) {
-                        *a += s;
+        for (&(g, _), lanes) in jobs.iter().zip(&replayed) {
+            for (&i, r) in groups[g].iter().zip(lanes) {
+                match r {
+                    Some(ss) => {
+                        let t = totals[i].get_or_insert([0.0; N_CHANNELS]);
+                        for (a, s) in t.iter_mut().zip(ss) {
+                            *a += s;
+                        }
                     }
+                    None => failed[i] = true,
                 }
-                None => failed[i] = true,
             }
         }
         for ((o, t), f) in out.iter_mut().zip(&totals).zip(&failed) {
@@ -263,5 +273,65 @@ impl super::mcmc::LogDensity for Posterior<'_> {
 
     fn log_density_batch(&self, thetas: &[Vec<f64>], out: &mut [f64]) {
         self.log_posterior_batch(thetas, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::identify::Serial;
+    use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
+    use crate::plant::RigConfig;
+    use crate::runtime::pool::ThreadedRunner;
+
+    /// The batched log posterior (groups of lanes, spread over threads) equals the scalar one
+    /// θ by θ, bit for bit, with θ outside the box and a batch that is not a multiple of the
+    /// lanes.
+    #[test]
+    fn the_batch_equals_the_scalar_posterior() {
+        let nominal: HydraulicParams = teleop_common::config::parse_toml(
+            &std::fs::read_to_string(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../deploy/config/plant.toml"
+            ))
+            .unwrap(),
+            "plant",
+        )
+        .unwrap();
+        let settings = ExperimentSettings {
+            duration_s: 1.0,
+            ..ExperimentSettings::default()
+        };
+        let data: Vec<ExperimentData> = EXPERIMENTS[..2]
+            .iter()
+            .map(|spec| {
+                let mut rig =
+                    experiment::emulated_rig(spec, &settings, &nominal, &RigConfig::default(), 5);
+                experiment::run(spec, &settings, &mut rig, nominal.supply.pt_pa, 5).unwrap()
+            })
+            .collect();
+        let threaded = ThreadedRunner::new(2);
+        for runner in [&Serial as &dyn ParallelMap, &threaded] {
+            let post = Posterior::new(&nominal, &data, 2, runner).unwrap();
+            let t0 = post.theta_of(&nominal);
+            let mut thetas: Vec<Vec<f64>> = (0..7)
+                .map(|j| {
+                    t0.iter()
+                        .enumerate()
+                        .map(|(k, t)| t + 0.02 * ((j * 7 + k) % 5) as f64 - 0.04)
+                        .collect()
+                })
+                .collect();
+            // Outside the prior's box.
+            thetas[2][0] = post.bounds().1[0] + 1.0;
+            let mut batch = vec![f64::NEG_INFINITY; thetas.len()];
+            post.log_posterior_batch(&thetas, &mut batch);
+            let scalar: Vec<f64> = thetas.iter().map(|t| post.log_posterior(t)).collect();
+            assert_eq!(batch[2], f64::NEG_INFINITY);
+            assert!(batch.iter().filter(|v| v.is_finite()).count() == 6);
+            for (b, s) in batch.iter().zip(&scalar) {
+                assert_eq!(b.to_bits(), s.to_bits(), "{batch:?} {scalar:?}");
+            }
+        }
     }
 }

@@ -2,7 +2,9 @@
 //! pressure (smoothed, see [`supply_input`]) and load drive it from the measured initial
 //! state, and its outputs are compared with the measured ones sample by sample.
 
+use super::Replayed;
 use super::data::ExperimentData;
+use crate::hydraulics::batch::{self, BatchInputs, BatchModel, BatchState, LANES, VectorKernel};
 use crate::hydraulics::{FreeSpace, HydraulicModel, HydraulicParams, HydraulicState, Inputs};
 
 /// The measured channels the likelihood compares, in this order.
@@ -144,6 +146,98 @@ pub fn sums_of_squares(model: &HydraulicModel, d: &ExperimentData) -> Option<[f6
     Some(ss)
 }
 
+/// [`sums_of_squares`] of up to [`LANES`] models over one experiment in one pass, the models
+/// integrated side by side ([`crate::hydraulics::batch`]): entry i is bit-identical to
+/// `sums_of_squares(&models[i], d)`. The models must share their options and substeps (every
+/// `model_for` of one experiment does); `None` for every entry otherwise.
+pub fn sums_of_squares_lanes(models: &[HydraulicModel], d: &ExperimentData) -> Vec<Replayed> {
+    let refs: Vec<&HydraulicModel> = models.iter().collect();
+    let Ok(bm) = BatchModel::<LANES>::new(&refs) else {
+        return vec![None; models.len()];
+    };
+    let mut start: BatchState<LANES> = [[0.0; LANES]; 7];
+    for lane in 0..LANES {
+        let m = &models[lane.min(models.len() - 1)];
+        let s0 = initial_state(m, d);
+        for (row, v) in start.iter_mut().zip(s0.0.iter()) {
+            row[lane] = *v;
+        }
+    }
+    let ps = supply_input(d);
+    let out = batch::run_vectorised(LaneReplay {
+        model: &bm,
+        start,
+        d,
+        ps_pa: &ps,
+    });
+    let n = d.len().max(1) as f64;
+    (0..models.len())
+        .map(|i| {
+            let ss = out.ss.map(|c| c[i]);
+            let x_sum = out.x_sum[i];
+            (out.ok[i] && ss.iter().all(|v| v.is_finite()) && x_sum.is_finite()).then(|| {
+                let mut ss = ss;
+                ss[0] = (ss[0] - x_sum * x_sum / n).max(0.0);
+                ss
+            })
+        })
+        .collect()
+}
+
+/// The replay of [`sums_of_squares_lanes`], compiled for the vector unit.
+struct LaneReplay<'a> {
+    model: &'a BatchModel<LANES>,
+    start: BatchState<LANES>,
+    d: &'a ExperimentData,
+    ps_pa: &'a [f64],
+}
+
+/// Per lane: the sums of squares per channel, the sum of the position residuals, and whether
+/// the state stayed finite.
+struct LaneSums {
+    ss: [[f64; LANES]; N_CHANNELS],
+    x_sum: [f64; LANES],
+    ok: [bool; LANES],
+}
+
+impl VectorKernel for LaneReplay<'_> {
+    type Output = LaneSums;
+
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lane loops by index, as in `batch`
+    fn run(self) -> LaneSums {
+        use crate::hydraulics::model::ix;
+        let d = self.d;
+        let mut s = self.start;
+        let mut out = LaneSums {
+            ss: [[0.0; LANES]; N_CHANNELS],
+            x_sum: [0.0; LANES],
+            ok: [true; LANES],
+        };
+        let rows = [ix::X, ix::P1, ix::P2, ix::US];
+        for (k, ((u_v, ps_pa), load_kg)) in d.u_v.iter().zip(self.ps_pa).zip(&d.load_kg).enumerate()
+        {
+            let measured = [d.x_m[k], d.p1_pa[k], d.p2_pa[k], d.us_v[k]];
+            for i in 0..LANES {
+                out.x_sum[i] += s[ix::X][i] - measured[0];
+            }
+            for c in 0..N_CHANNELS {
+                for i in 0..LANES {
+                    let r = s[rows[c]][i] - measured[c];
+                    out.ss[c][i] += r * r;
+                }
+            }
+            let inp = BatchInputs::<LANES>::splat(*u_v, *ps_pa, *load_kg);
+            self.model.advance(&mut s, &inp, d.dt_s);
+            let finite = batch::finite_lanes(&s);
+            for i in 0..LANES {
+                out.ok[i] &= finite[i];
+            }
+        }
+        out
+    }
+}
+
 /// The plain sums of squared residuals per channel and the sum of the position residuals, or
 /// `None` when the model went non-finite.
 fn sums(model: &HydraulicModel, d: &ExperimentData) -> Option<([f64; N_CHANNELS], f64)> {
@@ -217,6 +311,41 @@ mod tests {
     /// kilopascal (not exactly: the initial state is estimated from the opening rest, where
     /// the pressures still creep, and the unmeasured velocity and spool rate are taken as 0);
     /// the nominal model is millimetres and megapascals off.
+    /// The batched replay gives every lane exactly the scalar replay's sums, a diverging lane
+    /// included, with fewer models than lanes.
+    #[test]
+    fn lanes_replay_exactly_as_the_scalar_replay() {
+        let nominal = HydraulicParams::default();
+        let settings = ExperimentSettings {
+            duration_s: 1.5,
+            ..ExperimentSettings::default()
+        };
+        let rig_cfg = RigConfig::default();
+        let spec = &EXPERIMENTS[1];
+        let mut rig = experiment::emulated_rig(spec, &settings, &nominal, &rig_cfg, 3);
+        let d = experiment::run(spec, &settings, &mut rig, nominal.supply.pt_pa, 3).unwrap();
+        let mut params = Vec::new();
+        for f in [1.0, 1.25, 0.8] {
+            let mut p = nominal.clone();
+            p.cylinder.mass_kg *= f;
+            p.valve.cs_m3_per_s_v_sqrt_pa /= f;
+            params.push(p);
+        }
+        // A lane that blows up: no damping of the spool and an absurd gain.
+        let mut wild = nominal.clone();
+        wild.valve.zeta = -5.0;
+        params.push(wild);
+        for n in [3, 4] {
+            let models: Vec<HydraulicModel> =
+                params[..n].iter().map(|p| model_for(p, &d, 2)).collect();
+            let lanes = sums_of_squares_lanes(&models, &d);
+            let scalar: Vec<Replayed> = models.iter().map(|m| sums_of_squares(m, &d)).collect();
+            assert_eq!(lanes, scalar);
+            assert!(scalar[..3].iter().all(Option::is_some));
+        }
+        assert_eq!(sums_of_squares(&model_for(&params[3], &d, 2), &d), None);
+    }
+
     #[test]
     fn the_true_model_replays_an_ideal_rig_and_the_nominal_does_not() {
         let nominal = HydraulicParams::default();

@@ -1,6 +1,6 @@
 //! Parallel evaluation of independent shadow runs on scoped threads.
 
-use crate::identify::{ParallelMap, Replayed, Series};
+use crate::identify::{Lanes, ParallelMap, Replayed, Series};
 use crate::tuning::shadow::{BatchRunner, Evaluation};
 
 /// Splits a batch over `threads` scoped threads (the calling thread takes one share).
@@ -79,6 +79,9 @@ impl ParallelMap for ThreadedRunner {
         self.map_into(out, f);
     }
     fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync)) {
+        self.map_into(out, f);
+    }
+    fn map_lanes(&self, out: &mut [Lanes], f: &(dyn Fn(usize) -> Lanes + Sync)) {
         self.map_into(out, f);
     }
 }
