@@ -115,6 +115,11 @@ pub struct IdentifyArgs {
     /// DRAM chains (at least 4).
     #[arg(long, default_value_t = 4)]
     chains: usize,
+    /// DRAM with delayed rejection: a second proposal, 1/5 the size, after each rejection.
+    /// Off by default (plain adaptive Metropolis): started from the Laplace covariance, the
+    /// chains converge in fewer evaluations without it.
+    #[arg(long)]
+    delayed_rejection: bool,
     /// Ensemble walkers (even, at least twice the number of parameters); default 2·d + 2.
     #[arg(long)]
     walkers: Option<usize>,
@@ -254,6 +259,7 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     let settings = IdentifySettings {
         sampler,
         chains: a.chains,
+        delayed_rejection: a.delayed_rejection,
         walkers: a.walkers,
         iterations: a.iterations,
         burn_in_fraction: a.burn_in_fraction,
@@ -325,7 +331,13 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
             .iter()
             .map(|d| d.path.display().to_string())
             .collect(),
-        sampler: a.sampler.clone(),
+        sampler: match (sampler, a.delayed_rejection) {
+            (SamplerKind::Dram, true) => "dram (delayed rejection)".to_owned(),
+            (SamplerKind::Dram, false) => {
+                "dram (adaptive Metropolis, no delayed rejection)".to_owned()
+            }
+            (SamplerKind::Ensemble, _) => a.sampler.clone(),
+        },
         chains: id.draws.n_chains(),
         iterations: a.iterations,
         burn_in: (a.iterations as f64 * a.burn_in_fraction) as usize,

@@ -30,6 +30,12 @@ pub struct IdentifySettings {
     pub sampler: SamplerKind,
     /// DRAM chains (at least 4).
     pub chains: usize,
+    /// DRAM's second, smaller proposal after a rejection (delayed rejection). Off by
+    /// default: the chains start with the Laplace covariance, already close to the adapted
+    /// one, and a second stage costs another evaluation for a step 1/5 the size; plain
+    /// adaptive Metropolis reaches the convergence bar in fewer evaluations (the figures are
+    /// in docs/MEASUREMENTS.md).
+    pub delayed_rejection: bool,
     /// Ensemble walkers (even, at least twice the dimension); `None`: 2·d + 2.
     pub walkers: Option<usize>,
     /// Iterations per chain or walker, burn-in included.
@@ -59,6 +65,7 @@ impl Default for IdentifySettings {
         Self {
             sampler: SamplerKind::Dram,
             chains: 4,
+            delayed_rejection: false,
             walkers: None,
             iterations: 16_000,
             burn_in_fraction: 0.25,
@@ -211,6 +218,7 @@ pub fn identify(
         SamplerKind::Dram => {
             let cfg = DramConfig {
                 regularisation: 1e-12,
+                delayed_rejection: settings.delayed_rejection,
                 progress_every: settings.progress_every.max(1),
                 ..DramConfig::default()
             };
