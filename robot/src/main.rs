@@ -147,9 +147,30 @@ struct TuneArgs {
     #[arg(long)]
     ledger: Option<PathBuf>,
     /// Write per-window figures here (CSV: window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,
-    /// current_shadow_ise: the shadow ISE of the best candidate and of the gains in the loop).
+    /// current_shadow_ise,shadow_rms_x,shadow_rms_p1,shadow_rms_p2,model_version: the shadow
+    /// ISE of the best candidate and of the gains in the loop, the shadow's open-loop
+    /// prediction error over the window, and the swaps of its parameters so far).
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Re-identify the shadow online from the rig's measurements (the posterior carried from
+    /// window to window with forgetting; the shadow's parameters swapped when the posterior
+    /// has moved beyond its intervals and predicts the last window better).
+    #[arg(long)]
+    reidentify: bool,
+    /// Re-identification window [s] (non-overlapping; one update per window, at the end of
+    /// the first tuner window after it fills).
+    #[arg(long, default_value_t = 2.0)]
+    reid_window_s: f64,
+    /// Re-identification forgetting factor λ in (0, 1]: the last posterior's covariance is
+    /// divided by it before it becomes the next prior (1 weighs every window alike).
+    #[arg(long, default_value_t = 0.1)]
+    forgetting: f64,
+    /// The smallest relative change of a re-identified parameter that swaps the shadow's.
+    #[arg(long, default_value_t = 0.01)]
+    reid_min_change: f64,
+    /// Write every re-identification update here (JSON lines: time, swap decision, posterior).
+    #[arg(long)]
+    model_log: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use teleop_common::config;
 use teleop_robot::control::Gains;
 use teleop_robot::hydraulics::HydraulicParams;
+use teleop_robot::identify::online::OnlineConfig;
 use teleop_robot::plant::{RigConfig, Scenario};
 use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::config::TunerConfig;
@@ -81,6 +82,32 @@ pub fn tune(a: TuneArgs) -> Result<()> {
     }
     cfg.window_s = a.window_s;
     cfg.budget_evals = a.budget;
+    if a.reidentify {
+        if !(a.forgetting > 0.0 && a.forgetting <= 1.0) {
+            bail!("--forgetting must be in (0, 1], got {}", a.forgetting);
+        }
+        if !a.reid_window_s.is_finite() || a.reid_window_s < 1.0 || a.reid_window_s > cfg.duration_s
+        {
+            bail!(
+                "--reid-window-s must be in [1, duration] (segments are 1 s), got {}",
+                a.reid_window_s
+            );
+        }
+        if !(a.reid_min_change >= 0.0 && a.reid_min_change < 1.0) {
+            bail!(
+                "--reid-min-change must be in [0, 1), got {}",
+                a.reid_min_change
+            );
+        }
+        cfg.reidentify = Some(OnlineConfig {
+            window_s: a.reid_window_s,
+            forgetting: a.forgetting,
+            min_change: a.reid_min_change,
+            ..OnlineConfig::default()
+        });
+    } else if a.model_log.is_some() {
+        bail!("--model-log needs --reidentify");
+    }
 
     let t0 = Instant::now();
     let report = offline::run(&cfg, &runner)?;
@@ -203,6 +230,42 @@ pub fn tune(a: TuneArgs) -> Result<()> {
             errs.len()
         )?;
     }
+    // The shadow's open-loop prediction error per window: the first and the last 10 s.
+    let rms_x = |lo: f64, hi: f64| -> Vec<f64> {
+        let mut v: Vec<f64> = report
+            .windows
+            .iter()
+            .filter(|w| w.t_s > lo && w.t_s <= hi && w.shadow_rms[0].is_finite())
+            .map(|w| w.shadow_rms[0])
+            .collect();
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    let end_s = report.windows.last().map_or(0.0, |w| w.t_s);
+    let (first, last) = (rms_x(0.0, 10.0), rms_x(end_s - 10.0, end_s));
+    if let (Some(f), Some(l)) = (first.get(first.len() / 2), last.get(last.len() / 2)) {
+        writeln!(
+            out,
+            "shadow prediction RMS of x per window, median: first 10 s {:.3e} m, last 10 s \
+             {:.3e} m ({:.2}×)",
+            f,
+            l,
+            l / f
+        )?;
+    }
+    if cfg.reidentify.is_some() {
+        let swaps = report
+            .model_updates
+            .iter()
+            .filter(|(_, u)| u.swapped)
+            .count();
+        writeln!(
+            out,
+            "re-identification: {} updates, {} swaps of the shadow's parameters",
+            report.model_updates.len(),
+            swaps
+        )?;
+    }
     if let Some(f) = report.fault {
         writeln!(out, "plant fault: {f}")?;
     }
@@ -218,18 +281,30 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         w.flush()
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    if let Some(p) = &a.model_log {
+        let mut w = BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        );
+        for (t_s, u) in &report.model_updates {
+            serde_json::to_writer(&mut w, &serde_json::json!({ "t_s": t_s, "update": u }))?;
+            writeln!(w)?;
+        }
+        w.flush()
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
     if let Some(p) = &a.csv {
         let mut w = BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
         );
         writeln!(
             w,
-            "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,current_shadow_ise"
+            "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,current_shadow_ise,shadow_rms_x,\
+             shadow_rms_p1,shadow_rms_p2,model_version"
         )?;
         for r in &report.windows {
             writeln!(
                 w,
-                "{},{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 r.window,
                 r.t_s,
                 r.gains.k1,
@@ -238,7 +313,11 @@ pub fn tune(a: TuneArgs) -> Result<()> {
                 r.real_ise_m2s,
                 r.shadow_ise_m2s.map_or(String::new(), |v| v.to_string()),
                 u8::from(r.outcome == SwitchOutcome::Switched),
-                r.current_shadow_ise_m2s
+                r.current_shadow_ise_m2s,
+                r.shadow_rms[0],
+                r.shadow_rms[1],
+                r.shadow_rms[2],
+                r.model_version
             )?;
         }
         w.flush()

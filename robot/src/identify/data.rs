@@ -68,6 +68,10 @@ pub struct ExperimentData {
     pub force_n: Vec<f64>,
     /// Metadata from the `# key = value` lines (written sorted by key).
     pub meta: BTreeMap<String, String>,
+    /// The model state at the first sample when it is known (a window cut from operation,
+    /// started from the station's state observer), in `hydraulics::model::ix` order; `None`
+    /// (files): the replay estimates it from the first samples.
+    pub initial_state: Option<[f64; 7]>,
 }
 
 impl ExperimentData {

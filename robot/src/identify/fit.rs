@@ -165,7 +165,16 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
     clamp(&mut theta);
     let mut raw = residuals(post, &theta, &[1.0; N_CHANNELS])?;
     let mut evaluations = 1;
-    let mut lp = post.log_posterior_from_ss(&channel_ss(&raw));
+    let mut lp = post.log_posterior_from_ss(&channel_ss(&raw)) + post.log_gaussian_prior(&theta);
+    // A Gaussian prior adds its residuals R(θ − m), with the constant Jacobian R.
+    let prior_rr = post
+        .gaussian_prior()
+        .map(|g| g.root().transpose() * g.root());
+    let prior_g = |t: &[f64]| {
+        post.gaussian_prior()
+            .map(|g| g.root().transpose() * g.residuals(t))
+    };
+    let prior_f = |t: &[f64]| -post.log_gaussian_prior(t);
     let mut scale = scales(&raw, &w);
     let mut r = raw.clone();
     rescale(&mut r, &scale);
@@ -177,8 +186,12 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
     evaluations += d;
     while iterations < settings.max_iterations {
         let rv = DVector::from_column_slice(&r);
-        let a = jac.transpose() * &jac;
-        let g = jac.transpose() * &rv;
+        let mut a = jac.transpose() * &jac;
+        let mut g = jac.transpose() * &rv;
+        if let (Some(rr), Some(pg)) = (&prior_rr, prior_g(&theta)) {
+            a += rr;
+            g += pg;
+        }
         let mut m = a.clone();
         for j in 0..d {
             m[(j, j)] += mu * a[(j, j)].max(1e-300);
@@ -196,7 +209,8 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
         let cand_raw = residuals(post, &cand, &[1.0; N_CHANNELS]);
         evaluations += 1;
         let accepted = cand_raw.and_then(|cr| {
-            let lp_new = post.log_posterior_from_ss(&channel_ss(&cr));
+            let lp_new =
+                post.log_posterior_from_ss(&channel_ss(&cr)) + post.log_gaussian_prior(&cand);
             (lp_new.is_finite() && lp_new > lp).then_some((cr, lp_new))
         });
         match accepted {
@@ -204,8 +218,8 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
                 // Gain ratio: actual over predicted decrease of ½‖r‖² at the old scale.
                 let mut r_old_scale = cr.clone();
                 rescale(&mut r_old_scale, &scale);
-                let f_old = 0.5 * rv.norm_squared();
-                let f_new = 0.5 * r_old_scale.iter().map(|v| v * v).sum::<f64>();
+                let f_old = 0.5 * rv.norm_squared() + prior_f(&theta);
+                let f_new = 0.5 * r_old_scale.iter().map(|v| v * v).sum::<f64>() + prior_f(&cand);
                 let predicted = -(step.dot(&g)) - 0.5 * (step.transpose() * &a * &step)[(0, 0)];
                 let rho = if predicted > 0.0 {
                     (f_old - f_new) / predicted
@@ -240,7 +254,10 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
     // The Laplace covariance at the mode from a fresh Jacobian.
     let jac = jacobian(post, &theta, &r, &scale, settings.fd_step);
     evaluations += d;
-    let h = jac.transpose() * &jac;
+    let mut h = jac.transpose() * &jac;
+    if let Some(rr) = &prior_rr {
+        h += rr;
+    }
     let (covariance, singular) = invert_spd(&h, lo, hi);
     Some(Fit {
         theta,

@@ -14,6 +14,8 @@
 //! - [`fit`]: the MAP by Levenberg–Marquardt and the Laplace covariance there.
 //! - [`run`]: one identification: fits, channel weights, sampling, diagnostics, verdicts.
 //! - [`predictive`]: posterior-predictive bands and prediction errors.
+//! - [`online`]: re-identification window by window with forgetting, and the shadow's swap
+//!   rule.
 //! - [`output`]: the posterior table, correlations, the identified plant file, the summary.
 //! - [`mcmc`]: the samplers (DRAM, the affine-invariant ensemble), a bounded Nelder–Mead and
 //!   a finite-difference Laplace approximation for any density, and the diagnostics (split
@@ -24,6 +26,7 @@ pub mod data;
 pub mod experiment;
 pub mod fit;
 pub mod mcmc;
+pub mod online;
 pub mod output;
 pub mod posterior;
 pub mod predictive;

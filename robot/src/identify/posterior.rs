@@ -17,6 +17,8 @@
 //!   ones they are worth (thinning by τ, without discarding data); otherwise the intervals
 //!   come out too narrow. w_c = 1 until the MAP sets them.
 
+use nalgebra::{DMatrix, DVector};
+
 use super::data::ExperimentData;
 use super::replay::{self, N_CHANNELS};
 use super::{IdentifyError, Lanes, ParallelMap};
@@ -34,6 +36,48 @@ pub struct Posterior<'a> {
     weights: [f64; N_CHANNELS],
     samples: [f64; N_CHANNELS],
     runner: &'a dyn ParallelMap,
+    gaussian: Option<GaussianPrior>,
+    /// Per θ component, the keys tied to its key and their fixed ratio to it.
+    tied: Vec<Vec<(String, f64)>>,
+}
+
+/// A Gaussian prior on θ on top of the box: `−½‖R(θ − m)‖²` with `RᵀR` the precision. Online
+/// re-identification carries the last posterior forward through it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GaussianPrior {
+    mean: Vec<f64>,
+    root: DMatrix<f64>,
+}
+
+impl GaussianPrior {
+    /// N(`mean`, `covariance`); `None` when the covariance is not symmetric positive
+    /// definite or the sizes differ.
+    pub fn new(mean: Vec<f64>, covariance: &DMatrix<f64>) -> Option<Self> {
+        let d = mean.len();
+        if covariance.nrows() != d || covariance.ncols() != d {
+            return None;
+        }
+        let precision = covariance.clone().cholesky()?.inverse();
+        // Precision = L Lᵀ, so R = Lᵀ gives RᵀR = precision.
+        let root = precision.cholesky()?.l().transpose();
+        root.iter()
+            .all(|v| v.is_finite())
+            .then_some(Self { mean, root })
+    }
+
+    /// The prior's residuals R(θ − m): `−½` their squared norm is the log prior.
+    pub fn residuals(&self, theta: &[f64]) -> DVector<f64> {
+        let diff = DVector::from_iterator(
+            self.mean.len(),
+            theta.iter().zip(&self.mean).map(|(t, m)| t - m),
+        );
+        &self.root * diff
+    }
+
+    /// The square root of the precision (the residuals' Jacobian).
+    pub fn root(&self) -> &DMatrix<f64> {
+        &self.root
+    }
 }
 
 impl<'a> Posterior<'a> {
@@ -72,6 +116,7 @@ impl<'a> Posterior<'a> {
             return Err(IdentifyError::NothingToIdentify);
         }
         let n = data.iter().map(ExperimentData::len).sum::<usize>() as f64;
+        let n_keys = keys.len();
         Ok(Self {
             keys,
             ln_lo,
@@ -82,6 +127,8 @@ impl<'a> Posterior<'a> {
             weights: [1.0; N_CHANNELS],
             samples: [n; N_CHANNELS],
             runner,
+            gaussian: None,
+            tied: vec![Vec::new(); n_keys],
         })
     }
 
@@ -131,12 +178,82 @@ impl<'a> Posterior<'a> {
         });
     }
 
-    /// The parameters at θ (the base with the identified keys replaced by e^θ).
+    /// Adds a Gaussian prior on θ (replacing any earlier one); `None` removes it.
+    pub fn set_gaussian_prior(&mut self, prior: Option<GaussianPrior>) {
+        self.gaussian = prior.filter(|p| p.mean.len() == self.keys.len());
+    }
+
+    /// The Gaussian prior on θ, if any.
+    pub fn gaussian_prior(&self) -> Option<&GaussianPrior> {
+        self.gaussian.as_ref()
+    }
+
+    /// The log of the Gaussian prior at θ (0 without one), up to a constant.
+    pub fn log_gaussian_prior(&self, theta: &[f64]) -> f64 {
+        self.gaussian
+            .as_ref()
+            .map_or(0.0, |g| -0.5 * g.residuals(theta).norm_squared())
+    }
+
+    /// Ties `followers` to `leader`: from now on they are no components of θ of their own but
+    /// move with the leader at their base ratio to it (one scale for parameters one cause
+    /// moves together, e.g. every leakage with the oil's viscosity). The leader's bounds
+    /// shrink so that every follower stays within its own range.
+    pub fn tie(&mut self, leader: &str, followers: &[&str]) -> Result<(), IdentifyError> {
+        let li = self
+            .keys
+            .iter()
+            .position(|k| k == leader)
+            .ok_or_else(|| IdentifyError::UnknownKey(leader.to_owned()))?;
+        let lead_v = self.keys[li].as_str();
+        let lead_v = self
+            .base
+            .get(lead_v)
+            .ok_or_else(|| IdentifyError::UnknownKey(leader.to_owned()))?;
+        for f in followers {
+            let fi = self
+                .keys
+                .iter()
+                .position(|k| k == f)
+                .filter(|&i| i != li)
+                .ok_or_else(|| IdentifyError::UnknownKey((*f).to_owned()))?;
+            let v = self
+                .base
+                .get(f)
+                .ok_or_else(|| IdentifyError::UnknownKey((*f).to_owned()))?;
+            let ln_ratio = (v / lead_v).ln();
+            let (lo, hi) = (self.ln_lo[fi] - ln_ratio, self.ln_hi[fi] - ln_ratio);
+            self.keys.remove(fi);
+            self.ln_lo.remove(fi);
+            self.ln_hi.remove(fi);
+            let mut moved = self.tied.remove(fi);
+            let li = self
+                .keys
+                .iter()
+                .position(|k| k == leader)
+                .ok_or_else(|| IdentifyError::UnknownKey(leader.to_owned()))?;
+            self.ln_lo[li] = self.ln_lo[li].max(lo);
+            self.ln_hi[li] = self.ln_hi[li].min(hi);
+            self.tied[li].push(((*f).to_owned(), v / lead_v));
+            self.tied[li].append(&mut moved);
+        }
+        self.gaussian = None;
+        Ok(())
+    }
+
+    /// The parameters at θ (the base with the identified keys replaced by e^θ, and the keys
+    /// tied to them at their ratios).
     pub fn params(&self, theta: &[f64]) -> HydraulicParams {
         let mut p = self.base.clone();
-        for (k, t) in self.keys.iter().zip(theta) {
+        for ((k, t), tied) in self.keys.iter().zip(theta).zip(&self.tied) {
+            let v0 = t.exp();
             if let Some(v) = p.get_mut(k) {
-                *v = t.exp();
+                *v = v0;
+            }
+            for (f, ratio) in tied {
+                if let Some(v) = p.get_mut(f) {
+                    *v = ratio * v0;
+                }
             }
         }
         p
@@ -168,7 +285,8 @@ impl<'a> Posterior<'a> {
         replay::sums_of_squares(&model, d)
     }
 
-    /// The log posterior (up to a constant) from the total sums of squares.
+    /// The log likelihood (up to a constant) from the total sums of squares: the log
+    /// posterior without its Gaussian prior.
     pub fn log_posterior_from_ss(&self, ss: &[f64; N_CHANNELS]) -> f64 {
         let mut lp = 0.0;
         for ((s, w), n) in ss.iter().zip(self.weights).zip(self.samples) {
@@ -196,7 +314,7 @@ impl<'a> Posterior<'a> {
                 None => return f64::NEG_INFINITY,
             }
         }
-        self.log_posterior_from_ss(&total)
+        self.log_posterior_from_ss(&total) + self.log_gaussian_prior(theta)
     }
 
     /// The log posterior of every θ in `thetas` into `out`. The θ in the prior's box go in
@@ -237,9 +355,9 @@ impl<'a> Posterior<'a> {
                 }
             }
         }
-        for ((o, t), f) in out.iter_mut().zip(&totals).zip(&failed) {
+        for (((o, t), f), theta) in out.iter_mut().zip(&totals).zip(&failed).zip(thetas) {
             *o = match t {
-                Some(ss) if !f => self.log_posterior_from_ss(ss),
+                Some(ss) if !f => self.log_posterior_from_ss(ss) + self.log_gaussian_prior(theta),
                 _ => f64::NEG_INFINITY,
             };
         }
@@ -333,5 +451,57 @@ mod tests {
                 assert_eq!(b.to_bits(), s.to_bits(), "{batch:?} {scalar:?}");
             }
         }
+    }
+
+    /// Tied keys leave θ, move with their leader at their base ratio, and narrow its bounds
+    /// so that each stays in its own range; a Gaussian prior adds −½‖R(θ − m)‖².
+    #[test]
+    fn tied_keys_follow_their_leader_and_a_gaussian_prior_adds_its_term() {
+        let mut base = HydraulicParams::default();
+        base.ranges.0.retain(|k, _| k.starts_with("leakage"));
+        let data = vec![ExperimentData {
+            name: "w".into(),
+            dt_s: 1e-3,
+            t_s: vec![0.0, 1e-3],
+            u_v: vec![0.0; 2],
+            ps_pa: vec![14e6; 2],
+            pt_pa: vec![3e5; 2],
+            load_kg: vec![0.0; 2],
+            x_m: vec![0.5; 2],
+            p1_pa: vec![2e6; 2],
+            p2_pa: vec![3.6e6; 2],
+            us_v: vec![0.0; 2],
+            force_n: vec![0.0; 2],
+            ..Default::default()
+        }];
+        let mut post = Posterior::new(&base, &data, 1, &Serial).unwrap();
+        assert_eq!(post.dim(), 3);
+        post.tie(
+            "leakage.li_m3_per_s_pa",
+            &["leakage.l1_m3_per_s_pa", "leakage.l2_m3_per_s_pa"],
+        )
+        .unwrap();
+        assert_eq!(post.keys(), ["leakage.li_m3_per_s_pa"]);
+        let t0 = post.theta_of(&base);
+        let p = post.params(&[t0[0] + 3f64.ln()]);
+        for k in [
+            "leakage.li_m3_per_s_pa",
+            "leakage.l1_m3_per_s_pa",
+            "leakage.l2_m3_per_s_pa",
+        ] {
+            let r = p.get(k).unwrap() / base.get(k).unwrap();
+            assert!((r - 3.0).abs() < 1e-12, "{k}: {r}");
+        }
+        // Every range is ×0.25 to ×4 of the nominal value: the scale's bounds are the same.
+        let (lo, hi) = post.bounds();
+        assert!((hi[0] - lo[0] - 16f64.ln()).abs() < 1e-9, "{lo:?} {hi:?}");
+        assert!(post.tie("leakage.l1_m3_per_s_pa", &[]).is_err());
+
+        let without = post.log_posterior(&[t0[0] + 0.1]);
+        let cov = nalgebra::DMatrix::from_element(1, 1, 0.04);
+        post.set_gaussian_prior(GaussianPrior::new(t0.clone(), &cov));
+        let with = post.log_posterior(&[t0[0] + 0.1]);
+        // −½ (0.1 / 0.2)² = −0.125.
+        assert!((with - without + 0.125).abs() < 1e-9, "{with} {without}");
     }
 }

@@ -26,7 +26,8 @@ pub struct Prediction {
     pub us_v: Vec<f64>,
 }
 
-/// The state the replay starts from. Every experiment starts standing still: velocity and
+/// The state the replay starts from: the data's own [`ExperimentData::initial_state`] when it
+/// has one (a window cut from operation). Otherwise every experiment starts standing still: velocity and
 /// spool rate 0; position, pressures and spool each the value at the first sample of a
 /// straight line fitted over the experiment's opening rest (`rest_s` in its header; the first
 /// sample alone when it has none), since with σ0 as small as the plant's a 20 kPa error in the
@@ -35,6 +36,9 @@ pub struct Prediction {
 /// holds the piston still: at rest the friction σ0·z carries the net pressure force, so
 /// z = (p1·A1 − p2·A2)/σ0 under `model`'s parameters.
 pub fn initial_state(model: &HydraulicModel, d: &ExperimentData) -> HydraulicState {
+    if let Some(s) = d.initial_state {
+        return HydraulicState(s.into());
+    }
     let rest_s: f64 = d
         .meta
         .get("rest_s")

@@ -18,6 +18,8 @@ use super::shadow::{BatchRunner, FiltrationConfig, Shadow, StateObserver, TICK_S
 use super::switch::{IntelligentSwitch, LedgerEntry, SwitchConfig, SwitchOutcome};
 use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
+use crate::identify::online::{OnlineConfig, OnlineError, OnlineIdentifier, OnlineUpdate};
+use crate::identify::{ExperimentData, Serial, replay};
 use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
 
 /// Everything an offline tuning run needs.
@@ -52,6 +54,9 @@ pub struct TuneConfig {
     pub seed: u64,
     /// Remember every rejected gain set (audit; costs memory).
     pub record_rejections: bool,
+    /// Online re-identification of the shadow from the rig's measurements; `None`: the
+    /// shadow keeps its parameters.
+    pub reidentify: Option<OnlineConfig>,
 }
 
 impl TuneConfig {
@@ -77,6 +82,7 @@ impl TuneConfig {
             switch: SwitchConfig::default(),
             seed: 1,
             record_rejections: false,
+            reidentify: None,
         }
     }
 }
@@ -105,6 +111,12 @@ pub struct WindowRecord {
     pub evaluations: usize,
     /// The filtration's counts for this window's search.
     pub counts: FiltrationCounts,
+    /// The shadow's open-loop prediction error over the window, RMS of (x \[m\], p1 \[Pa\],
+    /// p2 \[Pa\]): the model replayed from the window's first measured sample under the
+    /// measured valve command and supply, against the measurements.
+    pub shadow_rms: [f64; 3],
+    /// Swaps of the shadow's parameters so far (0: the starting parameters).
+    pub model_version: u64,
 }
 
 /// What a run produced.
@@ -124,6 +136,8 @@ pub struct TuneReport {
     pub convergence: Vec<Vec<(usize, f64)>>,
     /// A plant fault that ended the run early.
     pub fault: Option<PlantFault>,
+    /// Every re-identification update, with the time it was made \[s\].
+    pub model_updates: Vec<(f64, OnlineUpdate)>,
 }
 
 impl TuneReport {
@@ -146,6 +160,9 @@ pub enum TuneError {
     /// Bad window.
     #[error("window_s must be at least 2 ticks and at most the run, got {0} s")]
     Window(f64),
+    /// Re-identification could not start or failed.
+    #[error("re-identification: {0}")]
+    Online(#[from] OnlineError),
 }
 
 /// A hook that may replace the switch's decision at a window's end (tests: forced proposals).
@@ -180,7 +197,17 @@ pub fn run_with_hook(
     };
     let nominal =
         HydraulicModel::with_options(cfg.shadow_params().clone(), ModelOptions::default());
-    let shadow = Shadow::new(nominal.clone(), cfg.filtration);
+    let mut shadow = Shadow::new(nominal.clone(), cfg.filtration);
+    let mut online = match &cfg.reidentify {
+        Some(c) => Some(OnlineIdentifier::new(*c, cfg.shadow_params(), None)?),
+        None => None,
+    };
+    let mut shadow_params = cfg.shadow_params().clone();
+    let mut model_version = 0u64;
+    let reid_ticks = cfg
+        .reidentify
+        .map_or(0, |c| (c.window_s / TICK_S).round() as usize);
+    let mut samples = Samples::with_capacity(reid_ticks.max(window_ticks));
     let mut rig = EmulatedRig::new(
         &cfg.params,
         cfg.rig.clone(),
@@ -216,6 +243,12 @@ pub fn run_with_hook(
         refs.push(r);
         ps.push(meas.ps_pa);
         fext.push(meas.force_n);
+        let est = observer.estimate(&meas).0;
+        samples.push(
+            &meas,
+            u,
+            [est[0], est[1], est[2], est[3], est[4], est[5], est[6]],
+        );
         observer.update(&meas, u);
         if let Err(f) = rig.step(u, TICK_S) {
             report.fault = Some(f);
@@ -278,14 +311,171 @@ pub fn run_with_hook(
             outcome: entry.outcome,
             evaluations,
             counts,
+            shadow_rms: [f64::NAN; 3],
+            model_version,
         });
         report.ledger.push(entry);
+        // The shadow's prediction of the window just ended, before any swap below.
+        let rms = samples
+            .window_data(window_ticks, cfg.params.supply.pt_pa)
+            .map_or([f64::NAN; 3], |d| {
+                let m = replay::model_for(&shadow_params, &d, shadow_params.integrator.substeps);
+                let r = replay::rms_errors(&m, &d);
+                [r[0], r[1], r[2]]
+            });
+        if let Some(last) = report.windows.last_mut() {
+            last.shadow_rms = rms;
+            last.model_version = model_version;
+        }
+        // Re-identification on non-overlapping windows of its own length.
+        if let Some(id) = online.as_mut()
+            && samples.len() >= reid_ticks
+            && samples.since_update >= reid_ticks
+            && let Some(d) = samples.segments(
+                reid_ticks,
+                (id.config().segment_s / TICK_S).round() as usize,
+                cfg.params.supply.pt_pa,
+            )
+        {
+            samples.since_update = 0;
+            match id.update(&d, t_end, &Serial) {
+                Ok(u) => {
+                    if u.swapped {
+                        shadow_params = id.shadow_params();
+                        let m = HydraulicModel::with_options(
+                            shadow_params.clone(),
+                            ModelOptions::default(),
+                        );
+                        shadow = Shadow::new(m.clone(), cfg.filtration);
+                        observer.set_model(m);
+                        model_version += 1;
+                    }
+                    report.model_updates.push((t_end, u));
+                }
+                // A window the model cannot replay (a fault, a contact) is skipped.
+                Err(OnlineError::Diverged) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
         window_index += 1;
         refs.reserve(window_ticks);
         ps.reserve(window_ticks);
         fext.reserve(window_ticks);
     }
     Ok(report)
+}
+
+/// The rig's last measurements, newest last, kept for the shadow's prediction error and for
+/// re-identification: what an identification experiment records, tick by tick.
+#[derive(Debug)]
+struct Samples {
+    cap: usize,
+    u_v: std::collections::VecDeque<f64>,
+    ps_pa: std::collections::VecDeque<f64>,
+    x_m: std::collections::VecDeque<f64>,
+    p1_pa: std::collections::VecDeque<f64>,
+    p2_pa: std::collections::VecDeque<f64>,
+    us_v: std::collections::VecDeque<f64>,
+    force_n: std::collections::VecDeque<f64>,
+    /// The state observer's estimate at each tick.
+    state: std::collections::VecDeque<[f64; 7]>,
+    /// Ticks since the last re-identification.
+    since_update: usize,
+}
+
+impl Samples {
+    fn with_capacity(cap: usize) -> Self {
+        let q = || std::collections::VecDeque::with_capacity(cap + 1);
+        Self {
+            cap,
+            u_v: q(),
+            ps_pa: q(),
+            x_m: q(),
+            p1_pa: q(),
+            p2_pa: q(),
+            us_v: q(),
+            force_n: q(),
+            state: std::collections::VecDeque::with_capacity(cap + 1),
+            since_update: 0,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.u_v.len()
+    }
+
+    /// The measurement at a tick and the command applied from it.
+    fn push(&mut self, m: &crate::plant::Measurement, u_v: f64, state: [f64; 7]) {
+        let full = self.u_v.len() >= self.cap;
+        if full {
+            self.state.pop_front();
+        }
+        self.state.push_back(state);
+        for (q, v) in [
+            (&mut self.u_v, u_v),
+            (&mut self.ps_pa, m.ps_pa),
+            (&mut self.x_m, m.x_m),
+            (&mut self.p1_pa, m.p1_pa),
+            (&mut self.p2_pa, m.p2_pa),
+            (&mut self.us_v, m.us_v),
+            (&mut self.force_n, m.force_n),
+        ] {
+            if full {
+                q.pop_front();
+            }
+            q.push_back(v);
+        }
+        self.since_update += 1;
+    }
+
+    /// The last `n` ticks as an experiment (no load known, tank pressure `pt_pa`); `None`
+    /// with fewer.
+    fn window_data(&self, n: usize, pt_pa: f64) -> Option<ExperimentData> {
+        let len = self.len();
+        if n < 2 || len < n {
+            return None;
+        }
+        Some(self.slice(len - n, n, pt_pa))
+    }
+
+    /// The last `n` ticks cut into segments of `seg` ticks (multiple shooting: each replayed
+    /// from the observer's estimate at its start); `None` with fewer than `n`.
+    fn segments(&self, n: usize, seg: usize, pt_pa: f64) -> Option<Vec<ExperimentData>> {
+        let len = self.len();
+        if seg < 2 || n < seg || len < n {
+            return None;
+        }
+        Some(
+            (0..n / seg)
+                .map(|i| self.slice(len - n + i * seg, seg, pt_pa))
+                .collect(),
+        )
+    }
+
+    /// Ticks `from .. from + n` as an experiment.
+    fn slice(&self, from: usize, n: usize, pt_pa: f64) -> ExperimentData {
+        let tail = |q: &std::collections::VecDeque<f64>| -> Vec<f64> {
+            q.iter().skip(from).take(n).copied().collect()
+        };
+        ExperimentData {
+            name: "window".to_owned(),
+            path: std::path::PathBuf::new(),
+            dt_s: TICK_S,
+            t_s: (0..n).map(|k| k as f64 * TICK_S).collect(),
+            u_v: tail(&self.u_v),
+            ps_pa: tail(&self.ps_pa),
+            pt_pa: vec![pt_pa; n],
+            load_kg: vec![0.0; n],
+            x_m: tail(&self.x_m),
+            p1_pa: tail(&self.p1_pa),
+            p2_pa: tail(&self.p2_pa),
+            us_v: tail(&self.us_v),
+            force_n: tail(&self.force_n),
+            meta: Default::default(),
+            // The replay starts where the shadow's windows do: the observer's estimate.
+            initial_state: self.state.get(from).copied(),
+        }
+    }
 }
 
 /// What a replay decided on one window.

@@ -336,6 +336,11 @@ pub struct StateObserver {
 }
 
 impl StateObserver {
+    /// Runs `model` from now on, keeping the estimated spool and bristle states.
+    pub fn set_model(&mut self, model: HydraulicModel) {
+        self.model = model;
+    }
+
     /// An observer at rest.
     pub fn new(model: HydraulicModel) -> Self {
         Self {
