@@ -35,7 +35,7 @@ use nalgebra::DMatrix;
 
 use super::data::ExperimentData;
 use super::fit::{self, FitSettings};
-use super::posterior::{GaussianPrior, Posterior};
+use super::posterior::{GaussianPrior, Posterior, tied_scale};
 use super::run::residual_taus;
 use super::{IdentifyError, ParallelMap};
 use crate::hydraulics::HydraulicParams;
@@ -186,7 +186,8 @@ pub struct OnlineIdentifier {
     /// Per θ component, the keys tied to its key and their ratio to it.
     tied: Vec<Vec<(String, f64)>>,
     belief: Belief,
-    shadow: Belief,
+    /// The mode the shadow runs (of the last swap).
+    shadow_theta: Vec<f64>,
     updates: u64,
     swaps: u64,
     /// Each θ component's rate of change [1/s], from the last two updates.
@@ -231,50 +232,28 @@ impl OnlineIdentifier {
             return Err(IdentifyError::UnknownKey((*k).to_owned()).into());
         }
         base.ranges.0.retain(|k, _| all.contains(&k.as_str()));
-        let value = |k: &str| -> Result<f64, OnlineError> {
-            let v = start
-                .get(k)
-                .ok_or_else(|| IdentifyError::UnknownKey(k.to_owned()))?;
-            let [lo, hi] = start.ranges.0.get(k).copied().unwrap_or([v, v]);
-            if !(lo <= v && v <= hi) || v <= 0.0 {
-                return Err(IdentifyError::OutsideRange {
-                    key: k.to_owned(),
-                    value: v,
-                    lo,
-                    hi,
-                }
-                .into());
-            }
-            Ok(v)
-        };
         // θ's order is the posterior's: the leaders in the ranges' (sorted) order.
         let mut keys = Vec::new();
         let mut tied = Vec::new();
         let mut theta = Vec::new();
         let mut broad = Vec::new();
-        for (k, [lo, hi]) in &base.ranges.0 {
-            let Some(g) = config
+        for k in base.ranges.0.keys() {
+            let Some((leader, followers)) = config
                 .groups
                 .iter()
-                .find(|g| g.first() == Some(&k.as_str()))
+                .filter_map(|g| g.split_first())
+                .find(|(l, _)| **l == k.as_str())
             else {
                 continue;
             };
-            let v = value(k)?;
-            let (mut ln_lo, mut ln_hi) = (lo.ln(), hi.ln());
-            let mut t = Vec::new();
-            for f in &g[1..] {
-                let fv = value(f)?;
-                let [flo, fhi] = base.ranges.0[*f];
-                let ln_ratio = (fv / v).ln();
-                ln_lo = ln_lo.max(flo.ln() - ln_ratio);
-                ln_hi = ln_hi.min(fhi.ln() - ln_ratio);
-                t.push(((*f).to_owned(), fv / v));
-            }
+            let scale = tied_scale(&base, leader, followers)?;
+            let lead = base
+                .get(leader)
+                .ok_or_else(|| IdentifyError::UnknownKey((*leader).to_owned()))?;
             keys.push(k.clone());
-            tied.push(t);
-            theta.push(v.ln());
-            let w = (ln_hi - ln_lo) / 4.0;
+            tied.push(scale.ratios);
+            theta.push(lead.ln());
+            let w = (scale.ln_hi - scale.ln_lo) / 4.0;
             broad.push(w * w);
         }
         if keys.is_empty() {
@@ -290,7 +269,7 @@ impl OnlineIdentifier {
             base,
             keys,
             tied,
-            shadow: belief.clone(),
+            shadow_theta: belief.theta.clone(),
             belief,
             updates: 0,
             rate: vec![0.0; d],
@@ -323,7 +302,7 @@ impl OnlineIdentifier {
     /// The parameters the shadow runs: the start with the identified keys at the posterior's
     /// mode of the last swap.
     pub fn shadow_params(&self) -> HydraulicParams {
-        self.params_at(&self.shadow.theta)
+        self.params_at(&self.shadow_theta)
     }
 
     fn params_at(&self, theta: &[f64]) -> HydraulicParams {
@@ -397,22 +376,16 @@ impl OnlineIdentifier {
                     .max(self.innovation_var[j])
                     .max(0.0)
                     .sqrt();
-                let step = (fit.theta[j] - self.shadow.theta[j]).abs();
+                let step = (fit.theta[j] - self.shadow_theta[j]).abs();
                 step > z * sd && step > self.config.min_change.ln_1p()
             })
             .map(|(_, k)| k.clone())
             .collect();
         let loglik = |theta: &[f64]| -> f64 {
-            let mut total = [0.0; crate::identify::replay::N_CHANNELS];
-            for e in 0..data.len() {
-                match post.experiment_ss(theta, e) {
-                    Some(ss) => total.iter_mut().zip(ss).for_each(|(t, s)| *t += s),
-                    None => return f64::NEG_INFINITY,
-                }
-            }
-            post.log_posterior_from_ss(&total)
+            post.total_ss(theta)
+                .map_or(f64::NEG_INFINITY, |ss| post.log_posterior_from_ss(&ss))
         };
-        let loglik_shadow = loglik(&self.shadow.theta);
+        let loglik_shadow = loglik(&self.shadow_theta);
         let loglik_new = loglik(&fit.theta);
         let new = Belief {
             theta: fit.theta,
@@ -436,7 +409,7 @@ impl OnlineIdentifier {
             })
             .collect();
         if swapped {
-            self.shadow = new.clone();
+            self.shadow_theta = new.theta.clone();
             self.swaps += 1;
         }
         if dt_s > 0.0 {

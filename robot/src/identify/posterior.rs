@@ -80,6 +80,60 @@ impl GaussianPrior {
     }
 }
 
+/// One scale for `leader` and `followers` tied to it at their ratios in `base`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TiedScale {
+    /// Lowest ln(leader) at which every member lies in its `[ranges]` entry.
+    pub ln_lo: f64,
+    /// Highest such ln(leader).
+    pub ln_hi: f64,
+    /// Each follower and its ratio to the leader, in `followers`' order.
+    pub ratios: Vec<(String, f64)>,
+}
+
+/// The scale of a tied group: every member must be a positive parameter of `base` inside its
+/// `[ranges]` entry; a follower with value v and range [lo, hi] bounds ln(leader) to
+/// [ln lo − ln r, ln hi − ln r], r = v / leader.
+pub fn tied_scale(
+    base: &HydraulicParams,
+    leader: &str,
+    followers: &[&str],
+) -> Result<TiedScale, IdentifyError> {
+    let member = |k: &str| -> Result<(f64, [f64; 2]), IdentifyError> {
+        let v = base
+            .get(k)
+            .ok_or_else(|| IdentifyError::UnknownKey(k.to_owned()))?;
+        let [lo, hi] = *base
+            .ranges
+            .0
+            .get(k)
+            .ok_or_else(|| IdentifyError::UnknownKey(k.to_owned()))?;
+        if !(lo <= v && v <= hi) || v <= 0.0 {
+            return Err(IdentifyError::OutsideRange {
+                key: k.to_owned(),
+                value: v,
+                lo,
+                hi,
+            });
+        }
+        Ok((v, [lo, hi]))
+    };
+    let (lead, [lo, hi]) = member(leader)?;
+    let mut out = TiedScale {
+        ln_lo: lo.ln(),
+        ln_hi: hi.ln(),
+        ratios: Vec::with_capacity(followers.len()),
+    };
+    for f in followers {
+        let (v, [flo, fhi]) = member(f)?;
+        let ln_ratio = (v / lead).ln();
+        out.ln_lo = out.ln_lo.max(flo.ln() - ln_ratio);
+        out.ln_hi = out.ln_hi.min(fhi.ln() - ln_ratio);
+        out.ratios.push(((*f).to_owned(), v / lead));
+    }
+    Ok(out)
+}
+
 impl<'a> Posterior<'a> {
     /// The posterior of `base.ranges`' keys over `data`, the model integrated with `substeps`
     /// RK4 steps per sample, batches evaluated on `runner`. The parameters not identified
@@ -198,45 +252,37 @@ impl<'a> Posterior<'a> {
     /// Ties `followers` to `leader`: from now on they are no components of θ of their own but
     /// move with the leader at their base ratio to it (one scale for parameters one cause
     /// moves together, e.g. every leakage with the oil's viscosity). The leader's bounds
-    /// shrink so that every follower stays within its own range.
+    /// shrink so that every follower stays within its own range ([`tied_scale`]).
     pub fn tie(&mut self, leader: &str, followers: &[&str]) -> Result<(), IdentifyError> {
-        let li = self
-            .keys
-            .iter()
-            .position(|k| k == leader)
-            .ok_or_else(|| IdentifyError::UnknownKey(leader.to_owned()))?;
-        let lead_v = self.keys[li].as_str();
-        let lead_v = self
-            .base
-            .get(lead_v)
-            .ok_or_else(|| IdentifyError::UnknownKey(leader.to_owned()))?;
-        for f in followers {
-            let fi = self
-                .keys
-                .iter()
-                .position(|k| k == f)
-                .filter(|&i| i != li)
-                .ok_or_else(|| IdentifyError::UnknownKey((*f).to_owned()))?;
-            let v = self
-                .base
-                .get(f)
-                .ok_or_else(|| IdentifyError::UnknownKey((*f).to_owned()))?;
-            let ln_ratio = (v / lead_v).ln();
-            let (lo, hi) = (self.ln_lo[fi] - ln_ratio, self.ln_hi[fi] - ln_ratio);
+        let scale = tied_scale(&self.base, leader, followers)?;
+        let position = |keys: &[String], k: &str| {
+            keys.iter()
+                .position(|x| x == k)
+                .ok_or_else(|| IdentifyError::UnknownKey(k.to_owned()))
+        };
+        position(&self.keys, leader)?;
+        if followers.contains(&leader) {
+            return Err(IdentifyError::UnknownKey(leader.to_owned()));
+        }
+        // A follower that led keys of its own hands them on, at their ratio to the leader.
+        let mut carried = Vec::new();
+        for (f, (_, ratio)) in followers.iter().zip(&scale.ratios) {
+            let fi = position(&self.keys, f)?;
             self.keys.remove(fi);
             self.ln_lo.remove(fi);
             self.ln_hi.remove(fi);
-            let mut moved = self.tied.remove(fi);
-            let li = self
-                .keys
-                .iter()
-                .position(|k| k == leader)
-                .ok_or_else(|| IdentifyError::UnknownKey(leader.to_owned()))?;
-            self.ln_lo[li] = self.ln_lo[li].max(lo);
-            self.ln_hi[li] = self.ln_hi[li].min(hi);
-            self.tied[li].push(((*f).to_owned(), v / lead_v));
-            self.tied[li].append(&mut moved);
+            carried.extend(
+                self.tied
+                    .remove(fi)
+                    .into_iter()
+                    .map(|(k, r)| (k, r * ratio)),
+            );
         }
+        let li = position(&self.keys, leader)?;
+        self.ln_lo[li] = self.ln_lo[li].max(scale.ln_lo);
+        self.ln_hi[li] = self.ln_hi[li].min(scale.ln_hi);
+        self.tied[li].extend(scale.ratios);
+        self.tied[li].extend(carried);
         self.gaussian = None;
         Ok(())
     }
@@ -303,18 +349,23 @@ impl<'a> Posterior<'a> {
         if !self.in_support(theta) {
             return f64::NEG_INFINITY;
         }
+        match self.total_ss(theta) {
+            Some(ss) => self.log_posterior_from_ss(&ss) + self.log_gaussian_prior(theta),
+            None => f64::NEG_INFINITY,
+        }
+    }
+
+    /// The sums of squared residuals per channel over every experiment at θ (experiments in
+    /// order), or `None` when a replay diverges.
+    pub fn total_ss(&self, theta: &[f64]) -> Option<[f64; N_CHANNELS]> {
         let mut total = [0.0; N_CHANNELS];
         for e in 0..self.data.len() {
-            match self.experiment_ss(theta, e) {
-                Some(ss) => {
-                    for (t, s) in total.iter_mut().zip(ss) {
-                        *t += s;
-                    }
-                }
-                None => return f64::NEG_INFINITY,
+            let ss = self.experiment_ss(theta, e)?;
+            for (t, s) in total.iter_mut().zip(ss) {
+                *t += s;
             }
         }
-        self.log_posterior_from_ss(&total) + self.log_gaussian_prior(theta)
+        Some(total)
     }
 
     /// The log posterior of every θ in `thetas` into `out`. The θ in the prior's box go in
@@ -365,17 +416,9 @@ impl<'a> Posterior<'a> {
 
     /// The residual standard deviation per channel at θ (√(SS/n)), NaN when it diverges.
     pub fn sigma(&self, theta: &[f64]) -> [f64; N_CHANNELS] {
-        let mut total = [0.0; N_CHANNELS];
-        for e in 0..self.data.len() {
-            match self.experiment_ss(theta, e) {
-                Some(ss) => {
-                    for (t, s) in total.iter_mut().zip(ss) {
-                        *t += s;
-                    }
-                }
-                None => return [f64::NAN; N_CHANNELS],
-            }
-        }
+        let Some(total) = self.total_ss(theta) else {
+            return [f64::NAN; N_CHANNELS];
+        };
         let mut out = [0.0; N_CHANNELS];
         for ((o, t), n) in out.iter_mut().zip(total).zip(self.samples) {
             *o = (t / n).sqrt();

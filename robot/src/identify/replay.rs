@@ -311,10 +311,6 @@ mod tests {
     use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
     use crate::plant::{RigConfig, SensorParams};
 
-    /// With perfect sensors the true model replays the rig to within a micrometre and a
-    /// kilopascal (not exactly: the initial state is estimated from the opening rest, where
-    /// the pressures still creep, and the unmeasured velocity and spool rate are taken as 0);
-    /// the nominal model is millimetres and megapascals off.
     /// The batched replay gives every lane exactly the scalar replay's sums, a diverging lane
     /// included, with fewer models than lanes.
     #[test]
@@ -350,6 +346,10 @@ mod tests {
         assert_eq!(sums_of_squares(&model_for(&params[3], &d, 2), &d), None);
     }
 
+    /// With perfect sensors the true model replays the rig to within a micrometre and a
+    /// kilopascal (not exactly: the initial state is estimated from the opening rest, where
+    /// the pressures still creep, and the unmeasured velocity and spool rate are taken as 0);
+    /// the nominal model is millimetres and megapascals off.
     #[test]
     fn the_true_model_replays_an_ideal_rig_and_the_nominal_does_not() {
         let nominal = HydraulicParams::default();
