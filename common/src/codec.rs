@@ -324,6 +324,7 @@ mod tests {
         RobotState {
             seq: 1_000_000,
             t_ns: 98_765_432_109_876,
+            tick: 98_765_432,
             echo_seq: 999_998,
             echo_sent_ns: 12_345_678_901_234,
             hold_ns: 250_000,
@@ -336,6 +337,8 @@ mod tests {
             p1_pa: 8.0e6,
             p2_pa: 6.5e6,
             u_v: 1.25,
+            us_v: -0.5,
+            ps_pa: 7e6,
             gains: [12.0, 0.5, 0.01],
             safety: SafetyState::Armed,
             safety_reason: SafetyReason::None,
@@ -471,16 +474,17 @@ mod tests {
     }
 
     prop_compose! {
-        fn arb_state()(ids in any::<[u64; 7]>(), pos_m in pos(), vel_mps in vel(),
+        fn arb_state()(ids in any::<[u64; 8]>(), pos_m in pos(), vel_mps in vel(),
                        setpoint_pos_m in pos(), force_n in -MAX_ABS_FORCE_N..=MAX_ABS_FORCE_N,
                        force_saturated in any::<bool>(),
                        p1_pa in 0.0..=MAX_PRESSURE_PA, p2_pa in 0.0..=MAX_PRESSURE_PA,
-                       u_v in -MAX_ABS_U_V..=MAX_ABS_U_V, gains in gains(),
+                       u_v in -MAX_ABS_U_V..=MAX_ABS_U_V, us_v in -MAX_ABS_U_V..=MAX_ABS_U_V,
+                       ps_pa in 0.0..=MAX_PRESSURE_PA, gains in gains(),
                        safety in safety_state(), safety_reason in safety_reason()) -> RobotState {
             RobotState {
-                seq: ids[0], t_ns: ids[1], echo_seq: ids[2], echo_sent_ns: ids[3], hold_ns: ids[4],
+                seq: ids[0], t_ns: ids[1], tick: ids[7], echo_seq: ids[2], echo_sent_ns: ids[3], hold_ns: ids[4],
                 echo_session_id: ids[5], pos_m, vel_mps, setpoint_pos_m, force_n, force_saturated,
-                p1_pa, p2_pa, u_v, gains, safety, safety_reason, authority_session_id: ids[6],
+                p1_pa, p2_pa, u_v, us_v, ps_pa, gains, safety, safety_reason, authority_session_id: ids[6],
             }
         }
     }
@@ -509,6 +513,33 @@ mod tests {
                         evaluations in any::<u64>(), rejected in any::<u64>()) -> TuningReport {
             TuningReport { window, t_s, gains, candidate, real_ise_m2s, shadow_ise_m2s,
                            linear_ise_est_m2s, outcome, evaluations, rejected }
+        }
+    }
+
+    fn arb_model_param() -> impl Strategy<Value = ModelParam> {
+        (
+            "[a-z_.]{1,64}",
+            1e-15..1e6f64,
+            0.1..=1.0f64,
+            1.0..10.0f64,
+            1e-15..1e6f64,
+        )
+            .prop_map(|(key, value, lo, hi, shadow)| ModelParam {
+                key,
+                value,
+                q025: value * lo,
+                q975: value * hi,
+                shadow,
+            })
+    }
+
+    prop_compose! {
+        fn arb_model()(t_s in nonneg(), update in any::<u64>(), version in any::<u64>(),
+                       outcome in prop_oneof![Just(ModelOutcome::Kept), Just(ModelOutcome::Swapped),
+                                              Just(ModelOutcome::Skipped)],
+                       window_s in nonneg(), busy_ms in nonneg(),
+                       params in proptest::collection::vec(arb_model_param(), 0..=MAX_MODEL_PARAMS)) -> ModelReport {
+            ModelReport { t_s, update, version, outcome, window_s, busy_ms, params }
         }
     }
 
@@ -546,6 +577,8 @@ mod tests {
         fn round_trip_link(m in arb_link()) { round_trip(m.into())?; }
         #[test]
         fn round_trip_tuning(m in arb_tuning()) { round_trip(m.into())?; }
+        #[test]
+        fn round_trip_model(m in arb_model()) { round_trip(m.into())?; }
         #[test]
         fn round_trip_event(m in arb_event()) { round_trip(m.into())?; }
 
@@ -749,6 +782,8 @@ mod tests {
             ("state.p1_pa", |s, x| s.p1_pa = x),
             ("state.p2_pa", |s, x| s.p2_pa = x),
             ("state.u_v", |s, x| s.u_v = x),
+            ("state.us_v", |s, x| s.us_v = x),
+            ("state.ps_pa", |s, x| s.ps_pa = x),
             ("state.gains", |s, x| s.gains[0] = x),
             ("state.gains", |s, x| s.gains[1] = x),
             ("state.gains", |s, x| s.gains[2] = x),
@@ -785,7 +820,7 @@ mod tests {
                 check_refused(c.into(), DecodeError::OutOfRange { field });
             }
         }
-        let cases: [(&'static str, StateSetter, f64); 9] = [
+        let cases: [(&'static str, StateSetter, f64); 11] = [
             ("state.pos_m", |s, x| s.pos_m = x, 10.01),
             ("state.pos_m", |s, x| s.pos_m = x, -10.01),
             ("state.setpoint_pos_m", |s, x| s.setpoint_pos_m = x, 20.0),
@@ -794,6 +829,8 @@ mod tests {
             ("state.p1_pa", |s, x| s.p1_pa = x, -1.0),
             ("state.p2_pa", |s, x| s.p2_pa = x, 1.5e8),
             ("state.u_v", |s, x| s.u_v = x, 101.0),
+            ("state.us_v", |s, x| s.us_v = x, -101.0),
+            ("state.ps_pa", |s, x| s.ps_pa = x, -1.0),
             ("state.gains", |s, x| s.gains[1] = x, -0.1),
         ];
         for (field, set, bad) in cases {

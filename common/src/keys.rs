@@ -43,6 +43,9 @@ pub struct Keys {
     pub robot_state: String,
     /// `teleop/<rig>/robot/tuning`: [`crate::msg::TuningReport`].
     pub robot_tuning: String,
+    /// `teleop/<rig>/robot/model`: [`crate::msg::ModelReport`], the shadow's online
+    /// re-identification.
+    pub robot_model: String,
     /// `teleop/<rig>/robot/link`: the robot's [`crate::msg::LinkReport`].
     pub robot_link: String,
     /// `teleop/<rig>/operator/link`: the operator's [`crate::msg::LinkReport`].
@@ -84,6 +87,7 @@ impl Keys {
             operator_cmd: k("operator/cmd"),
             robot_state: k("robot/state"),
             robot_tuning: k("robot/tuning"),
+            robot_model: k("robot/model"),
             robot_link: k("robot/link"),
             operator_link: k("operator/link"),
             robot_event: k("robot/event"),
@@ -129,6 +133,7 @@ mod tests {
         assert_eq!(k.operator_cmd, "teleop/bench-1_A/operator/cmd");
         assert_eq!(k.robot_state, "teleop/bench-1_A/robot/state");
         assert_eq!(k.robot_tuning, "teleop/bench-1_A/robot/tuning");
+        assert_eq!(k.robot_model, "teleop/bench-1_A/robot/model");
         assert_eq!(k.robot_link, "teleop/bench-1_A/robot/link");
         assert_eq!(k.operator_link, "teleop/bench-1_A/operator/link");
         assert_eq!(k.robot_event, "teleop/bench-1_A/robot/event");

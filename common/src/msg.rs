@@ -16,7 +16,7 @@ use crate::codec::DecodeError;
 /// Version of the wire format (frame header and message layout). Bump it on
 /// any change to these types; a peer with another version is refused with
 /// [`DecodeError::Version`].
-pub const WIRE_VERSION: u16 = 2;
+pub const WIRE_VERSION: u16 = 3;
 
 /// Largest accepted |position| (m), for every `*_pos_m` field.
 pub const MAX_ABS_POS_M: f64 = 10.0;
@@ -142,6 +142,9 @@ pub struct RobotState {
     pub seq: u64,
     /// Sample time, robot clock (ns).
     pub t_ns: u64,
+    /// The loop tick the state was sampled at (0 at the station's start): consecutive states
+    /// differ by 1 unless the publisher skipped some (it sends only the newest).
+    pub tick: u64,
     /// `seq` of the newest command received.
     pub echo_seq: u64,
     /// `sent_ns` of that command (operator clock, ns).
@@ -167,6 +170,10 @@ pub struct RobotState {
     pub p2_pa: f64,
     /// Valve command (V).
     pub u_v: f64,
+    /// Spool position signal (the valve's LVDT) (V).
+    pub us_v: f64,
+    /// Supply pressure (Pa, absolute).
+    pub ps_pa: f64,
     /// Controller gains in use `[kp, ki, kd]`, each finite and >= 0.
     pub gains: [f64; 3],
     /// Safety supervisor state.
@@ -243,6 +250,60 @@ pub struct TuningReport {
     pub rejected: u64,
 }
 
+/// Most parameters a [`ModelReport`] carries.
+pub const MAX_MODEL_PARAMS: usize = 8;
+
+/// Longest parameter key in a [`ModelReport`] (bytes).
+pub const MAX_MODEL_KEY_BYTES: usize = 64;
+
+/// What one online re-identification update did to the shadow simulator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ModelOutcome {
+    /// The posterior moved to the window's, but the shadow keeps its parameters (they lie
+    /// within the new intervals, or the new mode does not predict the window better).
+    Kept,
+    /// The shadow's parameters changed to the new mode.
+    Swapped,
+    /// The window could not be used (its replay diverged: a fault, a contact, a stop); the
+    /// posterior did not move.
+    Skipped,
+}
+
+/// One re-identified parameter in a [`ModelReport`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelParam {
+    /// The plant file's key (e.g. `leakage.li_m3_per_s_pa`), at most
+    /// [`MAX_MODEL_KEY_BYTES`] bytes.
+    pub key: String,
+    /// Posterior mode after the update (SI units of the key), finite and > 0.
+    pub value: f64,
+    /// Lower end of its 95 % interval, finite, > 0 and <= `value`.
+    pub q025: f64,
+    /// Upper end of its 95 % interval, finite and >= `value`.
+    pub q975: f64,
+    /// The value the shadow simulator runs after the update, finite and > 0.
+    pub shadow: f64,
+}
+
+/// Online re-identification of the shadow simulator, one per update (robot → operator).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelReport {
+    /// End of the window the update took (s, robot loop time), >= 0.
+    pub t_s: f64,
+    /// Updates made so far, this one included.
+    pub update: u64,
+    /// Version of the shadow's parameters: the number of swaps so far.
+    pub version: u64,
+    /// What this update did.
+    pub outcome: ModelOutcome,
+    /// Length of the window (s), >= 0.
+    pub window_s: f64,
+    /// Wall time the update took on its thread (ms), >= 0.
+    pub busy_ms: f64,
+    /// The re-identified parameters, at most [`MAX_MODEL_PARAMS`].
+    pub params: Vec<ModelParam>,
+}
+
 /// What happened, in an [`Event`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum EventKind {
@@ -299,6 +360,8 @@ pub enum Message {
     Link(LinkReport),
     /// Tuner report.
     Tuning(TuningReport),
+    /// Online re-identification of the shadow simulator.
+    Model(ModelReport),
     /// Discrete event.
     Event(Event),
 }
@@ -375,6 +438,8 @@ impl RobotState {
         in_range("state.p1_pa", self.p1_pa, 0.0, MAX_PRESSURE_PA)?;
         in_range("state.p2_pa", self.p2_pa, 0.0, MAX_PRESSURE_PA)?;
         in_range("state.u_v", self.u_v, -MAX_ABS_U_V, MAX_ABS_U_V)?;
+        in_range("state.us_v", self.us_v, -MAX_ABS_U_V, MAX_ABS_U_V)?;
+        in_range("state.ps_pa", self.ps_pa, 0.0, MAX_PRESSURE_PA)?;
         gains_ok("state.gains", &self.gains)
     }
 }
@@ -410,6 +475,48 @@ impl TuningReport {
     }
 }
 
+impl ModelReport {
+    /// Checks the times are finite and >= 0, at most [`MAX_MODEL_PARAMS`] parameters, each
+    /// key non-empty and at most [`MAX_MODEL_KEY_BYTES`] bytes, each value, interval end and
+    /// shadow value finite and > 0 with `q025 <= value <= q975`.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("model.t_s", self.t_s)?;
+        non_negative("model.window_s", self.window_s)?;
+        non_negative("model.busy_ms", self.busy_ms)?;
+        if self.params.len() > MAX_MODEL_PARAMS {
+            return Err(DecodeError::OutOfRange {
+                field: "model.params",
+            });
+        }
+        for p in &self.params {
+            if p.key.is_empty() || p.key.len() > MAX_MODEL_KEY_BYTES {
+                return Err(DecodeError::OutOfRange {
+                    field: "model.params.key",
+                });
+            }
+            let positive = |field, x: f64| {
+                finite(field, x).and_then(|x| {
+                    if x > 0.0 {
+                        Ok(x)
+                    } else {
+                        Err(DecodeError::OutOfRange { field })
+                    }
+                })
+            };
+            let v = positive("model.params.value", p.value)?;
+            let lo = positive("model.params.q025", p.q025)?;
+            let hi = positive("model.params.q975", p.q975)?;
+            positive("model.params.shadow", p.shadow)?;
+            if !(lo <= v && v <= hi) {
+                return Err(DecodeError::OutOfRange {
+                    field: "model.params.interval",
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Event {
     /// Checks a [`EventKind::Note`] text is at most [`MAX_NOTE_BYTES`] bytes.
     pub fn validate(&self) -> Result<(), DecodeError> {
@@ -432,6 +539,7 @@ impl Message {
             Message::State(m) => m.validate(),
             Message::Link(m) => m.validate(),
             Message::Tuning(m) => m.validate(),
+            Message::Model(m) => m.validate(),
             Message::Event(m) => m.validate(),
         }
     }
@@ -443,6 +551,7 @@ impl Message {
             Message::State(_) => "state",
             Message::Link(_) => "link",
             Message::Tuning(_) => "tuning",
+            Message::Model(_) => "model",
             Message::Event(_) => "event",
         }
     }
@@ -466,6 +575,11 @@ impl From<LinkReport> for Message {
 impl From<TuningReport> for Message {
     fn from(m: TuningReport) -> Self {
         Message::Tuning(m)
+    }
+}
+impl From<ModelReport> for Message {
+    fn from(m: ModelReport) -> Self {
+        Message::Model(m)
     }
 }
 impl From<Event> for Message {
@@ -559,5 +673,45 @@ mod tests {
         );
         t.shadow_ise_m2s = Some(1.0);
         assert_eq!(t.validate(), Ok(()));
+    }
+
+    #[test]
+    fn model_report_checked() {
+        let param = |value: f64, q025: f64, q975: f64| ModelParam {
+            key: "leakage.li_m3_per_s_pa".into(),
+            value,
+            q025,
+            q975,
+            shadow: value,
+        };
+        let mut m = ModelReport {
+            t_s: 4.0,
+            update: 2,
+            version: 1,
+            outcome: ModelOutcome::Swapped,
+            window_s: 2.0,
+            busy_ms: 21.0,
+            params: vec![param(1e-12, 9e-13, 1.1e-12)],
+        };
+        assert_eq!(m.validate(), Ok(()));
+        let field = |m: &ModelReport| match m.validate() {
+            Err(DecodeError::OutOfRange { field }) | Err(DecodeError::NonFinite { field }) => field,
+            other => panic!("expected a refusal, got {other:?}"),
+        };
+        m.params[0] = param(1e-12, 1.2e-12, 1.3e-12);
+        assert_eq!(field(&m), "model.params.interval");
+        m.params[0] = param(0.0, 0.0, 1.0);
+        assert_eq!(field(&m), "model.params.value");
+        m.params[0] = param(1.0, f64::NAN, 2.0);
+        assert_eq!(field(&m), "model.params.q025");
+        m.params[0] = param(1.0, 0.5, 2.0);
+        m.params[0].key = "k".repeat(MAX_MODEL_KEY_BYTES + 1);
+        assert_eq!(field(&m), "model.params.key");
+        m.params = vec![param(1.0, 0.5, 2.0); MAX_MODEL_PARAMS + 1];
+        assert_eq!(field(&m), "model.params");
+        m.params.truncate(MAX_MODEL_PARAMS);
+        assert_eq!(m.validate(), Ok(()));
+        m.busy_ms = -1.0;
+        assert_eq!(field(&m), "model.busy_ms");
     }
 }

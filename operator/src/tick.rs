@@ -252,6 +252,7 @@ mod tests {
         RobotState {
             seq: 7,
             t_ns: 5,
+            tick: 5,
             echo_seq: 1,
             echo_sent_ns: 0,
             hold_ns: 0,
@@ -264,6 +265,8 @@ mod tests {
             p1_pa: 0.0,
             p2_pa: 0.0,
             u_v: 0.0,
+            us_v: 0.0,
+            ps_pa: 7e6,
             gains: [33.0, 0.3, 0.03],
             safety: SafetyState::Armed,
             safety_reason: SafetyReason::None,

@@ -219,6 +219,11 @@ struct RunArgs {
     /// Turn the live tuner off (the linear gains stay).
     #[arg(long)]
     no_tuner: bool,
+    /// Re-identify the shadow online from the station's own measurements (sets the station
+    /// file's tuner.reidentify; its reid_* keys set the window, forgetting and smallest
+    /// change). Reports go to teleop/<rig>/robot/model and the recording.
+    #[arg(long)]
+    reidentify: bool,
     /// Record the station's streams and events (robot state at 1 kHz, link and tuning
     /// reports, safety/authority/stop events) into this MCAP file (Foxglove reads it;
     /// `teleop-robot export` turns it into CSV). Flushed every second.
@@ -530,6 +535,14 @@ fn run_station(a: RunArgs) -> Result<()> {
     }
     if a.no_tuner {
         cfg.tuner.enabled = false;
+    }
+    if a.reidentify {
+        if a.no_tuner {
+            bail!(
+                "--reidentify re-identifies the tuner's shadow: it needs the tuner (drop --no-tuner)"
+            );
+        }
+        cfg.tuner.reidentify = true;
     }
     config::check(&cfg, "station settings")?;
     let search_file = a

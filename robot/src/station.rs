@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range, positive};
 
+use crate::identify::online::OnlineConfig;
 use crate::tuning::optim::Algo;
 use teleop_common::link::monitor::MonitorConfig;
 
@@ -106,6 +107,32 @@ pub struct LiveTuner {
     /// The shadow simulator's plant file (e.g. `identify`'s `identified.toml`), apart from
     /// the rig's; the rig's nominal parameters when absent.
     pub shadow_params: Option<String>,
+    /// Re-identify the shadow online from the station's own measurements (a background
+    /// thread under the same CPU budget as the search; the shadow's parameters swapped only
+    /// when the posterior has moved and the new model predicts the last window better).
+    /// Needs `[ranges]` for the leakages and kv in the shadow's plant file.
+    pub reidentify: bool,
+    /// Length of each re-identification window \[s\], at least 1 (it is cut into 1 s
+    /// segments).
+    pub reid_window_s: f64,
+    /// Re-identification forgetting factor λ in (0, 1]: the last posterior's covariance is
+    /// divided by it before each window.
+    pub reid_forgetting: f64,
+    /// The smallest relative change of a re-identified parameter that swaps the shadow's,
+    /// in [0, 1).
+    pub reid_min_change: f64,
+}
+
+impl LiveTuner {
+    /// The online re-identification settings, if it is on.
+    pub fn online(&self) -> Option<OnlineConfig> {
+        self.reidentify.then(|| OnlineConfig {
+            window_s: self.reid_window_s,
+            forgetting: self.reid_forgetting,
+            min_change: self.reid_min_change,
+            ..OnlineConfig::default()
+        })
+    }
 }
 
 impl Default for LiveTuner {
@@ -120,6 +147,10 @@ impl Default for LiveTuner {
             seed: 1,
             search_file: None,
             shadow_params: None,
+            reidentify: false,
+            reid_window_s: OnlineConfig::default().window_s,
+            reid_forgetting: OnlineConfig::default().forgetting,
+            reid_min_change: OnlineConfig::default().min_change,
         }
     }
 }
@@ -140,6 +171,19 @@ impl Validate for LiveTuner {
             return Err(Invalid::new(
                 "busy_frac",
                 format!("must be in (0, 1], got {}", self.busy_frac),
+            ));
+        }
+        in_range("reid_window_s", self.reid_window_s, 1.0, 600.0)?;
+        if !(self.reid_forgetting > 0.0 && self.reid_forgetting <= 1.0) {
+            return Err(Invalid::new(
+                "reid_forgetting",
+                format!("must be in (0, 1], got {}", self.reid_forgetting),
+            ));
+        }
+        if !(self.reid_min_change >= 0.0 && self.reid_min_change < 1.0) {
+            return Err(Invalid::new(
+                "reid_min_change",
+                format!("must be in [0, 1), got {}", self.reid_min_change),
             ));
         }
         Ok(())
@@ -233,6 +277,9 @@ mod tests {
             // An unknown optimiser is refused by the enum: serde names the value.
             ("[tuner]\nalgo = 'ga'\n", "unknown variant `ga`"),
             ("[tuner]\nthreads = 0\n", "tuner.threads"),
+            ("[tuner]\nreid_window_s = 0.5\n", "tuner.reid_window_s"),
+            ("[tuner]\nreid_forgetting = 0\n", "tuner.reid_forgetting"),
+            ("[tuner]\nreid_min_change = 1\n", "tuner.reid_min_change"),
             ("[monitor]\nlost_stale_ms = nan\n", "monitor.lost_stale_ms"),
             ("[safety]\nshaper_ms = [30.0, -1.0]\n", "safety.shaper_ms"),
             (

@@ -39,6 +39,8 @@ pub enum RobotEvent {
         /// Its ledger line.
         ledger: LedgerEntry,
     },
+    /// An online re-identification update of the shadow (also on `/robot/model`).
+    Model(crate::msg::ModelReport),
     /// The station's figures at its end (stdout only).
     Summary(Box<RobotSummary>),
     /// An event this version does not know (from a newer station).
@@ -93,6 +95,27 @@ pub struct TunerActivity {
     pub searches: u64,
     /// Searches cancelled by a stop request.
     pub cancelled: u64,
+}
+
+/// What online re-identification did over a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReidentFigures {
+    /// Updates of the posterior.
+    pub updates: u64,
+    /// Updates that swapped the shadow's parameters.
+    pub swaps: u64,
+    /// Windows whose replay diverged (no update).
+    pub skipped: u64,
+    /// Windows dropped because a newer one had finished before the thread took them.
+    pub dropped: u64,
+    /// Loop samples its queue had no room for (the thread did not run for seconds).
+    pub queue_drops: u64,
+    /// Wall time spent updating, over the run \[ms\].
+    pub busy_ms: f64,
+    /// The longest update \[ms\].
+    pub longest_ms: f64,
+    /// `busy_ms` over the run's wall time: the share of one core it took.
+    pub busy_frac: f64,
 }
 
 /// The periodic status line.
@@ -234,6 +257,9 @@ pub struct RobotSummary {
     /// Searches cancelled by the stop request (None: no tuner).
     #[serde(default)]
     pub searches_cancelled: Option<u64>,
+    /// Online re-identification of the shadow (None: off).
+    #[serde(default)]
+    pub reidentification: Option<ReidentFigures>,
     /// The recording (None: not recording).
     pub recording: Option<RecordingHealth>,
     /// How control ended.

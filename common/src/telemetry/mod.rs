@@ -65,6 +65,8 @@ pub mod topics {
     pub const OPERATOR_LINK: &str = "/operator/link";
     /// [`crate::msg::TuningReport`] (tuner and switch ledger).
     pub const ROBOT_TUNING: &str = "/robot/tuning";
+    /// [`crate::msg::ModelReport`]s of the shadow's online re-identification.
+    pub const ROBOT_MODEL: &str = "/robot/model";
     /// The tuner's trace of each judged window: reference, rig and shadow positions, the
     /// search's convergence (robot only; recorded, never sent).
     pub const ROBOT_SHADOW: &str = "/robot/shadow";

@@ -105,6 +105,7 @@ pub fn spawn_recorder(
                         Message::State(s) => rec.record(topic, t_ns, s),
                         Message::Link(l) => rec.record(topic, t_ns, l),
                         Message::Tuning(t) => rec.record(topic, t_ns, t),
+                        Message::Model(m) => rec.record(topic, t_ns, m),
                         Message::Event(e) => rec.record(topic, t_ns, e),
                     },
                     Ok(RecItem::Json { topic, t_ns, value }) => rec.record(topic, t_ns, &value),

@@ -39,6 +39,7 @@ fn state(i: u64) -> RobotState {
     RobotState {
         seq: i,
         t_ns: i * MS,
+        tick: i,
         echo_seq: i.saturating_sub(1),
         echo_sent_ns: 7 * i,
         hold_ns: 1234,
@@ -51,6 +52,8 @@ fn state(i: u64) -> RobotState {
         p1_pa: 1.93e6 + x,
         p2_pa: 3.66e6,
         u_v: 0.25,
+        us_v: 0.125,
+        ps_pa: 7e6,
         gains: [60.0 + x, 0.5, 1e-3],
         safety: if i.is_multiple_of(2) {
             SafetyState::Armed
@@ -204,7 +207,7 @@ fn round_trip_of_several_topics() {
     assert_eq!((states, cmds, links, events), (n, n, 15, 6));
     // The struct's field order is kept for CSV columns.
     let order = &r.field_order[topics::ROBOT_STATE];
-    assert_eq!(&order[..3], ["seq", "t_ns", "echo_seq"]);
+    assert_eq!(&order[..4], ["seq", "t_ns", "tick", "echo_seq"]);
     assert!(order.contains(&"gains[2]".to_owned()));
 }
 
@@ -604,7 +607,7 @@ fn csv_of_a_recording_uses_struct_order() {
     let state_csv = std::fs::read_to_string(dir.0.join("robot_state.csv")).expect("read");
     let header = state_csv.lines().next().expect("header");
     assert!(
-        header.starts_with("t_s,seq,t_ns,echo_seq,echo_sent_ns,hold_ns,echo_session_id,pos_m,"),
+        header.starts_with("t_s,seq,t_ns,tick,echo_seq,echo_sent_ns,hold_ns,echo_session_id,pos_m,"),
         "{header}"
     );
     assert!(header.contains(",gains[0],gains[1],gains[2],safety,safety_reason,"));

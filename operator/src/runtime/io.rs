@@ -15,7 +15,8 @@ use teleop_common::link::ratelog::RateLimitedLog;
 use teleop_common::link::session::Publisher;
 use teleop_common::link::slot::SlotWriter;
 use teleop_common::msg::{
-    LinkState, Message, RobotState, SafetyState, Station, SwitchOutcome, TuningReport,
+    LinkState, Message, ModelOutcome, ModelReport, RobotState, SafetyState, Station, SwitchOutcome,
+    TuningReport,
 };
 use teleop_common::schema::operator::{
     OperatorLinkEvent, OperatorLinkFigures, OperatorStatus, OperatorSummary, PassivityFigures,
@@ -112,6 +113,8 @@ pub(super) struct IoParts {
     pub(super) robot_alive: Arc<AtomicBool>,
     pub(super) view: Arc<Mutex<UiView>>,
     pub(super) tuning: Arc<Mutex<Option<TuningReport>>>,
+    /// The newest re-identification report and its arrival time (operator clock, s).
+    pub(super) model: Arc<Mutex<Option<(f64, ModelReport)>>>,
     pub(super) status_period_s: f64,
     pub(super) headless: bool,
     pub(super) rec: Option<RecordSink>,
@@ -140,6 +143,7 @@ struct Io {
     last_safety: Option<SafetyState>,
     last_link: Option<LinkState>,
     last_tuning_window: Option<u64>,
+    last_model_version: u64,
     next_link_s: f64,
     next_status_s: f64,
     next_view_s: f64,
@@ -176,6 +180,7 @@ pub(super) fn spawn(p: IoParts) -> std::io::Result<JoinHandle<()>> {
                 last_safety: None,
                 last_link: None,
                 last_tuning_window: None,
+                last_model_version: 0,
                 next_link_s: 0.0,
                 next_status_s: 0.0,
                 next_view_s: 0.0,
@@ -356,6 +361,16 @@ impl Io {
                 ));
             }
         }
+        let model_now = self.p.model.lock().ok().and_then(|g| g.clone());
+        if let Some((_, m)) = &model_now
+            && m.version > self.last_model_version
+        {
+            self.last_model_version = m.version;
+            self.note(format!(
+                "{now_s:.1} s shadow re-identified: model v{}",
+                m.version
+            ));
+        }
         let Some((st, decode_errors)) = stats else {
             return;
         };
@@ -394,7 +409,7 @@ impl Io {
         }
         if !self.p.headless && now_s >= self.next_view_s {
             self.next_view_s = now_s + 0.05;
-            self.fill_view(now_s, &st, alive, tuning_now.as_ref());
+            self.fill_view(now_s, &st, alive, tuning_now.as_ref(), model_now.as_ref());
         }
         if now_s >= self.next_status_s {
             self.next_status_s = now_s + self.p.status_period_s;
@@ -409,6 +424,7 @@ impl Io {
         st: &LinkStats,
         alive: bool,
         tuning: Option<&TuningReport>,
+        model: Option<&(f64, ModelReport)>,
     ) {
         if self.p.rec.as_ref().is_some_and(RecordSink::failed) && !self.rec_fail_noted {
             self.rec_fail_noted = true;
@@ -446,6 +462,7 @@ impl Io {
                 t.window, t.outcome, t.real_ise_m2s, t.evaluations, t.rejected
             )
         });
+        v.model = model.map(|(at_s, m)| model_line(m, now_s - at_s));
         v.safety_state = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety));
         v.safety_reason = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety_reason));
         v.deadman = newest.is_some_and(|s| s.sp.deadman);
@@ -555,5 +572,90 @@ impl Io {
             tracing::info!(?summary, "operator summary");
         }
         self.event(&summary);
+    }
+}
+
+/// A report older than this many of its windows (and at least [`MODEL_STALE_MIN_S`]) is
+/// shown as stale: the robot has stopped re-identifying (no motion, a stop) or its reports
+/// are not arriving.
+const MODEL_STALE_WINDOWS: f64 = 3.0;
+
+/// The least age of a stale report \[s\].
+const MODEL_STALE_MIN_S: f64 = 6.0;
+
+/// The UI's line for the shadow's re-identification: its version, state and the values the
+/// shadow runs, by their short names (`leakage.li_m3_per_s_pa` → `li`).
+pub(super) fn model_line(m: &ModelReport, age_s: f64) -> String {
+    let stale_s = (MODEL_STALE_WINDOWS * m.window_s).max(MODEL_STALE_MIN_S);
+    let state = if age_s > stale_s {
+        format!("stale ({age_s:.0} s without an update)")
+    } else {
+        match m.outcome {
+            ModelOutcome::Swapped => "re-identifying, swapped".to_owned(),
+            ModelOutcome::Kept => "re-identifying, kept".to_owned(),
+            ModelOutcome::Skipped => "re-identifying, window skipped".to_owned(),
+        }
+    };
+    let values: Vec<String> = m
+        .params
+        .iter()
+        .map(|p| {
+            let name = p.key.rsplit('.').next().unwrap_or(&p.key);
+            let short = name.split('_').next().unwrap_or(name);
+            format!("{short} {:.3e}", p.shadow)
+        })
+        .collect();
+    format!(
+        "v{} {state}, update {}: {}",
+        m.version,
+        m.update,
+        values.join(" ")
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_common::msg::ModelParam;
+
+    #[test]
+    fn model_line_names_the_state_and_the_shadows_values() {
+        let m = ModelReport {
+            t_s: 10.0,
+            update: 5,
+            version: 2,
+            outcome: ModelOutcome::Swapped,
+            window_s: 2.0,
+            busy_ms: 12.0,
+            params: vec![
+                ModelParam {
+                    key: "leakage.li_m3_per_s_pa".into(),
+                    value: 1.3e-12,
+                    q025: 1.2e-12,
+                    q975: 1.4e-12,
+                    shadow: 1.3e-12,
+                },
+                ModelParam {
+                    key: "friction.kv_n_s_per_m".into(),
+                    value: 60.0,
+                    q025: 20.0,
+                    q975: 120.0,
+                    shadow: 54.9,
+                },
+            ],
+        };
+        assert_eq!(
+            model_line(&m, 0.5),
+            "v2 re-identifying, swapped, update 5: li 1.300e-12 kv 5.490e1"
+        );
+        // Three windows of 2 s, but at least 6 s: stale after 6 s.
+        assert!(model_line(&m, 5.9).contains("re-identifying"));
+        assert!(model_line(&m, 6.1).starts_with("v2 stale (6 s without an update)"));
+        let long = ModelReport {
+            window_s: 4.0,
+            ..m.clone()
+        };
+        assert!(model_line(&long, 11.0).contains("re-identifying"));
+        assert!(model_line(&long, 12.5).contains("stale"));
     }
 }

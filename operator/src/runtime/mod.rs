@@ -21,7 +21,7 @@ use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::ratelog::RateLimitedLog;
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::latest_slot;
-use teleop_common::msg::{Message, RobotState, TuningReport};
+use teleop_common::msg::{Message, ModelReport, RobotState, TuningReport};
 use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
 use teleop_common::telemetry::spawn_recorder;
 
@@ -152,6 +152,16 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             *g = Some(t);
         }
     })?;
+    // The newest re-identification report and when it came (operator clock).
+    let model: Arc<Mutex<Option<(f64, ModelReport)>>> = Arc::new(Mutex::new(None));
+    let sub_model = Arc::clone(&model);
+    let model_sub = session.subscribe(&keys.robot_model, move |decoded| {
+        if let Ok(Message::Model(m)) = decoded
+            && let Ok(mut g) = sub_model.lock()
+        {
+            *g = Some((clock.now_s(), m));
+        }
+    })?;
     let robot_alive = Arc::new(AtomicBool::new(false));
     let alive_sub = session.watch_alive(&keys.alive_robot, Arc::clone(&robot_alive))?;
     let token = session.declare_alive(&keys.alive_operator)?;
@@ -186,6 +196,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         robot_alive,
         view: Arc::clone(&view),
         tuning,
+        model,
         status_period_s: cfg.status_period_s,
         headless: !r.ui,
         rec: recorder.as_ref().map(|(s, _)| s.clone()),
@@ -250,11 +261,11 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     };
     let left = deadline.saturating_duration_since(Instant::now());
     match session.close_within(left) {
-        Ok(true) => drop((state_sub, tuning_sub, alive_sub, token)),
+        Ok(true) => drop((state_sub, tuning_sub, model_sub, alive_sub, token)),
         Ok(false) => {
             tracing::warn!("the zenoh session did not close in time: left to the exit");
             // Undeclaring them would wait on the session that did not close.
-            std::mem::forget((state_sub, tuning_sub, alive_sub, token));
+            std::mem::forget((state_sub, tuning_sub, model_sub, alive_sub, token));
         }
         Err(e) => tracing::warn!("closing the zenoh session: {e}"),
     }

@@ -198,6 +198,9 @@ fn draw_robot(frame: &mut Frame, area: Rect, view: &UiView) {
         .filter(|t| !t.is_empty())
         .unwrap_or_else(|| UNKNOWN.to_owned());
     lines.push(Line::from(vec![label("tuner "), Span::raw(tuner)]));
+    if let Some(model) = view.model.as_deref().map(clean).filter(|m| !m.is_empty()) {
+        lines.push(Line::from(vec![label("model "), Span::raw(model)]));
+    }
     frame.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), inner);
 }
 

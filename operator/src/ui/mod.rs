@@ -80,6 +80,8 @@ pub struct UiView {
     pub gains: Option<[f64; 3]>,
     /// One line of tuner progress, e.g. "window 12: switched to K1=.. (ISE -38 %)".
     pub tuner: Option<String>,
+    /// One line on the shadow's online re-identification (None: no report has come).
+    pub model: Option<String>,
     /// The robot's safety state: "Armed" | "Stopping" | "Holding" | "Disarmed" | "Faulted" ...
     pub safety_state: String,
     /// Why the robot is in that state, e.g. "StaleCommand", "OperatorStop", or "".

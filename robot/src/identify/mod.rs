@@ -16,6 +16,8 @@
 //! - [`predictive`]: posterior-predictive bands and prediction errors.
 //! - [`online`]: re-identification window by window with forgetting, and the shadow's swap
 //!   rule.
+//! - [`window`]: the station's last measurements with the state observer's estimates, cut
+//!   into segments for re-identification.
 //! - [`output`]: the posterior table, correlations, the identified plant file, the summary.
 //! - [`mcmc`]: the samplers (DRAM, the affine-invariant ensemble), a bounded Nelder–Mead and
 //!   a finite-difference Laplace approximation for any density, and the diagnostics (split
@@ -32,6 +34,7 @@ pub mod posterior;
 pub mod predictive;
 pub mod replay;
 pub mod run;
+pub mod window;
 
 pub use data::{DataError, DataRules, ExperimentData};
 pub use posterior::Posterior;

@@ -114,6 +114,9 @@ pub struct ReportData {
     pub tuning: Vec<(f64, teleop_common::msg::TuningReport)>,
     /// Switch decisions (`t_s` on the report axis).
     pub decisions: Vec<LedgerEntry>,
+    /// Online re-identification reports, at their
+    /// [`teleop_common::msg::ModelReport::t_s`] on the report axis.
+    pub models: Vec<(f64, teleop_common::msg::ModelReport)>,
     /// Safety transitions (`t_s` on the report axis).
     pub safety: Vec<SafetyEvent>,
     /// Controlled stops (`t_stop_s` on the report axis).
@@ -166,6 +169,7 @@ struct RobotBuilder {
     loop_offsets: Vec<f64>,
     windows: Vec<ShadowWindow>,
     tuning: Vec<teleop_common::msg::TuningReport>,
+    models: Vec<teleop_common::msg::ModelReport>,
     decisions: Vec<LedgerEntry>,
     safety: Vec<SafetyEvent>,
     stops: Vec<StopFigures>,
@@ -232,6 +236,9 @@ impl ReportData {
                 topics::ROBOT_TUNING => serde_json::from_value(m.value)
                     .map(|tr| b.tuning.push(tr))
                     .is_ok(),
+                topics::ROBOT_MODEL => serde_json::from_value(m.value)
+                    .map(|mr| b.models.push(mr))
+                    .is_ok(),
                 topics::ROBOT_SHADOW => serde_json::from_value::<ShadowWindow>(m.value)
                     .map(|w| b.windows.push(w))
                     .is_ok(),
@@ -254,6 +261,7 @@ impl ReportData {
         self.loop_offset_s = offset;
         self.windows = shifted(b.windows, offset, |w| &mut w.t0_s);
         self.tuning = b.tuning.into_iter().map(|t| (t.t_s + offset, t)).collect();
+        self.models = b.models.into_iter().map(|m| (m.t_s + offset, m)).collect();
         self.decisions = shifted(b.decisions, offset, |x| &mut x.t_s);
         self.safety = shifted(b.safety, offset, |x| &mut x.t_s);
         self.stops = shifted(b.stops, offset, |x| &mut x.t_stop_s);
@@ -466,7 +474,8 @@ fn robot_event(b: &mut RobotBuilder, log_s: f64, e: RobotEvent) {
                 figures.stop_ms
             ),
         )),
-        RobotEvent::Summary(_) | RobotEvent::Unknown => {}
+        // Read from `/robot/model`, where every report is recorded.
+        RobotEvent::Model(_) | RobotEvent::Summary(_) | RobotEvent::Unknown => {}
     }
 }
 

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use teleop_common::msg::{
-    LinkReport, LinkState, RobotState, SafetyReason, SafetyState, Station, SwitchOutcome,
-    TuningReport,
+    LinkReport, LinkState, ModelOutcome, ModelParam, ModelReport, RobotState, SafetyReason,
+    SafetyState, Station, SwitchOutcome, TuningReport,
 };
 use teleop_common::schema::robot::{LinkFigures, LoopStatus, RobotStatus, SafetyEvent};
 use teleop_common::schema::{
@@ -34,6 +34,7 @@ fn state(
     RobotState {
         seq,
         t_ns,
+        tick: seq,
         echo_seq: seq,
         echo_sent_ns: 0,
         hold_ns: 0,
@@ -46,6 +47,8 @@ fn state(
         p1_pa: 5e6,
         p2_pa: 5e6,
         u_v: 0.0,
+        us_v: 0.0,
+        ps_pa: 7e6,
         gains,
         safety: if seq < 9000 {
             SafetyState::Armed
@@ -190,6 +193,32 @@ fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> Path
             },
         )
         .unwrap();
+        // The leakage re-identified upward by 5 % a window, swapped from the second on.
+        let li = 1.19e-12 * (1.0 + 0.05 * w as f64);
+        r.record(
+            topics::ROBOT_MODEL,
+            t_ns,
+            &ModelReport {
+                t_s: t_end,
+                update: w + 1,
+                version: w,
+                outcome: if w == 0 {
+                    ModelOutcome::Kept
+                } else {
+                    ModelOutcome::Swapped
+                },
+                window_s: 2.0,
+                busy_ms: 12.0,
+                params: vec![ModelParam {
+                    key: "leakage.li_m3_per_s_pa".into(),
+                    value: li,
+                    q025: 0.98 * li,
+                    q975: 1.02 * li,
+                    shadow: if w == 0 { 1.19e-12 } else { li },
+                }],
+            },
+        )
+        .unwrap();
         let n = 400;
         r.record(
             topics::ROBOT_SHADOW,
@@ -325,6 +354,10 @@ fn both_recordings_give_every_plot_aligned_figures_and_the_switch_list() {
     );
     assert!((d.tuning[0].0 - (2.0 + LOOP_OFFSET_S)).abs() < 1e-9);
     assert!((d.windows[1].t0_s - (2.0 + LOOP_OFFSET_S)).abs() < 1e-9);
+    // Re-identification reports on the same axis, in order.
+    assert_eq!(d.models.len(), 4);
+    assert!((d.models[1].0 - (4.0 + LOOP_OFFSET_S)).abs() < 1e-9);
+    assert_eq!(d.models[3].1.version, 3);
     assert!((d.safety[0].t_s - 9.0).abs() < 1e-9);
     // Operator clock aligned within a microsecond (its offset and half the round trip).
     let off = d.operator_offset_s.unwrap();
@@ -350,6 +383,7 @@ fn both_recordings_give_every_plot_aligned_figures_and_the_switch_list() {
         "ise.png",
         "convergence.png",
         "gains.png",
+        "model.png",
         "rtt.png",
         "link.png",
         "summary.txt",

@@ -11,7 +11,9 @@ use std::time::Duration;
 
 use teleop_common::clock::{Clock, MonotonicClock, StallDetector};
 use teleop_common::link::session::Publisher;
-use teleop_common::msg::{Event, EventKind, Message, RobotState, SafetyState, Station};
+use teleop_common::msg::{
+    Event, EventKind, Message, ModelReport, RobotState, SafetyState, Station,
+};
 use teleop_common::schema::RobotEvent;
 use teleop_common::schema::robot::{
     AuthorityEvent, LinkEvent, LinkFigures, LoopStatus, RobotStatus, SafetyEvent, TunerActivity,
@@ -35,6 +37,8 @@ pub struct Publishers {
     pub event: Publisher,
     /// Tuning reports.
     pub tuning: Publisher,
+    /// Re-identification reports.
+    pub model: Publisher,
 }
 
 /// The publisher thread's parts.
@@ -50,6 +54,8 @@ pub struct IoParts {
     pub state_rx: rtrb::Consumer<StateSample>,
     /// Tuning reports.
     pub tuning_rx: Option<mpsc::Receiver<TunerOutput>>,
+    /// Re-identification reports (None: off).
+    pub model_rx: Option<mpsc::Receiver<ModelReport>>,
     /// Link state for the loop.
     pub link_state: Arc<AtomicU8>,
     /// The loop's counters.
@@ -183,6 +189,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 let st = RobotState {
                     seq: state_seq,
                     t_ns: now_ns,
+                    tick: s.tick,
                     echo_seq: s.cmd.map_or(0, |c| c.seq),
                     echo_sent_ns: s.cmd.map_or(0, |c| c.sent_ns),
                     hold_ns: s.cmd.map_or(0, |c| now_ns.saturating_sub((c.arrival_s * 1e9) as u64)),
@@ -195,6 +202,8 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                     p1_pa: s.meas.p1_pa.clamp(0.0, 1e8),
                     p2_pa: s.meas.p2_pa.clamp(0.0, 1e8),
                     u_v: s.u_v,
+                    us_v: s.meas.us_v,
+                    ps_pa: s.meas.ps_pa.clamp(0.0, 1e8),
                     gains: [s.gains.k1, s.gains.k2, s.gains.k3],
                     safety: s.safety,
                     safety_reason: s.reason,
@@ -256,6 +265,21 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         }
                     }
                     if p.publishers.tuning.send(&Message::Tuning(tr)).is_err() {
+                        report.publish_errors += 1;
+                    }
+                }
+            }
+            if let Some(rx) = p.model_rx.as_ref() {
+                while let Ok(m) = rx.try_recv() {
+                    if let Some(r) = p.rec.as_ref() {
+                        let t_ns = p.clock.elapsed().as_nanos() as u64;
+                        r.send(RecItem::Msg { topic: topics::ROBOT_MODEL, t_ns, msg: Message::Model(m.clone()) });
+                    }
+                    match serde_json::to_value(RobotEvent::Model(m.clone())) {
+                        Ok(v) => emit(&v),
+                        Err(e) => tracing::warn!("model report not written: {e}"),
+                    }
+                    if p.publishers.model.send(&Message::Model(m)).is_err() {
                         report.publish_errors += 1;
                     }
                 }

@@ -11,16 +11,19 @@ use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::latest_slot;
 use teleop_common::msg::{Command, LinkState};
-use teleop_common::schema::robot::{LoopSummary, RobotSummary};
+use teleop_common::schema::robot::{LoopSummary, ReidentFigures, RobotSummary};
 use teleop_common::schema::{RecordingHealth, RobotEvent, SCHEMA_VERSION};
 use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
 
 use super::intake::{Authority, CommandIntake};
 use super::io::{self, IoParts, Publishers};
+use super::reident::{self, ReidentParts, ReidentStatus};
 use super::rt::{self, LoopConfig, LoopCounters, LoopIo, LoopParts, LoopReport, link_to_u8};
-use super::tuner::{self, TunerParts, TunerSettings, TunerStatus};
+use super::tuner::{self, ReidentLink, TunerParts, TunerSettings, TunerStatus};
 use crate::control::shutdown::{ShutdownFigures, ShutdownOutcome};
 use crate::hydraulics::{HydraulicModel, HydraulicParams};
+use crate::identify::online::{OnlineError, OnlineIdentifier};
+use crate::identify::window::MeasurementWindow;
 use crate::plant::Plant;
 use crate::station::RobotConfig;
 use crate::tuning::config::TunerConfig;
@@ -45,6 +48,10 @@ pub enum StationError {
     /// The recording could not be started.
     #[error("recording: {0}")]
     Record(#[from] teleop_common::telemetry::RecordError),
+    /// Online re-identification could not start (settings, or the shadow's plant file lacks
+    /// the ranges it needs).
+    #[error("re-identification: {0}")]
+    Reident(#[from] OnlineError),
 }
 
 /// What a run produced.
@@ -87,6 +94,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     let cfg = &r.config;
     let keys = Keys::new(&cfg.rig)?;
     let clock = MonotonicClock::new();
+    let started = Instant::now();
     let memory_locked = cfg.loop_.lock_memory && rt::lock_memory();
     if cfg.loop_.lock_memory && !memory_locked {
         tracing::warn!(
@@ -137,12 +145,14 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         link: session.report_publisher(&keys.robot_link)?,
         event: session.report_publisher(&keys.robot_event)?,
         tuning: session.report_publisher(&keys.robot_tuning)?,
+        model: session.report_publisher(&keys.robot_model)?,
     };
 
     // Queues.
     let (state_tx, state_rx) = rtrb::RingBuffer::new(4096);
     let link_state = Arc::new(AtomicU8::new(link_to_u8(LinkState::Lost)));
     let counters = Arc::new(LoopCounters::default());
+    let loop_counters = Arc::clone(&counters);
     let done = Arc::new(AtomicBool::new(false));
     let switch = IntelligentSwitch::new(r.search.switch);
     let tuner_cancel = Arc::new(AtomicBool::new(false));
@@ -153,6 +163,48 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     let (tuner_tx, tuner_rx) = rtrb::RingBuffer::new(16_384);
     let (switch_tx, switch_rx) = rtrb::RingBuffer::new(16);
     let (rep_tx, rep_rx) = mpsc::channel();
+    let period_s = cfg.loop_.period_ms * 1e-3;
+    let online = cfg.tuner.online().filter(|_| tuner_on);
+    let reident_status = Arc::new(ReidentStatus::default());
+    let (model_tx, model_rx) = mpsc::channel();
+    let (reident_tx, reident_rx) = rtrb::RingBuffer::new(16_384);
+    let (reident_link, reident_handle, reident_tx) = match online {
+        Some(oc) => {
+            let identifier = OnlineIdentifier::new(oc, &r.nominal, None)?;
+            let (swap_tx, swap_rx) = mpsc::channel();
+            let window_ticks = (oc.window_s / period_s).round() as usize;
+            let handle = reident::spawn(ReidentParts {
+                identifier,
+                rx: reident_rx,
+                observer: StateObserver::new(HydraulicModel::new(r.nominal.clone())),
+                window: MeasurementWindow::new(window_ticks, period_s),
+                window_ticks,
+                segment_ticks: (oc.segment_s / period_s).round() as usize,
+                pt_pa: r.nominal.supply.pt_pa,
+                swaps: swap_tx,
+                reports: model_tx,
+                busy_frac: cfg.tuner.busy_frac,
+                stop: Arc::clone(&tuner_cancel),
+                status: Arc::clone(&reident_status),
+                requests: r.requests.clone(),
+            })
+            .map_err(|e| StationError::Thread("reident", e))?;
+            tracing::info!(
+                window_s = oc.window_s,
+                forgetting = oc.forgetting,
+                "online re-identification of the shadow on"
+            );
+            let link = ReidentLink {
+                swaps: swap_rx,
+                version: 0,
+            };
+            (Some(link), Some(handle), Some(reident_tx))
+        }
+        None => {
+            drop(model_tx);
+            (None, None, None)
+        }
+    };
     let tuner_handle = if tuner_on {
         let algo = cfg.tuner.algo.search().map(|a| r.search.algo_params(a));
         let nominal = HydraulicModel::new(r.nominal.clone());
@@ -176,6 +228,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
             stop: Arc::clone(&tuner_cancel),
             status: Arc::clone(&tuner_status),
             requests: r.requests.clone(),
+            reident: reident_link,
         };
         Some(tuner::spawn(parts).map_err(|e| StationError::Thread("tuner", e))?)
     } else {
@@ -188,6 +241,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         intake_events: ev_rx,
         state_rx,
         tuning_rx: tuner_on.then_some(rep_rx),
+        model_rx: reident_handle.is_some().then_some(model_rx),
         link_state: Arc::clone(&link_state),
         counters: Arc::clone(&counters),
         clock,
@@ -222,6 +276,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
             peer_alive,
             state_tx,
             tuner_tx: tuner_on.then_some(tuner_tx),
+            reident_tx,
             switch_rx: tuner_on.then_some(switch_rx),
             requests: r.requests.clone(),
             tuner_cancel: Arc::clone(&tuner_cancel),
@@ -257,6 +312,9 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     done.store(true, Ordering::Release);
     tuner_cancel.store(true, Ordering::Release);
     if let Some(h) = tuner_handle.as_ref() {
+        tuner::hasten(h);
+    }
+    if let Some(h) = reident_handle.as_ref() {
         tuner::hasten(h);
     }
     io_handle.thread().unpark();
@@ -298,7 +356,11 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         teleop_common::telemetry::finish_recorder(sink, handle, deadline);
     }
     let searches = tuner_handle.and_then(|h| joined("tuner", join_until(h, deadline)));
+    if let Some(h) = reident_handle {
+        joined("reident", join_until(h, deadline));
+    }
     let teardown_ms = centred_at.elapsed().as_secs_f64() * 1e3;
+    let run_s = started.elapsed().as_secs_f64();
     let summary = RobotEvent::Summary(Box::new(RobotSummary {
         station: "robot".into(),
         schema_version: SCHEMA_VERSION,
@@ -325,6 +387,13 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         decode_errors,
         searches,
         searches_cancelled: tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
+        reidentification: online.map(|_| {
+            reident_figures(
+                &reident_status,
+                loop_counters.reident_drops.load(Ordering::Acquire),
+                run_s,
+            )
+        }),
         recording,
         shutdown: fig,
         valve_centred: loop_report.valve_centred,
@@ -342,6 +411,25 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         searches,
         teardown_ms,
     })
+}
+
+/// What re-identification did over a run of `run_s` seconds of wall time.
+fn reident_figures(s: &ReidentStatus, queue_drops: u64, run_s: f64) -> ReidentFigures {
+    let busy_ms = s.busy_us.load(Ordering::Acquire) as f64 * 1e-3;
+    ReidentFigures {
+        updates: s.updates.load(Ordering::Acquire),
+        swaps: s.swaps.load(Ordering::Acquire),
+        skipped: s.skipped.load(Ordering::Acquire),
+        dropped: s.dropped.load(Ordering::Acquire),
+        queue_drops,
+        busy_ms,
+        longest_ms: s.longest_us.load(Ordering::Acquire) as f64 * 1e-3,
+        busy_frac: if run_s > 0.0 {
+            busy_ms * 1e-3 / run_s
+        } else {
+            0.0
+        },
+    }
 }
 
 /// The share of `shutdown.exit_ms` the teardown's waits may take; the rest is the process's

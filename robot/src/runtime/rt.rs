@@ -21,6 +21,7 @@ use teleop_common::link::slot::SlotReader;
 use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
 use teleop_common::shutdown::{StopCause, StopRequests};
 
+use super::reident::ReidentSample;
 use crate::control::damping::DampingConfig;
 use crate::control::safety::{CommandView, SafetyConfig};
 use crate::control::servo::StopServoConfig;
@@ -109,6 +110,8 @@ pub struct LoopCounters {
     pub state_drops: AtomicU64,
     /// Samples dropped because the tuner's queue was full.
     pub tuner_drops: AtomicU64,
+    /// Samples the re-identification thread's queue had no room for.
+    pub reident_drops: AtomicU64,
 }
 
 /// Link state as a byte, for an atomic hand-over.
@@ -155,6 +158,8 @@ pub struct LoopIo {
     pub state_tx: rtrb::Producer<StateSample>,
     /// Samples to the tuner.
     pub tuner_tx: Option<rtrb::Producer<TunerSample>>,
+    /// Samples to the re-identification thread.
+    pub reident_tx: Option<rtrb::Producer<ReidentSample>>,
     /// New switch states from the tuner.
     pub switch_rx: Option<rtrb::Consumer<IntelligentSwitch>>,
     /// The station's stop requests: the first starts the controlled stop, a second centres
@@ -377,13 +382,25 @@ fn run_loop(
         if let Some(w) = io.wake.as_ref() {
             w.unpark();
         }
+        let tracking = out.tracking();
+        if let Some(tx) = io.reident_tx.as_mut() {
+            let rs = ReidentSample {
+                t_s,
+                meas,
+                u_v,
+                tracking,
+            };
+            if tx.push(rs).is_err() {
+                io.counters.reident_drops.fetch_add(1, Ordering::Relaxed);
+            }
+        }
         if let Some(tx) = io.tuner_tx.as_mut() {
             let ts = TunerSample {
                 t_s,
                 ref_m: out.safety.setpoint_m,
                 meas,
                 u_v,
-                tracking: out.tracking(),
+                tracking,
                 pid: out.pid_before,
                 gains,
             };

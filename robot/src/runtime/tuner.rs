@@ -15,8 +15,10 @@ use teleop_common::schema::{JudgedWindow, ShadowWindow};
 use teleop_common::shutdown::StopRequests;
 
 use super::pool::{DutyLimited, ThreadedRunner};
+use super::reident::ModelSwap;
 use super::rt::TunerSample;
 use crate::control::Gains;
+use crate::hydraulics::{HydraulicModel, ModelOptions};
 use crate::tuning::cost::GainBounds;
 use crate::tuning::optim::AlgoParams;
 use crate::tuning::search::{Judged, SearchSettings, judge};
@@ -68,6 +70,18 @@ pub struct TunerParts {
     pub status: Arc<TunerStatus>,
     /// A panic of this thread asks the station to stop.
     pub requests: StopRequests,
+    /// Online re-identification of the shadow, if on.
+    pub reident: Option<ReidentLink>,
+}
+
+/// The tuner thread's side of online re-identification: between searches it puts the
+/// parameters the identifier sends into the shadow and the state observer.
+#[derive(Debug)]
+pub struct ReidentLink {
+    /// New parameters from the identifier.
+    pub swaps: mpsc::Receiver<ModelSwap>,
+    /// The version of the shadow's parameters in use.
+    pub version: u64,
 }
 
 /// What the tuner is doing (written by the tuner thread, read anywhere).
@@ -147,6 +161,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             let mut latest_t_s = 0.0;
             let mut searches = 0u64;
             while !p.stop.load(Ordering::Acquire) {
+                take_swap(&mut p);
                 let (pending, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
                 if let Some((window, real_ise, tracking, gains, real_m)) = pending {
                     // Judge only windows the servo tracked throughout with the switch's current
@@ -183,7 +198,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
 /// busy machine it may not run for seconds, and a process does not end before each of its
 /// threads has run its own exit. Needs the right to raise a thread's policy (CAP_SYS_NICE,
 /// which the stations have for SCHED_FIFO); without it the exit may wait for the tuner.
-pub fn hasten(handle: &JoinHandle<u64>) {
+pub fn hasten<T>(handle: &JoinHandle<T>) {
     use std::os::unix::thread::JoinHandleExt;
     use thread_priority::{
         NormalThreadSchedulePolicy, ThreadPriority, ThreadPriorityOsValue, ThreadSchedulePolicy,
@@ -200,7 +215,7 @@ pub fn hasten(handle: &JoinHandle<u64>) {
 }
 
 /// SCHED_IDLE for the calling thread, or the lowest nice level when that is refused.
-fn lower_priority() {
+pub(super) fn lower_priority() {
     use thread_priority::{
         NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
         set_thread_priority_and_policy, thread_native_id,
@@ -236,6 +251,21 @@ fn drain(
         }
     }
     (pending, got)
+}
+
+/// Puts the newest parameters the identifier sent into the shadow and the state observer.
+fn take_swap(p: &mut TunerParts) {
+    let Some(link) = p.reident.as_mut() else {
+        return;
+    };
+    let Some(swap) = link.swaps.try_iter().last() else {
+        return;
+    };
+    let model = HydraulicModel::with_options(swap.params, ModelOptions::default());
+    p.shadow = Shadow::new(model.clone(), *p.shadow.filtration());
+    p.observer.set_model(model);
+    link.version = swap.version;
+    tracing::debug!(version = swap.version, "shadow model swapped");
 }
 
 fn record(

@@ -19,7 +19,8 @@ use super::switch::{IntelligentSwitch, LedgerEntry, SwitchConfig, SwitchOutcome}
 use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
 use crate::identify::online::{OnlineConfig, OnlineError, OnlineIdentifier, OnlineUpdate};
-use crate::identify::{ExperimentData, Serial, replay};
+use crate::identify::window::MeasurementWindow;
+use crate::identify::{Serial, replay};
 use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
 
 /// Everything an offline tuning run needs.
@@ -207,7 +208,7 @@ pub fn run_with_hook(
     let reid_ticks = cfg
         .reidentify
         .map_or(0, |c| (c.window_s / TICK_S).round() as usize);
-    let mut samples = Samples::with_capacity(reid_ticks.max(window_ticks));
+    let mut samples = MeasurementWindow::new(reid_ticks.max(window_ticks), TICK_S);
     let mut rig = EmulatedRig::new(
         &cfg.params,
         cfg.rig.clone(),
@@ -317,7 +318,7 @@ pub fn run_with_hook(
         report.ledger.push(entry);
         // The shadow's prediction of the window just ended, before any swap below.
         let rms = samples
-            .window_data(window_ticks, cfg.params.supply.pt_pa)
+            .last(window_ticks, cfg.params.supply.pt_pa)
             .map_or([f64::NAN; 3], |d| {
                 let m = replay::model_for(&shadow_params, &d, shadow_params.integrator.substeps);
                 let r = replay::rms_errors(&m, &d);
@@ -330,14 +331,14 @@ pub fn run_with_hook(
         // Re-identification on non-overlapping windows of its own length.
         if let Some(id) = online.as_mut()
             && samples.len() >= reid_ticks
-            && samples.since_update >= reid_ticks
+            && samples.since_taken() >= reid_ticks
             && let Some(d) = samples.segments(
                 reid_ticks,
                 (id.config().segment_s / TICK_S).round() as usize,
                 cfg.params.supply.pt_pa,
             )
         {
-            samples.since_update = 0;
+            samples.mark_taken();
             match id.update(&d, t_end, &Serial) {
                 Ok(u) => {
                     if u.swapped {
@@ -363,119 +364,6 @@ pub fn run_with_hook(
         fext.reserve(window_ticks);
     }
     Ok(report)
-}
-
-/// The rig's last measurements, newest last, kept for the shadow's prediction error and for
-/// re-identification: what an identification experiment records, tick by tick.
-#[derive(Debug)]
-struct Samples {
-    cap: usize,
-    u_v: std::collections::VecDeque<f64>,
-    ps_pa: std::collections::VecDeque<f64>,
-    x_m: std::collections::VecDeque<f64>,
-    p1_pa: std::collections::VecDeque<f64>,
-    p2_pa: std::collections::VecDeque<f64>,
-    us_v: std::collections::VecDeque<f64>,
-    force_n: std::collections::VecDeque<f64>,
-    /// The state observer's estimate at each tick.
-    state: std::collections::VecDeque<[f64; 7]>,
-    /// Ticks since the last re-identification.
-    since_update: usize,
-}
-
-impl Samples {
-    fn with_capacity(cap: usize) -> Self {
-        let q = || std::collections::VecDeque::with_capacity(cap + 1);
-        Self {
-            cap,
-            u_v: q(),
-            ps_pa: q(),
-            x_m: q(),
-            p1_pa: q(),
-            p2_pa: q(),
-            us_v: q(),
-            force_n: q(),
-            state: std::collections::VecDeque::with_capacity(cap + 1),
-            since_update: 0,
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.u_v.len()
-    }
-
-    /// The measurement at a tick and the command applied from it.
-    fn push(&mut self, m: &crate::plant::Measurement, u_v: f64, state: [f64; 7]) {
-        let full = self.u_v.len() >= self.cap;
-        if full {
-            self.state.pop_front();
-        }
-        self.state.push_back(state);
-        for (q, v) in [
-            (&mut self.u_v, u_v),
-            (&mut self.ps_pa, m.ps_pa),
-            (&mut self.x_m, m.x_m),
-            (&mut self.p1_pa, m.p1_pa),
-            (&mut self.p2_pa, m.p2_pa),
-            (&mut self.us_v, m.us_v),
-            (&mut self.force_n, m.force_n),
-        ] {
-            if full {
-                q.pop_front();
-            }
-            q.push_back(v);
-        }
-        self.since_update += 1;
-    }
-
-    /// The last `n` ticks as an experiment (no load known, tank pressure `pt_pa`); `None`
-    /// with fewer.
-    fn window_data(&self, n: usize, pt_pa: f64) -> Option<ExperimentData> {
-        let len = self.len();
-        if n < 2 || len < n {
-            return None;
-        }
-        Some(self.slice(len - n, n, pt_pa))
-    }
-
-    /// The last `n` ticks cut into segments of `seg` ticks (multiple shooting: each replayed
-    /// from the observer's estimate at its start); `None` with fewer than `n`.
-    fn segments(&self, n: usize, seg: usize, pt_pa: f64) -> Option<Vec<ExperimentData>> {
-        let len = self.len();
-        if seg < 2 || n < seg || len < n {
-            return None;
-        }
-        Some(
-            (0..n / seg)
-                .map(|i| self.slice(len - n + i * seg, seg, pt_pa))
-                .collect(),
-        )
-    }
-
-    /// Ticks `from .. from + n` as an experiment.
-    fn slice(&self, from: usize, n: usize, pt_pa: f64) -> ExperimentData {
-        let tail = |q: &std::collections::VecDeque<f64>| -> Vec<f64> {
-            q.iter().skip(from).take(n).copied().collect()
-        };
-        ExperimentData {
-            name: "window".to_owned(),
-            path: std::path::PathBuf::new(),
-            dt_s: TICK_S,
-            t_s: (0..n).map(|k| k as f64 * TICK_S).collect(),
-            u_v: tail(&self.u_v),
-            ps_pa: tail(&self.ps_pa),
-            pt_pa: vec![pt_pa; n],
-            load_kg: vec![0.0; n],
-            x_m: tail(&self.x_m),
-            p1_pa: tail(&self.p1_pa),
-            p2_pa: tail(&self.p2_pa),
-            us_v: tail(&self.us_v),
-            force_n: tail(&self.force_n),
-            meta: Default::default(),
-            // The replay starts where the shadow's windows do: the observer's estimate.
-            initial_state: self.state.get(from).copied(),
-        }
-    }
 }
 
 /// What a replay decided on one window.

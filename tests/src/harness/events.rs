@@ -17,6 +17,14 @@ pub fn operator_event(v: &Value) -> Option<OperatorEvent> {
     serde_json::from_value(v.clone()).ok()
 }
 
+/// The robot's re-identification report on this line, if it is one.
+pub fn model_report(v: &Value) -> Option<teleop_common::msg::ModelReport> {
+    match robot_event(v)? {
+        RobotEvent::Model(m) => Some(m),
+        _ => None,
+    }
+}
+
 /// The robot's safety transition on this line, if it is one.
 pub fn safety(v: &Value) -> Option<SafetyEvent> {
     match robot_event(v)? {

@@ -60,6 +60,11 @@ pub fn write_all(d: &ReportData, dir: &Path) -> Result<(Vec<PathBuf>, Vec<String
     )?;
     emit("gains.png", gains(d), "no robot state in the recordings")?;
     emit(
+        "model.png",
+        model(d),
+        "no re-identification report (run --reidentify)",
+    )?;
+    emit(
         "rtt.png",
         rtt(d),
         "no round trip measured (no operator recording?)",
@@ -346,6 +351,53 @@ fn gains(d: &ReportData) -> Option<Vec<Panel>> {
             })
             .collect(),
     )
+}
+
+/// The shadow's re-identified parameters over time, one panel each, relative to the shadow's
+/// value at the first report: the posterior's mode and 95 % interval at each update, and the
+/// value the shadow ran (steps; marks at the swaps).
+fn model(d: &ReportData) -> Option<Vec<Panel>> {
+    let first = d.models.iter().find(|(_, m)| !m.params.is_empty())?;
+    let marks: Vec<_> = d
+        .models
+        .iter()
+        .filter(|(_, m)| m.outcome == teleop_common::msg::ModelOutcome::Swapped)
+        .map(|(t, _)| (*t, C_GOOD))
+        .collect();
+    let panels = first
+        .1
+        .params
+        .iter()
+        .filter(|p| p.shadow > 0.0)
+        .map(|p0| {
+            let series_of = |f: fn(&teleop_common::msg::ModelParam) -> f64| -> Vec<(f64, f64)> {
+                d.models
+                    .iter()
+                    .filter_map(|(t, m)| {
+                        let p = m.params.iter().find(|p| p.key == p0.key)?;
+                        Some((*t, f(p) / p0.shadow))
+                    })
+                    .collect()
+            };
+            Panel {
+                title: format!(
+                    "{}: posterior mode and 95 % interval; the shadow's value (marks: swaps)",
+                    p0.key
+                ),
+                x_label: "time [s]".into(),
+                y_label: format!("× {:.4e}", p0.shadow),
+                series: vec![
+                    Series::new("mode", C_REAL, Kind::Line, series_of(|p| p.value)),
+                    Series::new("2.5 %", C_GREY, Kind::Line, series_of(|p| p.q025)),
+                    Series::new("97.5 %", C_GREY, Kind::Line, series_of(|p| p.q975)),
+                    Series::new("shadow", C_SHADOW, Kind::Step, series_of(|p| p.shadow)),
+                ],
+                marks: marks.clone(),
+                ..Panel::default()
+            }
+        })
+        .collect::<Vec<_>>();
+    (!panels.is_empty()).then_some(panels)
 }
 
 fn rtt(d: &ReportData) -> Option<Vec<Panel>> {

@@ -1,0 +1,266 @@
+//! The re-identification thread: takes the loop's samples through its own wait-free queue,
+//! runs its own state observer over them, cuts a window every `window_s` of tracking,
+//! updates the shadow's posterior on it ([`OnlineIdentifier::update`]), hands new shadow
+//! parameters to the tuner thread when the swap rule says so, and reports every update to the
+//! publisher. Its pace is its own: a search in the tuner thread does not hold it up. It never
+//! touches the plant or the loop: it runs at the tuner's priority (SCHED_IDLE) and rests
+//! after each update so that it is busy at most the tuner's `busy_frac` of the wall time.
+//! When more than one window has finished since it last looked, it takes the newest and
+//! counts the others as dropped.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use teleop_common::msg::{ModelOutcome, ModelParam, ModelReport};
+use teleop_common::shutdown::StopRequests;
+
+use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
+use crate::identify::online::{OnlineError, OnlineIdentifier, OnlineUpdate};
+use crate::identify::window::MeasurementWindow;
+use crate::identify::{ExperimentData, Serial};
+use crate::plant::Measurement;
+use crate::tuning::shadow::StateObserver;
+
+/// What the loop hands the identifier each tick.
+#[derive(Debug, Clone, Copy)]
+pub struct ReidentSample {
+    /// Loop time \[s\].
+    pub t_s: f64,
+    /// The sensors.
+    pub meas: Measurement,
+    /// The valve command applied from them \[V\].
+    pub u_v: f64,
+    /// Whether the servo is tracking the operator (Armed or SpeedLimited).
+    pub tracking: bool,
+}
+
+/// One window for the identifier: its segments (each with the observer's estimate at its
+/// start) and the loop time at its end.
+#[derive(Debug, Clone)]
+struct ReidentJob {
+    segments: Vec<ExperimentData>,
+    t_end_s: f64,
+}
+
+/// New parameters for the shadow and the state observer.
+#[derive(Debug, Clone)]
+pub struct ModelSwap {
+    /// The shadow's parameters.
+    pub params: HydraulicParams,
+    /// Their version (swaps so far).
+    pub version: u64,
+}
+
+/// What the identifier has done (written by its thread, read anywhere).
+#[derive(Debug, Default)]
+pub struct ReidentStatus {
+    /// Updates made.
+    pub updates: AtomicU64,
+    /// Updates that swapped the shadow's parameters.
+    pub swaps: AtomicU64,
+    /// Windows that could not be used (their replay diverged, or the data was refused).
+    pub skipped: AtomicU64,
+    /// Windows dropped because a newer one had finished before the thread took them.
+    pub dropped: AtomicU64,
+    /// Time spent updating \[µs\].
+    pub busy_us: AtomicU64,
+    /// The longest update \[µs\].
+    pub longest_us: AtomicU64,
+    /// An update is running.
+    pub running: AtomicBool,
+}
+
+/// The re-identification thread's parts.
+#[derive(Debug)]
+pub struct ReidentParts {
+    /// The running posterior.
+    pub identifier: OnlineIdentifier,
+    /// The loop's samples.
+    pub rx: rtrb::Consumer<ReidentSample>,
+    /// State observer (the shadow's model): each segment is replayed from its estimate.
+    pub observer: StateObserver,
+    /// The last measurements.
+    pub window: MeasurementWindow,
+    /// Ticks per identification window.
+    pub window_ticks: usize,
+    /// Ticks per segment.
+    pub segment_ticks: usize,
+    /// Tank pressure (not measured) \[Pa\].
+    pub pt_pa: f64,
+    /// New shadow parameters to the tuner thread.
+    pub swaps: mpsc::Sender<ModelSwap>,
+    /// Reports to the publisher.
+    pub reports: mpsc::Sender<ModelReport>,
+    /// Most of the wall time it may be busy, (0, 1] (the tuner's).
+    pub busy_frac: f64,
+    /// Set to stop (between updates).
+    pub stop: Arc<AtomicBool>,
+    /// What it has done.
+    pub status: Arc<ReidentStatus>,
+    /// A panic of this thread asks the station to stop.
+    pub requests: StopRequests,
+}
+
+/// How often the thread drains the loop's samples while no window is ready.
+const POLL: Duration = Duration::from_millis(20);
+
+/// Starts the thread.
+pub fn spawn(mut p: ReidentParts) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("reident".into())
+        .spawn(move || {
+            let _guard = p.requests.panic_guard("reident");
+            super::tuner::lower_priority();
+            let rest_per_busy = if p.busy_frac > 0.0 && p.busy_frac < 1.0 {
+                1.0 / p.busy_frac - 1.0
+            } else {
+                0.0
+            };
+            while !p.stop.load(Ordering::Acquire) {
+                let Some(job) = drain(&mut p) else {
+                    std::thread::sleep(POLL);
+                    continue;
+                };
+                p.status.running.store(true, Ordering::Release);
+                let start = Instant::now();
+                let result = p.identifier.update(&job.segments, job.t_end_s, &Serial);
+                let busy = start.elapsed();
+                p.status.running.store(false, Ordering::Release);
+                let busy_us = busy.as_micros() as u64;
+                p.status.busy_us.fetch_add(busy_us, Ordering::AcqRel);
+                p.status.longest_us.fetch_max(busy_us, Ordering::AcqRel);
+                let report = handle(&mut p, &job, result, busy);
+                let _ = p.reports.send(report);
+                let rest = busy.mul_f64(rest_per_busy);
+                if !rest.is_zero() && !p.stop.load(Ordering::Acquire) {
+                    std::thread::sleep(rest);
+                }
+            }
+        })
+}
+
+/// Takes every queued sample; returns the newest finished window.
+fn drain(p: &mut ReidentParts) -> Option<ReidentJob> {
+    let mut job = None;
+    while let Ok(s) = p.rx.pop() {
+        if let Some(j) = keep(p, &s)
+            && job.replace(j).is_some()
+        {
+            p.status.dropped.fetch_add(1, Ordering::AcqRel);
+        }
+    }
+    job
+}
+
+/// Keeps a sample (with the observer's estimate of the state at its tick, before the
+/// observer takes it) and cuts a window when `window_ticks` ticks of tracking have come since
+/// the last. A tick the servo does not track, or a sensor fault, ends the data: a window never
+/// spans a stop.
+fn keep(p: &mut ReidentParts, s: &ReidentSample) -> Option<ReidentJob> {
+    let state: [f64; 7] = p.observer.estimate(&s.meas).0.into();
+    p.observer.update(&s.meas, s.u_v);
+    if !s.tracking || !s.meas.is_finite() {
+        p.window.clear();
+        return None;
+    }
+    p.window.push(&s.meas, s.u_v, state);
+    if p.window.since_taken() < p.window_ticks {
+        return None;
+    }
+    let segments = p
+        .window
+        .segments(p.window_ticks, p.segment_ticks, p.pt_pa)?;
+    p.window.mark_taken();
+    Some(ReidentJob {
+        segments,
+        t_end_s: s.t_s,
+    })
+}
+
+/// Counts an update, hands a swap to the tuner and builds its report: one per window taken.
+fn handle(
+    p: &mut ReidentParts,
+    job: &ReidentJob,
+    result: Result<OnlineUpdate, OnlineError>,
+    busy: Duration,
+) -> ModelReport {
+    let window_s = job
+        .segments
+        .iter()
+        .map(|s| s.len() as f64 * s.dt_s)
+        .sum::<f64>();
+    let busy_ms = busy.as_secs_f64() * 1e3;
+    let (updates, swaps) = p.identifier.counts();
+    let skipped = ModelReport {
+        t_s: job.t_end_s.max(0.0),
+        update: updates,
+        version: swaps,
+        outcome: ModelOutcome::Skipped,
+        window_s,
+        busy_ms,
+        params: Vec::new(),
+    };
+    match result {
+        Ok(u) => {
+            p.status.updates.store(updates, Ordering::Release);
+            p.status.swaps.store(swaps, Ordering::Release);
+            if u.swapped {
+                let params = p.identifier.shadow_params();
+                p.observer.set_model(HydraulicModel::with_options(
+                    params.clone(),
+                    ModelOptions::default(),
+                ));
+                tracing::info!(
+                    update = u.update,
+                    version = swaps,
+                    moved = ?u.moved,
+                    "re-identification: the shadow's parameters swapped"
+                );
+                let _ = p.swaps.send(ModelSwap {
+                    params,
+                    version: swaps,
+                });
+            } else {
+                tracing::debug!(update = u.update, "re-identification: shadow kept");
+            }
+            let shadow = p.identifier.shadow_params();
+            ModelReport {
+                t_s: job.t_end_s.max(0.0),
+                update: updates,
+                version: swaps,
+                outcome: if u.swapped {
+                    ModelOutcome::Swapped
+                } else {
+                    ModelOutcome::Kept
+                },
+                window_s,
+                busy_ms,
+                params: u
+                    .posterior
+                    .iter()
+                    .take(teleop_common::msg::MAX_MODEL_PARAMS)
+                    .map(|s| ModelParam {
+                        key: s.key.clone(),
+                        value: s.value,
+                        q025: s.q025.min(s.value),
+                        q975: s.q975.max(s.value),
+                        shadow: shadow.get(&s.key).unwrap_or(s.value),
+                    })
+                    .collect(),
+            }
+        }
+        Err(OnlineError::Diverged) => {
+            p.status.skipped.fetch_add(1, Ordering::AcqRel);
+            tracing::debug!("re-identification: the window's replay diverged; skipped");
+            skipped
+        }
+        Err(e) => {
+            p.status.skipped.fetch_add(1, Ordering::AcqRel);
+            tracing::warn!("re-identification: window refused ({e}); skipped");
+            skipped
+        }
+    }
+}
