@@ -1,6 +1,6 @@
 //! `experiment`, `identify` and `loglik`: learning the shadow simulator from the rig's data.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -8,7 +8,7 @@ use clap::Args;
 use teleop_common::config;
 use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
-use teleop_robot::identify::{DataRules, data};
+use teleop_robot::identify::{DataRules, data, recording};
 use teleop_robot::plant::RigConfig;
 use teleop_robot::runtime::ThreadedRunner;
 
@@ -91,8 +91,10 @@ pub fn experiment(a: ExperimentArgs) -> Result<()> {
 /// `teleop-robot identify`.
 #[derive(Debug, Args)]
 pub struct IdentifyArgs {
-    /// Experiment data (CSV, see `teleop-robot experiment`); repeatable. A file whose header
-    /// says `held_out = true` is used for validation only.
+    /// Experiment data (CSV, see `teleop-robot experiment`), or a robot station's recording
+    /// (`run --record`, .mcap: one experiment per run of consecutive ticks; the tank pressure
+    /// from --params); repeatable. A file whose header says `held_out = true` is used for
+    /// validation only.
     #[arg(long, num_args = 1.., required_unless_present = "list_params")]
     data: Vec<PathBuf>,
     /// More validation-only files (never in the likelihood).
@@ -152,7 +154,7 @@ pub struct IdentifyArgs {
 /// `teleop-robot loglik`.
 #[derive(Debug, Args)]
 pub struct LoglikArgs {
-    /// Experiment data (CSV), as for `identify`.
+    /// Experiment data (CSV or a robot recording), as for `identify`.
     #[arg(long, num_args = 1.., required = true)]
     data: Vec<PathBuf>,
     /// Plant file (the values of the keys not identified, and the [ranges]).
@@ -175,6 +177,26 @@ fn load_start(params: &Option<PathBuf>) -> Result<HydraulicParams> {
         Some(p) => config::load_toml(p)?,
         None => HydraulicParams::default(),
     })
+}
+
+/// One data file's experiments: a CSV is one; a robot station's recording (`.mcap`) gives one
+/// per run of consecutive ticks (the tank pressure, not measured, from the plant file).
+fn read_data(path: &Path, rules: &DataRules, pt_pa: f64) -> Result<Vec<data::ExperimentData>> {
+    if path.extension().is_some_and(|e| e == "mcap") {
+        let r = recording::read_recording(path, rules, pt_pa)?;
+        eprintln!(
+            "{}: {} robot states, {} gap(s); {} run(s) of consecutive ticks used, {} shorter than {} s left out",
+            path.display(),
+            r.states,
+            r.gaps,
+            r.runs.len(),
+            r.short_runs,
+            rules.min_duration_s
+        );
+        Ok(r.runs)
+    } else {
+        Ok(vec![data::read_csv(path, rules)?])
+    }
 }
 
 fn data_rules(dt_ms: f64, min_duration_s: f64) -> Result<DataRules> {
@@ -240,15 +262,16 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     let mut fit_data = Vec::new();
     let mut held_out = Vec::new();
     for p in &a.data {
-        let d = data::read_csv(p, &rules)?;
-        if d.meta.get("held_out").is_some_and(|v| v == "true") {
-            held_out.push(d);
-        } else {
-            fit_data.push(d);
+        for d in read_data(p, &rules, start.supply.pt_pa)? {
+            if d.meta.get("held_out").is_some_and(|v| v == "true") {
+                held_out.push(d);
+            } else {
+                fit_data.push(d);
+            }
         }
     }
     for p in &a.held_out {
-        held_out.push(data::read_csv(p, &rules)?);
+        held_out.extend(read_data(p, &rules, start.supply.pt_pa)?);
     }
     if fit_data.is_empty() {
         bail!("every --data file is marked held_out: nothing to identify from");
@@ -402,11 +425,10 @@ pub fn loglik(a: LoglikArgs) -> Result<()> {
     if a.substeps == 0 || a.substeps > 100 {
         bail!("--substeps must be in 1..=100, got {}", a.substeps);
     }
-    let data = a
-        .data
-        .iter()
-        .map(|p| data::read_csv(p, &rules))
-        .collect::<Result<Vec<_>, _>>()?;
+    let mut data = Vec::new();
+    for p in &a.data {
+        data.extend(read_data(p, &rules, start.supply.pt_pa)?);
+    }
     let runner = ThreadedRunner::per_core();
     let mut post = Posterior::new(&start, &data, a.substeps, &runner)?;
     if !a.tau.is_empty() {

@@ -472,6 +472,13 @@ struct ExportArgs {
     /// Directory for the CSV files (created if missing).
     #[arg(long, default_value = ".")]
     out: PathBuf,
+    /// Plant file whose tank pressure the identification runs carry (not measured); default:
+    /// deploy/config/plant.toml's values.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// The robot loop's period [ms] (the identification runs' sampling period).
+    #[arg(long, default_value_t = 1.0)]
+    dt_ms: f64,
 }
 
 fn export(a: ExportArgs) -> Result<()> {
@@ -487,6 +494,43 @@ fn export(a: ExportArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     for p in export_csv(&rec, &a.out)? {
         println!("{}", p.display());
+    }
+    // A robot recording's states also as identification data (`identify --data`), one file
+    // per run of consecutive ticks.
+    if rec.info.station.as_deref() == Some("robot") {
+        use teleop_robot::identify::{DataRules, recording};
+        if !(a.dt_ms.is_finite() && a.dt_ms > 0.0 && a.dt_ms <= 1000.0) {
+            bail!("--dt-ms must be in (0, 1000], got {}", a.dt_ms);
+        }
+        let params: HydraulicParams = match &a.params {
+            Some(p) => config::load_toml(p)?,
+            None => HydraulicParams::default(),
+        };
+        let states = rec
+            .messages
+            .iter()
+            .filter(|m| m.topic == teleop_common::telemetry::topics::ROBOT_STATE)
+            .map(|m| serde_json::from_value(m.value.clone()))
+            .collect::<Result<Vec<teleop_common::msg::RobotState>, _>>();
+        let rules = DataRules {
+            dt_s: a.dt_ms * 1e-3,
+            ..DataRules::default()
+        };
+        let runs = states.map_err(|e| e.to_string()).and_then(|s| {
+            recording::runs_from_states(&s, &a.recording, &rules, params.supply.pt_pa)
+                .map_err(|e| e.to_string())
+        });
+        match runs {
+            Ok(r) => {
+                for d in &r.runs {
+                    let p = a.out.join(format!("identification_{}.csv", d.name));
+                    std::fs::write(&p, d.to_csv())
+                        .with_context(|| format!("writing {}", p.display()))?;
+                    println!("{}", p.display());
+                }
+            }
+            Err(e) => eprintln!("note: no identification data written: {e}"),
+        }
     }
     Ok(())
 }

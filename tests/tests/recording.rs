@@ -8,10 +8,12 @@ use std::time::Duration;
 
 use teleop_common::msg::LinkReport;
 use teleop_common::telemetry::{Recording, read_recording, topics};
+use teleop_robot::identify::{DataRules, data, recording};
 use teleop_tests::harness::{
-    ARM_TIMEOUT, SafetyState, Station, exclusive, free_port, is_any_link, is_safety_to,
+    ARM_TIMEOUT, SafetyState, Station, bins, exclusive, free_port, is_any_link, is_safety_to,
     operator_summary, robot_status, scratch_file,
 };
+use wait_timeout::ChildExt;
 
 const STEP: Duration = Duration::from_secs(3);
 
@@ -114,6 +116,42 @@ fn both_stations_record_a_run() {
     }
     // Log times increase.
     assert!(r.messages.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
+
+    // The robot's recording is identification data, read directly and through `export`.
+    let rules = DataRules::default();
+    let direct = recording::read_recording(&r_path, &rules, 3e5).unwrap();
+    let in_runs: usize = direct.runs.iter().map(|d| d.len()).sum();
+    eprintln!(
+        "FIGURES {name}: as identification data: {} states, {} gaps, {} runs ({in_runs} samples), {} short runs left out",
+        direct.states,
+        direct.gaps,
+        direct.runs.len(),
+        direct.short_runs
+    );
+    assert_eq!(direct.states, count(&r, topics::ROBOT_STATE));
+    assert!(in_runs > 4000, "{in_runs}");
+    let out = r_path.with_extension("export");
+    let mut export = std::process::Command::new(&bins().unwrap().robot)
+        .args(["export", &r_arg, "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let status = match export.wait_timeout(Duration::from_secs(60)).unwrap() {
+        Some(s) => s,
+        None => {
+            let _ = export.kill();
+            panic!("export did not finish in 60 s");
+        }
+    };
+    assert!(status.success());
+    for run in &direct.runs {
+        let p = out.join(format!("identification_{}.csv", run.name));
+        let back = data::read_csv(&p, &rules).unwrap();
+        assert_eq!(back.x_m, run.x_m, "{}", p.display());
+        assert_eq!(back.us_v, run.us_v);
+        assert_eq!(back.ps_pa, run.ps_pa);
+    }
 }
 
 #[test]

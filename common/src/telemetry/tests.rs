@@ -607,7 +607,8 @@ fn csv_of_a_recording_uses_struct_order() {
     let state_csv = std::fs::read_to_string(dir.0.join("robot_state.csv")).expect("read");
     let header = state_csv.lines().next().expect("header");
     assert!(
-        header.starts_with("t_s,seq,t_ns,tick,echo_seq,echo_sent_ns,hold_ns,echo_session_id,pos_m,"),
+        header
+            .starts_with("t_s,seq,t_ns,tick,echo_seq,echo_sent_ns,hold_ns,echo_session_id,pos_m,"),
         "{header}"
     );
     assert!(header.contains(",gains[0],gains[1],gains[2],safety,safety_reason,"));

@@ -22,8 +22,9 @@
 //! | `force_n` | N | contact force sensor (optional column) |
 //!
 //! Row k holds the sensors read at `t_s` and the command applied from there to row k + 1, as
-//! the 1 kHz loop does. Extra columns are ignored, so a robot recording exported to CSV with
-//! these columns reads as it is.
+//! the 1 kHz loop does. Extra columns are ignored. A robot station's recording reads through
+//! [`super::recording`] (one experiment per run of consecutive ticks), and `export` writes
+//! those runs in this format.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -176,6 +177,14 @@ pub struct Sample {
 /// file) and column where they apply.
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
+    /// A robot station's recording could not be used.
+    #[error("{path}: {reason}")]
+    Recording {
+        /// The recording.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
     /// The file could not be read.
     #[error("{path}: cannot read: {source}")]
     Read {

@@ -8,6 +8,7 @@
 //! - [`experiment`]: the three identification experiments and the held-out one, run on any
 //!   [`crate::plant::Plant`].
 //! - [`data`]: the CSV they write and its checks (file, line and column named).
+//! - [`recording`]: a robot station's recording as experiments (runs of consecutive ticks).
 //! - [`replay`]: the model replayed open loop over an experiment; residuals and RMS errors.
 //! - [`posterior`]: prior, likelihood with σ integrated out, channel weights from the
 //!   residuals' autocorrelation.
@@ -32,6 +33,7 @@ pub mod online;
 pub mod output;
 pub mod posterior;
 pub mod predictive;
+pub mod recording;
 pub mod replay;
 pub mod run;
 pub mod window;
