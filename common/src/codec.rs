@@ -536,10 +536,12 @@ mod tests {
     prop_compose! {
         fn arb_model()(t_s in nonneg(), update in any::<u64>(), version in any::<u64>(),
                        outcome in prop_oneof![Just(ModelOutcome::Kept), Just(ModelOutcome::Swapped),
-                                              Just(ModelOutcome::Skipped)],
+                                              Just(ModelOutcome::Skipped), Just(ModelOutcome::Fixed)],
+                       source in prop_oneof![Just(ModelSource::Nominal), Just(ModelSource::Identified)],
+                       reidentifying in any::<bool>(),
                        window_s in nonneg(), busy_ms in nonneg(),
                        params in proptest::collection::vec(arb_model_param(), 0..=MAX_MODEL_PARAMS)) -> ModelReport {
-            ModelReport { t_s, update, version, outcome, window_s, busy_ms, params }
+            ModelReport { t_s, update, version, outcome, source, reidentifying, window_s, busy_ms, params }
         }
     }
 

@@ -267,6 +267,18 @@ pub enum ModelOutcome {
     /// The window could not be used (its replay diverged: a fault, a contact, a stop); the
     /// posterior did not move.
     Skipped,
+    /// No update yet: the shadow runs the parameters it started with (sent until the first
+    /// update, and throughout when re-identification is off).
+    Fixed,
+}
+
+/// Where the shadow's starting parameters came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ModelSource {
+    /// The rig's nominal plant file.
+    Nominal,
+    /// A plant file of its own (`--shadow-params`, e.g. `identify`'s `identified.toml`).
+    Identified,
 }
 
 /// One re-identified parameter in a [`ModelReport`].
@@ -285,7 +297,9 @@ pub struct ModelParam {
     pub shadow: f64,
 }
 
-/// Online re-identification of the shadow simulator, one per update (robot → operator).
+/// The shadow simulator's model, one per online re-identification update, and the newest
+/// again every status period (so that an operator who joins late sees it; `update` tells a
+/// repeat from a new one) (robot → operator).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelReport {
     /// End of the window the update took (s, robot loop time), >= 0.
@@ -296,6 +310,10 @@ pub struct ModelReport {
     pub version: u64,
     /// What this update did.
     pub outcome: ModelOutcome,
+    /// Where the shadow's starting parameters came from.
+    pub source: ModelSource,
+    /// Whether the station re-identifies the shadow online.
+    pub reidentifying: bool,
     /// Length of the window (s), >= 0.
     pub window_s: f64,
     /// Wall time the update took on its thread (ms), >= 0.
@@ -689,6 +707,8 @@ mod tests {
             update: 2,
             version: 1,
             outcome: ModelOutcome::Swapped,
+            source: ModelSource::Identified,
+            reidentifying: true,
             window_s: 2.0,
             busy_ms: 21.0,
             params: vec![param(1e-12, 9e-13, 1.1e-12)],

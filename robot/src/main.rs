@@ -635,6 +635,7 @@ fn run_station(a: RunArgs) -> Result<()> {
         PlantKind::Nominal => RigConfig::nominal(),
         PlantKind::Emulated => rig,
     };
+    let rig_truth = a.record.as_ref().map(|_| rig_cfg.truth_record(&params));
     let plant = EmulatedRig::new(&params, rig_cfg, ModelOptions::default(), &scenario, a.seed);
     let requests = StopRequests::new();
     requests
@@ -654,6 +655,12 @@ fn run_station(a: RunArgs) -> Result<()> {
         duration_s: a.duration_s,
         requests,
         record: a.record,
+        rig_truth,
+        shadow_source: if shadow_file.is_some() {
+            teleop_common::msg::ModelSource::Identified
+        } else {
+            teleop_common::msg::ModelSource::Nominal
+        },
     })?;
     tracing::info!(
         ticks = summary.loop_report.ticks,

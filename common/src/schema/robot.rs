@@ -41,6 +41,10 @@ pub enum RobotEvent {
     },
     /// An online re-identification update of the shadow (also on `/robot/model`).
     Model(crate::msg::ModelReport),
+    /// The emulated rig's true parameters over the run (recorded once at the start, never
+    /// sent: the shadow does not see them; the report draws them beside the re-identified
+    /// ones).
+    RigTruth(RigTruth),
     /// The station's figures at its end (stdout only).
     Summary(Box<RobotSummary>),
     /// An event this version does not know (from a newer station).
@@ -95,6 +99,36 @@ pub struct TunerActivity {
     pub searches: u64,
     /// Searches cancelled by a stop request.
     pub cancelled: u64,
+}
+
+/// An emulated rig's true parameters, sampled in loop time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RigTruth {
+    /// Sample times, loop time \[s\], increasing; after the last every value stays.
+    pub t_s: Vec<f64>,
+    /// Per plant-file key, its true value at each sample time (the key's unit).
+    pub params: std::collections::BTreeMap<String, Vec<f64>>,
+}
+
+impl RigTruth {
+    /// The true value of `key` at `t_s`, linear between samples, held outside them.
+    pub fn value_at(&self, key: &str, t_s: f64) -> Option<f64> {
+        let v = self.params.get(key)?;
+        let n = v.len().min(self.t_s.len());
+        if n == 0 {
+            return None;
+        }
+        let i = self.t_s[..n].partition_point(|&t| t <= t_s);
+        if i == 0 {
+            return Some(v[0]);
+        }
+        if i >= n {
+            return Some(v[n - 1]);
+        }
+        let (t0, t1) = (self.t_s[i - 1], self.t_s[i]);
+        let f = if t1 > t0 { (t_s - t0) / (t1 - t0) } else { 0.0 };
+        Some(v[i - 1] + (v[i] - v[i - 1]) * f)
+    }
 }
 
 /// What online re-identification did over a run.
@@ -270,4 +304,22 @@ pub struct RobotSummary {
     pub teardown_ms: f64,
     /// The Zenoh session closed within the exit bound.
     pub zenoh_closed: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rig_truth_interpolates_and_holds() {
+        let t = RigTruth {
+            t_s: vec![0.0, 10.0, 20.0],
+            params: [("a".to_owned(), vec![1.0, 2.0, 4.0])].into(),
+        };
+        assert_eq!(t.value_at("a", -1.0), Some(1.0));
+        assert_eq!(t.value_at("a", 5.0), Some(1.5));
+        assert_eq!(t.value_at("a", 15.0), Some(3.0));
+        assert_eq!(t.value_at("a", 99.0), Some(4.0));
+        assert_eq!(t.value_at("b", 1.0), None);
+    }
 }

@@ -15,8 +15,8 @@ use teleop_common::link::ratelog::RateLimitedLog;
 use teleop_common::link::session::Publisher;
 use teleop_common::link::slot::SlotWriter;
 use teleop_common::msg::{
-    LinkState, Message, ModelOutcome, ModelReport, RobotState, SafetyState, Station, SwitchOutcome,
-    TuningReport,
+    LinkState, Message, ModelOutcome, ModelReport, ModelSource, RobotState, SafetyState, Station,
+    SwitchOutcome, TuningReport,
 };
 use teleop_common::schema::operator::{
     OperatorLinkEvent, OperatorLinkFigures, OperatorStatus, OperatorSummary, PassivityFigures,
@@ -583,9 +583,25 @@ const MODEL_STALE_WINDOWS: f64 = 3.0;
 /// The least age of a stale report \[s\].
 const MODEL_STALE_MIN_S: f64 = 6.0;
 
-/// The UI's line for the shadow's re-identification: its version, state and the values the
-/// shadow runs, by their short names (`leakage.li_m3_per_s_pa` → `li`).
+/// The UI's line for the shadow's model: where it came from, whether it is re-identified
+/// (and stale when no update has come for a while: `age_s` since the newest one arrived), its
+/// version and the values the shadow runs, by their short names (`leakage.li_m3_per_s_pa` →
+/// `li`).
 pub(super) fn model_line(m: &ModelReport, age_s: f64) -> String {
+    let source = match m.source {
+        ModelSource::Nominal => "nominal",
+        ModelSource::Identified => "identified",
+    };
+    if m.outcome == ModelOutcome::Fixed {
+        return if m.reidentifying {
+            format!(
+                "{source}, re-identifying: waiting for {:.0} s of motion",
+                m.window_s
+            )
+        } else {
+            format!("{source}, fixed (re-identification off)")
+        };
+    }
     let stale_s = (MODEL_STALE_WINDOWS * m.window_s).max(MODEL_STALE_MIN_S);
     let state = if age_s > stale_s {
         format!("stale ({age_s:.0} s without an update)")
@@ -594,6 +610,7 @@ pub(super) fn model_line(m: &ModelReport, age_s: f64) -> String {
             ModelOutcome::Swapped => "re-identifying, swapped".to_owned(),
             ModelOutcome::Kept => "re-identifying, kept".to_owned(),
             ModelOutcome::Skipped => "re-identifying, window skipped".to_owned(),
+            ModelOutcome::Fixed => "fixed".to_owned(),
         }
     };
     let values: Vec<String> = m
@@ -606,7 +623,7 @@ pub(super) fn model_line(m: &ModelReport, age_s: f64) -> String {
         })
         .collect();
     format!(
-        "v{} {state}, update {}: {}",
+        "{source} v{} {state}, update {}: {}",
         m.version,
         m.update,
         values.join(" ")
@@ -625,6 +642,8 @@ mod tests {
             update: 5,
             version: 2,
             outcome: ModelOutcome::Swapped,
+            source: ModelSource::Identified,
+            reidentifying: true,
             window_s: 2.0,
             busy_ms: 12.0,
             params: vec![
@@ -646,16 +665,35 @@ mod tests {
         };
         assert_eq!(
             model_line(&m, 0.5),
-            "v2 re-identifying, swapped, update 5: li 1.300e-12 kv 5.490e1"
+            "identified v2 re-identifying, swapped, update 5: li 1.300e-12 kv 5.490e1"
         );
         // Three windows of 2 s, but at least 6 s: stale after 6 s.
         assert!(model_line(&m, 5.9).contains("re-identifying"));
-        assert!(model_line(&m, 6.1).starts_with("v2 stale (6 s without an update)"));
+        assert!(model_line(&m, 6.1).starts_with("identified v2 stale (6 s without an update)"));
         let long = ModelReport {
             window_s: 4.0,
             ..m.clone()
         };
         assert!(model_line(&long, 11.0).contains("re-identifying"));
         assert!(model_line(&long, 12.5).contains("stale"));
+        let fixed = ModelReport {
+            outcome: ModelOutcome::Fixed,
+            source: ModelSource::Nominal,
+            reidentifying: false,
+            ..m.clone()
+        };
+        // Never stale: nothing is expected.
+        assert_eq!(
+            model_line(&fixed, 1e6),
+            "nominal, fixed (re-identification off)"
+        );
+        let waiting = ModelReport {
+            reidentifying: true,
+            ..fixed
+        };
+        assert_eq!(
+            model_line(&waiting, 1e6),
+            "nominal, re-identifying: waiting for 2 s of motion"
+        );
     }
 }

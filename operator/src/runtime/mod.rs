@@ -152,14 +152,19 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             *g = Some(t);
         }
     })?;
-    // The newest re-identification report and when it came (operator clock).
+    // The newest model report and when its update came (operator clock): the robot repeats
+    // the newest every second, and a repeat keeps the first arrival's time.
     let model: Arc<Mutex<Option<(f64, ModelReport)>>> = Arc::new(Mutex::new(None));
     let sub_model = Arc::clone(&model);
     let model_sub = session.subscribe(&keys.robot_model, move |decoded| {
         if let Ok(Message::Model(m)) = decoded
             && let Ok(mut g) = sub_model.lock()
         {
-            *g = Some((clock.now_s(), m));
+            let at_s = match g.as_ref() {
+                Some((at_s, old)) if old.update == m.update && old.t_s == m.t_s => *at_s,
+                _ => clock.now_s(),
+            };
+            *g = Some((at_s, m));
         }
     })?;
     let robot_alive = Arc::new(AtomicBool::new(false));

@@ -255,6 +255,34 @@ impl RigConfig {
         p
     }
 
+    /// The true values of `nominal`'s identified keys (its `[ranges]`) and of every drifting
+    /// key, sampled every [`TRUTH_SAMPLE_S`] up to the end of the last drift (one sample
+    /// without drifts): what a recording keeps for the report.
+    pub fn truth_record(
+        &self,
+        nominal: &HydraulicParams,
+    ) -> teleop_common::schema::robot::RigTruth {
+        let end_s = self.drift.iter().map(|d| d.to_s).fold(0.0, f64::max);
+        let n = (end_s / TRUTH_SAMPLE_S).ceil() as usize + 1;
+        let t_s: Vec<f64> = (0..n).map(|i| i as f64 * TRUTH_SAMPLE_S).collect();
+        let mut keys: Vec<&str> = nominal.ranges.0.keys().map(String::as_str).collect();
+        keys.extend(self.drift.iter().map(|d| d.key.as_str()));
+        keys.sort_unstable();
+        keys.dedup();
+        let at: Vec<HydraulicParams> = t_s
+            .iter()
+            .map(|&t| self.true_params_at(nominal, t))
+            .collect();
+        let params = keys
+            .into_iter()
+            .filter_map(|k| {
+                let v: Option<Vec<f64>> = at.iter().map(|p| p.get(k)).collect();
+                Some((k.to_owned(), v?))
+            })
+            .collect();
+        teleop_common::schema::robot::RigTruth { t_s, params }
+    }
+
     /// Checks the true parameters that `nominal` and this file give, at the start and at the
     /// end of every drift, and names the key of the first that is not physical.
     pub fn check_against(&self, nominal: &HydraulicParams) -> Result<(), Invalid> {
@@ -274,6 +302,9 @@ impl RigConfig {
 
 /// Sets every drifting key of `p` to its value at `t_s`; each drift starts from the value
 /// the earlier ones left.
+/// The sampling period of [`RigConfig::truth_record`] \[s\].
+pub const TRUTH_SAMPLE_S: f64 = 0.5;
+
 fn apply_drifts(drifts: &[Drift], p: &mut HydraulicParams, t_s: f64) {
     for d in drifts {
         if let Some(v) = p.get_mut(&d.key) {
@@ -719,6 +750,24 @@ mod tests {
         assert_eq!(m(15.0), 300.0);
         assert_eq!(m(25.0), 225.0);
         assert_eq!(m(40.0), 150.0);
+
+        // The recording's truth: every identified key, sampled to the end of the drifts.
+        let truth = cfg.truth_record(&nominal);
+        assert_eq!(truth.t_s.len(), 121);
+        assert_eq!(truth.t_s[120], 60.0);
+        assert_eq!(truth.params.len(), nominal.ranges.0.len());
+        assert_eq!(
+            truth.value_at("leakage.li_m3_per_s_pa", 30.0),
+            Some(at(30.0).leakage.li_m3_per_s_pa)
+        );
+        assert_eq!(
+            truth.value_at("friction.kv_n_s_per_m", 99.0),
+            Some(0.7 * kv0)
+        );
+        assert_eq!(
+            truth.value_at("cylinder.mass_kg", 12.0),
+            Some(start.cylinder.mass_kg)
+        );
     }
 
     #[test]

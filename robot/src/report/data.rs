@@ -117,6 +117,8 @@ pub struct ReportData {
     /// Online re-identification reports, at their
     /// [`teleop_common::msg::ModelReport::t_s`] on the report axis.
     pub models: Vec<(f64, teleop_common::msg::ModelReport)>,
+    /// An emulated rig's true parameters (loop time, as recorded).
+    pub rig_truth: Option<teleop_common::schema::robot::RigTruth>,
     /// Safety transitions (`t_s` on the report axis).
     pub safety: Vec<SafetyEvent>,
     /// Controlled stops (`t_stop_s` on the report axis).
@@ -170,6 +172,7 @@ struct RobotBuilder {
     windows: Vec<ShadowWindow>,
     tuning: Vec<teleop_common::msg::TuningReport>,
     models: Vec<teleop_common::msg::ModelReport>,
+    rig_truth: Option<teleop_common::schema::robot::RigTruth>,
     decisions: Vec<LedgerEntry>,
     safety: Vec<SafetyEvent>,
     stops: Vec<StopFigures>,
@@ -262,6 +265,7 @@ impl ReportData {
         self.windows = shifted(b.windows, offset, |w| &mut w.t0_s);
         self.tuning = b.tuning.into_iter().map(|t| (t.t_s + offset, t)).collect();
         self.models = b.models.into_iter().map(|m| (m.t_s + offset, m)).collect();
+        self.rig_truth = b.rig_truth;
         self.decisions = shifted(b.decisions, offset, |x| &mut x.t_s);
         self.safety = shifted(b.safety, offset, |x| &mut x.t_s);
         self.stops = shifted(b.stops, offset, |x| &mut x.t_stop_s);
@@ -474,6 +478,7 @@ fn robot_event(b: &mut RobotBuilder, log_s: f64, e: RobotEvent) {
                 figures.stop_ms
             ),
         )),
+        RobotEvent::RigTruth(t) => b.rig_truth = Some(t),
         // Read from `/robot/model`, where every report is recorded.
         RobotEvent::Model(_) | RobotEvent::Summary(_) | RobotEvent::Unknown => {}
     }

@@ -207,6 +207,8 @@ fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> Path
                 } else {
                     ModelOutcome::Swapped
                 },
+                source: teleop_common::msg::ModelSource::Nominal,
+                reidentifying: true,
                 window_s: 2.0,
                 busy_ms: 12.0,
                 params: vec![ModelParam {
@@ -257,6 +259,19 @@ fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> Path
         )
         .unwrap();
     }
+    r.record(
+        topics::ROBOT_EVENTS,
+        1_000_000,
+        &RobotEvent::RigTruth(teleop_common::schema::robot::RigTruth {
+            t_s: vec![0.0, 8.0],
+            params: [(
+                "leakage.li_m3_per_s_pa".to_owned(),
+                vec![1.19e-12, 1.19e-12 * 1.4],
+            )]
+            .into(),
+        }),
+    )
+    .unwrap();
     r.record(
         topics::ROBOT_EVENTS,
         9_000_000_000,
@@ -358,6 +373,11 @@ fn both_recordings_give_every_plot_aligned_figures_and_the_switch_list() {
     assert_eq!(d.models.len(), 4);
     assert!((d.models[1].0 - (4.0 + LOOP_OFFSET_S)).abs() < 1e-9);
     assert_eq!(d.models[3].1.version, 3);
+    let truth = d.rig_truth.as_ref().unwrap();
+    assert_eq!(
+        truth.value_at("leakage.li_m3_per_s_pa", 4.0),
+        Some(1.19e-12 * 1.2)
+    );
     assert!((d.safety[0].t_s - 9.0).abs() < 1e-9);
     // Operator clock aligned within a microsecond (its offset and half the round trip).
     let off = d.operator_offset_s.unwrap();

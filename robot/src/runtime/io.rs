@@ -56,6 +56,9 @@ pub struct IoParts {
     pub tuning_rx: Option<mpsc::Receiver<TunerOutput>>,
     /// Re-identification reports (None: off).
     pub model_rx: Option<mpsc::Receiver<ModelReport>>,
+    /// The shadow's model before any update (None: no tuner, so no shadow); the newest report
+    /// is sent again every status period.
+    pub model_start: Option<ModelReport>,
     /// Link state for the loop.
     pub link_state: Arc<AtomicU8>,
     /// The loop's counters.
@@ -131,6 +134,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
         let mut state_seq = 0u64;
         let mut last_link = None;
         let mut newest: Option<StateSample> = None;
+        let mut newest_model = p.model_start.take();
         let mut wakes = StallDetector::new(IO_PERIOD.as_secs_f64());
         loop {
             std::thread::park_timeout(IO_PERIOD);
@@ -279,9 +283,10 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         Ok(v) => emit(&v),
                         Err(e) => tracing::warn!("model report not written: {e}"),
                     }
-                    if p.publishers.model.send(&Message::Model(m)).is_err() {
+                    if p.publishers.model.send(&Message::Model(m.clone())).is_err() {
                         report.publish_errors += 1;
                     }
+                    newest_model = Some(m);
                 }
             }
             if let Some((st, decode_errors)) = stats {
@@ -311,6 +316,11 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 }
                 if now_s >= next_status_s {
                     next_status_s = now_s + p.status_period_s;
+                    if let Some(m) = newest_model.as_ref()
+                        && p.publishers.model.send(&Message::Model(m.clone())).is_err()
+                    {
+                        report.publish_errors += 1;
+                    }
                     if let Some(s) = newest {
                         let status = RobotStatus {
                             t_s: s.t_s,

@@ -14,7 +14,7 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use teleop_common::msg::{ModelOutcome, ModelParam, ModelReport};
+use teleop_common::msg::{ModelOutcome, ModelParam, ModelReport, ModelSource};
 use teleop_common::shutdown::StopRequests;
 
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
@@ -90,6 +90,8 @@ pub struct ReidentParts {
     pub segment_ticks: usize,
     /// Tank pressure (not measured) \[Pa\].
     pub pt_pa: f64,
+    /// Where the shadow's starting parameters came from.
+    pub source: ModelSource,
     /// New shadow parameters to the tuner thread.
     pub swaps: mpsc::Sender<ModelSwap>,
     /// Reports to the publisher.
@@ -199,6 +201,8 @@ fn handle(
         update: updates,
         version: swaps,
         outcome: ModelOutcome::Skipped,
+        source: p.source,
+        reidentifying: true,
         window_s,
         busy_ms,
         params: Vec::new(),
@@ -236,6 +240,8 @@ fn handle(
                 } else {
                     ModelOutcome::Kept
                 },
+                source: p.source,
+                reidentifying: true,
                 window_s,
                 busy_ms,
                 params: u

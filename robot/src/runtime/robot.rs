@@ -10,7 +10,7 @@ use teleop_common::keys::Keys;
 use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::latest_slot;
-use teleop_common::msg::{Command, LinkState};
+use teleop_common::msg::{Command, LinkState, ModelOutcome, ModelParam, ModelReport, ModelSource};
 use teleop_common::schema::robot::{LoopSummary, ReidentFigures, RobotSummary};
 use teleop_common::schema::{RecordingHealth, RobotEvent, SCHEMA_VERSION};
 use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
@@ -87,6 +87,11 @@ pub struct RobotRun {
     pub requests: StopRequests,
     /// Record the station's streams and events into this MCAP file.
     pub record: Option<std::path::PathBuf>,
+    /// Where `nominal` (the shadow's parameters) came from.
+    pub shadow_source: ModelSource,
+    /// An emulated rig's true parameters over the run, for the recording only (the shadow
+    /// never sees them).
+    pub rig_truth: Option<teleop_common::schema::robot::RigTruth>,
 }
 
 /// Runs the station to the end.
@@ -112,6 +117,17 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         }
         None => None,
     };
+    if let (Some((sink, _)), Some(truth)) = (recorder.as_ref(), r.rig_truth.as_ref()) {
+        // Into the recording only: the event stream on stdout stays one short line per event.
+        match serde_json::to_value(RobotEvent::RigTruth(truth.clone())) {
+            Ok(value) => sink.send(teleop_common::telemetry::RecItem::Json {
+                topic: teleop_common::telemetry::topics::ROBOT_EVENTS,
+                t_ns: clock.elapsed().as_nanos() as u64,
+                value,
+            }),
+            Err(e) => tracing::warn!("the rig's truth not recorded: {e}"),
+        }
+    }
     let session = LinkSession::open(&r.session)?;
     tracing::info!(zid = %session.id(), rig = %cfg.rig, "robot station: zenoh session open");
 
@@ -168,9 +184,36 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     let reident_status = Arc::new(ReidentStatus::default());
     let (model_tx, model_rx) = mpsc::channel();
     let (reident_tx, reident_rx) = rtrb::RingBuffer::new(16_384);
+    // What the publisher sends until the first update (and throughout without one).
+    let mut model_start = ModelReport {
+        t_s: 0.0,
+        update: 0,
+        version: 0,
+        outcome: ModelOutcome::Fixed,
+        source: r.shadow_source,
+        reidentifying: online.is_some(),
+        window_s: 0.0,
+        busy_ms: 0.0,
+        params: Vec::new(),
+    };
     let (reident_link, reident_handle, reident_tx) = match online {
         Some(oc) => {
             let identifier = OnlineIdentifier::new(oc, &r.nominal, None)?;
+            model_start.params = identifier
+                .keys()
+                .iter()
+                .filter_map(|k| {
+                    let v = r.nominal.get(k)?;
+                    Some(ModelParam {
+                        key: k.clone(),
+                        value: v,
+                        q025: v,
+                        q975: v,
+                        shadow: v,
+                    })
+                })
+                .collect();
+            model_start.window_s = oc.window_s;
             let (swap_tx, swap_rx) = mpsc::channel();
             let window_ticks = (oc.window_s / period_s).round() as usize;
             let handle = reident::spawn(ReidentParts {
@@ -181,6 +224,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
                 window_ticks,
                 segment_ticks: (oc.segment_s / period_s).round() as usize,
                 pt_pa: r.nominal.supply.pt_pa,
+                source: r.shadow_source,
                 swaps: swap_tx,
                 reports: model_tx,
                 busy_frac: cfg.tuner.busy_frac,
@@ -242,6 +286,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         state_rx,
         tuning_rx: tuner_on.then_some(rep_rx),
         model_rx: reident_handle.is_some().then_some(model_rx),
+        model_start: tuner_on.then_some(model_start),
         link_state: Arc::clone(&link_state),
         counters: Arc::clone(&counters),
         clock,

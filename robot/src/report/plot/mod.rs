@@ -379,6 +379,32 @@ fn model(d: &ReportData) -> Option<Vec<Panel>> {
                     })
                     .collect()
             };
+            let mut series = vec![
+                Series::new("mode", C_REAL, Kind::Line, series_of(|p| p.value)),
+                Series::new("2.5 %", C_GREY, Kind::Line, series_of(|p| p.q025)),
+                Series::new("97.5 %", C_GREY, Kind::Line, series_of(|p| p.q975)),
+                Series::new("shadow", C_SHADOW, Kind::Step, series_of(|p| p.shadow)),
+            ];
+            // The emulated rig's truth over the same span, at the report's time axis.
+            if let Some(truth) = d.rig_truth.as_ref() {
+                let offset = d.loop_offset_s;
+                let (t0, t1) = d
+                    .models
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (t, _)| {
+                        (a.min(*t), b.max(*t))
+                    });
+                let n = 200;
+                let points: Vec<(f64, f64)> = (0..=n)
+                    .filter_map(|i| {
+                        let t = t0 + (t1 - t0) * i as f64 / n as f64;
+                        Some((t, truth.value_at(&p0.key, t - offset)? / p0.shadow))
+                    })
+                    .collect();
+                if !points.is_empty() {
+                    series.push(Series::new("rig (truth)", C_REF, Kind::Line, points));
+                }
+            }
             Panel {
                 title: format!(
                     "{}: posterior mode and 95 % interval; the shadow's value (marks: swaps)",
@@ -386,12 +412,7 @@ fn model(d: &ReportData) -> Option<Vec<Panel>> {
                 ),
                 x_label: "time [s]".into(),
                 y_label: format!("× {:.4e}", p0.shadow),
-                series: vec![
-                    Series::new("mode", C_REAL, Kind::Line, series_of(|p| p.value)),
-                    Series::new("2.5 %", C_GREY, Kind::Line, series_of(|p| p.q025)),
-                    Series::new("97.5 %", C_GREY, Kind::Line, series_of(|p| p.q975)),
-                    Series::new("shadow", C_SHADOW, Kind::Step, series_of(|p| p.shadow)),
-                ],
+                series,
                 marks: marks.clone(),
                 ..Panel::default()
             }
