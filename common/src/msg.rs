@@ -293,7 +293,8 @@ pub struct ModelParam {
     pub q025: f64,
     /// Upper end of its 95 % interval, finite and >= `value`.
     pub q975: f64,
-    /// The value the shadow simulator runs after the update, finite and > 0.
+    /// The value the shadow simulator runs after the update (from the tuner's next search
+    /// on), finite and > 0.
     pub shadow: f64,
 }
 
@@ -304,7 +305,7 @@ pub struct ModelParam {
 pub struct ModelReport {
     /// End of the window the update took (s, robot loop time), >= 0.
     pub t_s: f64,
-    /// Updates made so far, this one included.
+    /// Updates of the posterior so far, this one included (a skipped window adds none).
     pub update: u64,
     /// Version of the shadow's parameters: the number of swaps so far.
     pub version: u64,

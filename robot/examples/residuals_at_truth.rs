@@ -5,9 +5,8 @@
 //!
 //! `cargo run --release -p teleop-robot --example residuals_at_truth -- exp/steps.csv ...`
 //! (files written by `teleop-robot experiment`, whose headers carry the rig's true values).
-//! With `SMOOTH_PS=1` it also replays each file with the measured supply pressure replaced by
-//! its 101-sample moving average and by its mean: whether the supply sensor's noise, as an
-//! input, is what the replay's error comes from.
+//! Each file is also replayed from the model's rest state at its first position (where the
+//! experiments start) instead of the state the replay estimates from the first samples.
 
 use std::error::Error;
 use std::path::PathBuf;
@@ -51,37 +50,20 @@ fn main() -> Result<(), Box<dyn Error>> {
             d.name, r[0], r[1], r[2], r[3]
         );
     }
-    if std::env::var_os("SMOOTH_PS").is_some() {
-        for d in &data {
-            let mut d2 = d.clone();
-            d2.ps_pa = smooth(&d.ps_pa, 50);
-            let m = replay::model_for(&params, &d2, substeps);
-            let r = replay::rms_errors(&m, &d2);
-            println!(
-                "{} smoothed ps: RMS x {:.3e} m, p1 {:.3e} Pa",
-                d.name, r[0], r[1]
-            );
-            let mut d3 = d.clone();
-            let mean = d.ps_pa.iter().sum::<f64>() / d.ps_pa.len() as f64;
-            d3.ps_pa = vec![mean; d.ps_pa.len()];
-            let m = replay::model_for(&params, &d3, substeps);
-            let r = replay::rms_errors(&m, &d3);
-            println!(
-                "{} constant ps: RMS x {:.3e} m, p1 {:.3e} Pa",
-                d.name, r[0], r[1]
-            );
-        }
+    // The same replays started from the rig's own start, the model's rest state at the
+    // first position (the experiments start at rest in the balance of their supply).
+    for d in &data {
+        let mut at_supply = params.clone();
+        at_supply.supply.ps_pa = replay::supply_input(d)[0];
+        let rest = teleop_robot::hydraulics::HydraulicModel::new(at_supply).rest_state(d.x_m[0]);
+        let mut d2 = d.clone();
+        d2.initial_state = Some(rest.0.into());
+        let m = replay::model_for(&params, &d2, substeps);
+        let r = replay::rms_errors(&m, &d2);
+        println!(
+            "{} from the rest state: RMS x {:.3e} m, p1 {:.3e} Pa, p2 {:.3e} Pa",
+            d.name, r[0], r[1], r[2]
+        );
     }
     Ok(())
-}
-
-/// The moving average of `v` over `2·half + 1` samples (fewer at the ends).
-fn smooth(v: &[f64], half: usize) -> Vec<f64> {
-    (0..v.len())
-        .map(|i| {
-            let a = i.saturating_sub(half);
-            let b = (i + half + 1).min(v.len());
-            v[a..b].iter().sum::<f64>() / (b - a) as f64
-        })
-        .collect()
 }

@@ -108,7 +108,7 @@ pub struct LiveTuner {
     /// the rig's; the rig's nominal parameters when absent.
     pub shadow_params: Option<String>,
     /// Re-identify the shadow online from the station's own measurements (a background
-    /// thread under the same CPU budget as the search; the shadow's parameters swapped only
+    /// thread with a CPU budget of its own, `busy_frac` as the search's; the shadow's parameters swapped only
     /// when the posterior has moved and the new model predicts the last window better).
     /// Needs `[ranges]` for the leakages and kv in the shadow's plant file.
     pub reidentify: bool,

@@ -144,11 +144,12 @@ pub struct ReidentFigures {
     pub dropped: u64,
     /// Loop samples its queue had no room for (the thread did not run for seconds).
     pub queue_drops: u64,
-    /// Wall time spent updating, over the run \[ms\].
+    /// Wall time spent updating, over the run, preemption included (an upper bound of its
+    /// CPU time) \[ms\].
     pub busy_ms: f64,
-    /// The longest update \[ms\].
+    /// The longest update (wall time) \[ms\].
     pub longest_ms: f64,
-    /// `busy_ms` over the run's wall time: the share of one core it took.
+    /// `busy_ms` over the run's wall time: at most the share of one core it took.
     pub busy_frac: f64,
 }
 

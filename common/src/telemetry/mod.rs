@@ -55,7 +55,8 @@ pub const MAX_RECORD_BYTES: usize = 256 << 20;
 
 /// The topics (MCAP channel names) the stations record.
 pub mod topics {
-    /// [`crate::msg::RobotState`] (robot: sent; operator: received).
+    /// [`crate::msg::RobotState`] (robot: every tick's, the sent ones and those the publisher
+    /// skipped when it woke late, which carry the last sent `seq`; operator: received).
     pub const ROBOT_STATE: &str = "/robot/state";
     /// [`crate::msg::Command`] (operator: sent; robot: received).
     pub const OPERATOR_CMD: &str = "/operator/cmd";

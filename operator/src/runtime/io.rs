@@ -576,7 +576,7 @@ impl Io {
 }
 
 /// A report older than this many of its windows (and at least [`MODEL_STALE_MIN_S`]) is
-/// shown as stale: the robot has stopped re-identifying (no motion, a stop) or its reports
+/// shown as stale: the robot has stopped re-identifying (the servo not tracking: a stop, a hold) or its reports
 /// are not arriving.
 const MODEL_STALE_WINDOWS: f64 = 3.0;
 
@@ -595,7 +595,7 @@ pub(super) fn model_line(m: &ModelReport, age_s: f64) -> String {
     if m.outcome == ModelOutcome::Fixed {
         return if m.reidentifying {
             format!(
-                "{source}, re-identifying: waiting for {:.0} s of motion",
+                "{source}, re-identifying: waiting for {:.0} s of tracking",
                 m.window_s
             )
         } else {
@@ -693,7 +693,7 @@ mod tests {
         };
         assert_eq!(
             model_line(&waiting, 1e6),
-            "nominal, re-identifying: waiting for 2 s of motion"
+            "nominal, re-identifying: waiting for 2 s of tracking"
         );
     }
 }

@@ -6,8 +6,10 @@
 //! experiment's CSV ([`super::data`]) but the tank pressure, which is not measured (the plant
 //! file's is taken) and the load, which is unknown in operation (0).
 //!
-//! The publisher sends only the newest state when it wakes late, so a recording can skip
-//! ticks. A replay needs one sampling period throughout: the states are cut at every gap into
+//! The publisher sends only the newest state when it wakes late but records the others too,
+//! so a recording skips ticks only where the loop's queue to the publisher overflowed (or the
+//! recorder's queue did). A replay needs one sampling period throughout: the states are cut at
+//! every gap into
 //! runs of consecutive ticks, and each run at least `min_duration_s` long becomes one
 //! experiment (`<file stem>.run<k>`, its metadata naming the ticks it covers). Shorter runs are
 //! left out and counted.

@@ -96,7 +96,8 @@ impl MeasurementWindow {
         Some(self.slice(len - n, n, pt_pa))
     }
 
-    /// The last `n` ticks cut into segments of `seg` ticks, each replayed from the observer's
+    /// The last `n` ticks cut into `n / seg` whole segments of `seg` ticks, the last ending at
+    /// the newest tick (a remainder is left at the old end), each replayed from the observer's
     /// estimate at its start (multiple shooting); `None` with fewer than `n` ticks or
     /// `seg` outside `2..=n`.
     pub fn segments(&self, n: usize, seg: usize, pt_pa: f64) -> Option<Vec<ExperimentData>> {
@@ -104,9 +105,11 @@ impl MeasurementWindow {
         if seg < 2 || n < seg || len < n {
             return None;
         }
+        let count = n / seg;
+        let from = len - count * seg;
         Some(
-            (0..n / seg)
-                .map(|i| self.slice(len - n + i * seg, seg, pt_pa))
+            (0..count)
+                .map(|i| self.slice(from + i * seg, seg, pt_pa))
                 .collect(),
         )
     }
@@ -167,12 +170,12 @@ mod tests {
         assert_eq!(d.us_v, vec![0.5, 0.625, 0.75, 0.875]);
         assert_eq!(d.initial_state, Some([4.0; 7]));
         assert_eq!(d.t_s, vec![0.0, 1e-3, 2e-3, 3e-3]);
-        // 5 ticks in segments of 2: the last 4, in two segments, each from its own estimate.
+        // 5 ticks in segments of 2: the newest 4, in two segments, each from its own estimate.
         let s = w.segments(5, 2, 1e5).unwrap();
         assert_eq!(s.len(), 2);
-        assert_eq!(s[0].x_m, vec![3.0, 4.0]);
-        assert_eq!(s[1].x_m, vec![5.0, 6.0]);
-        assert_eq!(s[1].initial_state, Some([5.0; 7]));
+        assert_eq!(s[0].x_m, vec![4.0, 5.0]);
+        assert_eq!(s[1].x_m, vec![6.0, 7.0]);
+        assert_eq!(s[1].initial_state, Some([6.0; 7]));
         assert!(w.last(6, 1e5).is_none());
         assert!(w.segments(5, 1, 1e5).is_none());
         w.mark_taken();

@@ -300,11 +300,11 @@ impl RigConfig {
     }
 }
 
-/// Sets every drifting key of `p` to its value at `t_s`; each drift starts from the value
-/// the earlier ones left.
 /// The sampling period of [`RigConfig::truth_record`] \[s\].
 pub const TRUTH_SAMPLE_S: f64 = 0.5;
 
+/// Sets every drifting key of `p` to its value at `t_s`; each drift starts from the value
+/// the earlier ones left.
 fn apply_drifts(drifts: &[Drift], p: &mut HydraulicParams, t_s: f64) {
     for d in drifts {
         if let Some(v) = p.get_mut(&d.key) {

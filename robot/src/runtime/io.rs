@@ -122,6 +122,35 @@ pub(super) fn emit(v: &serde_json::Value) {
     let _ = out.flush();
 }
 
+/// The robot state of loop sample `s`, as sent with sequence number `seq` at `now_ns`.
+fn robot_state(s: &StateSample, seq: u64, now_ns: u64, authority: u64) -> RobotState {
+    RobotState {
+        seq,
+        t_ns: now_ns,
+        tick: s.tick,
+        echo_seq: s.cmd.map_or(0, |c| c.seq),
+        echo_sent_ns: s.cmd.map_or(0, |c| c.sent_ns),
+        hold_ns: s
+            .cmd
+            .map_or(0, |c| now_ns.saturating_sub((c.arrival_s * 1e9) as u64)),
+        echo_session_id: s.cmd.map_or(0, |c| c.session_id),
+        pos_m: s.meas.x_m,
+        vel_mps: s.meas.v_mps,
+        setpoint_pos_m: s.setpoint_m,
+        force_n: s.meas.force_n,
+        force_saturated: s.meas.force_saturated,
+        p1_pa: s.meas.p1_pa.clamp(0.0, 1e8),
+        p2_pa: s.meas.p2_pa.clamp(0.0, 1e8),
+        u_v: s.u_v,
+        us_v: s.meas.us_v,
+        ps_pa: s.meas.ps_pa.clamp(0.0, 1e8),
+        gains: [s.gains.k1, s.gains.k2, s.gains.k3],
+        safety: s.safety,
+        safety_reason: s.reason,
+        authority_session_id: authority,
+    }
+}
+
 /// Starts the publisher thread.
 pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
     std::thread::Builder::new().name("robot-io".into()).spawn(move || {
@@ -181,7 +210,13 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                     emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Stop { figures: f });
                     tracing::info!(?f, "controlled stop measured");
                 }
-                fresh = Some(s);
+                // Only the newest is sent; one the publisher skipped (it woke late) is still
+                // recorded, so that the recording holds every tick (identification data).
+                if let (Some(skipped), Some(r)) = (fresh.replace(s), p.rec.as_ref()) {
+                    let now_ns = p.clock.elapsed().as_nanos() as u64;
+                    let st = robot_state(&skipped, state_seq, now_ns, 0);
+                    r.send(RecItem::Msg { topic: topics::ROBOT_STATE, t_ns: now_ns, msg: Message::State(st) });
+                }
             }
             if let Some(s) = fresh {
                 newest = Some(s);
@@ -190,29 +225,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 // hold time the operator subtracts is all of this station's latency.
                 let now_ns = p.clock.elapsed().as_nanos() as u64;
                 state_seq += 1;
-                let st = RobotState {
-                    seq: state_seq,
-                    t_ns: now_ns,
-                    tick: s.tick,
-                    echo_seq: s.cmd.map_or(0, |c| c.seq),
-                    echo_sent_ns: s.cmd.map_or(0, |c| c.sent_ns),
-                    hold_ns: s.cmd.map_or(0, |c| now_ns.saturating_sub((c.arrival_s * 1e9) as u64)),
-                    echo_session_id: s.cmd.map_or(0, |c| c.session_id),
-                    pos_m: s.meas.x_m,
-                    vel_mps: s.meas.v_mps,
-                    setpoint_pos_m: s.setpoint_m,
-                    force_n: s.meas.force_n,
-                    force_saturated: s.meas.force_saturated,
-                    p1_pa: s.meas.p1_pa.clamp(0.0, 1e8),
-                    p2_pa: s.meas.p2_pa.clamp(0.0, 1e8),
-                    u_v: s.u_v,
-                    us_v: s.meas.us_v,
-                    ps_pa: s.meas.ps_pa.clamp(0.0, 1e8),
-                    gains: [s.gains.k1, s.gains.k2, s.gains.k3],
-                    safety: s.safety,
-                    safety_reason: s.reason,
-                    authority_session_id: authority,
-                };
+                let st = robot_state(&s, state_seq, now_ns, authority);
                 match p.publishers.state.send(&Message::State(st)) {
                     Ok(()) => report.published += 1,
                     Err(_) => report.publish_errors += 1,

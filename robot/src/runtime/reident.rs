@@ -65,7 +65,7 @@ pub struct ReidentStatus {
     pub skipped: AtomicU64,
     /// Windows dropped because a newer one had finished before the thread took them.
     pub dropped: AtomicU64,
-    /// Time spent updating \[µs\].
+    /// Wall time spent updating, preemption included (an upper bound of its CPU time) \[µs\].
     pub busy_us: AtomicU64,
     /// The longest update \[µs\].
     pub longest_us: AtomicU64,
@@ -92,6 +92,8 @@ pub struct ReidentParts {
     pub pt_pa: f64,
     /// Where the shadow's starting parameters came from.
     pub source: ModelSource,
+    /// The parameters of the last report with any (a skipped window's report repeats them).
+    pub last_params: Vec<ModelParam>,
     /// New shadow parameters to the tuner thread.
     pub swaps: mpsc::Sender<ModelSwap>,
     /// Reports to the publisher.
@@ -136,9 +138,15 @@ pub fn spawn(mut p: ReidentParts) -> std::io::Result<JoinHandle<()>> {
                 p.status.longest_us.fetch_max(busy_us, Ordering::AcqRel);
                 let report = handle(&mut p, &job, result, busy);
                 let _ = p.reports.send(report);
-                let rest = busy.mul_f64(rest_per_busy);
-                if !rest.is_zero() && !p.stop.load(Ordering::Acquire) {
-                    std::thread::sleep(rest);
+                // The rest, in steps that look at the stop flag (a rest can outlast the
+                // teardown's bound when an update took long at SCHED_IDLE).
+                let rest_until = Instant::now() + busy.mul_f64(rest_per_busy);
+                while !p.stop.load(Ordering::Acquire) {
+                    let left = rest_until.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        break;
+                    }
+                    std::thread::sleep(left.min(POLL));
                 }
             }
         })
@@ -205,7 +213,7 @@ fn handle(
         reidentifying: true,
         window_s,
         busy_ms,
-        params: Vec::new(),
+        params: p.last_params.clone(),
     };
     match result {
         Ok(u) => {
@@ -231,7 +239,7 @@ fn handle(
                 tracing::debug!(update = u.update, "re-identification: shadow kept");
             }
             let shadow = p.identifier.shadow_params();
-            ModelReport {
+            let report = ModelReport {
                 t_s: job.t_end_s.max(0.0),
                 update: updates,
                 version: swaps,
@@ -252,11 +260,14 @@ fn handle(
                         key: s.key.clone(),
                         value: s.value,
                         q025: s.q025.min(s.value),
-                        q975: s.q975.max(s.value),
+                        // A posterior too wide for an f64 interval: the largest finite end.
+                        q975: s.q975.max(s.value).min(f64::MAX),
                         shadow: shadow.get(&s.key).unwrap_or(s.value),
                     })
                     .collect(),
-            }
+            };
+            p.last_params.clone_from(&report.params);
+            report
         }
         Err(OnlineError::Diverged) => {
             p.status.skipped.fetch_add(1, Ordering::AcqRel);

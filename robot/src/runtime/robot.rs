@@ -225,6 +225,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
                 segment_ticks: (oc.segment_s / period_s).round() as usize,
                 pt_pa: r.nominal.supply.pt_pa,
                 source: r.shadow_source,
+                last_params: model_start.params.clone(),
                 swaps: swap_tx,
                 reports: model_tx,
                 busy_frac: cfg.tuner.busy_frac,
@@ -249,6 +250,9 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
             (None, None, None)
         }
     };
+    // Whatever ends this function from here on, the re-identification thread is told to stop
+    // (a thread that failed to start below returns early).
+    let _cancel_on_return = CancelOnDrop(Arc::clone(&tuner_cancel));
     let tuner_handle = if tuner_on {
         let algo = cfg.tuner.algo.search().map(|a| r.search.algo_params(a));
         let nominal = HydraulicModel::new(r.nominal.clone());
@@ -354,14 +358,17 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     // to the process exit.
     let teardown = Duration::from_secs_f64(cfg.shutdown.exit_ms * 1e-3 * TEARDOWN_SHARE);
     let deadline = centred_at + teardown;
-    done.store(true, Ordering::Release);
     tuner_cancel.store(true, Ordering::Release);
     if let Some(h) = tuner_handle.as_ref() {
         tuner::hasten(h);
     }
-    if let Some(h) = reident_handle.as_ref() {
-        tuner::hasten(h);
+    // The re-identification thread before the publisher ends, within a quarter of the
+    // teardown: an update it was running then reports before the publisher's last drain.
+    if let Some(h) = reident_handle {
+        tuner::hasten(&h);
+        joined("reident", join_until(h, centred_at + teardown / 4));
     }
+    done.store(true, Ordering::Release);
     io_handle.thread().unpark();
     // The publisher first (it holds a recording sink and the last states to send), then
     // Zenoh and the recording; the tuner last: its search was cancelled and nothing it could
@@ -401,9 +408,6 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         teleop_common::telemetry::finish_recorder(sink, handle, deadline);
     }
     let searches = tuner_handle.and_then(|h| joined("tuner", join_until(h, deadline)));
-    if let Some(h) = reident_handle {
-        joined("reident", join_until(h, deadline));
-    }
     let teardown_ms = centred_at.elapsed().as_secs_f64() * 1e3;
     let run_s = started.elapsed().as_secs_f64();
     let summary = RobotEvent::Summary(Box::new(RobotSummary {
@@ -456,6 +460,15 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         searches,
         teardown_ms,
     })
+}
+
+/// Sets its flag when dropped.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
 }
 
 /// What re-identification did over a run of `run_s` seconds of wall time.
