@@ -143,7 +143,9 @@ pub struct RobotState {
     /// Sample time, robot clock (ns).
     pub t_ns: u64,
     /// The loop tick the state was sampled at (0 at the station's start): consecutive states
-    /// differ by 1 unless the publisher skipped some (it sends only the newest).
+    /// differ by 1 unless the publisher skipped some (it sends only the newest). 0 when read
+    /// from a recording older than record schema 3 (as `us_v` and `ps_pa`).
+    #[serde(default)]
     pub tick: u64,
     /// `seq` of the newest command received.
     pub echo_seq: u64,
@@ -171,8 +173,10 @@ pub struct RobotState {
     /// Valve command (V).
     pub u_v: f64,
     /// Spool position signal (the valve's LVDT) (V).
+    #[serde(default)]
     pub us_v: f64,
     /// Supply pressure (Pa, absolute).
+    #[serde(default)]
     pub ps_pa: f64,
     /// Controller gains in use `[kp, ki, kd]`, each finite and >= 0.
     pub gains: [f64; 3],

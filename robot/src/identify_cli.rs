@@ -93,7 +93,8 @@ pub fn experiment(a: ExperimentArgs) -> Result<()> {
 pub struct IdentifyArgs {
     /// Experiment data (CSV, see `teleop-robot experiment`), or a robot station's recording
     /// (`run --record`, .mcap: one experiment per run of consecutive ticks; the tank pressure
-    /// from --params); repeatable. A file whose header says `held_out = true` is used for
+    /// from --params, the load taken as 0 kg: a run that carried a mass biases the fit);
+    /// repeatable. A file whose header says `held_out = true` is used for
     /// validation only.
     #[arg(long, num_args = 1.., required_unless_present = "list_params")]
     data: Vec<PathBuf>,
@@ -137,10 +138,13 @@ pub struct IdentifyArgs {
     /// RK4 steps per sample in the likelihood (the shadow uses the plant file's own).
     #[arg(long, default_value_t = 2)]
     substeps: u32,
-    /// The data's sampling period [ms]; a file with another is refused.
+    /// The data's sampling period [ms]; a CSV with another is refused. A recording's states
+    /// carry loop ticks, not times: they are read at this period (the station's
+    /// loop.period_ms).
     #[arg(long, default_value_t = 1.0)]
     dt_ms: f64,
-    /// Shortest usable file [s].
+    /// Shortest usable file [s]: a shorter CSV is refused; a recording's shorter runs are left
+    /// out (and counted).
     #[arg(long, default_value_t = 1.0)]
     min_duration_s: f64,
     /// Write identified.toml even when the chains have not converged.

@@ -224,9 +224,10 @@ struct RunArgs {
     /// change). Reports go to teleop/<rig>/robot/model and the recording.
     #[arg(long)]
     reidentify: bool,
-    /// Record the station's streams and events (robot state at 1 kHz, link and tuning
-    /// reports, safety/authority/stop events) into this MCAP file (Foxglove reads it;
-    /// `teleop-robot export` turns it into CSV). Flushed every second.
+    /// Record the station's streams and events (every tick's robot state, link, tuning and
+    /// re-identification reports, safety/authority/stop events, an emulated rig's true
+    /// parameters) into this MCAP file (Foxglove reads it; `teleop-robot export` turns it into
+    /// CSV, `identify --data` reads it). Flushed every second.
     #[arg(long)]
     record: Option<PathBuf>,
     /// Override safety.stale_ms [ms].

@@ -31,8 +31,10 @@ pub use self::stop::{ShutdownFigures, ShutdownOutcome, StopFigures};
 pub use self::tuning::{JudgedWindow, LedgerEntry, ShadowWindow};
 
 /// Version of the record layout of this module. 1: the records before this module (the same
-/// names; lateness was called jitter, read through aliases). 2: this module.
-pub const SCHEMA_VERSION: u32 = 2;
+/// names; lateness was called jitter, read through aliases). 2: this module. 3: robot states
+/// carry `tick`, `us_v` and `ps_pa` (0 when read from older recordings), the robot's recording
+/// keeps every tick's state, `/robot/model`, and the emulated rig's truth.
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// The key of [`SCHEMA_VERSION`] in a recording's metadata record.
 pub const SCHEMA_METADATA_KEY: &str = "schema_version";

@@ -62,6 +62,15 @@ pub fn read_recording(
         }
     })
     .map_err(|e| refuse(e.to_string()))?;
+    // Before record schema 3 the states had no tick, spool signal or supply pressure (a
+    // recording without a version is version 1).
+    let schema = info.schema_version.unwrap_or(1);
+    if schema < 3 {
+        return Err(refuse(format!(
+            "written with record schema {schema}: its robot states lack the tick, the spool \
+             signal and the supply pressure (schema 3 and later have them)"
+        )));
+    }
     if info.station.as_deref() != Some("robot") {
         return Err(refuse(format!(
             "recorded by the {:?} station; identification reads the robot station's recording",
@@ -70,8 +79,7 @@ pub fn read_recording(
     }
     if let Some((i, e)) = unreadable {
         return Err(refuse(format!(
-            "robot state {i} on {}: {e} (recorded by a station older than wire version 3, \
-             whose states lack the spool signal, the supply pressure and the tick?)",
+            "robot state {i} on {}: {e}",
             topics::ROBOT_STATE
         )));
     }
@@ -261,6 +269,46 @@ mod tests {
         let back = super::super::data::parse_csv(&b.to_csv(), path, &rules()).unwrap();
         assert_eq!(back.x_m, b.x_m);
         assert_eq!(back.us_v, b.us_v);
+    }
+
+    #[test]
+    fn recordings_are_read_from_schema_3_on() {
+        use teleop_common::telemetry::{Recorder, RecorderOptions};
+        let dir = std::env::temp_dir().join(format!("teleop-recording-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, schema_version: Option<u32>, station: &str| {
+            let path = dir.join(name);
+            let options = RecorderOptions {
+                schema_version,
+                ..RecorderOptions::default()
+            };
+            let mut r = Recorder::create_with(&path, station, 0, options).unwrap();
+            for k in 0..20 {
+                r.record(topics::ROBOT_STATE, k * 1_000_000, &state(k))
+                    .unwrap();
+            }
+            r.finish().unwrap();
+            path
+        };
+        let now = write("now.mcap", Some(3), "robot");
+        let got = read_recording(&now, &rules(), 1e5).unwrap();
+        assert_eq!((got.states, got.runs.len(), got.runs[0].len()), (20, 1, 20));
+        for (name, schema, station, says) in [
+            ("old.mcap", Some(2), "robot", "record schema 2"),
+            ("unversioned.mcap", None, "robot", "record schema 1"),
+            (
+                "operator.mcap",
+                Some(3),
+                "operator",
+                "the \"operator\" station",
+            ),
+        ] {
+            let e = read_recording(&write(name, schema, station), &rules(), 1e5)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(says), "{name}: {e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
