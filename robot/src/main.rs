@@ -507,20 +507,11 @@ fn export(a: ExportArgs) -> Result<()> {
             Some(p) => config::load_toml(p)?,
             None => HydraulicParams::default(),
         };
-        let states = rec
-            .messages
-            .iter()
-            .filter(|m| m.topic == teleop_common::telemetry::topics::ROBOT_STATE)
-            .map(|m| serde_json::from_value(m.value.clone()))
-            .collect::<Result<Vec<teleop_common::msg::RobotState>, _>>();
         let rules = DataRules {
             dt_s: a.dt_ms * 1e-3,
             ..DataRules::default()
         };
-        let runs = states.map_err(|e| e.to_string()).and_then(|s| {
-            recording::runs_from_states(&s, &a.recording, &rules, params.supply.pt_pa)
-                .map_err(|e| e.to_string())
-        });
+        let runs = recording::read_recording(&a.recording, &rules, params.supply.pt_pa);
         match runs {
             Ok(r) => {
                 for d in &r.runs {

@@ -40,10 +40,7 @@ pub fn read_recording(
     rules: &DataRules,
     pt_pa: f64,
 ) -> Result<RecordingData, DataError> {
-    let refuse = |reason: String| DataError::Recording {
-        path: path.to_owned(),
-        reason,
-    };
+    let refuse = |reason: String| refused(path, reason);
     let mut states = Vec::new();
     let mut unreadable: Option<(usize, String)> = None;
     let mut index = 0usize;
@@ -93,10 +90,7 @@ pub fn runs_from_states(
     rules: &DataRules,
     pt_pa: f64,
 ) -> Result<RecordingData, DataError> {
-    let refuse = |reason: String| DataError::Recording {
-        path: path.to_owned(),
-        reason,
-    };
+    let refuse = |reason: String| refused(path, reason);
     if states.is_empty() {
         return Err(refuse(format!("no robot state on {}", topics::ROBOT_STATE)));
     }
@@ -148,6 +142,14 @@ pub fn runs_from_states(
     })
 }
 
+/// The recording at `path` refused for `reason`.
+fn refused(path: &Path, reason: String) -> DataError {
+    DataError::Recording {
+        path: path.to_owned(),
+        reason,
+    }
+}
+
 /// One run as an experiment, its values checked finite.
 fn experiment(
     run: &[RobotState],
@@ -182,10 +184,7 @@ fn experiment(
             ("force_n", s.force_n),
         ] {
             if !v.is_finite() {
-                return Err(DataError::Recording {
-                    path: path.to_owned(),
-                    reason: format!("tick {}: {column} is {v}", s.tick),
-                });
+                return Err(refused(path, format!("tick {}: {column} is {v}", s.tick)));
             }
         }
         d.push(super::data::Sample {

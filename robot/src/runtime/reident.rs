@@ -69,8 +69,6 @@ pub struct ReidentStatus {
     pub busy_us: AtomicU64,
     /// The longest update \[µs\].
     pub longest_us: AtomicU64,
-    /// An update is running.
-    pub running: AtomicBool,
 }
 
 /// The re-identification thread's parts.
@@ -128,11 +126,9 @@ pub fn spawn(mut p: ReidentParts) -> std::io::Result<JoinHandle<()>> {
                     std::thread::sleep(POLL);
                     continue;
                 };
-                p.status.running.store(true, Ordering::Release);
                 let start = Instant::now();
                 let result = p.identifier.update(&job.segments, job.t_end_s, &Serial);
                 let busy = start.elapsed();
-                p.status.running.store(false, Ordering::Release);
                 let busy_us = busy.as_micros() as u64;
                 p.status.busy_us.fetch_add(busy_us, Ordering::AcqRel);
                 p.status.longest_us.fetch_max(busy_us, Ordering::AcqRel);

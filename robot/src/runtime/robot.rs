@@ -19,7 +19,7 @@ use super::intake::{Authority, CommandIntake};
 use super::io::{self, IoParts, Publishers};
 use super::reident::{self, ReidentParts, ReidentStatus};
 use super::rt::{self, LoopConfig, LoopCounters, LoopIo, LoopParts, LoopReport, link_to_u8};
-use super::tuner::{self, ReidentLink, TunerParts, TunerSettings, TunerStatus};
+use super::tuner::{self, TunerParts, TunerSettings, TunerStatus};
 use crate::control::shutdown::{ShutdownFigures, ShutdownOutcome};
 use crate::hydraulics::{HydraulicModel, HydraulicParams};
 use crate::identify::online::{OnlineError, OnlineIdentifier};
@@ -196,7 +196,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         busy_ms: 0.0,
         params: Vec::new(),
     };
-    let (reident_link, reident_handle, reident_tx) = match online {
+    let (reident_swaps, reident_handle, reident_tx) = match online {
         Some(oc) => {
             let identifier = OnlineIdentifier::new(oc, &r.nominal, None)?;
             model_start.params = identifier
@@ -239,11 +239,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
                 forgetting = oc.forgetting,
                 "online re-identification of the shadow on"
             );
-            let link = ReidentLink {
-                swaps: swap_rx,
-                version: 0,
-            };
-            (Some(link), Some(handle), Some(reident_tx))
+            (Some(swap_rx), Some(handle), Some(reident_tx))
         }
         None => {
             drop(model_tx);
@@ -276,7 +272,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
             stop: Arc::clone(&tuner_cancel),
             status: Arc::clone(&tuner_status),
             requests: r.requests.clone(),
-            reident: reident_link,
+            swaps: reident_swaps,
         };
         Some(tuner::spawn(parts).map_err(|e| StationError::Thread("tuner", e))?)
     } else {

@@ -70,18 +70,9 @@ pub struct TunerParts {
     pub status: Arc<TunerStatus>,
     /// A panic of this thread asks the station to stop.
     pub requests: StopRequests,
-    /// Online re-identification of the shadow, if on.
-    pub reident: Option<ReidentLink>,
-}
-
-/// The tuner thread's side of online re-identification: between searches it puts the
-/// parameters the identifier sends into the shadow and the state observer.
-#[derive(Debug)]
-pub struct ReidentLink {
-    /// New parameters from the identifier.
-    pub swaps: mpsc::Receiver<ModelSwap>,
-    /// The version of the shadow's parameters in use.
-    pub version: u64,
+    /// New shadow parameters from online re-identification, if it is on: put into the
+    /// shadow and the state observer between searches.
+    pub swaps: Option<mpsc::Receiver<ModelSwap>>,
 }
 
 /// What the tuner is doing (written by the tuner thread, read anywhere).
@@ -255,16 +246,12 @@ fn drain(
 
 /// Puts the newest parameters the identifier sent into the shadow and the state observer.
 fn take_swap(p: &mut TunerParts) {
-    let Some(link) = p.reident.as_mut() else {
-        return;
-    };
-    let Some(swap) = link.swaps.try_iter().last() else {
+    let Some(swap) = p.swaps.as_ref().and_then(|rx| rx.try_iter().last()) else {
         return;
     };
     let model = HydraulicModel::with_options(swap.params, ModelOptions::default());
     p.shadow = Shadow::new(model.clone(), *p.shadow.filtration());
     p.observer.set_model(model);
-    link.version = swap.version;
     tracing::debug!(version = swap.version, "shadow model swapped");
 }
 
