@@ -372,7 +372,8 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         seed: a.seed,
         wall_s,
     };
-    let summary = output::summary(&id, info, predictions);
+    let names: Vec<String> = fit_data.iter().map(|d| d.name.clone()).collect();
+    let summary = output::summary(&id, info, predictions, &names);
     let table = output::table(&summary, &id);
     let write = |name: &str, text: &str, files: &mut Vec<PathBuf>| -> Result<()> {
         let p = out.join(name);

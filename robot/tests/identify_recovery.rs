@@ -2,9 +2,9 @@
 //! nominal, identified from the three experiments by DRAM. On the held-out experiment the
 //! identified model's open-loop RMS error must be at least 5× below the nominal model's in
 //! position and in both pressures. The 95 % intervals must hold the true value for at least
-//! 80 % of the parameters: a guard on chains of 3000 iterations, which the suite can afford
-//! and which have not reached R-hat ≤ 1.01; the bar of converged chains is 90 %, measured by
-//! `identify` runs (docs/MEASUREMENTS.md).
+//! 90 % of the parameters, the bar, here on chains of 3000 iterations (which the suite
+//! can afford; they have not reached R-hat ≤ 1.01). The bar over several rigs with converged
+//! chains is measured by `examples/interval_calibration` (docs/MEASUREMENTS.md).
 
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // tests fail loudly
 
@@ -86,7 +86,7 @@ fn recover(seed: u64, sampler: SamplerKind, iterations: usize) {
         "  {covered}/{n} covered; held-out RMS nominal {nominal_rms:?}, identified {ident_rms:?}"
     );
     assert!(
-        covered as f64 >= 0.8 * n as f64,
+        covered as f64 >= 0.9 * n as f64,
         "only {covered} of {n} true values inside their 95 % intervals"
     );
     for (c, name) in ["x", "p1", "p2"].iter().enumerate() {

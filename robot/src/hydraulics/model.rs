@@ -517,8 +517,14 @@ impl HydraulicModel {
     /// balance (p1·A1 = p2·A2) at the null point of a critically lapped valve, where the two
     /// metering edges pass flows in the ratio A1 : A2: (ps − p1)/(p2 − pt) = (A1/A2)².
     pub fn rest_state(&self, x_m: f64) -> HydraulicState {
+        self.rest_state_at_supply(x_m, self.params.supply.ps_pa)
+    }
+
+    /// [`Self::rest_state`] in the balance of supply pressure `ps_pa` instead of the
+    /// parameters' own.
+    pub fn rest_state_at_supply(&self, x_m: f64, ps_pa: f64) -> HydraulicState {
         let r = self.a2 / self.a1;
-        let ps = self.params.supply.ps_pa;
+        let ps = ps_pa;
         let p2 = (ps + self.pt / (r * r)) / (r + 1.0 / (r * r));
         let p1 = r * p2;
         HydraulicState::new(0.0, 0.0, x_m, 0.0, p1, p2, 0.0)

@@ -6,8 +6,12 @@
 //! Comment lines start with `#` and come first; `# key = value` lines are metadata:
 //! `experiment` (its name), `dt_s` (the sampling period), `seed`, and, where the rig is
 //! emulated, `true.<plant key> = value` for every parameter of the plant file at t = 0 and
-//! `drift = <key> <from_s> <to_s> <shape> <end value>` for every drift. Then one header line
-//! and one row per sample:
+//! `drift = <key> <from_s> <to_s> <shape> <end value>` for every drift. Two keys describe the
+//! protocol and change how the data are replayed: `start = rest` (the rig stood at rest in the
+//! balance of its supply when the run began: the replay starts from the model's rest state)
+//! and `supply = held` (one supply setting throughout: the replay's supply is the mean of its
+//! readings); `teleop-robot experiment` writes both. Then one header line and one row per
+//! sample:
 //!
 //! | column | unit | what |
 //! |---|---|---|

@@ -388,6 +388,10 @@ pub fn run(
         ("kp_v_per_m", format!("{}", settings.kp_v_per_m)),
         ("sweep_m", format!("{}", settings.sweep_m)),
         ("rest_s", format!("{}", settings.rest_s)),
+        // The protocol: one supply setting throughout, and the rig standing at rest in its
+        // balance when the run starts (see `replay::supply_input` and `initial_state`).
+        ("supply", "held".to_owned()),
+        ("start", "rest".to_owned()),
     ] {
         d.meta.insert(k.to_owned(), v);
     }

@@ -305,3 +305,261 @@ fn invert_spd(h: &DMatrix<f64>, lo: &[f64], hi: &[f64]) -> (DMatrix<f64>, bool) 
         }
     }
 }
+
+/// The two curvatures of the log posterior at θ that a misspecified model needs
+/// (Godambe's information): the Gauss–Newton Hessian `H = JᵀJ` of the scaled residuals, and
+/// the long-run covariance `V` of the score, the sum over the experiments (taken as
+/// independent) of each one's overlapping-batch-means estimate with batches of
+/// `batch_len` samples (Flegal & Jones 2010):
+/// `V_e = n_e / (b·(n_e − b + 1)) · Σ_t S_t S_tᵀ`, `S_t` the score summed over samples
+/// `t..t+b` and the four channels. When the model is right and its errors white, `V ≈ H`;
+/// model error correlated in time makes `V` the larger. `None` when a replay diverges.
+pub fn score_curvatures(
+    post: &Posterior<'_>,
+    theta: &[f64],
+    batch_len: usize,
+    fd_step: f64,
+) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let d = theta.len();
+    let raw = residuals(post, theta, &[1.0; N_CHANNELS])?;
+    let scale = scales(&raw, &post.weights());
+    let mut r = raw;
+    rescale(&mut r, &scale);
+    let jac = jacobian(post, theta, &r, &scale, fd_step);
+    let h = jac.transpose() * &jac;
+    // Per sample t, the score g_t = Σ_c ρ_ct ∂ρ_ct/∂θ (its sign does not matter here).
+    let mut v = DMatrix::<f64>::zeros(d, d);
+    let mut row = 0;
+    for e in post.data() {
+        let n = e.len();
+        let mut g = DMatrix::<f64>::zeros(n, d);
+        for t in 0..n {
+            for c in 0..N_CHANNELS {
+                let i = (row + t) * N_CHANNELS + c;
+                for j in 0..d {
+                    g[(t, j)] += r[i] * jac[(i, j)];
+                }
+            }
+        }
+        row += n;
+        let b = batch_len.clamp(1, n.max(1));
+        let mut sum = DVector::<f64>::zeros(d);
+        for t in 0..b {
+            sum += g.row(t).transpose();
+        }
+        let mut acc = &sum * sum.transpose();
+        for t in b..n {
+            sum += g.row(t).transpose();
+            sum -= g.row(t - b).transpose();
+            acc += &sum * sum.transpose();
+        }
+        v += acc * (n as f64 / (b as f64 * (n - b + 1) as f64));
+    }
+    Some((h, v))
+}
+
+/// The uncertainty of one held supply, carried to the MAP.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeldSupply {
+    /// Index of the experiment in the posterior's data.
+    pub experiment: usize,
+    /// The mean of its supply readings, the replay's input \[Pa\].
+    pub mean_pa: f64,
+    /// That mean's standard error `σ_ps·√(τ_ps/n)` \[Pa\].
+    pub sd_pa: f64,
+    /// `s_e·G_e`: the MAP's shift in θ per standard error of this supply.
+    pub direction: DVector<f64>,
+}
+
+/// The uncertainty of held supplies, carried to the MAP to first order (the two-step
+/// correction of Murphy & Topel 1985). An experiment at a held supply
+/// ([`replay::supply_held`]) is replayed at the mean of its supply readings, which is off
+/// the true supply by about `s_e = σ_ps·√(τ_ps/n)`, σ_ps and τ_ps the readings' spread and
+/// integrated autocorrelation time. At a posterior as narrow as 1 kHz data give, that error
+/// moves the MAP by more than its own sd. With `G_e = −H⁻¹ Jᵀ ∂r/∂ps_e` the MAP's
+/// sensitivity to experiment e's supply (one replay per experiment at a shifted supply), the
+/// covariance it adds is `Σ_e s_e² G_e G_eᵀ`. Empty when no experiment has a held supply;
+/// `None` when a replay diverges or `H` is singular.
+pub fn held_supplies(post: &Posterior<'_>, theta: &[f64], fd_step: f64) -> Option<Vec<HeldSupply>> {
+    let mut out = Vec::new();
+    if !post.data().iter().any(replay::supply_held) {
+        return Some(out);
+    }
+    let raw = residuals(post, theta, &[1.0; N_CHANNELS])?;
+    let scale = scales(&raw, &post.weights());
+    let mut r = raw;
+    rescale(&mut r, &scale);
+    let jac = jacobian(post, theta, &r, &scale, fd_step);
+    let h_inv = (jac.transpose() * &jac).cholesky()?.inverse();
+    for (e, exp) in post.data().iter().enumerate() {
+        if !replay::supply_held(exp) || exp.ps_pa.len() < 2 {
+            continue;
+        }
+        let n = exp.ps_pa.len() as f64;
+        let mean = exp.ps_pa.iter().sum::<f64>() / n;
+        let centred: Vec<f64> = exp.ps_pa.iter().map(|v| v - mean).collect();
+        let var = centred.iter().map(|v| v * v).sum::<f64>() / (n - 1.0);
+        let tau = super::mcmc::diagnostics::integrated_autocorr_time(&[centred])
+            .ok()
+            .map(|t| t.tau)
+            .filter(|t| t.is_finite())
+            .unwrap_or(1.0)
+            .max(1.0);
+        let sd_pa = (var * tau / n).sqrt();
+        let step = (mean.abs() * 1e-5).max(1.0);
+        let mut shifted = post.data().to_vec();
+        shifted[e].ps_pa.iter_mut().for_each(|v| *v += step);
+        let r_e = residuals(&post.over(&shifted), theta, &scale)?;
+        let dr = DVector::from_iterator(r.len(), r_e.iter().zip(&r).map(|(a, b)| (a - b) / step));
+        let g_e = -(&h_inv * (jac.transpose() * dr));
+        out.push(HeldSupply {
+            experiment: e,
+            mean_pa: mean,
+            sd_pa,
+            direction: g_e * sd_pa,
+        });
+    }
+    Some(out)
+}
+
+/// The covariance [`held_supplies`] adds: `Σ_e direction_e direction_eᵀ`.
+pub fn held_supply_covariance(supplies: &[HeldSupply], dim: usize) -> DMatrix<f64> {
+    let mut out = DMatrix::<f64>::zeros(dim, dim);
+    for s in supplies {
+        out += &s.direction * s.direction.transpose();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hydraulics::HydraulicParams;
+    use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
+    use crate::identify::{ExperimentData, Serial};
+    use crate::plant::RigConfig;
+
+    /// Two experiments of `seconds` on the default emulated rig, the nominal parameters and the
+    /// rig's true ones.
+    fn data(seconds: f64, seed: u64) -> (HydraulicParams, Vec<ExperimentData>, HydraulicParams) {
+        let nominal = HydraulicParams::default();
+        let settings = ExperimentSettings {
+            duration_s: seconds,
+            ..ExperimentSettings::default()
+        };
+        let mut truth = nominal.clone();
+        let d = EXPERIMENTS[..2]
+            .iter()
+            .map(|spec| {
+                let mut rig = experiment::emulated_rig(
+                    spec,
+                    &settings,
+                    &nominal,
+                    &RigConfig::default(),
+                    seed,
+                );
+                truth = rig.model().params().clone();
+                experiment::run(spec, &settings, &mut rig, nominal.supply.pt_pa, seed).unwrap()
+            })
+            .collect();
+        (nominal, d, truth)
+    }
+
+    /// The first-order direction of a held supply is what it claims: refitting the MAP with
+    /// that experiment's supply readings shifted by one standard error moves it by
+    /// `direction` (to within the linearisation, 10 % of its norm); the standard error is the
+    /// readings' σ/√n for white sensor noise; data without `supply = held` carry none.
+    #[test]
+    fn a_held_supply_moves_the_map_as_its_direction_says() {
+        let (nominal, data, _) = data(1.5, 7);
+        let mut post = Posterior::new(&nominal, &data, 2, &Serial).unwrap();
+        post.set_weights([0.5; N_CHANNELS]);
+        let settings = FitSettings::default();
+        let map = fit_map(&post, &post.theta_of(&nominal), &settings).unwrap();
+        let supplies = held_supplies(&post, &map.theta, settings.fd_step).unwrap();
+        assert_eq!(supplies.len(), 2);
+        let s = &supplies[0];
+        let n = data[0].len() as f64;
+        let white = 2e4 / n.sqrt();
+        assert!(
+            (s.sd_pa / white - 1.0).abs() < 0.3,
+            "sd {} Pa vs {white} Pa",
+            s.sd_pa
+        );
+        let mut shifted = data.clone();
+        shifted[0].ps_pa.iter_mut().for_each(|v| *v += s.sd_pa);
+        let moved_post = post.over(&shifted);
+        let moved = fit_map(&moved_post, &map.theta, &settings).unwrap();
+        let actual = DVector::from_iterator(
+            map.theta.len(),
+            moved.theta.iter().zip(&map.theta).map(|(a, b)| a - b),
+        );
+        let err = (&actual - &s.direction).norm();
+        assert!(
+            err < 0.1 * s.direction.norm(),
+            "moved {actual:.3e}, predicted {:.3e}",
+            s.direction
+        );
+        let cov = held_supply_covariance(&supplies, map.theta.len());
+        assert!(
+            (cov.trace()
+                - supplies
+                    .iter()
+                    .map(|s| s.direction.norm_squared())
+                    .sum::<f64>())
+            .abs()
+                < 1e-18
+        );
+
+        let mut unheld = data.clone();
+        for d in &mut unheld {
+            d.meta.remove("supply");
+        }
+        let post2 = post.over(&unheld);
+        assert!(
+            held_supplies(&post2, &map.theta, settings.fd_step)
+                .unwrap()
+                .is_empty()
+        );
+    }
+
+    /// The information-matrix equality: where the model is exact and the errors white (the
+    /// true parameters, a rig started at rest at a held supply that the replay is given
+    /// exactly), the score's covariance V equals the Hessian H, diagonal by diagonal within
+    /// the sampling error; model error that is constant over an experiment (a wrong mass)
+    /// makes V larger than H over long batches.
+    #[test]
+    fn the_score_covariance_equals_the_hessian_where_the_model_is_right() {
+        let (nominal, mut data, truth) = data(1.5, 11);
+        for d in &mut data {
+            let ps = truth.supply.ps_pa * d.meta["supply_fraction"].parse::<f64>().unwrap();
+            d.ps_pa.iter_mut().for_each(|v| *v = ps);
+        }
+        let post = Posterior::new(&nominal, &data, 10, &Serial).unwrap();
+        let t0 = post.theta_of(&truth);
+        let (h, v) = score_curvatures(&post, &t0, 1, 1e-5).unwrap();
+        let ratios: Vec<f64> = (0..h.nrows()).map(|j| v[(j, j)] / h[(j, j)]).collect();
+        let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+        assert!((mean - 1.0).abs() < 0.15, "V/H diagonals {ratios:.2?}");
+        assert!(
+            ratios.iter().all(|r| (0.5..2.0).contains(r)),
+            "{ratios:.2?}"
+        );
+
+        let mut wrong = truth.clone();
+        wrong.cylinder.mass_kg *= 1.001;
+        let tw = post.theta_of(&wrong);
+        let (hw, vw) = score_curvatures(&post, &tw, 500, 1e-5).unwrap();
+        let j = post
+            .keys()
+            .iter()
+            .position(|k| k == "cylinder.mass_kg")
+            .unwrap();
+        assert!(
+            vw[(j, j)] > 3.0 * hw[(j, j)],
+            "V {} vs H {}",
+            vw[(j, j)],
+            hw[(j, j)]
+        );
+    }
+}

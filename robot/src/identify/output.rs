@@ -84,10 +84,29 @@ pub struct Summary {
     pub best_log_post: f64,
     /// Prediction errors per experiment.
     pub predictions: Vec<PredictionLine>,
+    /// The held supplies whose uncertainty the intervals carry; `None` when it could not be
+    /// computed.
+    pub held_supplies: Option<Vec<SupplyLine>>,
 }
 
-/// The summary of `id`.
-pub fn summary(id: &Identification, run: RunInfo, predictions: Vec<PredictionLine>) -> Summary {
+/// One held supply: the replay's input and its standard error.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SupplyLine {
+    /// Experiment.
+    pub experiment: String,
+    /// Mean of the supply readings \[Pa\].
+    pub mean_pa: f64,
+    /// Its standard error \[Pa\].
+    pub sd_pa: f64,
+}
+
+/// The summary of `id`; `names` are the identification's experiments in the posterior's order.
+pub fn summary(
+    id: &Identification,
+    run: RunInfo,
+    predictions: Vec<PredictionLine>,
+    names: &[String],
+) -> Summary {
     Summary {
         run,
         converged: id.converged,
@@ -106,6 +125,18 @@ pub fn summary(id: &Identification, run: RunInfo, predictions: Vec<PredictionLin
         acceptance: id.acceptance,
         best_log_post: id.best_log_post,
         predictions,
+        held_supplies: id.held_supplies.as_ref().map(|v| {
+            v.iter()
+                .map(|h| SupplyLine {
+                    experiment: names
+                        .get(h.experiment)
+                        .cloned()
+                        .unwrap_or_else(|| h.experiment.to_string()),
+                    mean_pa: h.mean_pa,
+                    sd_pa: h.sd_pa,
+                })
+                .collect()
+        }),
     }
 }
 
@@ -144,6 +175,30 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             s.residual_tau[c],
             1.0 / s.residual_tau[c]
         );
+    }
+    match &s.held_supplies {
+        Some(v) if !v.is_empty() => {
+            let _ = writeln!(
+                o,
+                "- held supplies (replayed at the mean of their readings; the intervals carry \
+                 its standard error):"
+            );
+            for h in v {
+                let _ = writeln!(
+                    o,
+                    "  - {}: {:.4e} Pa ± {:.0} Pa",
+                    h.experiment, h.mean_pa, h.sd_pa
+                );
+            }
+        }
+        Some(_) => {}
+        None => {
+            let _ = writeln!(
+                o,
+                "- held supplies: their uncertainty could not be carried (singular Hessian at \
+                 the MAP); the intervals are the chains' alone"
+            );
+        }
     }
     let verdict = if s.converged {
         "converged: every R-hat ≤ 1.01 and every bulk and tail ESS ≥ 400".to_owned()

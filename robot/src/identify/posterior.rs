@@ -186,6 +186,28 @@ impl<'a> Posterior<'a> {
         })
     }
 
+    /// The same posterior (keys, box, weights, priors, ties) over other experiments of the
+    /// same lengths, such as the data with one input perturbed.
+    pub fn over<'b>(&self, data: &'b [ExperimentData]) -> Posterior<'b>
+    where
+        'a: 'b,
+    {
+        let n = data.iter().map(ExperimentData::len).sum::<usize>() as f64;
+        Posterior {
+            keys: self.keys.clone(),
+            ln_lo: self.ln_lo.clone(),
+            ln_hi: self.ln_hi.clone(),
+            base: self.base.clone(),
+            data,
+            substeps: self.substeps,
+            weights: self.weights,
+            samples: [n; N_CHANNELS],
+            runner: self.runner,
+            gaussian: self.gaussian.clone(),
+            tied: self.tied.clone(),
+        }
+    }
+
     /// Number of identified parameters.
     pub fn dim(&self) -> usize {
         self.keys.len()

@@ -35,37 +35,25 @@ pub struct Prediction {
 /// rest (a mean would lag them). The bristle deflection, which no sensor sees, is the one that
 /// holds the piston still: at rest the friction σ0·z carries the net pressure force, so
 /// z = (p1·A1 − p2·A2)/σ0 under `model`'s parameters.
+///
+/// An experiment whose header says `start = rest` began standing at rest in the balance of
+/// its supply, as `teleop-robot experiment` starts its rigs: the replay starts from the
+/// model's [`HydraulicModel::rest_state_at_supply`] at the first position and the supply
+/// input's first value, so the first samples' sensor noise does not enter the start.
 pub fn initial_state(model: &HydraulicModel, d: &ExperimentData) -> HydraulicState {
     if let Some(s) = d.initial_state {
         return HydraulicState(s.into());
     }
-    let rest_s: f64 = d
-        .meta
-        .get("rest_s")
-        .and_then(|v| v.parse().ok())
-        .filter(|v: &f64| v.is_finite() && *v > 0.0)
-        .unwrap_or(0.0);
-    let n = ((rest_s / d.dt_s).floor() as usize).clamp(1, d.len().max(1));
-    // Least-squares line over the first n samples, evaluated at sample 0.
-    let mean = |v: &[f64]| -> f64 {
-        let k = n.min(v.len());
-        if k == 0 {
-            return 0.0;
-        }
-        if k < 3 {
-            return v[0];
-        }
-        let kf = k as f64;
-        let t_mean = (kf - 1.0) / 2.0;
-        let y_mean = v[..k].iter().sum::<f64>() / kf;
-        let (mut sty, mut stt) = (0.0, 0.0);
-        for (i, y) in v[..k].iter().enumerate() {
-            let dt = i as f64 - t_mean;
-            sty += dt * (y - y_mean);
-            stt += dt * dt;
-        }
-        y_mean - (sty / stt) * t_mean
-    };
+    if starts_at_rest(d) {
+        let x0 = line_start(&d.x_m, rest_samples(d));
+        let ps0 = supply_input(d)
+            .first()
+            .copied()
+            .unwrap_or(model.params().supply.ps_pa);
+        return model.rest_state_at_supply(x0, ps0);
+    }
+    let n = rest_samples(d);
+    let mean = |v: &[f64]| line_start(v, n);
     let (p1, p2) = (mean(&d.p1_pa), mean(&d.p2_pa));
     let c = &model.params().cylinder;
     let sigma0 = model.params().friction.sigma0_n_per_m;
@@ -77,6 +65,48 @@ pub fn initial_state(model: &HydraulicModel, d: &ExperimentData) -> HydraulicSta
     HydraulicState::new(mean(&d.us_v), 0.0, mean(&d.x_m), 0.0, p1, p2, z)
 }
 
+/// Whether `d`'s header says it started at rest in the balance of its supply (`start = rest`).
+pub fn starts_at_rest(d: &ExperimentData) -> bool {
+    d.meta.get("start").is_some_and(|v| v == "rest")
+}
+
+/// Whether `d`'s header says its supply was held at one setting throughout (`supply = held`).
+pub fn supply_held(d: &ExperimentData) -> bool {
+    d.meta.get("supply").is_some_and(|v| v == "held")
+}
+
+/// Samples of the opening rest (`rest_s` in the header), at least 1.
+fn rest_samples(d: &ExperimentData) -> usize {
+    let rest_s: f64 = d
+        .meta
+        .get("rest_s")
+        .and_then(|v| v.parse().ok())
+        .filter(|v: &f64| v.is_finite() && *v > 0.0)
+        .unwrap_or(0.0);
+    ((rest_s / d.dt_s).floor() as usize).clamp(1, d.len().max(1))
+}
+
+/// The least-squares line over the first `n` samples of `v`, evaluated at sample 0.
+fn line_start(v: &[f64], n: usize) -> f64 {
+    let k = n.min(v.len());
+    if k == 0 {
+        return 0.0;
+    }
+    if k < 3 {
+        return v[0];
+    }
+    let kf = k as f64;
+    let t_mean = (kf - 1.0) / 2.0;
+    let y_mean = v[..k].iter().sum::<f64>() / kf;
+    let (mut sty, mut stt) = (0.0, 0.0);
+    for (i, y) in v[..k].iter().enumerate() {
+        let dt = i as f64 - t_mean;
+        sty += dt * (y - y_mean);
+        stt += dt * dt;
+    }
+    y_mean - (sty / stt) * t_mean
+}
+
 /// Half-width of the centred moving average the supply pressure enters through \[samples\].
 pub const SUPPLY_SMOOTHING_HALF_WIDTH: usize = 50;
 
@@ -85,8 +115,17 @@ pub const SUPPLY_SMOOTHING_HALF_WIDTH: usize = 50;
 /// ends. The supply is a slow input measured with noise; fed raw, its noise would drive the
 /// valve flow and so enter the position as a random walk the model cannot explain (errors in
 /// the variables), biasing the flow coefficient and narrowing the intervals.
+///
+/// An experiment whose header says `supply = held` ran at one supply setting: its supply is
+/// one unknown constant, best estimated by the mean of all its readings, so the input is that
+/// mean throughout (the moving average would leave a tenth of the sensor's noise, correlated
+/// over 0.1 s, to drive the flows).
 pub fn supply_input(d: &ExperimentData) -> Vec<f64> {
     let n = d.ps_pa.len();
+    if supply_held(d) && n > 0 {
+        let mean = d.ps_pa.iter().sum::<f64>() / n as f64;
+        return vec![mean; n];
+    }
     let h = SUPPLY_SMOOTHING_HALF_WIDTH;
     let mut prefix = Vec::with_capacity(n + 1);
     prefix.push(0.0);
@@ -344,6 +383,62 @@ mod tests {
             assert!(scalar[..3].iter().all(Option::is_some));
         }
         assert_eq!(sums_of_squares(&model_for(&params[3], &d, 2), &d), None);
+    }
+
+    /// A held supply enters as the mean of its readings; otherwise as their centred moving
+    /// average.
+    #[test]
+    fn a_held_supply_is_its_mean() {
+        let mut d = ExperimentData {
+            ps_pa: vec![1.0, 2.0, 3.0, 6.0],
+            ..ExperimentData::default()
+        };
+        assert_eq!(supply_input(&d), vec![3.0; 4]);
+        d.meta.insert("supply".into(), "held".into());
+        assert_eq!(supply_input(&d), vec![3.0; 4]);
+        d.ps_pa = vec![0.0; 200];
+        d.ps_pa[100] = 101.0;
+        d.meta.remove("supply");
+        let avg = supply_input(&d);
+        assert_eq!(avg[100], 1.0);
+        assert_eq!(avg[0], 0.0);
+        d.meta.insert("supply".into(), "held".into());
+        assert!(
+            supply_input(&d)
+                .iter()
+                .all(|v| (*v - 101.0 / 200.0).abs() < 1e-12)
+        );
+    }
+
+    /// With perfect sensors, an experiment that starts at rest at a held supply replays
+    /// through the true model to rounding (the same integrator as the rig's); without those
+    /// two header lines the start is estimated from the first samples and the replay is
+    /// within a micrometre and a kilopascal.
+    #[test]
+    fn the_true_model_replays_an_ideal_rig_exactly_from_rest() {
+        let nominal = HydraulicParams::default();
+        let settings = ExperimentSettings::default();
+        let mut rig_cfg: RigConfig = teleop_common::config::parse_toml(
+            "[relative]\n\"valve.cs_m3_per_s_v_sqrt_pa\" = 0.2\n\"cylinder.mass_kg\" = 0.3\n",
+            "rig",
+        )
+        .unwrap();
+        rig_cfg.sensors = SensorParams::ideal();
+        let spec = &EXPERIMENTS[0];
+        let mut rig = experiment::emulated_rig(spec, &settings, &nominal, &rig_cfg, 1);
+        let truth = rig.model().params().clone();
+        let d = experiment::run(spec, &settings, &mut rig, nominal.supply.pt_pa, 1).unwrap();
+        assert!(starts_at_rest(&d) && supply_held(&d));
+        let exact = rms_errors(&model_for(&truth, &d, 10), &d);
+        assert!(exact[0] < 1e-12, "{exact:?}");
+        assert!(exact[1] < 1e-3 && exact[2] < 1e-3, "{exact:?}");
+        assert!(exact[3] < 1e-12, "{exact:?}");
+        let mut estimated = d.clone();
+        estimated.meta.remove("start");
+        estimated.meta.remove("supply");
+        let near = rms_errors(&model_for(&truth, &estimated, 10), &estimated);
+        assert!(near[0] < 1e-6 && near[0] > exact[0], "{near:?}");
+        assert!(near[1] < 1e3 && near[2] < 1e3, "{near:?}");
     }
 
     /// With perfect sensors the true model replays the rig to within a micrometre and a

@@ -8,7 +8,7 @@ use super::fit::{self, Fit, FitSettings};
 use super::mcmc::diagnostics::{self, ConvergenceDiagnostics};
 use super::mcmc::dram::{DramConfig, MultiDram};
 use super::mcmc::ensemble::{EnsembleConfig, EnsembleSampler};
-use super::mcmc::{self, Draws, McmcError, Progress};
+use super::mcmc::{self, Draws, LogDensity, McmcError, Progress};
 use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS};
 use crate::hydraulics::HydraulicParams;
@@ -139,8 +139,13 @@ pub struct Identification {
     pub best_log_post: f64,
     /// The identified plant: the start's parameters with the identified keys at `best_theta`.
     pub identified: HydraulicParams,
-    /// Draws after burn-in (θ).
+    /// The posterior's draws (θ): the chains' with the held supplies' uncertainty added.
     pub draws: Draws,
+    /// The sampler's own draws after burn-in (θ), on which convergence is judged.
+    pub chains: Draws,
+    /// The held supplies whose uncertainty `draws` carries; `None` when it could not be
+    /// computed (a singular Hessian at the MAP), and then `draws` are the chains'.
+    pub held_supplies: Option<Vec<fit::HeldSupply>>,
     /// Log posterior of every draw after burn-in.
     pub draw_log_post: Vec<Vec<f64>>,
     /// Draws per chain before burn-in was dropped.
@@ -206,6 +211,7 @@ pub fn identify(
     progress(Stage::Fit, &idle_progress(1, 2));
     let fit2 = fit::fit_map(post, &fit1.theta, &settings.fit).ok_or(RunError::StartDiverges)?;
     progress(Stage::Fit, &idle_progress(2, 2));
+    let held_supplies = fit::held_supplies(post, &fit2.theta, settings.fit.fd_step);
 
     let n_starts = match settings.sampler {
         SamplerKind::Dram => settings.chains.max(mcmc::dram::MIN_CHAINS),
@@ -216,22 +222,30 @@ pub fn identify(
     let burn = ((settings.iterations as f64) * settings.burn_in_fraction) as usize;
     let (draws, draw_log_post, acceptance, sampler_evaluations) = match settings.sampler {
         SamplerKind::Dram => {
+            // The adapted proposal's ridge ε·I must stay well below the posterior's narrowest
+            // direction, or every step is too long there: 10⁻⁴ of the Laplace covariance's
+            // smallest eigenvalue (1 kHz data can pin a direction of ln θ to an sd of 10⁻⁷,
+            // below the sd 10⁻⁶ of a fixed ε = 10⁻¹²).
+            let lambda_min = fit2
+                .covariance
+                .clone()
+                .symmetric_eigenvalues()
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+            let regularisation = if lambda_min.is_finite() && lambda_min > 0.0 {
+                1e-4 * lambda_min
+            } else {
+                1e-12
+            };
             let cfg = DramConfig {
-                regularisation: 1e-12,
+                regularisation,
                 delayed_rejection: settings.delayed_rejection,
                 progress_every: settings.progress_every.max(1),
                 ..DramConfig::default()
             };
-            let mut s = MultiDram::new(cfg, starts, fit2.covariance.clone(), settings.seed)?;
-            s.run(&*post, settings.iterations, Some(&mut cb))?;
-            let evals = s.stage1_accepted().len() * settings.iterations
-                + s.stage2_proposed().iter().sum::<usize>();
-            (
-                s.samples_after(burn),
-                s.log_densities_after(burn),
-                s.acceptance_rate(),
-                evals,
-            )
+            let cov = fit2.covariance.clone();
+            run_dram(&*post, cfg, starts, cov, settings, burn, &mut cb)?
         }
         SamplerKind::Ensemble => {
             let cfg = EnsembleConfig {
@@ -250,9 +264,17 @@ pub fn identify(
         }
     };
 
+    // The sampler's convergence is judged on its own chains; the posterior reported is
+    // theirs with the held supplies' uncertainty added (see `widen`).
     let conv = diagnostics::convergence(&draws)?;
-    let summaries = diagnostics::summarise(&draws)?;
     let taus = diagnostics::integrated_autocorr_times(&draws)?;
+    let chains = draws;
+    let draws = widen(
+        &chains,
+        held_supplies.as_deref().unwrap_or(&[]),
+        settings.seed,
+    )?;
+    let summaries = diagnostics::summarise(&draws)?;
     let correlation = diagnostics::correlation_matrix(&draws)?;
     let (lo, hi) = post.bounds();
 
@@ -262,7 +284,7 @@ pub fn identify(
     for (c, lps) in draw_log_post.iter().enumerate() {
         for (i, lp) in lps.iter().enumerate() {
             if *lp > best_log_post
-                && let Some(t) = draws.draw(c, i)
+                && let Some(t) = chains.draw(c, i)
             {
                 best_log_post = *lp;
                 best_theta = t.to_vec();
@@ -334,6 +356,8 @@ pub fn identify(
         best_log_post,
         identified,
         draws,
+        chains,
+        held_supplies,
         draw_log_post,
         iterations: settings.iterations,
         acceptance,
@@ -342,6 +366,65 @@ pub fn identify(
         not_converged,
         weak,
     })
+}
+
+/// The posterior with the held supplies marginalised to first order: each draw plus
+/// `Σ_e ξ_e·direction_e`, ξ_e standard normal (seeded by `seed`), which adds
+/// [`fit::held_supply_covariance`] to the chains' covariance. The identified parameters and
+/// the supplies are then sampled jointly in the linear approximation about the MAP, without
+/// three more dimensions in the chains.
+pub fn widen(chains: &Draws, supplies: &[fit::HeldSupply], seed: u64) -> Result<Draws, McmcError> {
+    if supplies.is_empty() {
+        return Ok(chains.clone());
+    }
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x05ee_d5a9_91e5_u64);
+    let nested: Vec<Vec<Vec<f64>>> = chains
+        .to_nested()
+        .into_iter()
+        .map(|chain| {
+            chain
+                .into_iter()
+                .map(|mut theta| {
+                    for s in supplies {
+                        let xi: f64 = StandardNormal.sample(&mut rng);
+                        for (t, g) in theta.iter_mut().zip(s.direction.iter()) {
+                            *t += xi * g;
+                        }
+                    }
+                    theta
+                })
+                .collect()
+        })
+        .collect();
+    Draws::from_chains(chains.dim(), &nested)
+}
+
+/// What a sampler run gives: the draws and their log densities after burn-in, the
+/// acceptance rate and the log-density evaluations spent.
+type SamplerRun = (Draws, Vec<Vec<f64>>, f64, usize);
+
+/// `settings.iterations` of DRAM on `target` from `starts`.
+fn run_dram<T: LogDensity + ?Sized>(
+    target: &T,
+    cfg: DramConfig,
+    starts: Vec<Vec<f64>>,
+    initial_cov: DMatrix<f64>,
+    settings: &IdentifySettings,
+    burn: usize,
+    cb: &mut dyn FnMut(&Progress),
+) -> Result<SamplerRun, McmcError> {
+    let mut s = MultiDram::new(cfg, starts, initial_cov, settings.seed)?;
+    s.run(target, settings.iterations, Some(cb))?;
+    let evals =
+        s.stage1_accepted().len() * settings.iterations + s.stage2_proposed().iter().sum::<usize>();
+    Ok((
+        s.samples_after(burn),
+        s.log_densities_after(burn),
+        s.acceptance_rate(),
+        evals,
+    ))
 }
 
 /// The stage an identification is in, for progress display.
@@ -395,4 +478,63 @@ fn starts_in_support(
         out.push(fit.theta.clone());
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DVector;
+
+    /// Widening adds the supplies' covariance to the chains': from chains at 0 and ±1
+    /// alternately in the first coordinate, two directions give the sample covariance
+    /// `C + Σ g gᵀ` within Monte Carlo error, and the same seed gives the same draws.
+    #[test]
+    fn widening_adds_the_supplies_covariance() {
+        let n = 20_000;
+        let chains: Vec<Vec<Vec<f64>>> = (0..4)
+            .map(|_| {
+                (0..n)
+                    .map(|i| vec![if i % 2 == 0 { 1.0 } else { -1.0 }, 0.0])
+                    .collect()
+            })
+            .collect();
+        let draws = Draws::from_chains(2, &chains).unwrap();
+        let supply = |g: [f64; 2]| fit::HeldSupply {
+            experiment: 0,
+            mean_pa: 1e7,
+            sd_pa: 300.0,
+            direction: DVector::from_column_slice(&g),
+        };
+        let supplies = [supply([0.5, 1.0]), supply([0.0, -0.5])];
+        let wide = widen(&draws, &supplies, 3).unwrap();
+        assert_eq!(
+            wide.to_nested(),
+            widen(&draws, &supplies, 3).unwrap().to_nested()
+        );
+        let m = wide.pooled_matrix();
+        let rows = m.nrows() as f64;
+        let mean = m.row_mean();
+        let mut cov = [[0.0; 2]; 2];
+        for r in m.row_iter() {
+            for a in 0..2 {
+                for b in 0..2 {
+                    cov[a][b] += (r[a] - mean[a]) * (r[b] - mean[b]) / rows;
+                }
+            }
+        }
+        // Chains' own: var 1 in x; added: [[0.25, 0.5], [0.5, 1.25]].
+        let want = [[1.25, 0.5], [0.5, 1.25]];
+        for a in 0..2 {
+            for b in 0..2 {
+                assert!(
+                    (cov[a][b] - want[a][b]).abs() < 0.03,
+                    "cov {cov:?}, want {want:?}"
+                );
+            }
+        }
+        assert_eq!(
+            widen(&draws, &[], 3).unwrap().to_nested(),
+            draws.to_nested()
+        );
+    }
 }

@@ -30,7 +30,7 @@ pub fn traces(id: &Identification, path: &Path) -> Result<(), ReportError> {
         let mut series = Vec::new();
         let map_ln = p.map.ln();
         for (c, tr) in id
-            .draws
+            .chains
             .parameter_traces(j)
             .unwrap_or_default()
             .iter()
