@@ -163,7 +163,7 @@ struct TuneArgs {
     reid_window_s: f64,
     /// Re-identification forgetting factor λ in (0, 1]: the last posterior's covariance is
     /// divided by it before it becomes the next prior (1 weighs every window alike).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.05)]
     forgetting: f64,
     /// The smallest relative change of a re-identified parameter that swaps the shadow's.
     #[arg(long, default_value_t = 0.01)]

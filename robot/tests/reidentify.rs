@@ -63,11 +63,10 @@ fn the_shadow_keeps_up_with_warming_oil_and_falls_behind_without() {
     let mut on_sorted: Vec<f64> = x_on.iter().map(|(_, v)| *v).collect();
     on_sorted.sort_by(f64::total_cmp);
     let median_on = on_sorted[on_sorted.len() / 2];
-    // The bar is 2× at every window; measured: median 1.9×, the worst window 3.6×
-    // (docs/MEASUREMENTS.md). The test guards the median at 2.5× and the worst at 5×.
+    // The bar: within 2× of the start in every window.
     assert!(
-        median_on < 2.5 * start && max_after(&x_on, 0.0) < 5.0 * start,
-        "with re-identification the error should stay near its start: {x_on:?}"
+        median_on < 2.0 * start && max_after(&x_on, 0.0) < 2.0 * start,
+        "with re-identification the error should stay within 2× of its start: {x_on:?}"
     );
     let swaps = on.model_updates.iter().filter(|(_, u)| u.swapped).count();
     assert!(swaps >= 5, "{swaps} swaps");

@@ -28,6 +28,10 @@
 //! - the new mode predicts the window better: its log likelihood on the window exceeds that of
 //!   the shadow's parameters.
 //!
+//! A swap sets the shadow to the new mode carried [`OnlineConfig::lead_s`] ahead at the
+//! posterior's rate of change, so that under a drift the shadow predicts the next window with
+//! the plant of that window rather than of the last.
+//!
 //! Pure like the rest of `identify`: no threads of its own, no clock (the caller passes the
 //! window's time).
 
@@ -61,6 +65,13 @@ pub struct OnlineConfig {
     /// thousand samples gives intervals narrower than the model's own error (0.1 % on the
     /// leakage scale), so a change below this counts as no move.
     pub min_change: f64,
+    /// How far ahead of the last window's mode the shadow's parameters are set when it
+    /// swaps, at the posterior's rate of change \[s\]. Under a drift the mode lags the plant
+    /// the shadow is about to predict: the mode describes the window just gone, the shadow
+    /// the next one. The mode's own prior is already carried forward at the rate, so it lags
+    /// by less than the window; the default, 0.75 s for 2 s windows, did best on linear and
+    /// exponential drifts alike (docs/MEASUREMENTS.md has the leads tried).
+    pub lead_s: f64,
     /// The groups re-identified: each moves by one scale, its first key the one θ holds and
     /// the others at their ratios to it (every key must be in the plant file's `[ranges]`).
     /// The keys in no group keep the shadow's values.
@@ -86,7 +97,7 @@ impl Default for OnlineConfig {
         Self {
             window_s: 2.0,
             segment_s: 1.0,
-            forgetting: 0.1,
+            forgetting: 0.05,
             substeps: 2,
             fit: FitSettings {
                 max_iterations: 40,
@@ -94,6 +105,7 @@ impl Default for OnlineConfig {
             },
             interval_z: 1.96,
             min_change: 0.01,
+            lead_s: 0.75,
             groups: &DRIFTING,
         }
     }
@@ -161,9 +173,9 @@ pub enum OnlineError {
     Diverged,
     /// The settings are out of range.
     #[error(
-        "forgetting must be in (0, 1], segment_s in (0, window_s] and min_change in [0, 1); \
-         got forgetting {forgetting}, window_s {window_s}, segment_s {segment_s}, min_change \
-         {min_change}"
+        "forgetting must be in (0, 1], segment_s in (0, window_s], min_change in [0, 1) and \
+         lead_s finite and at least 0; got forgetting {forgetting}, window_s {window_s}, \
+         segment_s {segment_s}, min_change {min_change}, lead_s {lead_s}"
     )]
     Config {
         /// λ given.
@@ -174,6 +186,8 @@ pub enum OnlineError {
         segment_s: f64,
         /// Smallest change acted on, given.
         min_change: f64,
+        /// Lead given \[s\].
+        lead_s: f64,
     },
 }
 
@@ -213,13 +227,16 @@ impl OnlineIdentifier {
             && config.window_s.is_finite()
             && config.segment_s > 0.0
             && config.segment_s <= config.window_s
-            && (0.0..1.0).contains(&config.min_change);
+            && (0.0..1.0).contains(&config.min_change)
+            && config.lead_s.is_finite()
+            && config.lead_s >= 0.0;
         if !valid {
             return Err(OnlineError::Config {
                 forgetting: config.forgetting,
                 window_s: config.window_s,
                 segment_s: config.segment_s,
                 min_change: config.min_change,
+                lead_s: config.lead_s,
             });
         }
         let mut base = start.clone();
@@ -348,12 +365,13 @@ impl OnlineIdentifier {
         // continues between windows), kept in the box.
         let dt_s = self.last_t_s.map_or(0.0, |t| (t_s - t).max(0.0));
         let (lo, hi) = post.bounds();
+        let (lo, hi) = (lo.to_vec(), hi.to_vec());
         let theta0: Vec<f64> = self
             .belief
             .theta
             .iter()
             .zip(&self.rate)
-            .zip(lo.iter().zip(hi))
+            .zip(lo.iter().zip(&hi))
             .map(|((t, r), (lo, hi))| (t + r * dt_s).clamp(*lo, *hi))
             .collect();
         // Channel weights from the residuals' autocorrelation at the current mode, as offline.
@@ -408,15 +426,22 @@ impl OnlineIdentifier {
                     })
             })
             .collect();
-        if swapped {
-            self.shadow_theta = new.theta.clone();
-            self.swaps += 1;
-        }
         if dt_s > 0.0 {
             for ((r, new_t), old_t) in self.rate.iter_mut().zip(&new.theta).zip(&self.belief.theta)
             {
                 *r = (new_t - old_t) / dt_s;
             }
+        }
+        if swapped {
+            // The mode carried `lead_s` ahead at the rate just measured, kept in the box.
+            self.shadow_theta = new
+                .theta
+                .iter()
+                .zip(&self.rate)
+                .zip(lo.iter().zip(&hi))
+                .map(|((t, r), (lo, hi))| (t + r * self.config.lead_s).clamp(*lo, *hi))
+                .collect();
+            self.swaps += 1;
         }
         for ((v, new_t), pred) in self.innovation_var.iter_mut().zip(&new.theta).zip(&theta0) {
             let e = new_t - pred;
@@ -464,6 +489,10 @@ mod tests {
             },
             OnlineConfig {
                 min_change: 1.0,
+                ..OnlineConfig::default()
+            },
+            OnlineConfig {
+                lead_s: -1.0,
                 ..OnlineConfig::default()
             },
             OnlineConfig {
