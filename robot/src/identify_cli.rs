@@ -126,9 +126,14 @@ pub struct IdentifyArgs {
     /// Ensemble walkers (even, at least twice the number of parameters); default 2·d + 2.
     #[arg(long)]
     walkers: Option<usize>,
-    /// Iterations per chain or walker, burn-in included.
+    /// Iterations per chain or walker of the first run, burn-in included.
     #[arg(long, default_value_t = 16_000)]
     iterations: usize,
+    /// While the chains have not converged (R-hat > 1.01 or ESS < 400), they run on in
+    /// blocks of half --iterations up to this many in all (burn-in the same fraction of the
+    /// total); default 4 × --iterations; --max-iterations equal to --iterations runs once.
+    #[arg(long)]
+    max_iterations: Option<usize>,
     /// Fraction of the iterations dropped as burn-in (the chains start near the MAP).
     #[arg(long, default_value_t = 0.25)]
     burn_in_fraction: f64,
@@ -247,6 +252,13 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     if a.iterations < 100 {
         bail!("--iterations must be at least 100, got {}", a.iterations);
     }
+    let max_iterations = a.max_iterations.unwrap_or(4 * a.iterations);
+    if max_iterations < a.iterations {
+        bail!(
+            "--max-iterations ({max_iterations}) must be at least --iterations ({})",
+            a.iterations
+        );
+    }
     if !(a.burn_in_fraction.is_finite() && (0.0..0.95).contains(&a.burn_in_fraction)) {
         bail!(
             "--burn-in-fraction must be in [0, 0.95), got {}",
@@ -289,6 +301,7 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         delayed_rejection: a.delayed_rejection,
         walkers: a.walkers,
         iterations: a.iterations,
+        max_iterations,
         burn_in_fraction: a.burn_in_fraction,
         seed: a.seed,
         ..IdentifySettings::default()
@@ -321,6 +334,11 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
             }
             Stage::Sample => {
                 bar.set_prefix("sampling");
+                // A run extended until convergence lengthens the bar by each block.
+                let end = p.iterations_overall + p.iterations_total - p.iterations_done;
+                if end as u64 > bar.length().unwrap_or(0) {
+                    bar.set_length(end as u64);
+                }
                 bar.set_position(p.iterations_overall as u64);
                 let rhat = p
                     .max_split_rhat
@@ -366,8 +384,8 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
             (SamplerKind::Ensemble, _) => a.sampler.clone(),
         },
         chains: id.draws.n_chains(),
-        iterations: a.iterations,
-        burn_in: (a.iterations as f64 * a.burn_in_fraction) as usize,
+        iterations: id.iterations,
+        burn_in: (id.iterations as f64 * a.burn_in_fraction) as usize,
         substeps: a.substeps,
         seed: a.seed,
         wall_s,
@@ -415,7 +433,11 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         if a.force {
             eprintln!("warning: {msg}; identified.toml written anyway (--force)");
         } else {
-            bail!("{msg}; no identified.toml written (run longer with --iterations, or --force)");
+            bail!(
+                "{msg}; no identified.toml written (after {} iterations; run longer with \
+                 --iterations or --max-iterations, or --force)",
+                id.iterations
+            );
         }
     }
     Ok(())

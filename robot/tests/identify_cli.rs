@@ -110,6 +110,20 @@ fn an_unconverged_run_says_which_parameters_and_writes_no_plant_file() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["converged"], false);
     assert_eq!(summary["run"]["held_out"].as_array().unwrap().len(), 1);
+    // Not converged after 100, the chains ran on in blocks of 100 up to the default 4×.
+    assert_eq!(summary["run"]["iterations"], 400, "{t}");
+    assert!(t.contains("after 400 iterations"), "{t}");
+
+    // A ceiling below the first run is refused before anything runs.
+    let mut bad = args.clone();
+    bad.extend(["--max-iterations", "50"]);
+    let o = run(&bad, None, Duration::from_secs(60));
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("--max-iterations (50) must be at least --iterations (100)"),
+        "{}",
+        text(&o)
+    );
 
     // --force writes it anyway, and the file is a plant file the other commands load.
     args.push("--force");

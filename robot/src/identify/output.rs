@@ -204,7 +204,7 @@ pub fn table(s: &Summary, id: &Identification) -> String {
         "converged: every R-hat ≤ 1.01 and every bulk and tail ESS ≥ 400".to_owned()
     } else {
         format!(
-            "NOT CONVERGED: {} (run longer: --iterations)",
+            "NOT CONVERGED: {} (run longer: --iterations, --max-iterations)",
             s.not_converged.join("; ")
         )
     };

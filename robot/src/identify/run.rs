@@ -38,8 +38,12 @@ pub struct IdentifySettings {
     pub delayed_rejection: bool,
     /// Ensemble walkers (even, at least twice the dimension); `None`: 2·d + 2.
     pub walkers: Option<usize>,
-    /// Iterations per chain or walker, burn-in included.
+    /// Iterations per chain or walker, burn-in included: the first run's length.
     pub iterations: usize,
+    /// While the chains have not converged, they run on in blocks of half `iterations` up to
+    /// this many in all (burn-in the same fraction of the total); at most `iterations`
+    /// means a single run.
+    pub max_iterations: usize,
     /// Fraction of the iterations dropped as burn-in.
     pub burn_in_fraction: f64,
     /// Seed of the starts and of the sampler.
@@ -68,6 +72,7 @@ impl Default for IdentifySettings {
             delayed_rejection: false,
             walkers: None,
             iterations: 16_000,
+            max_iterations: 64_000,
             burn_in_fraction: 0.25,
             seed: 1,
             start_spread: 2.0,
@@ -219,8 +224,8 @@ pub fn identify(
     };
     let starts = starts_in_support(post, &fit2, settings, n_starts)?;
     let mut cb = |p: &Progress| progress(Stage::Sample, p);
-    let burn = ((settings.iterations as f64) * settings.burn_in_fraction) as usize;
-    let (draws, draw_log_post, acceptance, sampler_evaluations) = match settings.sampler {
+    let (draws, draw_log_post, acceptance, sampler_evaluations, iterations) = match settings.sampler
+    {
         SamplerKind::Dram => {
             // The adapted proposal's ridge ε·I must stay well below the posterior's narrowest
             // direction, or every step is too long there: 10⁻⁴ of the Laplace covariance's
@@ -245,7 +250,7 @@ pub fn identify(
                 ..DramConfig::default()
             };
             let cov = fit2.covariance.clone();
-            run_dram(&*post, cfg, starts, cov, settings, burn, &mut cb)?
+            run_dram(&*post, cfg, starts, cov, settings, &mut cb)?
         }
         SamplerKind::Ensemble => {
             let cfg = EnsembleConfig {
@@ -254,12 +259,21 @@ pub fn identify(
             };
             let mut s = EnsembleSampler::new(cfg, starts, settings.seed)?;
             s.run(&*post, settings.iterations, Some(&mut cb))?;
-            let evals = s.n_walkers() * (settings.iterations + 1);
+            let mut done = settings.iterations;
+            while !chains_converged(&s.samples_after(burn_of(done, settings)), settings)
+                && let Some(block) = next_block(done, settings)
+            {
+                s.run(&*post, block, Some(&mut cb))?;
+                done += block;
+            }
+            let burn = burn_of(done, settings);
+            let evals = s.n_walkers() * (done + 1);
             (
                 s.samples_after(burn),
                 s.log_densities_after(burn),
                 s.mean_acceptance_fraction(),
                 evals,
+                done,
             )
         }
     };
@@ -359,7 +373,7 @@ pub fn identify(
         chains,
         held_supplies,
         draw_log_post,
-        iterations: settings.iterations,
+        iterations,
         acceptance,
         sampler_evaluations,
         converged: not_converged.is_empty(),
@@ -402,28 +416,55 @@ pub fn widen(chains: &Draws, supplies: &[fit::HeldSupply], seed: u64) -> Result<
 }
 
 /// What a sampler run gives: the draws and their log densities after burn-in, the
-/// acceptance rate and the log-density evaluations spent.
-type SamplerRun = (Draws, Vec<Vec<f64>>, f64, usize);
+/// acceptance rate, the log-density evaluations spent and the iterations run.
+type SamplerRun = (Draws, Vec<Vec<f64>>, f64, usize, usize);
 
-/// `settings.iterations` of DRAM on `target` from `starts`.
+/// Burn-in of a run of `done` iterations.
+fn burn_of(done: usize, settings: &IdentifySettings) -> usize {
+    ((done as f64) * settings.burn_in_fraction) as usize
+}
+
+/// The next block of iterations after `done`, or `None` at `max_iterations`.
+fn next_block(done: usize, settings: &IdentifySettings) -> Option<usize> {
+    let left = settings.max_iterations.saturating_sub(done);
+    (left > 0).then(|| left.min((settings.iterations / 2).max(100)))
+}
+
+/// Whether `draws` meet the convergence bar (every R-hat and ESS).
+fn chains_converged(draws: &Draws, settings: &IdentifySettings) -> bool {
+    diagnostics::convergence(draws).is_ok_and(|conv| {
+        conv.iter()
+            .all(|c| c.rhat <= settings.rhat_max && c.ess_bulk.min(c.ess_tail) >= settings.ess_min)
+    })
+}
+
+/// DRAM on `target` from `starts`: `settings.iterations`, then blocks until the chains
+/// converge or reach `settings.max_iterations`.
 fn run_dram<T: LogDensity + ?Sized>(
     target: &T,
     cfg: DramConfig,
     starts: Vec<Vec<f64>>,
     initial_cov: DMatrix<f64>,
     settings: &IdentifySettings,
-    burn: usize,
     cb: &mut dyn FnMut(&Progress),
 ) -> Result<SamplerRun, McmcError> {
     let mut s = MultiDram::new(cfg, starts, initial_cov, settings.seed)?;
-    s.run(target, settings.iterations, Some(cb))?;
-    let evals =
-        s.stage1_accepted().len() * settings.iterations + s.stage2_proposed().iter().sum::<usize>();
+    s.run(target, settings.iterations, Some(&mut *cb))?;
+    let mut done = settings.iterations;
+    while !chains_converged(&s.samples_after(burn_of(done, settings)), settings)
+        && let Some(block) = next_block(done, settings)
+    {
+        s.run(target, block, Some(&mut *cb))?;
+        done += block;
+    }
+    let burn = burn_of(done, settings);
+    let evals = s.stage1_accepted().len() * done + s.stage2_proposed().iter().sum::<usize>();
     Ok((
         s.samples_after(burn),
         s.log_densities_after(burn),
         s.acceptance_rate(),
         evals,
+        done,
     ))
 }
 
