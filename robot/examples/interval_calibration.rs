@@ -191,6 +191,32 @@ fn main() -> Result<(), Box<dyn Error>> {
             );
             covered += inside;
             converged += usize::from(id.converged);
+            // The recovery table, in % off nominal (ln ratio × 100 for the interval's ends).
+            println!(
+                "  | parameter | true | MAP | 95 % interval | R-hat | ESS (bulk, tail) | weak | holds |"
+            );
+            println!("  |---|---|---|---|---|---|---|---|");
+            for p in &id.params {
+                let nom = nominal.get(&p.key).unwrap_or(f64::NAN);
+                let pct = |v: f64| 100.0 * (v / nom - 1.0);
+                println!(
+                    "  | {} | {:+.4} % | {:+.4} % | [{:+.4}, {:+.4}] % | {:.4} | {:.0}, {:.0} | {} | {} |",
+                    p.key,
+                    pct(p.truth.unwrap_or(f64::NAN)),
+                    pct(p.map),
+                    pct(p.q025),
+                    pct(p.q975),
+                    p.rhat,
+                    p.ess_bulk,
+                    p.ess_tail,
+                    if p.weak { "weak" } else { "no" },
+                    if p.covers_truth() == Some(true) {
+                        "yes"
+                    } else {
+                        "NO"
+                    }
+                );
+            }
         }
     }
     print!(
