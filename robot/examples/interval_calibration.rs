@@ -7,8 +7,9 @@
 //! ([`fit::held_supplies`], what `identify` reports); and the sandwich `H⁻¹VH⁻¹`, V the
 //! score's long-run covariance over batches of 1, 100 and 1000 samples
 //! ([`fit::score_curvatures`]: model error correlated in time would show there). With
-//! `--mcmc N` it also runs `identify`'s chains for N iterations and counts the 95 % intervals
-//! that hold the truth.
+//! `--mcmc N` it also runs `identify`'s chains (N iterations, then on in blocks up to 4N
+//! until they converge, as `identify` does), counts the 95 % intervals that hold the truth and
+//! prints the recovery table.
 //!
 //! ```text
 //! cargo run --release -p teleop-robot --example interval_calibration -- [--mcmc N] SEED...
@@ -153,6 +154,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(iterations) = mcmc {
             let s = IdentifySettings {
                 iterations,
+                max_iterations: 4 * iterations,
                 seed: *seed,
                 ..IdentifySettings::default()
             };
@@ -183,15 +185,17 @@ fn main() -> Result<(), Box<dyn Error>> {
                 .map(|p| p.ess_bulk.min(p.ess_tail))
                 .fold(f64::INFINITY, f64::min);
             println!(
-                "  chains ({iterations} iterations): {inside}/{} intervals hold the truth, outside {outside:?}; \
+                "  chains ({} of at most {} iterations): {inside}/{} intervals hold the truth, outside {outside:?}; \
                  acceptance {:.3}, max R-hat {rhat:.4}, min ESS {ess:.0}, converged {}; {wall_s:.1} s",
+                id.iterations,
+                s.max_iterations,
                 id.params.len(),
                 id.acceptance,
                 id.converged
             );
             covered += inside;
             converged += usize::from(id.converged);
-            // The recovery table, in % off nominal (ln ratio × 100 for the interval's ends).
+            // The recovery table, each value in % off nominal.
             println!(
                 "  | parameter | true | MAP | 95 % interval | R-hat | ESS (bulk, tail) | weak | holds |"
             );
