@@ -130,8 +130,9 @@ pub struct IdentifyArgs {
     #[arg(long, default_value_t = 16_000)]
     iterations: usize,
     /// While the chains have not converged (R-hat > 1.01 or ESS < 400), they run on in
-    /// blocks of half --iterations up to this many in all (burn-in the same fraction of the
-    /// total); default 4 × --iterations; --max-iterations equal to --iterations runs once.
+    /// blocks of an eighth of --iterations (at least 100) up to this many in all (burn-in
+    /// the same fraction of the total); default 4 × --iterations; equal to --iterations, the
+    /// chains run once.
     #[arg(long)]
     max_iterations: Option<usize>,
     /// Fraction of the iterations dropped as burn-in (the chains start near the MAP).

@@ -40,9 +40,9 @@ pub struct IdentifySettings {
     pub walkers: Option<usize>,
     /// Iterations per chain or walker, burn-in included: the first run's length.
     pub iterations: usize,
-    /// While the chains have not converged, they run on in blocks of half `iterations` up to
-    /// this many in all (burn-in the same fraction of the total); at most `iterations`
-    /// means a single run.
+    /// While the chains have not converged, they run on in blocks of an eighth of
+    /// `iterations` (at least 100) up to this many in all (burn-in the same fraction of the
+    /// total); at most `iterations` means a single run.
     pub max_iterations: usize,
     /// Fraction of the iterations dropped as burn-in.
     pub burn_in_fraction: f64,
@@ -427,7 +427,7 @@ fn burn_of(done: usize, settings: &IdentifySettings) -> usize {
 /// The next block of iterations after `done`, or `None` at `max_iterations`.
 fn next_block(done: usize, settings: &IdentifySettings) -> Option<usize> {
     let left = settings.max_iterations.saturating_sub(done);
-    (left > 0).then(|| left.min((settings.iterations / 2).max(100)))
+    (left > 0).then(|| left.min((settings.iterations / 8).max(100)))
 }
 
 /// Whether `draws` meet the convergence bar (every R-hat and ESS).
