@@ -54,6 +54,8 @@ fn recover(seed: u64, sampler: SamplerKind, iterations: usize) {
     let s = IdentifySettings {
         sampler,
         iterations,
+        // One run: the suite affords 3000 iterations, not the run-on to convergence.
+        max_iterations: iterations,
         seed,
         ..IdentifySettings::default()
     };
