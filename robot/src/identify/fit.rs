@@ -306,6 +306,21 @@ fn invert_spd(h: &DMatrix<f64>, lo: &[f64], hi: &[f64]) -> (DMatrix<f64>, bool) 
     }
 }
 
+/// The residuals at θ scaled by the posterior's weights and profiled σ, the scale, and their
+/// Jacobian; `None` when a replay diverges.
+fn scaled_jacobian(
+    post: &Posterior<'_>,
+    theta: &[f64],
+    fd_step: f64,
+) -> Option<(Vec<f64>, [f64; N_CHANNELS], DMatrix<f64>)> {
+    let raw = residuals(post, theta, &[1.0; N_CHANNELS])?;
+    let scale = scales(&raw, &post.weights());
+    let mut r = raw;
+    rescale(&mut r, &scale);
+    let jac = jacobian(post, theta, &r, &scale, fd_step);
+    Some((r, scale, jac))
+}
+
 /// The two curvatures of the log posterior at θ that a misspecified model needs
 /// (Godambe's information): the Gauss–Newton Hessian `H = JᵀJ` of the scaled residuals, and
 /// the long-run covariance `V` of the score, the sum over the experiments (taken as
@@ -321,11 +336,7 @@ pub fn score_curvatures(
     fd_step: f64,
 ) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
     let d = theta.len();
-    let raw = residuals(post, theta, &[1.0; N_CHANNELS])?;
-    let scale = scales(&raw, &post.weights());
-    let mut r = raw;
-    rescale(&mut r, &scale);
-    let jac = jacobian(post, theta, &r, &scale, fd_step);
+    let (r, _, jac) = scaled_jacobian(post, theta, fd_step)?;
     let h = jac.transpose() * &jac;
     // Per sample t, the score g_t = Σ_c ρ_ct ∂ρ_ct/∂θ (its sign does not matter here).
     let mut v = DMatrix::<f64>::zeros(d, d);
@@ -385,11 +396,7 @@ pub fn held_supplies(post: &Posterior<'_>, theta: &[f64], fd_step: f64) -> Optio
     if !post.data().iter().any(replay::supply_held) {
         return Some(out);
     }
-    let raw = residuals(post, theta, &[1.0; N_CHANNELS])?;
-    let scale = scales(&raw, &post.weights());
-    let mut r = raw;
-    rescale(&mut r, &scale);
-    let jac = jacobian(post, theta, &r, &scale, fd_step);
+    let (r, scale, jac) = scaled_jacobian(post, theta, fd_step)?;
     let h_inv = (jac.transpose() * &jac).cholesky()?.inverse();
     for (e, exp) in post.data().iter().enumerate() {
         if !replay::supply_held(exp) || exp.ps_pa.len() < 2 {

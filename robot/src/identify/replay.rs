@@ -413,9 +413,10 @@ mod tests {
     /// With perfect sensors, an experiment that starts at rest at a held supply replays
     /// through the true model to rounding (the same integrator as the rig's); without those
     /// two header lines the start is estimated from the first samples and the replay is
-    /// within a micrometre and a kilopascal.
+    /// within a micrometre and a kilopascal; the nominal model is millimetres and megapascals
+    /// off.
     #[test]
-    fn the_true_model_replays_an_ideal_rig_exactly_from_rest() {
+    fn the_true_model_replays_an_ideal_rig_exactly_from_rest_and_the_nominal_does_not() {
         let nominal = HydraulicParams::default();
         let settings = ExperimentSettings::default();
         let mut rig_cfg: RigConfig = teleop_common::config::parse_toml(
@@ -439,31 +440,7 @@ mod tests {
         let near = rms_errors(&model_for(&truth, &estimated, 10), &estimated);
         assert!(near[0] < 1e-6 && near[0] > exact[0], "{near:?}");
         assert!(near[1] < 1e3 && near[2] < 1e3, "{near:?}");
-    }
-
-    /// With perfect sensors the true model replays the rig to within a micrometre and a
-    /// kilopascal (not exactly: the initial state is estimated from the opening rest, where
-    /// the pressures still creep, and the unmeasured velocity and spool rate are taken as 0);
-    /// the nominal model is millimetres and megapascals off.
-    #[test]
-    fn the_true_model_replays_an_ideal_rig_and_the_nominal_does_not() {
-        let nominal = HydraulicParams::default();
-        let settings = ExperimentSettings::default();
-        let mut rig_cfg: RigConfig = teleop_common::config::parse_toml(
-            "[relative]\n\"valve.cs_m3_per_s_v_sqrt_pa\" = 0.2\n\"cylinder.mass_kg\" = 0.3\n",
-            "rig",
-        )
-        .unwrap();
-        rig_cfg.sensors = SensorParams::ideal();
-        let spec = &EXPERIMENTS[0];
-        let mut rig = experiment::emulated_rig(spec, &settings, &nominal, &rig_cfg, 1);
-        let truth = rig.model().params().clone();
-        let d = experiment::run(spec, &settings, &mut rig, nominal.supply.pt_pa, 1).unwrap();
-        let exact = rms_errors(&model_for(&truth, &d, 10), &d);
         let off = rms_errors(&model_for(&nominal, &d, 10), &d);
-        assert!(exact[0] < 1e-6, "{exact:?}");
-        assert!(exact[1] < 1e3 && exact[2] < 1e3, "{exact:?}");
-        assert!(exact[3] < 1e-4, "{exact:?}");
         assert!(off[0] > 1e-3, "{off:?}");
         assert!(off[1] > 1e4, "{off:?}");
     }
