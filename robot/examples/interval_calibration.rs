@@ -7,8 +7,8 @@
 //! ([`fit::held_supplies`], what `identify` reports); and the sandwich `H⁻¹VH⁻¹`, V the
 //! score's long-run covariance over batches of 1, 100 and 1000 samples
 //! ([`fit::score_curvatures`]: model error correlated in time would show there). With
-//! `--mcmc N` it also runs `identify`'s chains (N iterations, then on in blocks up to 4N
-//! until they converge, as `identify` does), counts the 95 % intervals that hold the truth and
+//! `--mcmc N` it also runs `identify`'s chains (N iterations, then on in blocks up to 32N
+//! until they converge, as `identify` does; `identify`'s default N is 2000), counts the 95 % intervals that hold the truth and
 //! prints the recovery table.
 //!
 //! ```text
@@ -154,7 +154,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         if let Some(iterations) = mcmc {
             let s = IdentifySettings {
                 iterations,
-                max_iterations: 4 * iterations,
+                max_iterations: 32 * iterations,
                 seed: *seed,
                 ..IdentifySettings::default()
             };
@@ -186,11 +186,13 @@ fn main() -> Result<(), Box<dyn Error>> {
                 .fold(f64::INFINITY, f64::min);
             println!(
                 "  chains ({} of at most {} iterations): {inside}/{} intervals hold the truth, outside {outside:?}; \
-                 acceptance {:.3}, max R-hat {rhat:.4}, min ESS {ess:.0}, converged {}; {wall_s:.1} s",
+                 acceptance {:.3} (independence steps {}), max R-hat {rhat:.4}, min ESS {ess:.0}, converged {}; {wall_s:.1} s",
                 id.iterations,
                 s.max_iterations,
                 id.params.len(),
                 id.acceptance,
+                id.independence_acceptance
+                    .map_or("none".to_owned(), |a| format!("{a:.3}")),
                 id.converged
             );
             covered += inside;

@@ -123,16 +123,22 @@ pub struct IdentifyArgs {
     /// chains converge in fewer evaluations without it.
     #[arg(long)]
     delayed_rejection: bool,
+    /// DRAM: probability that a step is an independence step instead of the random walk,
+    /// from the Laplace approximation at the MAP (then from the chains' pooled mean and
+    /// covariance); 0 turns them off. Where the posterior is near Gaussian most are accepted
+    /// and the chains converge in a fraction of the iterations; their acceptance is reported.
+    #[arg(long, default_value_t = 0.5)]
+    independence_weight: f64,
     /// Ensemble walkers (even, at least twice the number of parameters); default 2·d + 2.
     #[arg(long)]
     walkers: Option<usize>,
     /// Iterations per chain or walker of the first run, burn-in included.
-    #[arg(long, default_value_t = 16_000)]
+    #[arg(long, default_value_t = 2_000)]
     iterations: usize,
     /// While the chains have not converged (R-hat > 1.01 or ESS < 400), they run on in
-    /// blocks of an eighth of --iterations (at least 100) up to this many in all (burn-in
-    /// the same fraction of the total); default 4 × --iterations; equal to --iterations, the
-    /// chains run once.
+    /// blocks (a quarter of the iterations so far, at least an eighth of --iterations and
+    /// 100) up to this many in all (burn-in the same fraction of the total); default 32 ×
+    /// --iterations; equal to --iterations, the chains run once.
     #[arg(long)]
     max_iterations: Option<usize>,
     /// Fraction of the iterations dropped as burn-in (the chains start near the MAP).
@@ -250,10 +256,16 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
             a.chains
         );
     }
+    if !(0.0..=1.0).contains(&a.independence_weight) {
+        bail!(
+            "--independence-weight must be in [0, 1], got {}",
+            a.independence_weight
+        );
+    }
     if a.iterations < 100 {
         bail!("--iterations must be at least 100, got {}", a.iterations);
     }
-    let max_iterations = a.max_iterations.unwrap_or(4 * a.iterations);
+    let max_iterations = a.max_iterations.unwrap_or(32 * a.iterations);
     if max_iterations < a.iterations {
         bail!(
             "--max-iterations ({max_iterations}) must be at least --iterations ({})",
@@ -300,6 +312,7 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         sampler,
         chains: a.chains,
         delayed_rejection: a.delayed_rejection,
+        independence_weight: a.independence_weight,
         walkers: a.walkers,
         iterations: a.iterations,
         max_iterations,
@@ -323,6 +336,8 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     );
     bar.set_prefix("MAP");
     let t0 = Instant::now();
+    // When sampling began: the MAP's share of the wall time.
+    let mut sampling_from: Option<Instant> = None;
     let id = run::identify(
         &mut post,
         &start,
@@ -334,6 +349,7 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
                 bar.set_message(format!("fit {}/{}", p.iterations_done, p.iterations_total));
             }
             Stage::Sample => {
+                sampling_from.get_or_insert_with(Instant::now);
                 bar.set_prefix("sampling");
                 // A run extended until convergence lengthens the bar by each block.
                 let end = p.iterations_overall + p.iterations_total - p.iterations_done;
@@ -350,6 +366,8 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     )?;
     bar.finish_and_clear();
     let wall_s = t0.elapsed().as_secs_f64();
+    let map_s = sampling_from.map_or(wall_s, |t| (t - t0).as_secs_f64());
+    tracing::info!(map_s, sampling_s = wall_s - map_s, "identification done");
 
     let mut files = Vec::new();
     let mut predictions = Vec::new();
@@ -377,12 +395,24 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
             .iter()
             .map(|d| d.path.display().to_string())
             .collect(),
-        sampler: match (sampler, a.delayed_rejection) {
-            (SamplerKind::Dram, true) => "dram (delayed rejection)".to_owned(),
-            (SamplerKind::Dram, false) => {
-                "dram (adaptive Metropolis, no delayed rejection)".to_owned()
+        sampler: match sampler {
+            SamplerKind::Dram => {
+                let walk = if a.delayed_rejection {
+                    "adaptive Metropolis with delayed rejection"
+                } else {
+                    "adaptive Metropolis, no delayed rejection"
+                };
+                if a.independence_weight > 0.0 {
+                    format!(
+                        "dram ({walk}; {:.0} % of the steps independence steps from the \
+                         Laplace approximation, adapted to the chains)",
+                        100.0 * a.independence_weight
+                    )
+                } else {
+                    format!("dram ({walk})")
+                }
             }
-            (SamplerKind::Ensemble, _) => a.sampler.clone(),
+            SamplerKind::Ensemble => a.sampler.clone(),
         },
         chains: id.draws.n_chains(),
         iterations: id.iterations,

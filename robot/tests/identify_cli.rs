@@ -1,5 +1,6 @@
 //! `experiment`, `identify` and `loglik` at the process level: the files they write, the
-//! data they refuse, and an unconverged run that writes no plant file.
+//! data they refuse, a run at the defaults that converges, and an unconverged run that writes
+//! no plant file.
 
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // tests fail loudly
 
@@ -73,6 +74,31 @@ fn experiments(dir: &Path) {
 }
 
 #[test]
+fn at_the_defaults_the_chains_converge_and_the_plant_file_is_written() {
+    let dir = scratch("defaults");
+    experiments(&dir);
+    let data: Vec<String> = ["steps", "multisine", "prbs", "chirp-holdout"]
+        .iter()
+        .map(|n| dir.join(format!("{n}.csv")).display().to_string())
+        .collect();
+    let out = dir.join("id");
+    let mut args = vec!["identify", "--out", out.to_str().unwrap(), "--data"];
+    args.extend(data.iter().map(String::as_str));
+    let o = run(&args, None, Duration::from_secs(600));
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(out.join("identified.toml").exists(), "{t}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["converged"], true, "{t}");
+    // Half the steps are independence steps from the Laplace approximation, and the
+    // posterior of 1 kHz data is close enough to it that most are accepted.
+    let a = summary["independence_acceptance"].as_f64().unwrap();
+    assert!(a > 0.5, "independence acceptance {a}: {t}");
+    assert!(t.contains("independence steps accepted"), "{t}");
+}
+
+#[test]
 fn an_unconverged_run_says_which_parameters_and_writes_no_plant_file() {
     let dir = scratch("unconverged");
     experiments(&dir);
@@ -87,6 +113,11 @@ fn an_unconverged_run_says_which_parameters_and_writes_no_plant_file() {
         out.to_str().unwrap(),
         "--iterations",
         "100",
+        // The random walk alone, which 400 iterations cannot bring to convergence.
+        "--independence-weight",
+        "0",
+        "--max-iterations",
+        "400",
     ];
     args.push("--data");
     args.extend(data.iter().map(String::as_str));
@@ -110,13 +141,15 @@ fn an_unconverged_run_says_which_parameters_and_writes_no_plant_file() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["converged"], false);
     assert_eq!(summary["run"]["held_out"].as_array().unwrap().len(), 1);
-    // Not converged after 100, the chains ran on in blocks of 100 up to the default 4×.
+    // Not converged after 100, the chains ran on in blocks of 100 up to --max-iterations.
     assert_eq!(summary["run"]["iterations"], 400, "{t}");
     assert!(t.contains("after 400 iterations"), "{t}");
 
     // A ceiling below the first run is refused before anything runs.
-    let mut bad = args.clone();
-    bad.extend(["--max-iterations", "50"]);
+    let bad: Vec<&str> = args
+        .iter()
+        .map(|a| if *a == "400" { "50" } else { a })
+        .collect();
     let o = run(&bad, None, Duration::from_secs(60));
     assert!(!o.status.success());
     assert!(

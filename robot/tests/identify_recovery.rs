@@ -2,9 +2,9 @@
 //! nominal, identified from the three experiments by DRAM. On the held-out experiment the
 //! identified model's open-loop RMS error must be at least 5× below the nominal model's in
 //! position and in both pressures. The 95 % intervals must hold the true value for at least
-//! 90 % of the parameters, the bar, here on chains of 3000 iterations (which the suite
-//! can afford; they have not reached R-hat ≤ 1.01). The bar over several rigs with converged
-//! chains is measured by `examples/interval_calibration` (docs/MEASUREMENTS.md).
+//! 90 % of the parameters, the bar, and the chains must converge (R-hat ≤ 1.01, ESS ≥
+//! 400) at `identify`'s defaults. The bar over several rigs is measured by
+//! `examples/interval_calibration` (docs/MEASUREMENTS.md).
 
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // tests fail loudly
 
@@ -30,7 +30,7 @@ fn seeded_rig(seed: u64, nominal: &HydraulicParams) -> RigConfig {
     rig
 }
 
-fn recover(seed: u64, sampler: SamplerKind, iterations: usize) {
+fn recover(seed: u64, sampler: SamplerKind) {
     let nominal = HydraulicParams::default();
     let rig = seeded_rig(seed, &nominal);
     let settings = ExperimentSettings::default();
@@ -53,15 +53,15 @@ fn recover(seed: u64, sampler: SamplerKind, iterations: usize) {
     let mut post = Posterior::new(&nominal, &data, 2, &runner).unwrap();
     let s = IdentifySettings {
         sampler,
-        iterations,
-        // One run: the suite affords 3000 iterations, not the run-on to convergence.
-        max_iterations: iterations,
         seed,
         ..IdentifySettings::default()
     };
     let id = run::identify(&mut post, &nominal, &truth, &s, &mut |_, _| {}).unwrap();
 
-    println!("rig seed {seed}, {sampler:?}, {iterations} iterations:");
+    println!(
+        "rig seed {seed}, {sampler:?}, {} iterations, acceptance {:.3} (independence steps {:?}):",
+        id.iterations, id.acceptance, id.independence_acceptance
+    );
     println!("  parameter | true | MAP | 2.5 % | 97.5 % | R-hat | ESS | weak | in");
     let mut covered = 0;
     for p in &id.params {
@@ -87,6 +87,7 @@ fn recover(seed: u64, sampler: SamplerKind, iterations: usize) {
     println!(
         "  {covered}/{n} covered; held-out RMS nominal {nominal_rms:?}, identified {ident_rms:?}"
     );
+    assert!(id.converged, "not converged: {:?}", id.not_converged);
     assert!(
         covered as f64 >= 0.9 * n as f64,
         "only {covered} of {n} true values inside their 95 % intervals"
@@ -104,5 +105,5 @@ fn recover(seed: u64, sampler: SamplerKind, iterations: usize) {
 
 #[test]
 fn dram_recovers_a_seeded_rig() {
-    recover(101, SamplerKind::Dram, 3000);
+    recover(101, SamplerKind::Dram);
 }

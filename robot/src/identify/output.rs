@@ -80,6 +80,9 @@ pub struct Summary {
     pub residual_tau: [f64; 4],
     /// Acceptance rate.
     pub acceptance: f64,
+    /// Acceptance of the independence steps from the Laplace approximation, when there were
+    /// any (near one: the posterior is near Gaussian).
+    pub independence_acceptance: Option<f64>,
     /// Log posterior at the identified point.
     pub best_log_post: f64,
     /// Prediction errors per experiment.
@@ -123,6 +126,7 @@ pub fn summary(
         sigma: id.sigma,
         residual_tau: id.residual_tau,
         acceptance: id.acceptance,
+        independence_acceptance: id.independence_acceptance,
         best_log_post: id.best_log_post,
         predictions,
         held_supplies: id.held_supplies.as_ref().map(|v| {
@@ -161,6 +165,18 @@ pub fn table(s: &Summary, id: &Identification) -> String {
         s.run.wall_s
     );
     let _ = writeln!(o, "- acceptance rate: {:.3}", s.acceptance);
+    if let Some(a) = s.independence_acceptance {
+        let _ = writeln!(
+            o,
+            "- independence steps accepted: {a:.3} ({})",
+            if a >= 0.5 {
+                "the posterior is close to its Laplace approximation"
+            } else {
+                "the posterior is far from its Laplace approximation: the random walk carries \
+                 the chains, and they need more iterations"
+            }
+        );
+    }
     let _ = writeln!(
         o,
         "- log posterior at the identified point: {:.1}",

@@ -61,21 +61,33 @@ pub fn band(
     let chains = id.draws.n_chains().max(1);
     let per_chain = id.draws.n_draws();
     let n = d.len();
-    let mut samples: Vec<[Vec<f64>; N_CHANNELS]> = Vec::with_capacity(n_draws);
-    for k in 0..n_draws {
+    let pick = |k: usize| {
         let c = k % chains;
         let i = if per_chain == 0 {
             0
         } else {
             (k / chains * per_chain * chains / n_draws.max(1)) % per_chain
         };
-        let Some(theta) = id.draws.draw(c, i) else {
-            continue;
-        };
+        id.draws.draw(c, i)
+    };
+    // The replays on the posterior's runner (in parallel where it is threaded), each one's
+    // channels end to end; the noise is then added in draw order, so the band does not
+    // depend on the threads.
+    let mut replays: Vec<Option<Vec<f64>>> = vec![None; n_draws];
+    post.runner().map_vec(&mut replays, &|k| {
+        let theta = pick(k)?;
         let p = replay::predict(&replay::model_for(&post.params(theta), d, substeps), d);
+        Some(
+            (0..N_CHANNELS)
+                .flat_map(|ch| channel(&p, ch).iter().copied())
+                .collect(),
+        )
+    });
+    let mut samples: Vec<[Vec<f64>; N_CHANNELS]> = Vec::with_capacity(n_draws);
+    for flat in replays.into_iter().flatten() {
         let mut noisy: [Vec<f64>; N_CHANNELS] = Default::default();
         for (ch, out) in noisy.iter_mut().enumerate() {
-            *out = channel(&p, ch)
+            *out = flat[ch * n..(ch + 1) * n]
                 .iter()
                 .map(|v| {
                     let e: f64 = rng.sample(StandardNormal);

@@ -6,8 +6,9 @@ use nalgebra::DMatrix;
 
 use super::fit::{self, Fit, FitSettings};
 use super::mcmc::diagnostics::{self, ConvergenceDiagnostics};
-use super::mcmc::dram::{DramConfig, MultiDram};
+use super::mcmc::dram::{DramConfig, IndependenceMix, MultiDram};
 use super::mcmc::ensemble::{EnsembleConfig, EnsembleSampler};
+use super::mcmc::independence::GaussianProposal;
 use super::mcmc::{self, Draws, LogDensity, McmcError, Progress};
 use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS};
@@ -36,13 +37,20 @@ pub struct IdentifySettings {
     /// adaptive Metropolis reaches the convergence bar in fewer evaluations (the figures are
     /// in docs/MEASUREMENTS.md).
     pub delayed_rejection: bool,
+    /// Probability that a DRAM step is an independence step instead of the random walk; 0
+    /// turns them off. Their proposal starts as the Laplace approximation N(MAP, Laplace
+    /// covariance) and follows the chains' pooled moments from the first adaptation on. The
+    /// 1 kHz data make the posterior close to Gaussian, so most such proposals are accepted
+    /// and each is a fresh point: the chains reach the convergence bar in a fraction of the
+    /// random walk's iterations (figures in docs/MEASUREMENTS.md).
+    pub independence_weight: f64,
     /// Ensemble walkers (even, at least twice the dimension); `None`: 2·d + 2.
     pub walkers: Option<usize>,
     /// Iterations per chain or walker, burn-in included: the first run's length.
     pub iterations: usize,
-    /// While the chains have not converged, they run on in blocks of an eighth of
-    /// `iterations` (at least 100) up to this many in all (burn-in the same fraction of the
-    /// total); at most `iterations` means a single run.
+    /// While the chains have not converged, they run on in blocks (a quarter of the
+    /// iterations so far, at least an eighth of `iterations` and 100) up to this many in all
+    /// (burn-in the same fraction of the total); at most `iterations` means a single run.
     pub max_iterations: usize,
     /// Fraction of the iterations dropped as burn-in.
     pub burn_in_fraction: f64,
@@ -70,8 +78,9 @@ impl Default for IdentifySettings {
             sampler: SamplerKind::Dram,
             chains: 4,
             delayed_rejection: false,
+            independence_weight: 0.5,
             walkers: None,
-            iterations: 16_000,
+            iterations: 2_000,
             max_iterations: 64_000,
             burn_in_fraction: 0.25,
             seed: 1,
@@ -157,6 +166,9 @@ pub struct Identification {
     pub iterations: usize,
     /// Acceptance rate (DRAM: either stage; ensemble: mean fraction).
     pub acceptance: f64,
+    /// The acceptance of DRAM's independence steps from the Laplace approximation, when it
+    /// took any: near one, the posterior is near Gaussian.
+    pub independence_acceptance: Option<f64>,
     /// Log-posterior evaluations by the sampler.
     pub sampler_evaluations: usize,
     /// Every R-hat ≤ max and ESS ≥ min.
@@ -224,8 +236,7 @@ pub fn identify(
     };
     let starts = starts_in_support(post, &fit2, settings, n_starts)?;
     let mut cb = |p: &Progress| progress(Stage::Sample, p);
-    let (draws, draw_log_post, acceptance, sampler_evaluations, iterations) = match settings.sampler
-    {
+    let run = match settings.sampler {
         SamplerKind::Dram => {
             // The adapted proposal's ridge ε·I must stay well below the posterior's narrowest
             // direction, or every step is too long there: 10⁻⁴ of the Laplace covariance's
@@ -243,10 +254,20 @@ pub fn identify(
             } else {
                 1e-12
             };
+            let independence = if settings.independence_weight > 0.0 {
+                Some(IndependenceMix {
+                    proposal: GaussianProposal::new(fit2.theta.clone(), &fit2.covariance)?,
+                    weight: settings.independence_weight,
+                    adapt: true,
+                })
+            } else {
+                None
+            };
             let cfg = DramConfig {
                 regularisation,
                 delayed_rejection: settings.delayed_rejection,
                 progress_every: settings.progress_every.max(1),
+                independence,
                 ..DramConfig::default()
             };
             let cov = fit2.covariance.clone();
@@ -267,17 +288,25 @@ pub fn identify(
                 done += block;
             }
             let burn = burn_of(done, settings);
-            let evals = s.n_walkers() * (done + 1);
-            (
-                s.samples_after(burn),
-                s.log_densities_after(burn),
-                s.mean_acceptance_fraction(),
-                evals,
-                done,
-            )
+            SamplerRun {
+                draws: s.samples_after(burn),
+                log_post: s.log_densities_after(burn),
+                acceptance: s.mean_acceptance_fraction(),
+                independence_acceptance: None,
+                evaluations: s.n_walkers() * (done + 1),
+                iterations: done,
+            }
         }
     };
 
+    let SamplerRun {
+        draws,
+        log_post: draw_log_post,
+        acceptance,
+        independence_acceptance,
+        evaluations: sampler_evaluations,
+        iterations,
+    } = run;
     // The sampler's convergence is judged on its own chains; the posterior reported is
     // theirs with the held supplies' uncertainty added (see `widen`).
     let conv = diagnostics::convergence(&draws)?;
@@ -375,6 +404,7 @@ pub fn identify(
         draw_log_post,
         iterations,
         acceptance,
+        independence_acceptance,
         sampler_evaluations,
         converged: not_converged.is_empty(),
         not_converged,
@@ -415,19 +445,33 @@ pub fn widen(chains: &Draws, supplies: &[fit::HeldSupply], seed: u64) -> Result<
     Draws::from_chains(chains.dim(), &nested)
 }
 
-/// What a sampler run gives: the draws and their log densities after burn-in, the
-/// acceptance rate, the log-density evaluations spent and the iterations run.
-type SamplerRun = (Draws, Vec<Vec<f64>>, f64, usize, usize);
+/// What a sampler run gives.
+struct SamplerRun {
+    /// The draws after burn-in.
+    draws: Draws,
+    /// Their log densities.
+    log_post: Vec<Vec<f64>>,
+    /// The acceptance rate.
+    acceptance: f64,
+    /// DRAM's independence steps' acceptance, when it took any.
+    independence_acceptance: Option<f64>,
+    /// Log-density evaluations spent.
+    evaluations: usize,
+    /// Iterations run per chain or walker.
+    iterations: usize,
+}
 
 /// Burn-in of a run of `done` iterations.
 fn burn_of(done: usize, settings: &IdentifySettings) -> usize {
     ((done as f64) * settings.burn_in_fraction) as usize
 }
 
-/// The next block of iterations after `done`, or `None` at `max_iterations`.
+/// The next block of iterations after `done`, or `None` at `max_iterations`: a quarter of
+/// `done` (so that a long run-on checks convergence a logarithmic number of times), at least
+/// an eighth of the first run and 100.
 fn next_block(done: usize, settings: &IdentifySettings) -> Option<usize> {
     let left = settings.max_iterations.saturating_sub(done);
-    (left > 0).then(|| left.min((settings.iterations / 8).max(100)))
+    (left > 0).then(|| left.min((done / 4).max(settings.iterations / 8).max(100)))
 }
 
 /// Whether `draws` meet the convergence bar (every R-hat and ESS).
@@ -459,13 +503,14 @@ fn run_dram<T: LogDensity + ?Sized>(
     }
     let burn = burn_of(done, settings);
     let evals = s.stage1_accepted().len() * done + s.stage2_proposed().iter().sum::<usize>();
-    Ok((
-        s.samples_after(burn),
-        s.log_densities_after(burn),
-        s.acceptance_rate(),
-        evals,
-        done,
-    ))
+    Ok(SamplerRun {
+        draws: s.samples_after(burn),
+        log_post: s.log_densities_after(burn),
+        acceptance: s.acceptance_rate(),
+        independence_acceptance: s.independence_acceptance(),
+        evaluations: evals,
+        iterations: done,
+    })
 }
 
 /// The stage an identification is in, for progress display.

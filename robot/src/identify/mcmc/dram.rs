@@ -29,12 +29,22 @@
 //!   symmetric in x and y₂; the q₁ ratio does not, and it is the `qfun` term
 //!   of mcmcstat's `alphafun`.
 //!
+//! - **Independence steps** (optional, [`DramConfig::independence`]). Each
+//!   chain's stage-1 proposal is, with probability `weight`, drawn from a fixed
+//!   q = N(μ, Σ) instead of the random walk, and accepted with
+//!   α = min(1, π(y) q(x) / (π(x) q(y))); a rejected independence proposal is
+//!   not followed by a second stage. With q the Laplace approximation of a
+//!   near-Gaussian posterior this draws nearly independent points (see
+//!   [`super::independence`]).
+//!
 //! Every iteration evaluates the stage-1 proposals of all chains in one
 //! [`LogDensity::log_density_batch`] call and the stage-2 proposals of the
 //! chains rejected at stage 1 in a second call. Chain `c` draws its random
 //! numbers from its own ChaCha8 stream `c` of the seed, in the fixed order
-//! stage-1 normals, stage-1 uniform, stage-2 normals, stage-2 uniform.
+//! (independence coin, when independence steps are on), stage-1 normals,
+//! stage-1 uniform, stage-2 normals, stage-2 uniform.
 
+use super::independence::GaussianProposal;
 use super::{
     Draws, LogDensity, McmcError, Progress, check_target_dim, cholesky_factor, correlated_step,
     diagnostics, evaluate_batch, evaluate_starts, fill_standard_normal, report_progress,
@@ -78,6 +88,24 @@ pub struct DramConfig {
     /// The progress callback runs every `progress_every` iterations and after
     /// the last one; at least one.
     pub progress_every: usize,
+    /// Independence steps mixed into the random walk; `None`: none.
+    pub independence: Option<IndependenceMix>,
+}
+
+/// Independence Metropolis–Hastings steps from a fixed proposal, taken instead of the
+/// random walk's stage 1 with probability `weight`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IndependenceMix {
+    /// The fixed proposal q.
+    pub proposal: GaussianProposal,
+    /// Probability in (0, 1] that a chain's step is an independence step.
+    pub weight: f64,
+    /// Whether the proposal follows the chains: at every refresh of the random walk's
+    /// proposal, q becomes N(pooled mean, pooled covariance) of the draws so far (an adaptive
+    /// independence sampler, Holden, Hauge & Holden 2009, Ann. Appl. Probab. 19:395–413;
+    /// Giordani & Kohn 2010, J. Comput. Graph. Statist. 19:243–259), which corrects a
+    /// starting q that is narrower or turned against the posterior.
+    pub adapt: bool,
 }
 
 impl Default for DramConfig {
@@ -89,6 +117,7 @@ impl Default for DramConfig {
             delayed_rejection: true,
             dr_scale: 1.0 / 25.0,
             progress_every: 500,
+            independence: None,
         }
     }
 }
@@ -115,6 +144,13 @@ impl DramConfig {
                 "progress_every must be at least one",
             ));
         }
+        if let Some(mix) = &self.independence
+            && !(mix.weight > 0.0 && mix.weight <= 1.0)
+        {
+            return Err(McmcError::InvalidArgument(
+                "the independence weight must be in (0, 1]",
+            ));
+        }
         Ok(())
     }
 }
@@ -136,6 +172,8 @@ pub struct MultiDram {
     rngs: Vec<ChaCha8Rng>,
     proposal_covariance: DMatrix<f64>,
     proposal_factor: DMatrix<f64>,
+    /// The independence steps' current proposal (the configured one, or its adaptation).
+    independence: Option<GaussianProposal>,
     moments: RunningMoments,
     draws: Draws,
     draw_log_densities: Vec<Vec<f64>>,
@@ -143,6 +181,8 @@ pub struct MultiDram {
     stage1_accepted: Vec<usize>,
     stage2_proposed: Vec<usize>,
     stage2_accepted: Vec<usize>,
+    independence_proposed: Vec<usize>,
+    independence_accepted: Vec<usize>,
     jittered_adaptations: usize,
     skipped_adaptations: usize,
     scratch: Scratch,
@@ -155,6 +195,9 @@ struct Scratch {
     stage1_proposals: Vec<Vec<f64>>,
     stage1_log_densities: Vec<f64>,
     stage1_accept: Vec<bool>,
+    /// Whether each chain's stage 1 is an independence step; ln q of its proposal.
+    stage1_independent: Vec<bool>,
+    stage1_log_q: Vec<f64>,
     stage2_normals: Vec<Vec<f64>>,
     stage2_proposals: Vec<Vec<f64>>,
     stage2_log_densities: Vec<f64>,
@@ -185,6 +228,15 @@ impl MultiDram {
             });
         }
         let dim = validate_starts(&starts)?;
+        if let Some(mix) = &config.independence
+            && mix.proposal.dim() != dim
+        {
+            return Err(McmcError::DimensionMismatch {
+                context: "independence proposal",
+                expected: dim,
+                found: mix.proposal.dim(),
+            });
+        }
         if initial_cov.nrows() != dim || initial_cov.ncols() != dim {
             return Err(McmcError::DimensionMismatch {
                 context: "initial covariance",
@@ -200,6 +252,7 @@ impl MultiDram {
             .map(|chain| seeded_rng(seed, chain as u64))
             .collect();
         let per_chain_vectors = vec![vec![0.0; dim]; n_chains];
+        let independence = config.independence.as_ref().map(|m| m.proposal.clone());
         Ok(Self {
             config,
             dim,
@@ -209,6 +262,7 @@ impl MultiDram {
             rngs,
             proposal_covariance,
             proposal_factor,
+            independence,
             moments: RunningMoments::new(dim),
             draws: Draws::empty(dim, n_chains),
             draw_log_densities: vec![Vec::new(); n_chains],
@@ -216,6 +270,8 @@ impl MultiDram {
             stage1_accepted: vec![0; n_chains],
             stage2_proposed: vec![0; n_chains],
             stage2_accepted: vec![0; n_chains],
+            independence_proposed: vec![0; n_chains],
+            independence_accepted: vec![0; n_chains],
             jittered_adaptations: 0,
             skipped_adaptations: 0,
             scratch: Scratch {
@@ -223,6 +279,8 @@ impl MultiDram {
                 stage1_proposals: per_chain_vectors.clone(),
                 stage1_log_densities: vec![f64::NEG_INFINITY; n_chains],
                 stage1_accept: vec![false; n_chains],
+                stage1_independent: vec![false; n_chains],
+                stage1_log_q: vec![0.0; n_chains],
                 stage2_normals: per_chain_vectors.clone(),
                 stage2_proposals: per_chain_vectors,
                 stage2_log_densities: vec![f64::NEG_INFINITY; n_chains],
@@ -274,15 +332,30 @@ impl MultiDram {
         log_densities: &mut [f64],
     ) -> Result<(), McmcError> {
         let scratch = &mut self.scratch;
+        let weight = self.config.independence.as_ref().map(|m| m.weight);
+        let mix = self.independence.as_ref();
         for (chain, rng) in self.rngs.iter_mut().enumerate() {
-            fill_standard_normal(rng, &mut scratch.stage1_normals[chain]);
-            correlated_step(
-                &mut scratch.stage1_proposals[chain],
-                &self.states[chain],
-                &self.proposal_factor,
-                &scratch.stage1_normals[chain],
-                1.0,
-            );
+            let independent = weight.is_some_and(|w| rng.random::<f64>() < w);
+            scratch.stage1_independent[chain] = independent;
+            match mix {
+                Some(q) if independent => {
+                    scratch.stage1_log_q[chain] = q.sample(
+                        rng,
+                        &mut scratch.stage1_normals[chain],
+                        &mut scratch.stage1_proposals[chain],
+                    );
+                }
+                _ => {
+                    fill_standard_normal(rng, &mut scratch.stage1_normals[chain]);
+                    correlated_step(
+                        &mut scratch.stage1_proposals[chain],
+                        &self.states[chain],
+                        &self.proposal_factor,
+                        &scratch.stage1_normals[chain],
+                        1.0,
+                    );
+                }
+            }
         }
         evaluate_batch(
             target,
@@ -293,10 +366,21 @@ impl MultiDram {
         let stage2_step = self.config.dr_scale.sqrt();
         scratch.stage2_chains.clear();
         for (chain, rng) in self.rngs.iter_mut().enumerate() {
-            let log_ratio = scratch.stage1_log_densities[chain] - log_densities[chain];
+            let independent = scratch.stage1_independent[chain];
+            let mut log_ratio = scratch.stage1_log_densities[chain] - log_densities[chain];
+            if let Some(q) = mix
+                && independent
+            {
+                // The proposal's density does not cancel: + ln q(x) − ln q(y).
+                log_ratio += q.log_density(&self.states[chain]) - scratch.stage1_log_q[chain];
+                self.independence_proposed[chain] += 1;
+            }
             let accept = rng.random::<f64>().ln() < log_ratio;
             scratch.stage1_accept[chain] = accept;
-            if !accept && self.config.delayed_rejection {
+            if accept && independent {
+                self.independence_accepted[chain] += 1;
+            }
+            if !accept && !independent && self.config.delayed_rejection {
                 let slot = scratch.stage2_chains.len();
                 fill_standard_normal(rng, &mut scratch.stage2_normals[chain]);
                 correlated_step(
@@ -373,6 +457,14 @@ impl MultiDram {
         let Some(covariance) = self.moments.covariance() else {
             return;
         };
+        // The pooled moments of every draw so far (the starts' over-dispersion included,
+        // which widens q a little: a narrower estimate from fewer draws accepted less).
+        if self.config.independence.as_ref().is_some_and(|m| m.adapt)
+            && let Ok(q) =
+                GaussianProposal::new(self.moments.mean.iter().copied().collect(), &covariance)
+        {
+            self.independence = Some(q);
+        }
         let mut proposal = covariance * self.scale_factor;
         for i in 0..self.dim {
             proposal[(i, i)] += self.scale_factor * self.config.regularisation;
@@ -461,6 +553,24 @@ impl MultiDram {
     /// Stage-2 acceptances per chain.
     pub fn stage2_accepted(&self) -> &[usize] {
         &self.stage2_accepted
+    }
+
+    /// Independence proposals per chain.
+    pub fn independence_proposed(&self) -> &[usize] {
+        &self.independence_proposed
+    }
+
+    /// Independence proposals accepted per chain.
+    pub fn independence_accepted(&self) -> &[usize] {
+        &self.independence_accepted
+    }
+
+    /// Fraction of the independence proposals accepted over all chains; `None` before the
+    /// first one (or without independence steps).
+    pub fn independence_acceptance(&self) -> Option<f64> {
+        let proposed: usize = self.independence_proposed.iter().sum();
+        (proposed > 0)
+            .then(|| self.independence_accepted.iter().sum::<usize>() as f64 / proposed as f64)
     }
 
     /// Fraction of chain-iterations that moved the chain at either stage;

@@ -5,7 +5,9 @@
 //! - [`map`]: a bounded Nelder–Mead search for the maximum a posteriori (MAP)
 //!   point and a finite-difference Laplace covariance at that point.
 //! - [`dram`]: delayed-rejection adaptive Metropolis with several chains
-//!   advanced in lockstep.
+//!   advanced in lockstep, optionally mixed with independence steps.
+//! - [`independence`]: the fixed Gaussian proposal of those independence steps
+//!   (the Laplace approximation at the MAP).
 //! - [`ensemble`]: the affine-invariant ensemble sampler with the stretch move.
 //! - [`diagnostics`]: rank-normalised split R-hat, effective sample sizes,
 //!   integrated autocorrelation times, posterior summaries and
@@ -22,6 +24,7 @@
 pub mod diagnostics;
 pub mod dram;
 pub mod ensemble;
+pub mod independence;
 pub mod map;
 
 #[cfg(test)]

@@ -9,8 +9,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use super::diagnostics::{self, sbc_rank, sbc_uniformity_test};
-use super::dram::{DramConfig, MultiDram};
+use super::dram::{DramConfig, IndependenceMix, MultiDram};
 use super::ensemble::{EnsembleConfig, EnsembleSampler};
+use super::independence::GaussianProposal;
 use super::map::{
     Bounds, CovarianceSource, HessianConfig, NelderMeadConfig, find_map, laplace_approximation,
 };
@@ -241,6 +242,119 @@ fn dram_relying_on_delayed_rejection_matches_the_posterior() {
 }
 
 #[test]
+fn independence_steps_from_the_exact_posterior_are_nearly_all_accepted_and_mix_fast() {
+    let problem = regression_problem();
+    let (mean, covariance) = problem.posterior();
+    let config = DramConfig {
+        independence: Some(IndependenceMix {
+            proposal: GaussianProposal::new(mean.as_slice().to_vec(), &covariance).unwrap(),
+            weight: 0.5,
+            adapt: false,
+        }),
+        ..DramConfig::default()
+    };
+    // A sixth of the random walk's iterations above.
+    let (sampler, draws) = dram_draws(&problem, config, 2_000, 400, 33);
+    let failures = posterior_disagreements(&draws, &mean, &covariance);
+    assert!(failures.is_empty(), "{failures:#?}");
+    // q = π: every independence proposal is accepted (α = 1 exactly, up to rounding).
+    let acceptance = sampler.independence_acceptance().unwrap();
+    assert!(acceptance > 0.999, "independence acceptance {acceptance}");
+    let proposed: usize = sampler.independence_proposed().iter().sum();
+    let attempts = sampler.iterations() * sampler.n_chains();
+    assert!(
+        proposed.abs_diff(attempts / 2) < attempts / 20,
+        "{proposed} of {attempts} steps were independence steps at weight 0.5"
+    );
+    for time in diagnostics::integrated_autocorr_times(&draws).unwrap() {
+        assert!(
+            time.tau < 5.0,
+            "τ = {} with half the steps independent",
+            time.tau
+        );
+    }
+}
+
+#[test]
+fn independence_steps_from_a_shifted_wide_proposal_still_sample_the_posterior() {
+    // Only independence steps, from a proposal whose mean is off by 0.87 posterior sd
+    // (Mahalanobis) and whose covariance is 2.25 times the posterior's: the draws follow π
+    // only through the q(x)/q(y) factor in α (without it they would follow q).
+    let problem = regression_problem();
+    let (mean, covariance) = problem.posterior();
+    let root = covariance.clone().cholesky().unwrap().l();
+    let shifted: Vec<f64> = (&mean + &root * DVector::from_vec(vec![0.5, -0.5, 0.5, 0.0]))
+        .iter()
+        .copied()
+        .collect();
+    let config = DramConfig {
+        independence: Some(IndependenceMix {
+            proposal: GaussianProposal::new(shifted, &(&covariance * 2.25)).unwrap(),
+            weight: 1.0,
+            adapt: false,
+        }),
+        ..DramConfig::default()
+    };
+    let (sampler, draws) = dram_draws(&problem, config, 6_000, 500, 35);
+    assert_eq!(sampler.stage2_proposed().iter().sum::<usize>(), 0);
+    let failures = posterior_disagreements(&draws, &mean, &covariance);
+    assert!(failures.is_empty(), "{failures:#?}");
+    let acceptance = sampler.independence_acceptance().unwrap();
+    assert!(acceptance > 0.1 && acceptance < 0.9, "{acceptance}");
+}
+
+#[test]
+fn an_adapting_independence_proposal_corrects_a_narrow_start() {
+    // q starts at a fifth of the posterior's sd in every direction: fixed, its steps are
+    // rarely accepted; adapting to the pooled draws, it approaches the posterior.
+    let problem = regression_problem();
+    let (mean, covariance) = problem.posterior();
+    let acceptance = |adapt: bool| {
+        let config = DramConfig {
+            independence: Some(IndependenceMix {
+                proposal: GaussianProposal::new(mean.as_slice().to_vec(), &(&covariance * 0.04))
+                    .unwrap(),
+                weight: 0.5,
+                adapt,
+            }),
+            ..DramConfig::default()
+        };
+        let (sampler, draws) = dram_draws(&problem, config, 6_000, 1_000, 37);
+        let failures = posterior_disagreements(&draws, &mean, &covariance);
+        assert!(failures.is_empty(), "adapt {adapt}: {failures:#?}");
+        sampler.independence_acceptance().unwrap()
+    };
+    let (fixed, adapted) = (acceptance(false), acceptance(true));
+    assert!(
+        adapted > 0.5 && adapted > 3.0 * fixed,
+        "fixed {fixed}, adapted {adapted}"
+    );
+}
+
+#[test]
+fn a_bad_independence_mix_is_refused() {
+    let q = GaussianProposal::new(vec![0.0; 3], &DMatrix::identity(3, 3)).unwrap();
+    let starts = vec![vec![0.0; 4]; 4];
+    for (proposal, weight) in [
+        (q.clone(), 0.5),
+        (
+            GaussianProposal::new(vec![0.0; 4], &DMatrix::identity(4, 4)).unwrap(),
+            1.5,
+        ),
+    ] {
+        let config = DramConfig {
+            independence: Some(IndependenceMix {
+                proposal,
+                weight,
+                adapt: false,
+            }),
+            ..DramConfig::default()
+        };
+        assert!(MultiDram::new(config, starts.clone(), DMatrix::identity(4, 4), 1).is_err());
+    }
+}
+
+#[test]
 fn ensemble_matches_the_analytic_linear_gaussian_posterior() {
     let problem = regression_problem();
     let (mean, covariance) = problem.posterior();
@@ -331,6 +445,15 @@ fn sbc_detects_an_overconfident_posterior() {
 
 #[test]
 fn sbc_of_dram_with_map_initialisation_is_uniform() {
+    dram_sbc(false);
+}
+
+#[test]
+fn sbc_of_dram_with_independence_steps_from_the_laplace_approximation_is_uniform() {
+    dram_sbc(true);
+}
+
+fn dram_sbc(independence: bool) {
     // θ ~ N(0, I₂), y = A θ + e with e ~ N(0, I₃): for each of 200 prior
     // draws, MAP + Laplace start four chains, 1500 iterations (500 burn-in).
     let design = DMatrix::from_row_slice(3, 2, &[1.0, 0.0, 1.0, 1.0, 1.0, 2.0]);
@@ -348,6 +471,14 @@ fn sbc_of_dram_with_map_initialisation_is_uniform() {
         );
         let config = DramConfig {
             adapt_start: 200,
+            independence: independence.then(|| {
+                let (mode, covariance) = map_and_laplace(&model, 2);
+                IndependenceMix {
+                    proposal: GaussianProposal::new(mode, &covariance).unwrap(),
+                    weight: 0.5,
+                    adapt: false,
+                }
+            }),
             ..DramConfig::default()
         };
         let (_, draws) = dram_draws(&model, config, 1_500, 500, replication);
