@@ -147,6 +147,19 @@ fn robot_stop_request(name: &str, sig: Signal) {
     let cancelled = sum.searches_cancelled.unwrap_or(0) >= 1;
     let left_behind = sum.searches.is_none();
     assert!(cancelled || left_behind, "{sum:?}");
+    // Every window that ended is judged or skipped with a reason.
+    let w = sum
+        .windows
+        .unwrap_or_else(|| panic!("no window counts: {sum:?}"));
+    assert_eq!(
+        w.finished,
+        w.judged + w.skipped_searching + w.skipped_blend + w.skipped_not_tracking,
+        "{w:?}"
+    );
+    assert!(
+        w.judged_moving <= w.moving && w.moving <= w.finished,
+        "{w:?}"
+    );
     assert!(sum.valve_centred);
     let teardown_ms = sum.teardown_ms;
     eprintln!(

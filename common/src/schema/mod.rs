@@ -28,7 +28,10 @@ pub use self::gains::{Gains, GainsParseError};
 pub use self::operator::{OperatorEvent, TraceRow};
 pub use self::robot::RobotEvent;
 pub use self::stop::{ShutdownFigures, ShutdownOutcome, StopFigures};
-pub use self::tuning::{JudgedWindow, LedgerEntry, ShadowWindow};
+pub use self::tuning::{
+    JudgedWindow, LedgerEntry, MOVING_SPAN_M, ShadowWindow, SkipReason, WindowCounts,
+    WindowSkipped, moving,
+};
 
 /// Version of the record layout of this module. 1: the records before this module (the same
 /// names; lateness was called jitter, read through aliases). 2: this module. 3: robot states

@@ -39,6 +39,8 @@ pub enum RobotEvent {
         /// Its ledger line.
         ledger: LedgerEntry,
     },
+    /// The tuner did not judge a window, and why.
+    WindowSkipped(super::WindowSkipped),
     /// An online re-identification update of the shadow (also on `/robot/model`).
     Model(crate::msg::ModelReport),
     /// The emulated rig's true parameters over the run (recorded once at the start, never
@@ -292,6 +294,9 @@ pub struct RobotSummary {
     /// Searches cancelled by the stop request (None: no tuner).
     #[serde(default)]
     pub searches_cancelled: Option<u64>,
+    /// The tuner's windows: judged, and skipped by reason (None: no tuner).
+    #[serde(default)]
+    pub windows: Option<super::WindowCounts>,
     /// Online re-identification of the shadow (None: off).
     #[serde(default)]
     pub reidentification: Option<ReidentFigures>,

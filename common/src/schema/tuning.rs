@@ -1,11 +1,144 @@
 //! What the tuner and the switch record: the switch's ledger (the `tuning` event, `tune
-//! --ledger`) and each judged window's trace (`/robot/shadow`).
+//! --ledger`), each judged window's trace (`/robot/shadow`), each window the tuner did not
+//! judge and why (the `window_skipped` event), and the count of both over a run.
 
 use serde::{Deserialize, Serialize};
 
 use super::Gains;
 use super::float::{nan_if_null, nan_if_null_vec};
 use crate::msg::SwitchOutcome;
+
+/// A real loop's window is "moving" when its reference spans more than this \[m\]
+/// (peak to peak): a window the operator held still says little about the gains.
+pub const MOVING_SPAN_M: f64 = 1e-3;
+
+/// Why the live tuner did not judge a finished window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SkipReason {
+    /// A search was running when the window ended (after each search the tuner judges the
+    /// newest window, and those that ended meanwhile are passed over).
+    Searching,
+    /// The gains changed inside it: a blend, a switch or a rollback being applied.
+    Blend,
+    /// The servo did not track throughout: a stop, a fault, no command authority.
+    NotTracking,
+}
+
+impl SkipReason {
+    /// Every reason, in a fixed order.
+    pub const ALL: [SkipReason; 3] = [Self::Searching, Self::Blend, Self::NotTracking];
+
+    /// A short name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Searching => "search running",
+            Self::Blend => "blend or switch in the window",
+            Self::NotTracking => "not tracking",
+        }
+    }
+}
+
+/// A window the live tuner did not judge.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowSkipped {
+    /// The window's number.
+    pub window: u64,
+    /// Its start \[s, robot clock\].
+    pub t0_s: f64,
+    /// Its end \[s\].
+    pub t_s: f64,
+    /// Whether its reference moved ([`MOVING_SPAN_M`]).
+    pub moving: bool,
+    /// Why it was not judged.
+    pub reason: SkipReason,
+}
+
+/// The live tuner's windows over a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WindowCounts {
+    /// Windows that ended.
+    pub finished: u64,
+    /// Of them, those whose reference moved.
+    pub moving: u64,
+    /// Windows judged (searched, then decided by the switch).
+    pub judged: u64,
+    /// Of them, those whose reference moved.
+    pub judged_moving: u64,
+    /// Skipped: a search was running.
+    pub skipped_searching: u64,
+    /// Skipped: the gains changed inside the window.
+    pub skipped_blend: u64,
+    /// Skipped: the servo did not track throughout.
+    pub skipped_not_tracking: u64,
+}
+
+impl WindowCounts {
+    /// Counts one skipped window.
+    pub fn skip(&mut self, w: &WindowSkipped) {
+        self.finished += 1;
+        self.moving += u64::from(w.moving);
+        match w.reason {
+            SkipReason::Searching => self.skipped_searching += 1,
+            SkipReason::Blend => self.skipped_blend += 1,
+            SkipReason::NotTracking => self.skipped_not_tracking += 1,
+        }
+    }
+
+    /// Counts one judged window.
+    pub fn judge(&mut self, moving: bool) {
+        self.finished += 1;
+        self.judged += 1;
+        self.moving += u64::from(moving);
+        self.judged_moving += u64::from(moving);
+    }
+
+    /// Skipped for `reason`.
+    pub fn skipped(&self, reason: SkipReason) -> u64 {
+        match reason {
+            SkipReason::Searching => self.skipped_searching,
+            SkipReason::Blend => self.skipped_blend,
+            SkipReason::NotTracking => self.skipped_not_tracking,
+        }
+    }
+
+    /// The share of the moving windows that were judged; `None` without a moving window.
+    pub fn judged_moving_frac(&self) -> Option<f64> {
+        (self.moving > 0).then(|| self.judged_moving as f64 / self.moving as f64)
+    }
+
+    /// One line: judged out of finished, and the skips by reason.
+    pub fn line(&self) -> String {
+        let mut s = format!("{} of {} windows judged", self.judged, self.finished);
+        if let Some(f) = self.judged_moving_frac() {
+            s += &format!(
+                " ({} of {} while moving, {:.0} %)",
+                self.judged_moving,
+                self.moving,
+                100.0 * f
+            );
+        }
+        let skips: Vec<String> = SkipReason::ALL
+            .iter()
+            .filter(|r| self.skipped(**r) > 0)
+            .map(|r| format!("{} {}", self.skipped(*r), r.name()))
+            .collect();
+        if !skips.is_empty() {
+            s += &format!("; skipped: {}", skips.join(", "));
+        }
+        s
+    }
+}
+
+/// True when `reference_m` spans more than [`MOVING_SPAN_M`].
+pub fn moving(reference_m: &[f64]) -> bool {
+    let (lo, hi) = reference_m
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(*v), hi.max(*v))
+        });
+    hi - lo > MOVING_SPAN_M
+}
 
 /// One line of the switch's ledger.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -97,4 +230,65 @@ pub struct JudgedWindow {
     pub decided_at_s: f64,
     /// The switch's target gains when it was judged (the gains the window ran with).
     pub gains: Gains,
+}
+
+#[cfg(test)]
+mod window_tests {
+    use super::*;
+
+    #[test]
+    fn counts_add_up_and_read_as_a_line() {
+        let mut c = WindowCounts::default();
+        c.judge(true);
+        c.judge(false);
+        for (i, reason) in [
+            SkipReason::Searching,
+            SkipReason::Searching,
+            SkipReason::Blend,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            c.skip(&WindowSkipped {
+                window: i as u64,
+                t0_s: 0.0,
+                t_s: 2.0,
+                moving: true,
+                reason,
+            });
+        }
+        assert_eq!(
+            (c.finished, c.moving, c.judged, c.judged_moving),
+            (5, 4, 2, 1)
+        );
+        assert_eq!(c.skipped(SkipReason::Searching), 2);
+        assert_eq!(c.judged_moving_frac(), Some(0.25));
+        assert_eq!(
+            c.line(),
+            "2 of 5 windows judged (1 of 4 while moving, 25 %); skipped: 2 search running, \
+             1 blend or switch in the window"
+        );
+        assert_eq!(WindowCounts::default().judged_moving_frac(), None);
+    }
+
+    #[test]
+    fn a_window_moves_when_its_reference_spans_a_millimetre() {
+        assert!(!moving(&[0.1, 0.1005, 0.1]));
+        assert!(moving(&[0.1, 0.1011]));
+        assert!(!moving(&[]));
+    }
+
+    #[test]
+    fn the_skip_event_reads_back() {
+        let w = WindowSkipped {
+            window: 3,
+            t0_s: 4.0,
+            t_s: 6.0,
+            moving: true,
+            reason: SkipReason::NotTracking,
+        };
+        let v = serde_json::to_value(w).unwrap();
+        assert_eq!(v["reason"], "not_tracking");
+        assert_eq!(serde_json::from_value::<WindowSkipped>(v).unwrap(), w);
+    }
 }

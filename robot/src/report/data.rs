@@ -114,6 +114,8 @@ pub struct ReportData {
     pub tuning: Vec<(f64, teleop_common::msg::TuningReport)>,
     /// Switch decisions (`t_s` on the report axis).
     pub decisions: Vec<LedgerEntry>,
+    /// Windows the tuner did not judge (`t0_s` and `t_s` on the report axis).
+    pub skipped: Vec<teleop_common::schema::WindowSkipped>,
     /// Online re-identification reports, at their
     /// [`teleop_common::msg::ModelReport::t_s`] on the report axis.
     pub models: Vec<(f64, teleop_common::msg::ModelReport)>,
@@ -174,6 +176,7 @@ struct RobotBuilder {
     models: Vec<teleop_common::msg::ModelReport>,
     rig_truth: Option<teleop_common::schema::robot::RigTruth>,
     decisions: Vec<LedgerEntry>,
+    skipped: Vec<teleop_common::schema::WindowSkipped>,
     safety: Vec<SafetyEvent>,
     stops: Vec<StopFigures>,
     events: Vec<(f64, String)>,
@@ -267,6 +270,15 @@ impl ReportData {
         self.models = b.models.into_iter().map(|m| (m.t_s + offset, m)).collect();
         self.rig_truth = b.rig_truth;
         self.decisions = shifted(b.decisions, offset, |x| &mut x.t_s);
+        self.skipped = b
+            .skipped
+            .into_iter()
+            .map(|mut w| {
+                w.t0_s += offset;
+                w.t_s += offset;
+                w
+            })
+            .collect();
         self.safety = shifted(b.safety, offset, |x| &mut x.t_s);
         self.stops = shifted(b.stops, offset, |x| &mut x.t_stop_s);
         self.events
@@ -450,6 +462,7 @@ fn robot_event(b: &mut RobotBuilder, log_s: f64, e: RobotEvent) {
         RobotEvent::Safety(x) => b.safety.push(x),
         RobotEvent::Stop { figures } => b.stops.push(figures),
         RobotEvent::Tuning { ledger } => b.decisions.push(ledger),
+        RobotEvent::WindowSkipped(w) => b.skipped.push(w),
         RobotEvent::Authority(a) => {
             let text = match (a.granted, a.refused) {
                 (Some(g), _) => format!("command authority granted to session {g}"),

@@ -114,6 +114,9 @@ pub fn summary(d: &ReportData) -> String {
         count(SwitchOutcome::Rejected),
         evals
     );
+    if let Some(c) = window_counts(d) {
+        let _ = writeln!(o, "  tuner windows: {}", c.line());
+    }
     let changes: Vec<&LedgerEntry> = d
         .decisions
         .iter()
@@ -238,4 +241,21 @@ pub fn summary(d: &ReportData) -> String {
         }
     }
     o
+}
+
+/// The tuner's windows in the recording: judged (one trace each, moving when its recorded
+/// reference spans [`teleop_common::schema::MOVING_SPAN_M`]) and skipped by reason; `None`
+/// when the recording has neither (no tuner).
+pub fn window_counts(d: &ReportData) -> Option<teleop_common::schema::WindowCounts> {
+    if d.windows.is_empty() && d.skipped.is_empty() {
+        return None;
+    }
+    let mut c = teleop_common::schema::WindowCounts::default();
+    for w in &d.windows {
+        c.judge(teleop_common::schema::moving(&w.ref_m));
+    }
+    for w in &d.skipped {
+        c.skip(w);
+    }
+    Some(c)
 }

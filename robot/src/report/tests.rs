@@ -259,6 +259,24 @@ fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> Path
         )
         .unwrap();
     }
+    // Two windows the tuner passed over.
+    for (w, moving, reason) in [
+        (4, true, teleop_common::schema::SkipReason::Searching),
+        (5, false, teleop_common::schema::SkipReason::Blend),
+    ] {
+        r.record(
+            topics::ROBOT_EVENTS,
+            8_500_000_000,
+            &RobotEvent::WindowSkipped(teleop_common::schema::WindowSkipped {
+                window: w,
+                t0_s: 6.0,
+                t_s: 8.0,
+                moving,
+                reason,
+            }),
+        )
+        .unwrap();
+    }
     r.record(
         topics::ROBOT_EVENTS,
         1_000_000,
@@ -418,6 +436,13 @@ fn both_recordings_give_every_plot_aligned_figures_and_the_switch_list() {
     let s = &r.summary;
     assert!(
         s.contains("4 windows judged: 1 switched, 0 rolled back, 3 kept"),
+        "{s}"
+    );
+    assert!(
+        s.contains(
+            "tuner windows: 4 of 6 windows judged (0 of 1 while moving, 0 %); skipped: \
+             1 search running, 1 blend or switch in the window"
+        ),
         "{s}"
     );
     assert!(

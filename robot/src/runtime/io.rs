@@ -23,7 +23,7 @@ use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
 use super::intake::{CommandIntake, IntakeEvent};
 use super::rt::{LoopCounters, StateSample, link_to_u8};
-use super::tuner::{TunerOutput, TunerStatus};
+use super::tuner::{TunerMessage, TunerOutput, TunerStatus};
 use crate::control::stop_report::StopObserver;
 
 /// The publishers of the robot station.
@@ -53,7 +53,7 @@ pub struct IoParts {
     /// The loop's samples.
     pub state_rx: rtrb::Consumer<StateSample>,
     /// Tuning reports.
-    pub tuning_rx: Option<mpsc::Receiver<TunerOutput>>,
+    pub tuning_rx: Option<mpsc::Receiver<TunerMessage>>,
     /// Re-identification reports (None: off).
     pub model_rx: Option<mpsc::Receiver<ModelReport>>,
     /// The shadow's model before any update (None: no tuner, so no shadow); the newest report
@@ -266,7 +266,15 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                 }
             }
             if let Some(rx) = p.tuning_rx.as_ref() {
-                while let Ok(TunerOutput { report: tr, entry, trace, judged }) = rx.try_recv() {
+                while let Ok(msg) = rx.try_recv() {
+                    let TunerOutput { report: tr, entry, trace, judged } = match msg {
+                        TunerMessage::Judged(out) => *out,
+                        TunerMessage::Skipped(w) => {
+                            tracing::debug!(window = w.window, reason = ?w.reason, "tuner skipped a window");
+                            emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::WindowSkipped(w));
+                            continue;
+                        }
+                    };
                     emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Tuning { ledger: entry });
                     tracing::info!(window = tr.window, outcome = ?tr.outcome, gains = ?tr.gains, real_ise = tr.real_ise_m2s, "tuner");
                     if let Some(r) = p.rec.as_ref() {

@@ -432,6 +432,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         decode_errors,
         searches,
         searches_cancelled: tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
+        windows: tuner_on.then(|| tuner_status.window_counts()),
         reidentification: online.map(|_| {
             reident_figures(
                 &reident_status,

@@ -2,16 +2,19 @@
 //! shadow simulator, lets the intelligent switch decide, and hands the switch's new state to
 //! the loop through a wait-free queue. It never touches the plant and never blocks the loop:
 //! while it searches, samples wait in the queue; windows that finished during a search are
-//! skipped but the newest (newest wins).
+//! skipped but the newest (newest wins). Every window it does not judge is reported with
+//! why ([`SkipReason`]) and counted ([`TunerStatus::windows`]).
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use teleop_common::msg::{SwitchOutcome, TuningReport};
-use teleop_common::schema::{JudgedWindow, ShadowWindow};
+use teleop_common::schema::{
+    JudgedWindow, ShadowWindow, SkipReason, WindowCounts, WindowSkipped, moving,
+};
 use teleop_common::shutdown::StopRequests;
 
 use super::pool::{DutyLimited, ThreadedRunner};
@@ -53,8 +56,8 @@ pub struct TunerParts {
     pub rx: rtrb::Consumer<TunerSample>,
     /// New switch states to the loop.
     pub switch_tx: rtrb::Producer<IntelligentSwitch>,
-    /// Reports, ledger entries and window traces to the publisher.
-    pub reports: mpsc::Sender<TunerOutput>,
+    /// Reports, ledger entries, window traces and skipped windows to the publisher.
+    pub reports: mpsc::Sender<TunerMessage>,
     /// The switch (the loop holds a copy).
     pub switch: IntelligentSwitch,
     /// The shadow simulator.
@@ -84,6 +87,35 @@ pub struct TunerStatus {
     pub searches: AtomicU64,
     /// Searches cancelled by a stop request.
     pub cancelled: AtomicU64,
+    /// The windows so far: judged, and skipped by reason.
+    pub windows: Mutex<WindowCounts>,
+}
+
+impl TunerStatus {
+    /// The windows so far.
+    pub fn window_counts(&self) -> WindowCounts {
+        // A panic while counting leaves the counts as they were: still the best figures.
+        match self.windows.lock() {
+            Ok(g) => *g,
+            Err(poisoned) => *poisoned.into_inner(),
+        }
+    }
+
+    fn count(&self, f: impl FnOnce(&mut WindowCounts)) {
+        match self.windows.lock() {
+            Ok(mut g) => f(&mut g),
+            Err(poisoned) => f(&mut poisoned.into_inner()),
+        }
+    }
+}
+
+/// What the tuner thread sends the publisher.
+#[derive(Debug, Clone)]
+pub enum TunerMessage {
+    /// A window judged.
+    Judged(Box<TunerOutput>),
+    /// A window not judged, and why.
+    Skipped(WindowSkipped),
 }
 
 /// Every how many ticks [`ShadowWindow`] keeps a sample (5: 200 Hz at a 1 kHz loop).
@@ -116,10 +148,23 @@ struct Recorder {
     index: u64,
 }
 
-/// A finished window: its data, real ISE, whether the servo tracked throughout, the gains if
-/// they were the same on every tick (None: a blend or a switch inside the window), and the
-/// measured positions.
-type Finished = (WindowData, f64, bool, Option<Gains>, Vec<f64>);
+/// A finished window of the real loop.
+struct Finished {
+    /// Its data.
+    window: WindowData,
+    /// The real loop's ISE over it \[m²·s\].
+    real_ise: f64,
+    /// The servo tracked throughout.
+    tracking: bool,
+    /// The gains, if they were the same on every tick (None: a blend or a switch inside).
+    gains: Option<Gains>,
+    /// The measured positions \[m\].
+    real_m: Vec<f64>,
+    /// The time of its last sample \[s\].
+    t_end_s: f64,
+    /// Its reference moved.
+    moving: bool,
+}
 
 /// Starts the tuner thread; it returns the number of searches it finished.
 pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
@@ -153,14 +198,24 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             let mut searches = 0u64;
             while !p.stop.load(Ordering::Acquire) {
                 take_swap(&mut p);
-                let (pending, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
-                if let Some((window, real_ise, tracking, gains, real_m)) = pending {
+                let (mut finished, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                // Only the newest window is worth a search; older ones ended while the
+                // tuner was busy.
+                let pending = finished.pop();
+                for f in &finished {
+                    skip(&p, f, SkipReason::Searching);
+                }
+                if let Some(f) = pending {
                     // Judge only windows the servo tracked throughout with the switch's current
                     // gains: a window with a blend (or a decision not yet applied) in it says
                     // nothing about either gain set.
-                    if tracking && gains == Some(p.switch.target()) {
+                    if !f.tracking {
+                        skip(&p, &f, SkipReason::NotTracking);
+                    } else if f.gains != Some(p.switch.target()) {
+                        skip(&p, &f, SkipReason::Blend);
+                    } else {
                         p.status.searching.store(true, Ordering::Release);
-                        let found = search(&p, &runner, &window);
+                        let found = search(&p, &runner, &f.window);
                         p.status.searching.store(false, Ordering::Release);
                         if found.cancelled {
                             // The station is ending: no decision on a cut search.
@@ -170,11 +225,15 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         // The search took wall time: the loop has moved on. Catch up with the
                         // samples that arrived meanwhile (they belong to the next window), so the
                         // blend starts now, not in the past.
-                        let (next, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
-                        decide(&mut p, &window, real_ise, &real_m, found, latest_t_s);
+                        let (during, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                        decide(&mut p, &f.window, f.real_ise, &f.real_m, found, latest_t_s);
+                        p.status.count(|c| c.judge(f.moving));
                         searches += 1;
                         p.status.searches.store(searches, Ordering::Release);
-                        let _ = next; // a window that finished during the search is stale: skip it
+                        // Windows that ended during the search are stale.
+                        for g in &during {
+                            skip(&p, g, SkipReason::Searching);
+                        }
                     }
                 }
                 if !got {
@@ -224,24 +283,37 @@ pub(super) fn lower_priority() {
     }
 }
 
-/// Takes every queued sample; returns the newest finished window (older ones are skipped)
-/// and whether any sample came.
+/// Takes every queued sample; returns the windows that finished, oldest first, and whether
+/// any sample came.
 fn drain(
     p: &mut TunerParts,
     rec: &mut Recorder,
     n: usize,
     latest_t_s: &mut f64,
-) -> (Option<Finished>, bool) {
-    let mut pending = None;
+) -> (Vec<Finished>, bool) {
+    let mut finished = Vec::new();
     let mut got = false;
     while let Ok(s) = p.rx.pop() {
         got = true;
         *latest_t_s = s.t_s;
         if let Some(done) = record(rec, &mut p.observer, &s, n, p.settings.dt_s) {
-            pending = Some(done);
+            finished.push(done);
         }
     }
-    (pending, got)
+    (finished, got)
+}
+
+/// Counts and reports a window not judged.
+fn skip(p: &TunerParts, f: &Finished, reason: SkipReason) {
+    let w = WindowSkipped {
+        window: f.window.index,
+        t0_s: f.window.t0_s,
+        t_s: f.t_end_s,
+        moving: f.moving,
+        reason,
+    };
+    p.status.count(|c| c.skip(&w));
+    let _ = p.reports.send(TunerMessage::Skipped(w));
 }
 
 /// Puts the newest parameters the identifier sent into the shadow and the state observer.
@@ -290,13 +362,15 @@ fn record(
         fext_n: std::mem::replace(&mut rec.fext, Vec::with_capacity(n)),
     };
     rec.index += 1;
-    let out = (
-        w,
-        rec.ise,
-        rec.all_tracking,
-        if rec.settled { rec.gains } else { None },
-        std::mem::replace(&mut rec.xs, Vec::with_capacity(n)),
-    );
+    let out = Finished {
+        moving: moving(&w.reference_m),
+        window: w,
+        real_ise: rec.ise,
+        tracking: rec.all_tracking,
+        gains: if rec.settled { rec.gains } else { None },
+        real_m: std::mem::replace(&mut rec.xs, Vec::with_capacity(n)),
+        t_end_s: s.t_s,
+    };
     rec.ise = 0.0;
     rec.all_tracking = true;
     Some(out)
@@ -385,10 +459,10 @@ fn decide(
         evaluations: f.evaluations as u64,
         rejected: f.counts.rejected(),
     };
-    let _ = p.reports.send(TunerOutput {
+    let _ = p.reports.send(TunerMessage::Judged(Box::new(TunerOutput {
         report: tr,
         entry,
         trace,
         judged,
-    });
+    })));
 }
