@@ -87,6 +87,13 @@ pub struct LiveTuner {
     pub window_s: f64,
     /// Most evaluations per search.
     pub budget: usize,
+    /// Each search's share of a window, in [0, 1): its budget is what the last searches'
+    /// evaluation rate (wall time, the rests of `busy_frac` included) fits into this fraction
+    /// of `window_s`, at most `budget`, so that the search ends before the next window does
+    /// and every window is judged. Each search starts from the current gains and the last
+    /// one's best. 0: every search has `budget`, and windows that end during one are
+    /// skipped.
+    pub pace: f64,
     /// Threads for the shadow's batches. Default 1: leave the other cores to the loop, the
     /// link and the recorder. Priorities do not protect them when every core is busy on a
     /// VM with a CPU quota: the host freezes the whole VM until the next quota period, which
@@ -142,6 +149,7 @@ impl Default for LiveTuner {
             algo: TunerAlgo::BfPso,
             window_s: 2.0,
             budget: 2000,
+            pace: 0.6,
             threads: 1,
             busy_frac: 0.5,
             seed: 1,
@@ -160,6 +168,12 @@ impl Validate for LiveTuner {
         in_range("window_s", self.window_s, 0.1, 600.0)?;
         if self.budget == 0 {
             return Err(Invalid::new("budget", "must be at least 1"));
+        }
+        if !(0.0..1.0).contains(&self.pace) {
+            return Err(Invalid::new(
+                "pace",
+                format!("must be in [0, 1), got {}", self.pace),
+            ));
         }
         if self.threads == 0 || self.threads > 64 {
             return Err(Invalid::new(

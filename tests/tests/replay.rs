@@ -86,6 +86,8 @@ fn a_recordings_windows_replayed_offline_give_the_live_tuners_candidates_and_dec
         budget_evals: BUDGET,
         seed: station.tuner.seed,
         record_rejections: false,
+        // Each window's own (its warm starts and budget) are in the recording.
+        warm_starts: Vec::new(),
     };
     let replayed = replay(
         &windows,

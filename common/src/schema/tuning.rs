@@ -230,6 +230,13 @@ pub struct JudgedWindow {
     pub decided_at_s: f64,
     /// The switch's target gains when it was judged (the gains the window ran with).
     pub gains: Gains,
+    /// The search's warm starts, the first members of its initial population (absent in
+    /// older recordings: none).
+    #[serde(default)]
+    pub warm_starts: Vec<Gains>,
+    /// The search's evaluation budget (absent in older recordings: the station's setting).
+    #[serde(default)]
+    pub budget_evals: Option<u64>,
 }
 
 #[cfg(test)]

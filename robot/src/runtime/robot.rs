@@ -263,6 +263,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
                 algo,
                 window_ticks: (cfg.tuner.window_s / (cfg.loop_.period_ms * 1e-3)).round() as usize,
                 budget_evals: cfg.tuner.budget,
+                pace: cfg.tuner.pace,
                 bounds: r.search.bounds,
                 threads: cfg.tuner.threads,
                 busy_frac: cfg.tuner.busy_frac,

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use teleop_common::msg::{SwitchOutcome, TuningReport};
 use teleop_common::schema::{
@@ -37,6 +37,9 @@ pub struct TunerSettings {
     pub window_ticks: usize,
     /// Most evaluations per search.
     pub budget_evals: usize,
+    /// Each search's share of a window, [0, 1) ([`Pacer`]); 0: every search has
+    /// `budget_evals`.
+    pub pace: f64,
     /// Gain bounds.
     pub bounds: GainBounds,
     /// Threads for the shadow's batches.
@@ -196,6 +199,9 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             );
             let mut latest_t_s = 0.0;
             let mut searches = 0u64;
+            let window_s = n as f64 * p.settings.dt_s;
+            let mut pacer = Pacer::new(p.settings.budget_evals, p.settings.pace, window_s);
+            let mut last_best: Option<Gains> = None;
             while !p.stop.load(Ordering::Acquire) {
                 take_swap(&mut p);
                 let (mut finished, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
@@ -215,8 +221,16 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         skip(&p, &f, SkipReason::Blend);
                     } else {
                         p.status.searching.store(true, Ordering::Release);
-                        let found = search(&p, &runner, &f.window);
+                        let current = p.switch.target();
+                        let warm: Vec<Gains> = std::iter::once(current)
+                            .chain(last_best.filter(|b| *b != current))
+                            .collect();
+                        let budget = pacer.budget();
+                        let started = Instant::now();
+                        let found = search(&p, &runner, &f.window, budget, warm.clone());
+                        pacer.observe(found.evaluations, started.elapsed().as_secs_f64());
                         p.status.searching.store(false, Ordering::Release);
+                        last_best = found.best.map(|b| b.gains()).or(last_best);
                         if found.cancelled {
                             // The station is ending: no decision on a cut search.
                             p.status.cancelled.fetch_add(1, Ordering::AcqRel);
@@ -226,7 +240,8 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         // samples that arrived meanwhile (they belong to the next window), so the
                         // blend starts now, not in the past.
                         let (during, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
-                        decide(&mut p, &f.window, f.real_ise, &f.real_m, found, latest_t_s);
+                        let how = SearchRun { warm, budget };
+                        decide(&mut p, &f, found, latest_t_s, how);
                         p.status.count(|c| c.judge(f.moving));
                         searches += 1;
                         p.status.searches.store(searches, Ordering::Release);
@@ -376,14 +391,68 @@ fn record(
     Some(out)
 }
 
+/// Sizes each search to the window: the budget that the evaluation rate of the searches so
+/// far (wall time, rests included) fits into `pace` of a window, between [`Pacer::MIN`] and
+/// the settings' budget; moved halfway towards that after each search, so one slow search
+/// (a busy machine) does not halve the next one. With `pace` 0 the budget is fixed.
+#[derive(Debug, Clone, PartialEq)]
+struct Pacer {
+    budget: usize,
+    max: usize,
+    target_s: f64,
+}
+
+impl Pacer {
+    /// The smallest paced budget: a BF-PSO colony's first batch and a few steps.
+    const MIN: usize = 40;
+    /// The first search's budget, before any rate is known.
+    const FIRST: usize = 150;
+
+    fn new(max: usize, pace: f64, window_s: f64) -> Self {
+        let paced = pace > 0.0;
+        Self {
+            budget: if paced { Self::FIRST.min(max) } else { max },
+            max,
+            target_s: if paced { pace * window_s } else { 0.0 },
+        }
+    }
+
+    fn budget(&self) -> usize {
+        self.budget
+    }
+
+    /// A search made `evaluations` in `wall_s`.
+    fn observe(&mut self, evaluations: usize, wall_s: f64) {
+        if self.target_s <= 0.0 || evaluations == 0 || !(wall_s > 0.0) {
+            return;
+        }
+        let fits = evaluations as f64 / wall_s * self.target_s;
+        let next = 0.5 * (self.budget as f64 + fits);
+        self.budget = (next as usize).clamp(Self::MIN.min(self.max), self.max);
+    }
+}
+
+/// How a window's search was set up: recorded with it, so that it can be replayed as it ran.
+struct SearchRun {
+    warm: Vec<Gains>,
+    budget: usize,
+}
+
 /// Judges one window with [`judge`] (the one search of the live and the offline tuner).
-fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowData) -> Judged {
+fn search(
+    p: &TunerParts,
+    runner: &DutyLimited<ThreadedRunner>,
+    window: &WindowData,
+    budget_evals: usize,
+    warm_starts: Vec<Gains>,
+) -> Judged {
     let settings = SearchSettings {
         algo: p.settings.algo.clone(),
         bounds: p.settings.bounds,
-        budget_evals: p.settings.budget_evals,
+        budget_evals,
         seed: p.settings.seed,
         record_rejections: false,
+        warm_starts,
     };
     let linear = p.switch.config().linear;
     let current = p.switch.target();
@@ -402,14 +471,8 @@ fn search(p: &TunerParts, runner: &DutyLimited<ThreadedRunner>, window: &WindowD
     judged
 }
 
-fn decide(
-    p: &mut TunerParts,
-    window: &WindowData,
-    real_ise: f64,
-    real_m: &[f64],
-    f: Judged,
-    now_t_s: f64,
-) {
+fn decide(p: &mut TunerParts, fin: &Finished, f: Judged, now_t_s: f64, how: SearchRun) {
+    let (window, real_ise, real_m) = (&fin.window, fin.real_ise, &fin.real_m);
     let decimate = |v: &[f64]| v.iter().step_by(TRACE_DECIMATION).copied().collect();
     let g = |g: Gains| [g.k1, g.k2, g.k3];
     let convergence = f
@@ -433,7 +496,9 @@ fn decide(
         real_ise_m2s: real_ise,
         convergence,
     };
-    let judged = window.to_record(real_ise, now_t_s, p.switch.target());
+    let mut judged = window.to_record(real_ise, now_t_s, p.switch.target());
+    judged.warm_starts = how.warm;
+    judged.budget_evals = Some(how.budget as u64);
     let report = f.report(window.index, now_t_s, real_ise);
     let entry = p.switch.decide(now_t_s, &report);
     if matches!(
@@ -465,4 +530,48 @@ fn decide(
         trace,
         judged,
     })));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pacer_fits_the_budget_into_its_share_of_the_window() {
+        // 2 s windows, 60 % of them: 1.2 s. At 250 evaluations/s that is 300.
+        let mut p = Pacer::new(2000, 0.6, 2.0);
+        assert_eq!(p.budget(), Pacer::FIRST);
+        p.observe(150, 0.6);
+        assert_eq!(p.budget(), (150 + 300) / 2);
+        for _ in 0..20 {
+            let b = p.budget();
+            p.observe(b, b as f64 / 250.0);
+        }
+        assert!((299..=300).contains(&p.budget()), "{}", p.budget());
+        // A stalled search (a busy machine) halves it at most, and never below MIN.
+        let b = p.budget();
+        p.observe(b, 60.0);
+        assert_eq!(p.budget(), (b + 6) / 2);
+        for _ in 0..10 {
+            p.observe(p.budget(), 60.0);
+        }
+        assert_eq!(p.budget(), Pacer::MIN);
+        // A fast machine is capped at the settings' budget.
+        for _ in 0..20 {
+            p.observe(p.budget(), 1e-3);
+        }
+        assert_eq!(p.budget(), 2000);
+        // Nothing measured, nothing learnt.
+        p.observe(0, 1.0);
+        p.observe(10, 0.0);
+        assert_eq!(p.budget(), 2000);
+    }
+
+    #[test]
+    fn without_pace_every_search_has_the_whole_budget() {
+        let mut p = Pacer::new(2000, 0.0, 2.0);
+        assert_eq!(p.budget(), 2000);
+        p.observe(2000, 20.0);
+        assert_eq!(p.budget(), 2000);
+    }
 }

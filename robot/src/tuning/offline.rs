@@ -195,6 +195,7 @@ pub fn run_with_hook(
         budget_evals: cfg.budget_evals,
         seed: cfg.seed,
         record_rejections: cfg.record_rejections,
+        warm_starts: Vec::new(),
     };
     let nominal =
         HydraulicModel::with_options(cfg.shadow_params().clone(), ModelOptions::default());
@@ -396,11 +397,17 @@ pub fn replay(
         .iter()
         .map(|w| {
             let window = WindowData::from_record(w, pid);
+            // The search as it ran live: its warm starts and its budget, where recorded.
+            let search = SearchSettings {
+                warm_starts: w.warm_starts.clone(),
+                budget_evals: w.budget_evals.map_or(search.budget_evals, |b| b as usize),
+                ..search.clone()
+            };
             let judged = judge(
                 &shadow,
                 &window,
                 runner,
-                search,
+                &search,
                 switch.linear,
                 sw.target(),
                 None,

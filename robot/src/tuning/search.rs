@@ -26,6 +26,10 @@ pub struct SearchSettings {
     pub seed: u64,
     /// Keep every rejected candidate (offline diagnostics).
     pub record_rejections: bool,
+    /// The first members of the search's initial population (the live tuner's: the current
+    /// gains and the last search's best), so that a short search goes on from where the last
+    /// one stopped; empty: all drawn.
+    pub warm_starts: Vec<Gains>,
 }
 
 /// The seed of window `window`'s search in a run seeded `seed`: one rule for the live tuner and
@@ -141,7 +145,12 @@ fn search(
         cost = cost.with_cancel(c);
     }
     let seed = window_seed(settings.seed, window.index);
-    let result = opt.run(&mut cost, &bounds, settings.budget_evals, seed)?;
+    let starts: Vec<Vec<f64>> = settings
+        .warm_starts
+        .iter()
+        .map(|g| g.to_array().to_vec())
+        .collect();
+    let result = opt.run_from(&mut cost, &bounds, settings.budget_evals, seed, &starts)?;
     let f = cost.into_filtration();
     judged.cancelled = result.stop_reason == StopReason::Cancelled;
     judged.best = f.best();

@@ -127,6 +127,8 @@ impl WindowData {
             real_ise_m2s,
             decided_at_s,
             gains,
+            warm_starts: Vec::new(),
+            budget_evals: None,
         }
     }
 

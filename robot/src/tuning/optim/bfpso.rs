@@ -219,16 +219,22 @@ impl Optimizer for BfPso {
         Algo::BfPso
     }
 
-    fn run(
+    fn run_from(
         &mut self,
         cost: &mut dyn Cost,
         bounds: &Bounds,
         budget_evals: usize,
         seed: u64,
+        starts: &[Vec<f64>],
     ) -> Result<OptimResult, OptimError> {
         self.params.validate()?;
-        run_search(cost, bounds, budget_evals, seed, |space, rng, ev| {
-            self.search(space, rng, ev)
-        })
+        run_search(
+            cost,
+            bounds,
+            budget_evals,
+            seed,
+            starts,
+            |space, rng, ev| self.search(space, rng, ev),
+        )
     }
 }

@@ -35,8 +35,8 @@ pub(super) fn init_colony(
 ) -> Result<Vec<Bacterium>, Halt> {
     let mut zs = Vec::with_capacity(s);
     let mut vs = Vec::with_capacity(s);
-    for _ in 0..s {
-        zs.push(space.random_point(rng));
+    for i in 0..s {
+        zs.push(space.initial_point(i, rng));
         vs.push(v_max.map_or_else(Vec::new, |vm| space.random_velocity(rng, vm)));
     }
     let costs = ev.eval_exact(&space.to_real_all(&zs))?;

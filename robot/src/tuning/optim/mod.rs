@@ -238,6 +238,21 @@ pub trait Optimizer: Send {
         bounds: &Bounds,
         budget_evals: usize,
         seed: u64,
+    ) -> Result<OptimResult, OptimError> {
+        self.run_from(cost, bounds, budget_evals, seed, &[])
+    }
+
+    /// [`Self::run`] with warm starts: the first members of the initial population are
+    /// `starts` (real coordinates, clamped into the bounds; those of another dimension are
+    /// ignored), the rest drawn as without them. A search that starts from the best points
+    /// of the last one goes on from where it stopped.
+    fn run_from(
+        &mut self,
+        cost: &mut dyn Cost,
+        bounds: &Bounds,
+        budget_evals: usize,
+        seed: u64,
+        starts: &[Vec<f64>],
     ) -> Result<OptimResult, OptimError>;
 }
 
@@ -347,10 +362,11 @@ fn run_search(
     bounds: &Bounds,
     budget_evals: usize,
     seed: u64,
+    starts: &[Vec<f64>],
     search: impl FnOnce(&Space, &mut ChaCha8Rng, &mut Evaluator<'_>) -> Result<(), Halt>,
 ) -> Result<OptimResult, OptimError> {
     check_run_inputs(&*cost, bounds, budget_evals)?;
-    let space = Space::new(bounds);
+    let space = Space::new(bounds).with_starts(starts);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut ev = Evaluator::new(cost, bounds, budget_evals);
     let stop = match search(&space, &mut rng, &mut ev) {

@@ -97,8 +97,8 @@ impl Pso {
     ) -> Result<(), Halt> {
         let p = &self.params;
         let mut swarm: Vec<Particle> = (0..p.n_particles)
-            .map(|_| {
-                let z = space.random_point(rng);
+            .map(|i| {
+                let z = space.initial_point(i, rng);
                 let v = space.random_velocity(rng, p.v_max_frac);
                 Particle {
                     pbest_z: z.clone(),
@@ -161,16 +161,22 @@ impl Optimizer for Pso {
         Algo::Pso
     }
 
-    fn run(
+    fn run_from(
         &mut self,
         cost: &mut dyn Cost,
         bounds: &Bounds,
         budget_evals: usize,
         seed: u64,
+        starts: &[Vec<f64>],
     ) -> Result<OptimResult, OptimError> {
         self.params.validate()?;
-        run_search(cost, bounds, budget_evals, seed, |space, rng, ev| {
-            self.search(space, rng, ev)
-        })
+        run_search(
+            cost,
+            bounds,
+            budget_evals,
+            seed,
+            starts,
+            |space, rng, ev| self.search(space, rng, ev),
+        )
     }
 }

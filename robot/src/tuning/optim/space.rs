@@ -18,6 +18,8 @@ const ZERO_VELOCITY_NORM: f64 = 1e-12;
 pub(super) struct Space {
     lo: Vec<f64>,
     hi: Vec<f64>,
+    /// Warm starts, normalised and clamped to the cube: the first members of a population.
+    starts: Vec<Vec<f64>>,
 }
 
 impl Space {
@@ -26,7 +28,32 @@ impl Space {
         Self {
             lo: bounds.lo.clone(),
             hi: bounds.hi.clone(),
+            starts: Vec::new(),
         }
+    }
+
+    /// The same space with warm starts (real coordinates, of the space's dimension; others
+    /// are ignored), clamped into the bounds.
+    pub(super) fn with_starts(mut self, starts: &[Vec<f64>]) -> Self {
+        self.starts = starts
+            .iter()
+            .filter(|x| x.len() == self.dim())
+            .map(|x| {
+                x.iter()
+                    .zip(self.lo.iter().zip(&self.hi))
+                    .map(|(&xi, (&lo, &hi))| clamp_real((xi - lo) / (hi - lo), 0.0, 1.0))
+                    .collect()
+            })
+            .collect();
+        self
+    }
+
+    /// Member `i` of an initial population: warm start `i` if there is one, else a point
+    /// drawn uniformly. The draw is made either way, so that the members after the warm
+    /// starts are those of a run without them.
+    pub(super) fn initial_point(&self, i: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
+        let drawn = self.random_point(rng);
+        self.starts.get(i).cloned().unwrap_or(drawn)
     }
 
     /// Number of dimensions.

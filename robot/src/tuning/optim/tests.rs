@@ -817,3 +817,33 @@ fn a_cancelled_cost_ends_every_algorithm_at_the_next_batch() {
         assert!(r.best_cost.is_infinite());
     }
 }
+
+// ---------------------------------------------------------------- warm starts
+
+#[test]
+fn a_warm_start_is_in_the_first_batch_and_the_search_goes_on_from_it() {
+    // Rosenbrock's minimum at (1, 1, 1) as a warm start: every algorithm's first batch holds
+    // it, so its best is exact from the start; a second, out-of-box start is clamped in.
+    for algo in Algo::ALL {
+        let mut opt = algo.build_default().expect("valid");
+        let starts = vec![vec![1.0, 1.0, 1.0], vec![9.0, -9.0, 0.0], vec![0.5]];
+        let r = opt
+            .run_from(
+                &mut FnCost::new(3, rosenbrock),
+                &rosenbrock_box(),
+                300,
+                5,
+                &starts,
+            )
+            .expect("run");
+        assert_eq!(r.best_cost, 0.0, "{algo:?}: {}", r.best_cost);
+        assert_eq!(r.best_x, vec![1.0, 1.0, 1.0], "{algo:?}");
+        // Without it, 300 evaluations do not find the minimum exactly.
+        let cold = algo
+            .build_default()
+            .expect("valid")
+            .run(&mut FnCost::new(3, rosenbrock), &rosenbrock_box(), 300, 5)
+            .expect("run");
+        assert!(cold.best_cost > 0.0, "{algo:?}");
+    }
+}
