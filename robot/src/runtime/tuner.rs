@@ -423,7 +423,7 @@ impl Pacer {
 
     /// A search made `evaluations` in `wall_s`.
     fn observe(&mut self, evaluations: usize, wall_s: f64) {
-        if self.target_s <= 0.0 || evaluations == 0 || !(wall_s > 0.0) {
+        if self.target_s <= 0.0 || evaluations == 0 || wall_s.is_nan() || wall_s <= 0.0 {
             return;
         }
         let fits = evaluations as f64 / wall_s * self.target_s;
