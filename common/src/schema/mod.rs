@@ -30,7 +30,7 @@ pub use self::robot::RobotEvent;
 pub use self::stop::{ShutdownFigures, ShutdownOutcome, StopFigures};
 pub use self::tuning::{
     JudgedWindow, LedgerEntry, MOVING_SPAN_M, ShadowWindow, SkipReason, WindowCounts,
-    WindowSkipped, moving,
+    WindowRestarted, WindowSkipped, moving,
 };
 
 /// Version of the record layout of this module. 1: the records before this module (the same

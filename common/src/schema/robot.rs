@@ -41,6 +41,8 @@ pub enum RobotEvent {
     },
     /// The tuner did not judge a window, and why.
     WindowSkipped(super::WindowSkipped),
+    /// The tuner dropped a partial window: the gains changed inside it.
+    WindowRestarted(super::WindowRestarted),
     /// An online re-identification update of the shadow (also on `/robot/model`).
     Model(crate::msg::ModelReport),
     /// The emulated rig's true parameters over the run (recorded once at the start, never

@@ -54,6 +54,18 @@ pub struct WindowSkipped {
     pub reason: SkipReason,
 }
 
+/// A partial window the live tuner dropped because the gains changed inside it (a blend);
+/// the window restarted on the first tick with the new gains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowRestarted {
+    /// The number the restarted window keeps.
+    pub window: u64,
+    /// The dropped part's start \[s, robot clock\].
+    pub t0_s: f64,
+    /// The tick the gains changed \[s\].
+    pub t_s: f64,
+}
+
 /// The live tuner's windows over a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct WindowCounts {
@@ -71,6 +83,10 @@ pub struct WindowCounts {
     pub skipped_blend: u64,
     /// Skipped: the servo did not track throughout.
     pub skipped_not_tracking: u64,
+    /// Partial windows dropped because the gains changed inside them (a blend): the window
+    /// restarts on the first tick with the new gains. Not in `finished`.
+    #[serde(default)]
+    pub restarted: u64,
 }
 
 impl WindowCounts {
@@ -125,6 +141,12 @@ impl WindowCounts {
             .collect();
         if !skips.is_empty() {
             s += &format!("; skipped: {}", skips.join(", "));
+        }
+        if self.restarted > 0 {
+            s += &format!(
+                "; {} partial windows restarted after a gain change",
+                self.restarted
+            );
         }
         s
     }

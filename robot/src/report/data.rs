@@ -116,6 +116,8 @@ pub struct ReportData {
     pub decisions: Vec<LedgerEntry>,
     /// Windows the tuner did not judge (`t0_s` and `t_s` on the report axis).
     pub skipped: Vec<teleop_common::schema::WindowSkipped>,
+    /// Partial windows the tuner dropped because the gains changed inside them.
+    pub restarted: u64,
     /// Online re-identification reports, at their
     /// [`teleop_common::msg::ModelReport::t_s`] on the report axis.
     pub models: Vec<(f64, teleop_common::msg::ModelReport)>,
@@ -177,6 +179,7 @@ struct RobotBuilder {
     rig_truth: Option<teleop_common::schema::robot::RigTruth>,
     decisions: Vec<LedgerEntry>,
     skipped: Vec<teleop_common::schema::WindowSkipped>,
+    restarted: u64,
     safety: Vec<SafetyEvent>,
     stops: Vec<StopFigures>,
     events: Vec<(f64, String)>,
@@ -270,6 +273,7 @@ impl ReportData {
         self.models = b.models.into_iter().map(|m| (m.t_s + offset, m)).collect();
         self.rig_truth = b.rig_truth;
         self.decisions = shifted(b.decisions, offset, |x| &mut x.t_s);
+        self.restarted = b.restarted;
         self.skipped = b
             .skipped
             .into_iter()
@@ -463,6 +467,7 @@ fn robot_event(b: &mut RobotBuilder, log_s: f64, e: RobotEvent) {
         RobotEvent::Stop { figures } => b.stops.push(figures),
         RobotEvent::Tuning { ledger } => b.decisions.push(ledger),
         RobotEvent::WindowSkipped(w) => b.skipped.push(w),
+        RobotEvent::WindowRestarted(_) => b.restarted += 1,
         RobotEvent::Authority(a) => {
             let text = match (a.granted, a.refused) {
                 (Some(g), _) => format!("command authority granted to session {g}"),

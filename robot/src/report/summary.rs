@@ -250,7 +250,10 @@ pub fn window_counts(d: &ReportData) -> Option<teleop_common::schema::WindowCoun
     if d.windows.is_empty() && d.skipped.is_empty() {
         return None;
     }
-    let mut c = teleop_common::schema::WindowCounts::default();
+    let mut c = teleop_common::schema::WindowCounts {
+        restarted: d.restarted,
+        ..Default::default()
+    };
     for w in &d.windows {
         c.judge(teleop_common::schema::moving(&w.ref_m));
     }

@@ -274,6 +274,11 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                             emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::WindowSkipped(w));
                             continue;
                         }
+                        TunerMessage::Restarted(w) => {
+                            tracing::debug!(window = w.window, "tuner window restarted after a gain change");
+                            emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::WindowRestarted(w));
+                            continue;
+                        }
                     };
                     emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::Tuning { ledger: entry });
                     tracing::info!(window = tr.window, outcome = ?tr.outcome, gains = ?tr.gains, real_ise = tr.real_ise_m2s, "tuner");

@@ -2,8 +2,9 @@
 //! shadow simulator, lets the intelligent switch decide, and hands the switch's new state to
 //! the loop through a wait-free queue. It never touches the plant and never blocks the loop:
 //! while it searches, samples wait in the queue; windows that finished during a search are
-//! skipped but the newest (newest wins). Every window it does not judge is reported with
-//! why ([`SkipReason`]) and counted ([`TunerStatus::windows`]).
+//! skipped but the newest (newest wins). A window restarts when the gains change inside it
+//! (a blend), so that the next one holds one gain set. Every window it does not judge is
+//! reported with why ([`SkipReason`]) and counted ([`TunerStatus::windows`]).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -13,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use teleop_common::msg::{SwitchOutcome, TuningReport};
 use teleop_common::schema::{
-    JudgedWindow, ShadowWindow, SkipReason, WindowCounts, WindowSkipped, moving,
+    JudgedWindow, ShadowWindow, SkipReason, WindowCounts, WindowRestarted, WindowSkipped, moving,
 };
 use teleop_common::shutdown::StopRequests;
 
@@ -119,6 +120,8 @@ pub enum TunerMessage {
     Judged(Box<TunerOutput>),
     /// A window not judged, and why.
     Skipped(WindowSkipped),
+    /// A partial window dropped: the gains changed inside it.
+    Restarted(WindowRestarted),
 }
 
 /// Every how many ticks [`ShadowWindow`] keeps a sample (5: 200 Hz at a 1 kHz loop).
@@ -149,6 +152,10 @@ struct Recorder {
     gains: Option<Gains>,
     settled: bool,
     index: u64,
+    /// Partial windows dropped because the gains changed inside them.
+    restarts: u64,
+    /// Those not yet reported.
+    dropped: Vec<WindowRestarted>,
 }
 
 /// A finished window of the real loop.
@@ -192,6 +199,8 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                 gains: None,
                 settled: true,
                 index: 0,
+                restarts: 0,
+                dropped: Vec::new(),
             };
             let runner = DutyLimited::new(
                 ThreadedRunner::new(p.settings.threads),
@@ -308,12 +317,20 @@ fn drain(
 ) -> (Vec<Finished>, bool) {
     let mut finished = Vec::new();
     let mut got = false;
+    let restarts = rec.restarts;
     while let Ok(s) = p.rx.pop() {
         got = true;
         *latest_t_s = s.t_s;
         if let Some(done) = record(rec, &mut p.observer, &s, n, p.settings.dt_s) {
             finished.push(done);
         }
+    }
+    if rec.restarts > restarts {
+        let more = rec.restarts - restarts;
+        p.status.count(|c| c.restarted += more);
+    }
+    for w in rec.dropped.drain(..) {
+        let _ = p.reports.send(TunerMessage::Restarted(w));
     }
     (finished, got)
 }
@@ -349,6 +366,28 @@ fn record(
     n: usize,
     dt_s: f64,
 ) -> Option<Finished> {
+    if rec.start.is_some() && rec.gains != Some(s.gains) {
+        // The gains changed (a blend, a switch, a rollback): what the window holds so far
+        // says nothing about one gain set, so it restarts here; after a blend it starts on
+        // the first tick with the new gains.
+        if rec.refs.len() > 1 {
+            rec.restarts += 1;
+            if let Some((t0_s, ..)) = &rec.start {
+                rec.dropped.push(WindowRestarted {
+                    window: rec.index,
+                    t0_s: *t0_s,
+                    t_s: s.t_s,
+                });
+            }
+        }
+        rec.start = None;
+        rec.refs.clear();
+        rec.xs.clear();
+        rec.ps.clear();
+        rec.fext.clear();
+        rec.ise = 0.0;
+        rec.all_tracking = true;
+    }
     if rec.start.is_none() {
         rec.gains = Some(s.gains);
         rec.settled = true;
@@ -535,6 +574,84 @@ fn decide(p: &mut TunerParts, fin: &Finished, f: Judged, now_t_s: f64, how: Sear
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::{Pid, PidConfig};
+    use crate::hydraulics::HydraulicParams;
+    use crate::plant::Measurement;
+
+    fn sample(k: usize, gains: Gains) -> TunerSample {
+        let t_s = k as f64 * 1e-3;
+        TunerSample {
+            t_s,
+            ref_m: 0.5 + 0.01 * t_s,
+            meas: Measurement {
+                x_m: 0.5,
+                v_mps: 0.0,
+                p1_pa: 5e6,
+                p2_pa: 5e6,
+                ps_pa: 14e6,
+                us_v: 0.0,
+                force_n: 0.0,
+                force_saturated: false,
+            },
+            u_v: 0.0,
+            pid: Pid::new(PidConfig::default()),
+            tracking: true,
+            gains,
+        }
+    }
+
+    #[test]
+    fn a_window_restarts_where_the_gains_change_and_holds_one_gain_set() {
+        let mut obs = StateObserver::new(HydraulicModel::new(HydraulicParams::default()));
+        let mut rec = Recorder {
+            start: None,
+            refs: Vec::new(),
+            xs: Vec::new(),
+            ps: Vec::new(),
+            fext: Vec::new(),
+            ise: 0.0,
+            all_tracking: true,
+            gains: None,
+            settled: true,
+            index: 0,
+            restarts: 0,
+            dropped: Vec::new(),
+        };
+        let (a, b) = (
+            Gains::from_array([33.0, 0.3, 0.03]),
+            Gains::from_array([100.0, 1.0, 0.1]),
+        );
+        let n = 100;
+        let mut finished = Vec::new();
+        // 60 ticks of A, a 20-tick blend (the gains change every tick), then B.
+        for k in 0..300 {
+            let g = match k {
+                0..60 => a,
+                60..80 => Gains::from_array([33.0 + k as f64, 0.3, 0.03]),
+                _ => b,
+            };
+            if let Some(f) = record(&mut rec, &mut obs, &sample(k, g), n, 1e-3) {
+                finished.push(f);
+            }
+        }
+        // The partial window of A and the blend's ticks are dropped, counted once; the
+        // windows after hold B throughout, the first starting on B's first tick.
+        assert_eq!(rec.restarts, 1);
+        assert_eq!(rec.dropped.len(), 1);
+        assert_eq!(rec.dropped[0].window, 0);
+        assert_eq!(finished.len(), 2);
+        for f in &finished {
+            assert_eq!(f.gains, Some(b));
+            assert_eq!(f.window.reference_m.len(), n);
+        }
+        assert!(
+            (finished[0].window.t0_s - 0.080).abs() < 1e-12,
+            "{}",
+            finished[0].window.t0_s
+        );
+        assert_eq!(finished[0].window.index, 0);
+        assert_eq!(finished[1].window.index, 1);
+    }
 
     #[test]
     fn the_pacer_fits_the_budget_into_its_share_of_the_window() {
