@@ -38,7 +38,7 @@ pub struct TunerSettings {
     pub window_ticks: usize,
     /// Most evaluations per search.
     pub budget_evals: usize,
-    /// Each search's share of a window, [0, 1) ([`Pacer`]); 0: every search has
+    /// Each search's share of a window, [0, 1) ([`SearchBudget`]); 0: every search has
     /// `budget_evals`.
     pub pace: f64,
     /// Gain bounds.
@@ -209,7 +209,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             let mut latest_t_s = 0.0;
             let mut searches = 0u64;
             let window_s = n as f64 * p.settings.dt_s;
-            let mut pacer = Pacer::new(p.settings.budget_evals, p.settings.pace, window_s);
+            let mut pacer = SearchBudget::new(p.settings.budget_evals, p.settings.pace, window_s);
             let mut last_best: Option<Gains> = None;
             while !p.stop.load(Ordering::Acquire) {
                 take_swap(&mut p);
@@ -431,17 +431,17 @@ fn record(
 }
 
 /// Sizes each search to the window: the budget that the evaluation rate of the searches so
-/// far (wall time, rests included) fits into `pace` of a window, between [`Pacer::MIN`] and
+/// far (wall time, rests included) fits into `pace` of a window, between [`SearchBudget::MIN`] and
 /// the settings' budget; moved halfway towards that after each search, so one slow search
 /// (a busy machine) does not halve the next one. With `pace` 0 the budget is fixed.
 #[derive(Debug, Clone, PartialEq)]
-struct Pacer {
+struct SearchBudget {
     budget: usize,
     max: usize,
     target_s: f64,
 }
 
-impl Pacer {
+impl SearchBudget {
     /// The smallest paced budget: a BF-PSO colony's first batch and a few steps.
     const MIN: usize = 40;
     /// The first search's budget, before any rate is known.
@@ -656,8 +656,8 @@ mod tests {
     #[test]
     fn the_pacer_fits_the_budget_into_its_share_of_the_window() {
         // 2 s windows, 60 % of them: 1.2 s. At 250 evaluations/s that is 300.
-        let mut p = Pacer::new(2000, 0.6, 2.0);
-        assert_eq!(p.budget(), Pacer::FIRST);
+        let mut p = SearchBudget::new(2000, 0.6, 2.0);
+        assert_eq!(p.budget(), SearchBudget::FIRST);
         p.observe(150, 0.6);
         assert_eq!(p.budget(), (150 + 300) / 2);
         for _ in 0..20 {
@@ -672,7 +672,7 @@ mod tests {
         for _ in 0..10 {
             p.observe(p.budget(), 60.0);
         }
-        assert_eq!(p.budget(), Pacer::MIN);
+        assert_eq!(p.budget(), SearchBudget::MIN);
         // A fast machine is capped at the settings' budget.
         for _ in 0..20 {
             p.observe(p.budget(), 1e-3);
@@ -686,7 +686,7 @@ mod tests {
 
     #[test]
     fn without_pace_every_search_has_the_whole_budget() {
-        let mut p = Pacer::new(2000, 0.0, 2.0);
+        let mut p = SearchBudget::new(2000, 0.0, 2.0);
         assert_eq!(p.budget(), 2000);
         p.observe(2000, 20.0);
         assert_eq!(p.budget(), 2000);

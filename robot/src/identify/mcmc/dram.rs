@@ -1,8 +1,9 @@
 //! Delayed-rejection adaptive Metropolis (DRAM) with several chains advanced
 //! in lockstep.
 //!
-//! One file, a little over 600 lines: the lockstep state, its adaptation and the two-stage
-//! acceptance (on which detailed balance rests) read best together.
+//! One file, about 740 lines: the lockstep state, its adaptation, the two-stage acceptance
+//! and the independence steps' acceptance (on which detailed balance rests) read best
+//! together.
 //!
 //! The method is that of Haario, Laine, Mira & Saksman (2006), "DRAM:
 //! Efficient adaptive MCMC", Statistics and Computing 16:339–354, as in
