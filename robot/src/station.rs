@@ -291,6 +291,8 @@ mod tests {
             // An unknown optimiser is refused by the enum: serde names the value.
             ("[tuner]\nalgo = 'ga'\n", "unknown variant `ga`"),
             ("[tuner]\nthreads = 0\n", "tuner.threads"),
+            ("[tuner]\npace = 1.0\n", "tuner.pace"),
+            ("[tuner]\npace = -0.1\n", "tuner.pace"),
             ("[tuner]\nreid_window_s = 0.5\n", "tuner.reid_window_s"),
             ("[tuner]\nreid_forgetting = 0\n", "tuner.reid_forgetting"),
             ("[tuner]\nreid_min_change = 1\n", "tuner.reid_min_change"),
