@@ -171,6 +171,10 @@ struct TuneArgs {
     /// Write every re-identification update here (JSON lines: time, swap decision, posterior).
     #[arg(long)]
     model_log: Option<PathBuf>,
+    /// Skip the second run with the linear gains (A) throughout that the time-to-improvement
+    /// table compares against.
+    #[arg(long)]
+    no_baseline: bool,
 }
 
 #[derive(Debug, Args)]
@@ -627,7 +631,11 @@ fn run_station(a: RunArgs) -> Result<()> {
         PlantKind::Nominal => RigConfig::nominal(),
         PlantKind::Emulated => rig,
     };
-    let rig_truth = a.record.as_ref().map(|_| rig_cfg.truth_record(&params));
+    let rig_truth = a.record.as_ref().map(|_| {
+        let mut t = rig_cfg.truth_record(&params);
+        t.disturbances = scenario.disturbances();
+        t
+    });
     let plant = EmulatedRig::new(&params, rig_cfg, ModelOptions::default(), &scenario, a.seed);
     let requests = StopRequests::new();
     requests

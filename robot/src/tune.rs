@@ -13,6 +13,7 @@ use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::config::TunerConfig;
 use teleop_robot::tuning::cost::ShadowCost;
 use teleop_robot::tuning::filtration::Filtration;
+use teleop_robot::tuning::improvement::{self, Recovery};
 use teleop_robot::tuning::offline::{self, TuneConfig};
 use teleop_robot::tuning::optim::{Algo, Bounds};
 use teleop_robot::tuning::shadow::{FiltrationConfig, Shadow};
@@ -269,6 +270,22 @@ pub fn tune(a: TuneArgs) -> Result<()> {
     if let Some(f) = report.fault {
         writeln!(out, "plant fault: {f}")?;
     }
+    // Time to improvement, against the linear gains throughout on the same rig and seed.
+    let baseline = if cfg.algo.is_some() && !a.no_baseline {
+        let base_cfg = TuneConfig {
+            algo: None,
+            reidentify: None,
+            ..cfg.clone()
+        };
+        Some(offline::run(&base_cfg, &runner)?)
+    } else {
+        None
+    };
+    write_recoveries(
+        &mut out,
+        &report.recoveries(&cfg),
+        baseline.as_ref().map(|b| b.recoveries(&cfg)).as_deref(),
+    )?;
 
     if let Some(p) = &a.ledger {
         let mut w = BufWriter::new(
@@ -322,6 +339,46 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         }
         w.flush()
             .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// The time-to-improvement table: each disturbance, the tuned run's figures and, when
+/// given, the linear gains' on the same rig.
+fn write_recoveries(
+    out: &mut impl Write,
+    tuned: &[Recovery],
+    linear: Option<&[Recovery]>,
+) -> Result<()> {
+    writeln!(
+        out,
+        "time to improvement (real ISE per window within ±{:.0} % of its settled value after \
+         the disturbance, and staying there; settled: median of the segment's last half):",
+        100.0 * improvement::BAND
+    )?;
+    writeln!(
+        out,
+        "  {:>7} {:<44} {:>20} {:>12}  {:>20} {:>12}  {:>7}",
+        "at_s", "disturbance", "tuned", "settled_ise", "gains A", "settled_ise", "tuned/A"
+    )?;
+    let ise = |r: &Recovery| r.settled_ise_m2s.map_or("-".into(), |v| format!("{v:.5e}"));
+    for (i, r) in tuned.iter().enumerate() {
+        let base = linear.and_then(|l| l.get(i));
+        let ratio = match (r.settled_ise_m2s, base.and_then(|b| b.settled_ise_m2s)) {
+            (Some(t), Some(b)) if b > 0.0 => format!("{:.3}", t / b),
+            _ => "-".into(),
+        };
+        writeln!(
+            out,
+            "  {:>7.3} {:<44} {:>20} {:>12}  {:>20} {:>12}  {:>7}",
+            r.at_s,
+            r.what,
+            r.time_text(),
+            ise(r),
+            base.map_or("-".into(), Recovery::time_text),
+            base.map_or("-".into(), ise),
+            ratio
+        )?;
     }
     Ok(())
 }

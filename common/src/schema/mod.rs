@@ -29,8 +29,8 @@ pub use self::operator::{OperatorEvent, TraceRow};
 pub use self::robot::RobotEvent;
 pub use self::stop::{ShutdownFigures, ShutdownOutcome, StopFigures};
 pub use self::tuning::{
-    JudgedWindow, LedgerEntry, MOVING_SPAN_M, ShadowWindow, SkipReason, WindowCounts,
-    WindowRestarted, WindowSkipped, moving,
+    Disturbance, DisturbanceKind, JudgedWindow, LedgerEntry, MOVING_SPAN_M, ShadowWindow,
+    SkipReason, WindowCounts, WindowRestarted, WindowSkipped, moving,
 };
 
 /// Version of the record layout of this module. 1: the records before this module (the same

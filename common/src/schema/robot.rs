@@ -112,6 +112,10 @@ pub struct RigTruth {
     pub t_s: Vec<f64>,
     /// Per plant-file key, its true value at each sample time (the key's unit).
     pub params: std::collections::BTreeMap<String, Vec<f64>>,
+    /// The scenario's disturbances the rig applies (supply changes, load changes), in time
+    /// order: where the report's time-to-improvement figures count from.
+    #[serde(default)]
+    pub disturbances: Vec<super::Disturbance>,
 }
 
 impl RigTruth {
@@ -323,6 +327,7 @@ mod tests {
         let t = RigTruth {
             t_s: vec![0.0, 10.0, 20.0],
             params: [("a".to_owned(), vec![1.0, 2.0, 4.0])].into(),
+            disturbances: Vec::new(),
         };
         assert_eq!(t.value_at("a", -1.0), Some(1.0));
         assert_eq!(t.value_at("a", 5.0), Some(1.5));

@@ -162,6 +162,29 @@ pub fn moving(reference_m: &[f64]) -> bool {
     hi - lo > MOVING_SPAN_M
 }
 
+/// What disturbs the loop at a known time: where the time-to-improvement figures count from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisturbanceKind {
+    /// The reference starts to move.
+    MotionStart,
+    /// The supply pressure changes.
+    Supply,
+    /// The load on the slider changes.
+    Load,
+}
+
+/// A disturbance of the loop at a known time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Disturbance {
+    /// When it begins \[s, loop time\].
+    pub at_s: f64,
+    /// What it is.
+    pub kind: DisturbanceKind,
+    /// What it does, for tables ("supply to 50 % over 0.5 s").
+    pub label: String,
+}
+
 /// One line of the switch's ledger.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LedgerEntry {

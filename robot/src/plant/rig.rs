@@ -280,7 +280,11 @@ impl RigConfig {
                 Some((k.to_owned(), v?))
             })
             .collect();
-        teleop_common::schema::robot::RigTruth { t_s, params }
+        teleop_common::schema::robot::RigTruth {
+            t_s,
+            params,
+            disturbances: Vec::new(),
+        }
     }
 
     /// Checks the true parameters that `nominal` and this file give, at the start and at the

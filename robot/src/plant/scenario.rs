@@ -12,6 +12,8 @@ use teleop_common::config::{
     self, ConfigError, Invalid, Validate, finite, in_range, non_negative, positive,
 };
 
+use teleop_common::schema::{Disturbance, DisturbanceKind};
+
 use super::contact::ContactParams;
 
 /// A scenario: what the reference does, what disturbs the rig, for how long.
@@ -136,6 +138,38 @@ pub enum Reference {
 }
 
 impl Reference {
+    /// When the reference first moves, if it does before `duration_s` \[s\].
+    pub fn motion_start_s(&self, duration_s: f64) -> Option<f64> {
+        let t = match self {
+            Reference::Hold { .. } => None,
+            Reference::Step { from_m, to_m, at_s } => (from_m != to_m).then_some(*at_s),
+            Reference::Sine {
+                amplitude_m,
+                freq_hz,
+                ..
+            } => (*amplitude_m != 0.0 && *freq_hz > 0.0).then_some(0.0),
+            Reference::Pulse {
+                height_m, start_s, ..
+            } => (*height_m != 0.0).then_some(*start_s),
+            Reference::Ramp { height_m, .. } => (*height_m != 0.0).then_some(0.0),
+            Reference::Waypoints { points } => points
+                .windows(2)
+                .find(|w| w[0][1] != w[1][1])
+                .map(|w| w[0][0]),
+        }?;
+        (t < duration_s).then_some(t.max(0.0))
+    }
+
+    /// The reference's period, if it repeats \[s\].
+    pub fn period_s(&self) -> Option<f64> {
+        match self {
+            Reference::Sine { freq_hz, .. } if *freq_hz > 0.0 => Some(1.0 / freq_hz),
+            Reference::Pulse { period_s, .. } => Some(*period_s),
+            Reference::Ramp { rise_s, .. } => Some(2.0 * rise_s),
+            _ => None,
+        }
+    }
+
     /// The reference position at `t_s` \[m\].
     pub fn at(&self, t_s: f64) -> f64 {
         match self {
@@ -419,6 +453,61 @@ impl Scenario {
         supply_fraction(&self.supply, t_s)
     }
 
+    /// The supply and load changes the rig applies, in time order (changes at the same time
+    /// in the order supply, load). The start of motion is the reference's: see
+    /// [`Reference::motion_start_s`].
+    pub fn disturbances(&self) -> Vec<Disturbance> {
+        let mut out: Vec<Disturbance> = self
+            .supply
+            .iter()
+            .map(|s| Disturbance {
+                at_s: s.at_s,
+                kind: DisturbanceKind::Supply,
+                label: if s.ramp_s > 0.0 {
+                    format!("supply to {:.0} % over {} s", 100.0 * s.fraction, s.ramp_s)
+                } else {
+                    format!("supply to {:.0} %", 100.0 * s.fraction)
+                },
+            })
+            .collect();
+        if let Some(m) = self.mass {
+            if m.random_until_s > 0.0 {
+                out.push(Disturbance {
+                    at_s: 0.0,
+                    kind: DisturbanceKind::Load,
+                    label: format!(
+                        "random load up to {} kg every {} s",
+                        m.random_max_kg, m.random_interval_s
+                    ),
+                });
+            }
+            out.push(Disturbance {
+                at_s: m.random_until_s,
+                kind: DisturbanceKind::Load,
+                label: format!("load fixed at {} kg", m.fixed_kg),
+            });
+        }
+        // Stable: equal times keep supply before load.
+        out.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        out
+    }
+
+    /// Every disturbance of an offline run: the start of the reference's motion (if it
+    /// moves within the run) and [`Scenario::disturbances`], in time order.
+    pub fn all_disturbances(&self) -> Vec<Disturbance> {
+        let mut out = Vec::new();
+        if let Some(t) = self.reference.motion_start_s(self.duration_s) {
+            out.push(Disturbance {
+                at_s: t,
+                kind: DisturbanceKind::MotionStart,
+                label: "start of motion".into(),
+            });
+        }
+        out.extend(self.disturbances());
+        out.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        out
+    }
+
     /// The load-mass schedule drawn with `seed`: piecewise constant.
     pub fn mass_schedule(&self, seed: u64) -> MassSchedule {
         let Some(m) = self.mass else {
@@ -589,5 +678,34 @@ mod tests {
             Scenario::load("no-such"),
             Err(ScenarioError::Unknown(_))
         ));
+    }
+
+    #[test]
+    fn the_builtins_name_their_disturbances_in_time_order() {
+        let at = |name: &str| -> Vec<(f64, DisturbanceKind)> {
+            Scenario::load(name)
+                .unwrap()
+                .all_disturbances()
+                .iter()
+                .map(|d| (d.at_s, d.kind))
+                .collect()
+        };
+        use DisturbanceKind::*;
+        assert_eq!(at("sine"), vec![(0.0, MotionStart)]);
+        assert_eq!(at("pressure-drop"), vec![(0.0, MotionStart), (2.0, Supply)]);
+        assert_eq!(
+            at("mass"),
+            vec![(0.0, MotionStart), (0.0, Supply), (0.0, Load), (20.0, Load)]
+        );
+        let drop = Scenario::load("pressure-drop").unwrap().disturbances();
+        assert_eq!(drop[0].label, "supply to 50 % over 0.5 s");
+        let waypoints = Reference::Waypoints {
+            points: vec![[0.0, 0.5], [1.5, 0.5], [6.5, 0.55]],
+        };
+        assert_eq!(waypoints.motion_start_s(60.0), Some(1.5));
+        assert_eq!(waypoints.motion_start_s(1.0), None);
+        assert_eq!(Reference::Hold { pos_m: 0.5 }.motion_start_s(9.0), None);
+        let ramp = Scenario::load("mass").unwrap().reference;
+        assert_eq!(ramp.period_s(), Some(10.0));
     }
 }

@@ -543,3 +543,75 @@ pub fn armed_tracking(states: &[StatePoint]) -> (usize, f64, f64) {
 pub fn is_change(o: SwitchOutcome) -> bool {
     matches!(o, SwitchOutcome::Switched | SwitchOutcome::RolledBack)
 }
+
+/// The run's time to improvement (see [`crate::tuning::improvement`]), from the recorded
+/// robot states: ISE per window in bins of the tuner's window length aligned at each
+/// disturbance, counted while armed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunRecoveries {
+    /// The window length \[s\]: the tuner's, as its windows in the recording show (2 s when
+    /// the recording has none).
+    pub window_s: f64,
+    /// Per disturbance, in time order.
+    pub recoveries: Vec<crate::tuning::improvement::Recovery>,
+}
+
+/// How long the setpoint must stand still before a move counts as a start of motion \[s\].
+pub const STILL_S: f64 = 0.3;
+/// How far it may wander while standing still \[m\].
+pub const STILL_M: f64 = 1e-4;
+
+/// The run's disturbances on the report axis: each start of motion after the setpoint stood
+/// still ([`STILL_S`], [`STILL_M`]) and the emulated rig's supply and load changes.
+pub fn disturbances(d: &ReportData) -> Vec<teleop_common::schema::Disturbance> {
+    use crate::tuning::improvement;
+    use teleop_common::schema::{Disturbance, DisturbanceKind};
+    let setpoints: Vec<(f64, f64)> = d.states.iter().map(|p| (p.t_s, p.setpoint_m)).collect();
+    let mut out: Vec<Disturbance> = improvement::motion_starts(&setpoints, STILL_S, STILL_M)
+        .into_iter()
+        .map(|at_s| Disturbance {
+            at_s,
+            kind: DisturbanceKind::MotionStart,
+            label: "start of motion".into(),
+        })
+        .collect();
+    if let Some(truth) = &d.rig_truth {
+        out.extend(truth.disturbances.iter().map(|x| Disturbance {
+            at_s: x.at_s + d.loop_offset_s,
+            ..x.clone()
+        }));
+    }
+    out.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    out
+}
+
+/// The run's time to improvement; `None` without armed states or disturbances.
+pub fn recoveries(d: &ReportData) -> Option<RunRecoveries> {
+    use crate::tuning::improvement;
+    let disturbances = disturbances(d);
+    let armed: Vec<(f64, f64)> = d
+        .states
+        .iter()
+        .filter(|p| p.safety == SafetyState::Armed)
+        .map(|p| (p.t_s, p.setpoint_m - p.pos_m))
+        .collect();
+    if disturbances.is_empty() || armed.len() < 2 {
+        return None;
+    }
+    let mut lengths: Vec<f64> = d
+        .skipped
+        .iter()
+        .map(|w| w.t_s - w.t0_s)
+        .chain(d.windows.iter().map(|w| w.ref_m.len() as f64 * w.dt_s))
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    let window_s = median(&mut lengths).map_or(2.0, |v| (v * 1e3).round() / 1e3);
+    let end_s = armed.last().map_or(0.0, |p| p.0);
+    // A sample counts for at most 10 ms: the recorded states are every tick, and a gap
+    // (disarmed, a stop) adds nothing.
+    let windows = improvement::binned_ise(&armed, &disturbances, window_s, 0.01);
+    Some(RunRecoveries {
+        window_s,
+        recoveries: improvement::recoveries(&windows, &disturbances, end_s, 1),
+    })
+}

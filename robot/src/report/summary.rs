@@ -4,7 +4,7 @@
 use teleop_common::msg::{LinkReport, LinkState, SwitchOutcome};
 use teleop_common::schema::LedgerEntry;
 
-use super::data::{ReportData, armed_tracking, is_change, percentile};
+use super::data::{ReportData, armed_tracking, is_change, percentile, recoveries};
 
 fn g3(g: [f64; 3]) -> String {
     format!("{:>7.1} {:>7.2} {:>6.3}", g[0], g[1], g[2])
@@ -160,6 +160,39 @@ pub fn summary(d: &ReportData) -> String {
             "  rig ISE per window: first {} mm²·s, last {} mm²·s",
             opt(first, 1.0, 2),
             opt(last, 1.0, 2)
+        );
+    }
+
+    if let Some(r) = recoveries(d) {
+        let _ = writeln!(o, "\n## Time to improvement");
+        let _ = writeln!(
+            o,
+            "  rig ISE per {} s window (windows from each disturbance, while armed) within ±{:.0} % \
+             of its settled value (median of the segment's last half), and staying there",
+            r.window_s,
+            100.0 * crate::tuning::improvement::BAND
+        );
+        let _ = writeln!(
+            o,
+            "  {:>8}  {:<44} {:>20} {:>8} {:>14}",
+            "at [s]", "disturbance", "time", "windows", "settled ISE"
+        );
+        let _ = writeln!(o, "  {:>98}", "[mm²·s]");
+        for x in &r.recoveries {
+            let _ = writeln!(
+                o,
+                "  {:>8.2}  {:<44} {:>20} {:>8} {:>14}",
+                x.at_s,
+                x.what,
+                x.time_text(),
+                x.windows,
+                opt(x.settled_ise_m2s, 1e6, 3)
+            );
+        }
+        let _ = writeln!(
+            o,
+            "  (the same figures with the linear gains throughout: `teleop-robot tune` on the \
+             scenario prints both)"
         );
     }
 

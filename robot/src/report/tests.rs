@@ -287,6 +287,7 @@ fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> Path
                 vec![1.19e-12, 1.19e-12 * 1.4],
             )]
             .into(),
+            disturbances: Vec::new(),
         }),
     )
     .unwrap();
@@ -531,4 +532,65 @@ fn bad_inputs_are_refused_with_the_reason() {
     std::fs::write(&junk, b"not an mcap file at all").unwrap();
     assert!(write_report(&[junk], &dir.join("r")).is_err());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn time_to_improvement_counts_from_the_motion_start_and_the_rigs_supply_drop() {
+    use super::data::{StatePoint, recoveries};
+    use crate::tuning::improvement::Verdict;
+    use teleop_common::schema::{Disturbance, DisturbanceKind};
+    // Robot clock = loop time + 0.5 s. Still until 1.5 s (robot clock), then a 0.5 Hz sine.
+    // The tracking error is 1 mm in the first window after each disturbance, 0.5 mm after;
+    // the supply drops at 20 s loop time (20.5 s on the report axis).
+    let at = |t: f64| {
+        let (sp, e) = if t < 1.5 {
+            (0.5, 0.0)
+        } else if t < 3.5 || (20.5..22.5).contains(&t) {
+            (0.5 + 0.08 * (std::f64::consts::PI * (t - 1.5)).sin(), 1e-3)
+        } else {
+            (0.5 + 0.08 * (std::f64::consts::PI * (t - 1.5)).sin(), 5e-4)
+        };
+        StatePoint {
+            t_s: t,
+            pos_m: sp - e,
+            setpoint_m: sp,
+            vel_mps: 0.0,
+            force_n: 0.0,
+            gains: [0.0; 3],
+            safety: SafetyState::Armed,
+        }
+    };
+    let d = ReportData {
+        states: (0..40_000).map(|k| at(k as f64 * 1e-3)).collect(),
+        loop_offset_s: 0.5,
+        rig_truth: Some(teleop_common::schema::robot::RigTruth {
+            t_s: vec![0.0],
+            params: Default::default(),
+            disturbances: vec![Disturbance {
+                at_s: 20.0,
+                kind: DisturbanceKind::Supply,
+                label: "supply to 50 %".into(),
+            }],
+        }),
+        ..Default::default()
+    };
+    let r = recoveries(&d).unwrap();
+    assert_eq!(r.window_s, 2.0);
+    let got: Vec<(f64, Verdict, Option<usize>)> = r
+        .recoveries
+        .iter()
+        .map(|x| ((x.at_s * 1e3).round() / 1e3, x.verdict, x.windows_to))
+        .collect();
+    assert_eq!(
+        got,
+        vec![
+            (1.5, Verdict::Settled, Some(2)),
+            (20.5, Verdict::Settled, Some(2))
+        ]
+    );
+    let settled = r.recoveries[1].settled_ise_m2s.unwrap();
+    assert!((settled - 2.0 * 2.5e-7).abs() < 1e-9, "{settled}");
+    let text = super::summary::summary(&d);
+    assert!(text.contains("## Time to improvement"), "{text}");
+    assert!(text.contains("supply to 50 %"), "{text}");
 }

@@ -6,6 +6,7 @@
 pub mod config;
 pub mod cost;
 pub mod filtration;
+pub mod improvement;
 pub mod offline;
 pub mod optim;
 pub mod search;

@@ -12,8 +12,9 @@ use teleop_common::schema::JudgedWindow;
 
 use super::cost::{GainBounds, WindowedIse};
 use super::filtration::FiltrationCounts;
+use super::improvement::{self, IseWindow, Recovery};
 use super::optim::{AlgoParams, Bounds, OptimError};
-use super::search::{SearchSettings, judge};
+use super::search::{Live, SearchSettings, judge};
 use super::shadow::{BatchRunner, FiltrationConfig, Shadow, StateObserver, TICK_S, WindowData};
 use super::switch::{IntelligentSwitch, LedgerEntry, SwitchConfig, SwitchOutcome};
 use crate::control::{Gains, Pid, PidConfig};
@@ -152,6 +153,29 @@ impl TuneReport {
     }
 }
 
+impl TuneReport {
+    /// The time to improvement after each of the scenario's disturbances (see
+    /// [`super::improvement`]), from this run's windows of `cfg.window_s`.
+    pub fn recoveries(&self, cfg: &TuneConfig) -> Vec<Recovery> {
+        let windows: Vec<IseWindow> = self
+            .windows
+            .iter()
+            .map(|w| IseWindow {
+                t0_s: w.t_s - cfg.window_s,
+                t_s: w.t_s,
+                ise_m2s: w.real_ise_m2s,
+            })
+            .collect();
+        let end_s = self.windows.last().map_or(0.0, |w| w.t_s);
+        improvement::recoveries(
+            &windows,
+            &cfg.scenario.all_disturbances(),
+            end_s,
+            improvement::phases(cfg.scenario.reference.period_s(), cfg.window_s),
+        )
+    }
+}
+
 /// Why a run could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum TuneError {
@@ -280,7 +304,7 @@ pub fn run_with_hook(
             &search,
             linear,
             switch.target(),
-            None,
+            Live::default(),
         );
         if let Some(e) = judged.search_error {
             return Err(e.into());
@@ -410,7 +434,7 @@ pub fn replay(
                 &search,
                 switch.linear,
                 sw.target(),
-                None,
+                Live::default(),
             );
             let report = judged.report(w.window, w.decided_at_s, w.real_ise_m2s);
             Replayed {
