@@ -46,6 +46,8 @@ pub struct Keys {
     /// `teleop/<rig>/robot/model`: [`crate::msg::ModelReport`], the shadow's online
     /// re-identification.
     pub robot_model: String,
+    /// `teleop/<rig>/robot/tuner`: [`crate::msg::TunerState`], the live tuner's state.
+    pub robot_tuner: String,
     /// `teleop/<rig>/robot/link`: the robot's [`crate::msg::LinkReport`].
     pub robot_link: String,
     /// `teleop/<rig>/operator/link`: the operator's [`crate::msg::LinkReport`].
@@ -88,6 +90,7 @@ impl Keys {
             robot_state: k("robot/state"),
             robot_tuning: k("robot/tuning"),
             robot_model: k("robot/model"),
+            robot_tuner: k("robot/tuner"),
             robot_link: k("robot/link"),
             operator_link: k("operator/link"),
             robot_event: k("robot/event"),
@@ -134,6 +137,7 @@ mod tests {
         assert_eq!(k.robot_state, "teleop/bench-1_A/robot/state");
         assert_eq!(k.robot_tuning, "teleop/bench-1_A/robot/tuning");
         assert_eq!(k.robot_model, "teleop/bench-1_A/robot/model");
+        assert_eq!(k.robot_tuner, "teleop/bench-1_A/robot/tuner");
         assert_eq!(k.robot_link, "teleop/bench-1_A/robot/link");
         assert_eq!(k.operator_link, "teleop/bench-1_A/operator/link");
         assert_eq!(k.robot_event, "teleop/bench-1_A/robot/event");

@@ -16,7 +16,7 @@ use crate::codec::DecodeError;
 /// Version of the wire format (frame header and message layout). Bump it on
 /// any change to these types; a peer with another version is refused with
 /// [`DecodeError::Version`].
-pub const WIRE_VERSION: u16 = 3;
+pub const WIRE_VERSION: u16 = 4;
 
 /// Largest accepted |position| (m), for every `*_pos_m` field.
 pub const MAX_ABS_POS_M: f64 = 10.0;
@@ -254,6 +254,86 @@ pub struct TuningReport {
     pub rejected: u64,
 }
 
+/// Most window fates a [`TunerState`] carries.
+pub const MAX_TUNER_FATES: usize = 8;
+
+/// What became of one window of the real loop in the live tuner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum WindowFate {
+    /// Judged: the switch decided this.
+    Judged(SwitchOutcome),
+    /// Not judged: a search was running when it ended.
+    SkippedSearching,
+    /// Not judged: the gains changed inside it (a blend).
+    SkippedBlend,
+    /// Not judged: the servo did not track throughout.
+    SkippedNotTracking,
+}
+
+/// One finished window in a [`TunerState`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowMark {
+    /// Window index.
+    pub window: u64,
+    /// Its first tick, loop time (s), >= 0.
+    pub t0_s: f64,
+    /// Its end, loop time (s), >= `t0_s`.
+    pub t_s: f64,
+    /// What became of it.
+    pub fate: WindowFate,
+}
+
+/// The live tuner's state, robot → operator a few times per second: the running search
+/// and the last windows' fates (several, so that one lost message loses none).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TunerState {
+    /// Loop time of the newest sample the tuner has taken (s), >= 0.
+    pub t_s: f64,
+    /// The loop's period (s), > 0: loop time is `RobotState::tick` times it.
+    pub period_s: f64,
+    /// The window being searched, if a search runs.
+    pub searching: Option<u64>,
+    /// Evaluations of the running (else the last) search.
+    pub evaluations: u64,
+    /// Its budget of evaluations.
+    pub budget: u64,
+    /// Its best vetted shadow ISE so far (m²·s), >= 0, if it has one.
+    pub best_shadow_ise_m2s: Option<f64>,
+    /// Windows finished so far.
+    pub finished: u64,
+    /// Of those, judged.
+    pub judged: u64,
+    /// The last windows' fates, oldest first, at most [`MAX_TUNER_FATES`].
+    pub recent: Vec<WindowMark>,
+}
+
+impl TunerState {
+    /// Checks times finite and >= 0 (each window's end at or after its start), the period
+    /// > 0, the best ISE >= 0, judged <= finished and at most [`MAX_TUNER_FATES`] fates.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("tuner.t_s", self.t_s)?;
+        in_range("tuner.period_s", self.period_s, f64::MIN_POSITIVE, 1.0)?;
+        if let Some(b) = self.best_shadow_ise_m2s {
+            non_negative("tuner.best_shadow_ise_m2s", b)?;
+        }
+        if self.judged > self.finished {
+            return Err(DecodeError::OutOfRange {
+                field: "tuner.judged",
+            });
+        }
+        if self.recent.len() > MAX_TUNER_FATES {
+            return Err(DecodeError::OutOfRange {
+                field: "tuner.recent",
+            });
+        }
+        for w in &self.recent {
+            non_negative("tuner.recent.t0_s", w.t0_s)?;
+            in_range("tuner.recent.t_s", w.t_s, w.t0_s, f64::MAX)?;
+        }
+        Ok(())
+    }
+}
+
 /// Most parameters a [`ModelReport`] carries.
 pub const MAX_MODEL_PARAMS: usize = 8;
 
@@ -387,6 +467,8 @@ pub enum Message {
     Model(ModelReport),
     /// Discrete event.
     Event(Event),
+    /// The live tuner's state.
+    Tuner(TunerState),
 }
 
 // ---- validation -----------------------------------------------------------
@@ -564,6 +646,7 @@ impl Message {
             Message::Tuning(m) => m.validate(),
             Message::Model(m) => m.validate(),
             Message::Event(m) => m.validate(),
+            Message::Tuner(m) => m.validate(),
         }
     }
 
@@ -576,6 +659,7 @@ impl Message {
             Message::Tuning(_) => "tuning",
             Message::Model(_) => "model",
             Message::Event(_) => "event",
+            Message::Tuner(_) => "tuner",
         }
     }
 }
@@ -603,6 +687,11 @@ impl From<TuningReport> for Message {
 impl From<ModelReport> for Message {
     fn from(m: ModelReport) -> Self {
         Message::Model(m)
+    }
+}
+impl From<TunerState> for Message {
+    fn from(m: TunerState) -> Self {
+        Message::Tuner(m)
     }
 }
 impl From<Event> for Message {

@@ -107,6 +107,7 @@ pub fn spawn_recorder(
                         Message::Tuning(t) => rec.record(topic, t_ns, t),
                         Message::Model(m) => rec.record(topic, t_ns, m),
                         Message::Event(e) => rec.record(topic, t_ns, e),
+                        Message::Tuner(t) => rec.record(topic, t_ns, t),
                     },
                     Ok(RecItem::Json { topic, t_ns, value }) => rec.record(topic, t_ns, &value),
                     Err(std::sync::mpsc::RecvTimeoutError::Timeout) => Ok(()),

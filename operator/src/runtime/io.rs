@@ -16,7 +16,7 @@ use teleop_common::link::session::Publisher;
 use teleop_common::link::slot::SlotWriter;
 use teleop_common::msg::{
     LinkState, Message, ModelOutcome, ModelReport, ModelSource, RobotState, SafetyState, Station,
-    SwitchOutcome, TuningReport,
+    SwitchOutcome, TunerState, TuningReport,
 };
 use teleop_common::schema::operator::{
     OperatorLinkEvent, OperatorLinkFigures, OperatorStatus, OperatorSummary, PassivityFigures,
@@ -26,6 +26,7 @@ use teleop_common::schema::{OperatorEvent, RecordingHealth, SCHEMA_VERSION};
 use teleop_common::shutdown::StopRequests;
 use teleop_common::telemetry::{RecItem, RecordSink, topics};
 
+use super::chart::{self, ChartHistory};
 use super::trace::{Trace, opt, trace_row};
 use crate::tick::OpSample;
 use crate::ui::UiView;
@@ -115,6 +116,8 @@ pub(super) struct IoParts {
     pub(super) tuning: Arc<Mutex<Option<TuningReport>>>,
     /// The newest re-identification report and its arrival time (operator clock, s).
     pub(super) model: Arc<Mutex<Option<(f64, ModelReport)>>>,
+    /// The newest live tuner state.
+    pub(super) tuner: Arc<Mutex<Option<TunerState>>>,
     pub(super) status_period_s: f64,
     pub(super) headless: bool,
     pub(super) rec: Option<RecordSink>,
@@ -158,6 +161,8 @@ struct Io {
     pc_active_ticks: u64,
     messages: Vec<String>,
     rec_fail_noted: bool,
+    /// The UI's chart of robot states and tuner windows.
+    chart: ChartHistory,
 }
 
 fn emit(v: &serde_json::Value) {
@@ -193,6 +198,7 @@ pub(super) fn spawn(p: IoParts) -> std::io::Result<JoinHandle<()>> {
                 pc_active_ticks: 0,
                 messages: Vec::new(),
                 rec_fail_noted: false,
+                chart: ChartHistory::default(),
             };
             loop {
                 std::thread::park_timeout(Duration::from_millis(1));
@@ -311,6 +317,9 @@ impl Io {
     /// A robot state seen for the first time in sample `s`, arrived at `rx_s`.
     fn on_state(&mut self, s: &OpSample, st: &RobotState, rx_s: f64) {
         self.last_state_seq = st.seq;
+        if !self.p.headless {
+            self.chart.push_state(st);
+        }
         if let Some(r) = self.p.rec.as_ref() {
             // Logged at its arrival (the operator clock, like `echo_sent_ns`): the report
             // takes each state's round trip from it.
@@ -362,6 +371,7 @@ impl Io {
             }
         }
         let model_now = self.p.model.lock().ok().and_then(|g| g.clone());
+        let tuner_now = self.p.tuner.lock().ok().and_then(|g| g.clone());
         if let Some((_, m)) = &model_now
             && m.version > self.last_model_version
         {
@@ -409,7 +419,14 @@ impl Io {
         }
         if !self.p.headless && now_s >= self.next_view_s {
             self.next_view_s = now_s + 0.05;
-            self.fill_view(now_s, &st, alive, tuning_now.as_ref(), model_now.as_ref());
+            self.fill_view(
+                now_s,
+                &st,
+                alive,
+                tuning_now.as_ref(),
+                model_now.as_ref(),
+                tuner_now.as_ref(),
+            );
         }
         if now_s >= self.next_status_s {
             self.next_status_s = now_s + self.p.status_period_s;
@@ -425,7 +442,14 @@ impl Io {
         alive: bool,
         tuning: Option<&TuningReport>,
         model: Option<&(f64, ModelReport)>,
+        tuner: Option<&TunerState>,
     ) {
+        if let Some(t) = tuner {
+            self.chart.merge(t);
+        }
+        let chart = self
+            .chart
+            .view(tuner.map_or(chart::DEFAULT_PERIOD_S, |t| t.period_s));
         if self.p.rec.as_ref().is_some_and(RecordSink::failed) && !self.rec_fail_noted {
             self.rec_fail_noted = true;
             self.note(format!(
@@ -456,12 +480,8 @@ impl Io {
         v.passivity_active = newest.is_some_and(|s| s.pc.damping_n_s_per_m > 0.0);
         v.robot_force_n = rs.map(|(s, _)| s.force_n);
         v.gains = rs.map(|(s, _)| s.gains);
-        v.tuner = tuning.map(|t| {
-            format!(
-                "window {}: {:?}, real ISE {:.3e} m²s, {} evaluations, {} rejected",
-                t.window, t.outcome, t.real_ise_m2s, t.evaluations, t.rejected
-            )
-        });
+        v.tuner = chart::tuner_line(tuner, tuning);
+        v.chart = chart;
         v.model = model.map(|(at_s, m)| model_line(m, now_s - at_s));
         v.safety_state = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety));
         v.safety_reason = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety_reason));

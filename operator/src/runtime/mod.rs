@@ -5,6 +5,7 @@
 //! per-tick trace (`trace`), and the UI itself on the calling thread. This file assembles them
 //! and ends them, within `exit_ms` of a stop request.
 
+mod chart;
 mod io;
 mod rt;
 mod trace;
@@ -21,7 +22,7 @@ use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::ratelog::RateLimitedLog;
 use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
 use teleop_common::link::slot::latest_slot;
-use teleop_common::msg::{Message, ModelReport, RobotState, TuningReport};
+use teleop_common::msg::{Message, ModelReport, RobotState, TunerState, TuningReport};
 use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
 use teleop_common::telemetry::spawn_recorder;
 
@@ -167,6 +168,16 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             *g = Some((at_s, m));
         }
     })?;
+    // The newest live tuner state.
+    let tuner: Arc<Mutex<Option<TunerState>>> = Arc::new(Mutex::new(None));
+    let sub_tuner = Arc::clone(&tuner);
+    let tuner_sub = session.subscribe(&keys.robot_tuner, move |decoded| {
+        if let Ok(Message::Tuner(t)) = decoded
+            && let Ok(mut g) = sub_tuner.lock()
+        {
+            *g = Some(t);
+        }
+    })?;
     let robot_alive = Arc::new(AtomicBool::new(false));
     let alive_sub = session.watch_alive(&keys.alive_robot, Arc::clone(&robot_alive))?;
     let token = session.declare_alive(&keys.alive_operator)?;
@@ -202,6 +213,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         view: Arc::clone(&view),
         tuning,
         model,
+        tuner,
         status_period_s: cfg.status_period_s,
         headless: !r.ui,
         rec: recorder.as_ref().map(|(s, _)| s.clone()),
@@ -266,11 +278,15 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     };
     let left = deadline.saturating_duration_since(Instant::now());
     match session.close_within(left) {
-        Ok(true) => drop((state_sub, tuning_sub, model_sub, alive_sub, token)),
+        Ok(true) => drop((
+            state_sub, tuning_sub, model_sub, tuner_sub, alive_sub, token,
+        )),
         Ok(false) => {
             tracing::warn!("the zenoh session did not close in time: left to the exit");
             // Undeclaring them would wait on the session that did not close.
-            std::mem::forget((state_sub, tuning_sub, model_sub, alive_sub, token));
+            std::mem::forget((
+                state_sub, tuning_sub, model_sub, tuner_sub, alive_sub, token,
+            ));
         }
         Err(e) => tracing::warn!("closing the zenoh session: {e}"),
     }

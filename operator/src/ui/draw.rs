@@ -6,6 +6,7 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Gauge, Paragraph, Wrap};
 
+use super::chart::{CHART_MIN_HEIGHT, CHART_MIN_WIDTH, draw_chart};
 use super::format::*;
 use super::{FULL_MIN_HEIGHT, FULL_MIN_WIDTH, UNKNOWN, UiView};
 
@@ -201,7 +202,23 @@ fn draw_robot(frame: &mut Frame, area: Rect, view: &UiView) {
     if let Some(model) = view.model.as_deref().map(clean).filter(|m| !m.is_empty()) {
         lines.push(Line::from(vec![label("model "), Span::raw(model)]));
     }
-    frame.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), inner);
+    // The chart takes the rows the lines (as wrapped) leave, when there are enough.
+    let width = usize::from(inner.width).max(1);
+    let text_h: usize = lines.iter().map(|l| l.width().div_ceil(width).max(1)).sum();
+    let text_h = u16::try_from(text_h).unwrap_or(u16::MAX);
+    let spare = inner.height.saturating_sub(text_h);
+    if spare > CHART_MIN_HEIGHT && inner.width >= CHART_MIN_WIDTH {
+        let [text, _, chart] = Layout::vertical([
+            Constraint::Length(text_h),
+            Constraint::Length(1),
+            Constraint::Min(0),
+        ])
+        .areas(inner);
+        frame.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), text);
+        draw_chart(frame, chart, &view.chart);
+    } else {
+        frame.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), inner);
+    }
 }
 
 fn draw_safety(frame: &mut Frame, area: Rect, view: &UiView) {

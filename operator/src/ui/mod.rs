@@ -20,6 +20,7 @@
 
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
+mod chart;
 mod draw;
 mod format;
 mod terminal;
@@ -78,8 +79,10 @@ pub struct UiView {
     pub robot_force_n: Option<f64>,
     /// The robot's active gains K1, K2, K3.
     pub gains: Option<[f64; 3]>,
-    /// One line of tuner progress, e.g. "window 12: switched to K1=.. (ISE -38 %)".
+    /// One line of tuner progress, e.g. "searching window 12: best shadow ISE ...".
     pub tuner: Option<String>,
+    /// The ROBOT panel's chart of the last [`CHART_SPAN_S`].
+    pub chart: ChartView,
     /// One line on the shadow's online re-identification (None: no report has come).
     pub model: Option<String>,
     /// The robot's safety state: "Armed" | "Stopping" | "Holding" | "Disarmed" | "Faulted" ...
@@ -94,6 +97,43 @@ pub struct UiView {
     pub enabled: bool,
     /// Warnings and events, newest last; the screen shows the last few.
     pub messages: Vec<String>,
+}
+
+/// How much of the past the ROBOT panel's chart shows \[s\].
+pub const CHART_SPAN_S: f64 = 10.0;
+
+/// What became of a tuner window, as the chart colours it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum WindowKind {
+    /// Judged: the gains were kept (or the candidate rejected).
+    Judged,
+    /// Judged: better gains were switched in.
+    Switched,
+    /// Judged: a switch was undone.
+    RolledBack,
+    /// Not judged (a search was running, a blend, not tracking).
+    Skipped,
+}
+
+/// One tuner window on the chart's time axis (robot loop time, s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChartWindow {
+    /// Its start \[s\].
+    pub t0_s: f64,
+    /// Its end \[s\].
+    pub t_s: f64,
+    /// What became of it.
+    pub kind: WindowKind,
+}
+
+/// The ROBOT panel's chart: setpoint against position with the tracking error, and the
+/// tuner's windows, on the robot's loop time. Empty: no chart.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ChartView {
+    /// `[t_s, setpoint_m, pos_m]` in time order.
+    pub points: Vec<[f64; 3]>,
+    /// The tuner's finished windows, in time order.
+    pub windows: Vec<ChartWindow>,
 }
 
 /// What a key asks the station to do.

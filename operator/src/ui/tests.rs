@@ -58,6 +58,7 @@ fn typical() -> UiView {
         gains: Some([1.2, 0.35, 0.01]),
         tuner: Some("window 12: switched to K1=1.20 (ISE -38 %)".into()),
         model: Some("v3 re-identifying, kept, update 9: kv 5.1e1".into()),
+        chart: ChartView::default(),
         safety_state: "Armed".into(),
         safety_reason: String::new(),
         deadman: true,
@@ -344,6 +345,20 @@ fn tiny_and_odd_terminals_do_not_panic() {
         safety_state: "ÜBERLAST".into(),
         safety_reason: "x".repeat(10_000),
         messages: vec![String::new(); 1000],
+        chart: ChartView {
+            points: vec![
+                [f64::NAN, 0.1, 0.1],
+                [1.0, f64::INFINITY, 0.0],
+                [2.0, f64::MAX, f64::MIN],
+                [3.0, 0.5, 0.5],
+                [-1.0e300, 0.5, 0.5],
+            ],
+            windows: vec![ChartWindow {
+                t0_s: f64::INFINITY,
+                t_s: f64::NEG_INFINITY,
+                kind: WindowKind::Switched,
+            }],
+        },
         ..UiView::default()
     };
     let sizes = [0u16, 1, 2, 3, 5, 10, 19, 20, 24, 40, 63, 64, 80, 250];
@@ -352,7 +367,7 @@ fn tiny_and_odd_terminals_do_not_panic() {
         println!("{text}");
         assert!(!text.contains("NaN") && !text.contains("inf"), "{text}");
     }
-    for view in [typical(), unknown(), hostile, UiView::default()] {
+    for view in [typical(), charted(), unknown(), hostile, UiView::default()] {
         for &w in &sizes {
             for &h in &sizes {
                 let _ = render(&view, w, h);
@@ -473,4 +488,82 @@ fn start_without_a_terminal_says_so() {
         "the terminal UI needs a terminal; use --headless"
     );
     assert!(!ACTIVE.load(Ordering::SeqCst));
+}
+
+/// The typical view with 12 s of a 0.5 Hz sine (position lagging 40 ms) and the tuner's
+/// windows: judged, switched, skipped, rolled back.
+fn charted() -> UiView {
+    let points = (0..=600)
+        .map(|k| {
+            let t = 100.0 + k as f64 * 0.02;
+            let sp = 0.15 + 0.05 * (std::f64::consts::PI * t).sin();
+            let pos = 0.15 + 0.05 * (std::f64::consts::PI * (t - 0.04)).sin();
+            [t, sp, pos]
+        })
+        .collect();
+    let kinds = [
+        WindowKind::Judged,
+        WindowKind::Switched,
+        WindowKind::Skipped,
+        WindowKind::RolledBack,
+        WindowKind::Judged,
+    ];
+    let windows = kinds
+        .iter()
+        .enumerate()
+        .map(|(i, &kind)| ChartWindow {
+            t0_s: 102.0 + 2.0 * i as f64,
+            t_s: 104.0 + 2.0 * i as f64,
+            kind,
+        })
+        .collect();
+    UiView {
+        tuner: Some("searching window 57: best shadow ISE 1.23e-5 m²s, 480 of 1200 evaluations; last: window 56 switched".into()),
+        chart: ChartView { points, windows },
+        ..typical()
+    }
+}
+
+#[test]
+fn a_tall_robot_panel_charts_the_last_ten_seconds_and_the_tuners_windows() {
+    let buf = render(&charted(), 120, 50);
+    let text = buffer_text(&buf);
+    println!("{text}");
+    assert_has(&text, "last 10 s");
+    assert_has(&text, "-10 s");
+    assert_has(&text, "now");
+    assert_has(&text, "searching window 57");
+    // The strip: every kind of window appears, in time order.
+    let strip = text
+        .lines()
+        .find(|l| l.contains(" win "))
+        .expect("the windows' strip");
+    let order: Vec<char> =
+        strip
+            .chars()
+            .filter(|c| "▆█▂".contains(*c))
+            .fold(Vec::new(), |mut v, c| {
+                if v.last() != Some(&c) {
+                    v.push(c);
+                }
+                v
+            });
+    assert_eq!(order, vec!['▆', '█', '▂', '█', '▆'], "{strip}");
+    // Braille dots of the traces are drawn in the setpoint's and the position's colours.
+    let colours: std::collections::HashSet<Color> = buf
+        .content()
+        .iter()
+        .filter(|c| {
+            c.symbol()
+                .chars()
+                .any(|ch| ('\u{2801}'..='\u{28ff}').contains(&ch))
+        })
+        .map(|c| c.fg)
+        .collect();
+    assert!(colours.contains(&Color::Cyan), "{colours:?}");
+    assert!(colours.contains(&Color::White), "{colours:?}");
+    assert!(colours.contains(&Color::Yellow), "{colours:?}");
+    // At 80x24 there is no room: the panel keeps its lines and draws no chart.
+    let small = render_text(&charted(), 80, 24);
+    assert!(!small.contains("last 10 s"), "{small}");
 }

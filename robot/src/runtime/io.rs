@@ -39,6 +39,8 @@ pub struct Publishers {
     pub tuning: Publisher,
     /// Re-identification reports.
     pub model: Publisher,
+    /// The live tuner's state.
+    pub tuner: Publisher,
 }
 
 /// The publisher thread's parts.
@@ -69,6 +71,8 @@ pub struct IoParts {
     pub done: Arc<AtomicBool>,
     /// Status line period \[s\].
     pub status_period_s: f64,
+    /// The loop's period \[s\].
+    pub period_s: f64,
     /// The recorder, if recording.
     pub rec: Option<RecordSink>,
     /// What the tuner is doing (None: no tuner).
@@ -80,6 +84,9 @@ pub struct IoParts {
 /// The publisher's wake-up period when the loop does not wake it earlier (it unparks this
 /// thread after every tick).
 const IO_PERIOD: Duration = Duration::from_millis(1);
+
+/// How often the live tuner's state goes to the operator \[s\].
+const TUNER_STATE_PERIOD_S: f64 = 0.2;
 
 /// Figures the publisher gathered.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -160,6 +167,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
         let mut hold_m: Option<f64> = None;
         let mut next_link_s = 0.0;
         let mut next_status_s = 0.0;
+        let mut next_tuner_s = 0.0;
         let mut state_seq = 0u64;
         let mut last_link = None;
         let mut newest: Option<StateSample> = None;
@@ -313,6 +321,14 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                         report.publish_errors += 1;
                     }
                     newest_model = Some(m);
+                }
+            }
+            if let Some(t) = p.tuner_status.as_ref()
+                && now_s >= next_tuner_s
+            {
+                next_tuner_s = now_s + TUNER_STATE_PERIOD_S;
+                if p.publishers.tuner.send(&Message::Tuner(t.state(p.period_s))).is_err() {
+                    report.publish_errors += 1;
                 }
             }
             if let Some((st, decode_errors)) = stats {

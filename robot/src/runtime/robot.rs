@@ -162,6 +162,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         event: session.report_publisher(&keys.robot_event)?,
         tuning: session.report_publisher(&keys.robot_tuning)?,
         model: session.report_publisher(&keys.robot_model)?,
+        tuner: session.report_publisher(&keys.robot_tuner)?,
     };
 
     // Queues.
@@ -293,6 +294,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         clock,
         done: Arc::clone(&done),
         status_period_s: cfg.status_period_s,
+        period_s: cfg.loop_.period_ms * 1e-3,
         rec: recorder.as_ref().map(|(s, _)| s.clone()),
         tuner_status: tuner_on.then(|| Arc::clone(&tuner_status)),
         requests: r.requests.clone(),

@@ -6,13 +6,16 @@
 //! (a blend), so that the next one holds one gain set. Every window it does not judge is
 //! reported with why ([`SkipReason`]) and counted ([`TunerStatus::windows`]).
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use teleop_common::msg::{SwitchOutcome, TuningReport};
+use teleop_common::msg::{
+    MAX_TUNER_FATES, SwitchOutcome, TunerState, TuningReport, WindowFate, WindowMark,
+};
 use teleop_common::schema::{
     JudgedWindow, ShadowWindow, SkipReason, WindowCounts, WindowRestarted, WindowSkipped, moving,
 };
@@ -24,8 +27,9 @@ use super::rt::TunerSample;
 use crate::control::Gains;
 use crate::hydraulics::{HydraulicModel, ModelOptions};
 use crate::tuning::cost::GainBounds;
+use crate::tuning::cost::SearchProgress;
 use crate::tuning::optim::AlgoParams;
-use crate::tuning::search::{Judged, SearchSettings, judge};
+use crate::tuning::search::{Judged, Live, SearchSettings, judge};
 use crate::tuning::shadow::{Shadow, StateObserver, WindowData};
 use crate::tuning::switch::{IntelligentSwitch, LedgerEntry};
 
@@ -93,6 +97,23 @@ pub struct TunerStatus {
     pub cancelled: AtomicU64,
     /// The windows so far: judged, and skipped by reason.
     pub windows: Mutex<WindowCounts>,
+    /// The running (else the last) search's evaluations and best shadow ISE so far.
+    pub progress: SearchProgress,
+    /// The window searched and the last windows' fates.
+    live: Mutex<LiveState>,
+}
+
+/// What [`TunerStatus::state`] reads besides the counters.
+#[derive(Debug, Default)]
+struct LiveState {
+    /// Loop time of the newest sample taken \[s\].
+    t_s: f64,
+    /// The window being searched.
+    searching: Option<u64>,
+    /// The running (else the last) search's budget.
+    budget: u64,
+    /// The last [`MAX_TUNER_FATES`] windows' fates, oldest first.
+    recent: VecDeque<WindowMark>,
 }
 
 impl TunerStatus {
@@ -103,6 +124,39 @@ impl TunerStatus {
             Ok(g) => *g,
             Err(poisoned) => *poisoned.into_inner(),
         }
+    }
+
+    /// The live tuner's state for the operator, with the loop's period `period_s`.
+    pub fn state(&self, period_s: f64) -> TunerState {
+        let c = self.window_counts();
+        self.with_live(|l| TunerState {
+            t_s: l.t_s,
+            period_s,
+            searching: l.searching,
+            evaluations: self.progress.evaluations(),
+            budget: l.budget,
+            best_shadow_ise_m2s: self.progress.best_ise_m2s(),
+            finished: c.finished,
+            judged: c.judged,
+            recent: l.recent.iter().copied().collect(),
+        })
+    }
+
+    fn with_live<T>(&self, f: impl FnOnce(&mut LiveState) -> T) -> T {
+        // A panic while updating leaves the state as it was: still the best there is.
+        match self.live.lock() {
+            Ok(mut g) => f(&mut g),
+            Err(poisoned) => f(&mut poisoned.into_inner()),
+        }
+    }
+
+    fn mark(&self, mark: WindowMark) {
+        self.with_live(|l| {
+            if l.recent.len() == MAX_TUNER_FATES {
+                l.recent.pop_front();
+            }
+            l.recent.push_back(mark);
+        });
     }
 
     fn count(&self, f: impl FnOnce(&mut WindowCounts)) {
@@ -214,6 +268,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             while !p.stop.load(Ordering::Acquire) {
                 take_swap(&mut p);
                 let (mut finished, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                p.status.with_live(|l| l.t_s = latest_t_s);
                 // Only the newest window is worth a search; older ones ended while the
                 // tuner was busy.
                 let pending = finished.pop();
@@ -235,10 +290,16 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                             .chain(last_best.filter(|b| *b != current))
                             .collect();
                         let budget = pacer.budget();
+                        p.status.progress.reset();
+                        p.status.with_live(|l| {
+                            l.searching = Some(f.window.index);
+                            l.budget = budget as u64;
+                        });
                         let started = Instant::now();
                         let found = search(&p, &runner, &f.window, budget, warm.clone());
                         pacer.observe(found.evaluations, started.elapsed().as_secs_f64());
                         p.status.searching.store(false, Ordering::Release);
+                        p.status.with_live(|l| l.searching = None);
                         last_best = found.best.map(|b| b.gains()).or(last_best);
                         if found.cancelled {
                             // The station is ending: no decision on a cut search.
@@ -345,6 +406,16 @@ fn skip(p: &TunerParts, f: &Finished, reason: SkipReason) {
         reason,
     };
     p.status.count(|c| c.skip(&w));
+    p.status.mark(WindowMark {
+        window: w.window,
+        t0_s: w.t0_s,
+        t_s: w.t_s,
+        fate: match reason {
+            SkipReason::Searching => WindowFate::SkippedSearching,
+            SkipReason::Blend => WindowFate::SkippedBlend,
+            SkipReason::NotTracking => WindowFate::SkippedNotTracking,
+        },
+    });
     let _ = p.reports.send(TunerMessage::Skipped(w));
 }
 
@@ -502,7 +573,10 @@ fn search(
         &settings,
         linear,
         current,
-        Some(&p.stop),
+        Live {
+            cancel: Some(&p.stop),
+            progress: Some(&p.status.progress),
+        },
     );
     if let Some(e) = &judged.search_error {
         tracing::warn!("tuner search failed: {e}");
@@ -540,6 +614,12 @@ fn decide(p: &mut TunerParts, fin: &Finished, f: Judged, now_t_s: f64, how: Sear
     judged.budget_evals = Some(how.budget as u64);
     let report = f.report(window.index, now_t_s, real_ise);
     let entry = p.switch.decide(now_t_s, &report);
+    p.status.mark(WindowMark {
+        window: window.index,
+        t0_s: window.t0_s,
+        t_s: fin.t_end_s,
+        fate: WindowFate::Judged(entry.outcome),
+    });
     if matches!(
         entry.outcome,
         SwitchOutcome::Switched | SwitchOutcome::RolledBack

@@ -1,7 +1,7 @@
 //! The cost: ISE over a window with reset (the paper's forgetting factor), and the
 //! adapter that lets an optimiser search gains on the shadow simulator.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use super::filtration::Filtration;
 use super::optim::Cost;
@@ -83,6 +83,49 @@ impl teleop_common::config::Validate for GainBounds {
     }
 }
 
+/// A running search's progress, kept by its [`ShadowCost`] for whoever watches it (the live
+/// tuner's state): the evaluations done and the best vetted shadow ISE so far. Lock-free.
+#[derive(Debug)]
+pub struct SearchProgress {
+    evaluations: AtomicU64,
+    best_bits: AtomicU64,
+}
+
+impl Default for SearchProgress {
+    fn default() -> Self {
+        Self {
+            evaluations: AtomicU64::new(0),
+            best_bits: AtomicU64::new(f64::INFINITY.to_bits()),
+        }
+    }
+}
+
+impl SearchProgress {
+    /// Back to no evaluation, no best (a new search).
+    pub fn reset(&self) {
+        self.evaluations.store(0, Ordering::Release);
+        self.best_bits
+            .store(f64::INFINITY.to_bits(), Ordering::Release);
+    }
+
+    /// Evaluations done.
+    pub fn evaluations(&self) -> u64 {
+        self.evaluations.load(Ordering::Acquire)
+    }
+
+    /// The best vetted shadow ISE so far [m²·s], if there is one.
+    pub fn best_ise_m2s(&self) -> Option<f64> {
+        Some(f64::from_bits(self.best_bits.load(Ordering::Acquire))).filter(|v| v.is_finite())
+    }
+
+    fn record(&self, evaluations: u64, best_ise_m2s: Option<f64>) {
+        self.evaluations.fetch_add(evaluations, Ordering::AcqRel);
+        if let Some(b) = best_ise_m2s {
+            self.best_bits.store(b.to_bits(), Ordering::Release);
+        }
+    }
+}
+
 /// The optimiser's view of the shadow: a [`Cost`] over `[K1, K2, K3]` on one window.
 /// Every evaluation passes through the [`Filtration`].
 pub struct ShadowCost<'a> {
@@ -92,6 +135,8 @@ pub struct ShadowCost<'a> {
     filtration: Filtration,
     /// Set by the caller to end the search (between evaluations).
     cancel: Option<&'a AtomicBool>,
+    /// Kept after every batch, if given.
+    progress: Option<&'a SearchProgress>,
 }
 
 impl std::fmt::Debug for ShadowCost<'_> {
@@ -117,7 +162,14 @@ impl<'a> ShadowCost<'a> {
             runner,
             filtration,
             cancel: None,
+            progress: None,
         }
+    }
+
+    /// The same cost, keeping `progress` after every batch.
+    pub fn with_progress(mut self, progress: &'a SearchProgress) -> Self {
+        self.progress = Some(progress);
+        self
     }
 
     /// The same cost, cancelled once `cancel` is set: evaluations not yet started are
@@ -189,6 +241,12 @@ impl Cost for ShadowCost<'_> {
         for ((g, e), o) in gains.iter().zip(&evals).zip(out.iter_mut()) {
             self.filtration.observe(*g, e);
             *o = e.cost();
+        }
+        if let Some(p) = self.progress {
+            p.record(
+                gains.len() as u64,
+                self.filtration.best().map(|b| b.shadow_ise_m2s()),
+            );
         }
     }
 

@@ -6,7 +6,7 @@
 
 use std::sync::atomic::AtomicBool;
 
-use super::cost::{GainBounds, ShadowCost};
+use super::cost::{GainBounds, SearchProgress, ShadowCost};
 use super::filtration::{Filtration, FiltrationCounts, Vetted};
 use super::optim::{AlgoParams, Bounds, OptimError, StopReason};
 use super::shadow::{BatchRunner, Shadow, WindowData};
@@ -80,10 +80,19 @@ impl Judged {
     }
 }
 
+/// What a live search shares with its caller, each optional: a flag that cancels it between
+/// evaluations, and a progress record it keeps after every batch.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Live<'a> {
+    /// Ends the search once set.
+    pub cancel: Option<&'a AtomicBool>,
+    /// Kept by the search.
+    pub progress: Option<&'a SearchProgress>,
+}
+
 /// Judges `window`: the shadow's ISE with the `linear` and the `current` gains, then (with an
-/// optimiser) a search seeded by [`window_seed`], cancelled between evaluations once `cancel`
-/// is set. Bad settings (bounds, optimiser parameters) leave the search out
-/// ([`Judged::search_error`]).
+/// optimiser) a search seeded by [`window_seed`], cancelled and watched through `live`. Bad
+/// settings (bounds, optimiser parameters) leave the search out ([`Judged::search_error`]).
 pub fn judge(
     shadow: &Shadow,
     window: &WindowData,
@@ -91,7 +100,7 @@ pub fn judge(
     settings: &SearchSettings,
     linear: Gains,
     current: Gains,
-    cancel: Option<&AtomicBool>,
+    live: Live<'_>,
 ) -> Judged {
     let cost_of = |g: Gains| {
         let e = shadow.evaluate(window, g, f64::INFINITY);
@@ -118,7 +127,7 @@ pub fn judge(
     let Some(algo) = &settings.algo else {
         return judged;
     };
-    if let Err(e) = search(&mut judged, shadow, window, runner, settings, algo, cancel) {
+    if let Err(e) = search(&mut judged, shadow, window, runner, settings, algo, live) {
         judged.search_error = Some(e);
     }
     judged
@@ -131,7 +140,7 @@ fn search(
     runner: &dyn BatchRunner,
     settings: &SearchSettings,
     algo: &AlgoParams,
-    cancel: Option<&AtomicBool>,
+    live: Live<'_>,
 ) -> Result<(), OptimError> {
     let bounds = Bounds::new(settings.bounds.lo.to_vec(), settings.bounds.hi.to_vec())?;
     let mut opt = algo.clone().build()?;
@@ -141,8 +150,11 @@ fn search(
         Filtration::new()
     };
     let mut cost = ShadowCost::new(shadow, window, runner, filtration);
-    if let Some(c) = cancel {
+    if let Some(c) = live.cancel {
         cost = cost.with_cancel(c);
+    }
+    if let Some(p) = live.progress {
+        cost = cost.with_progress(p);
     }
     let seed = window_seed(settings.seed, window.index);
     let starts: Vec<Vec<f64>> = settings
