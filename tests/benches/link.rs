@@ -1,6 +1,7 @@
 //! Link figures (prints them): RTT percentiles of the full teleop path at 1 kHz against a raw
 //! Zenoh ping-pong with the same payload size and QoS, in the same run, as ratios; and the
-//! robot loop's wake-up lateness with the tuner running.
+//! robot loop's wake-up lateness with the tuner running, and that lateness split by whether
+//! a search was running at each wake-up (one run, both figures).
 //!
 //! `cargo bench -p teleop-tests --bench link [-- --seconds S] [--no-tuner]` (default 60 s of
 //! teleop, live tuner on).
@@ -232,6 +233,23 @@ fn main() {
         "robot loop over {} ticks ({searches}): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
         lp.ticks, lp.late_p50_us, lp.late_p99_us, lp.late_max_us, lp.overruns, lp.realtime
     );
+    // The same run split by whether a search was running at each wake-up.
+    if let Some(b) = &lp.by_search {
+        let line = |name: &str, l: &teleop_common::schema::robot::LatenessFigures| {
+            println!(
+                "  {name}: {} ticks, lateness p50 {} us, p99 {} us, max {} us, overruns {}",
+                l.ticks, l.late_p50_us, l.late_p99_us, l.late_max_us, l.overruns
+            );
+        };
+        line("while a search ran", &b.searching);
+        line("while none ran", &b.idle);
+        if b.idle.late_p99_us > 0 {
+            println!(
+                "  ratio p99 searching / idle: {:.2}",
+                b.searching.late_p99_us as f64 / b.idle.late_p99_us as f64
+            );
+        }
+    }
 }
 
 /// The encoded size of a Command (the 1 kHz payload operator → robot).

@@ -160,6 +160,19 @@ fn robot_stop_request(name: &str, sig: Signal) {
         w.judged_moving <= w.moving && w.moving <= w.finished,
         "{w:?}"
     );
+    // The loop's lateness split by the search's flag covers every wake-up, and the search
+    // was running at some of them (the status said so before the signal).
+    let split = sum
+        .loop_
+        .by_search
+        .unwrap_or_else(|| panic!("no lateness split with the tuner on: {sum:?}"));
+    assert_eq!(
+        split.searching.ticks + split.idle.ticks,
+        sum.loop_.ticks,
+        "{split:?} {:?}",
+        sum.loop_
+    );
+    assert!(split.searching.ticks > 0, "{split:?}");
     assert!(sum.valve_centred);
     let teardown_ms = sum.teardown_ms;
     eprintln!(

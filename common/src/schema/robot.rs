@@ -260,6 +260,34 @@ pub struct LoopSummary {
     /// The longest of them \[ms\].
     #[serde(default)]
     pub longest_stall_ms: f64,
+    /// With the tuner on: the wake-ups while a search ran against those while none did, in
+    /// the same run.
+    #[serde(default)]
+    pub by_search: Option<SearchLateness>,
+}
+
+/// One set of wake-ups' lateness.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatenessFigures {
+    /// Wake-ups.
+    pub ticks: u64,
+    /// Median \[µs\].
+    pub late_p50_us: u64,
+    /// 99th percentile \[µs\].
+    pub late_p99_us: u64,
+    /// Largest \[µs\].
+    pub late_max_us: u64,
+    /// Later than a period.
+    pub overruns: u64,
+}
+
+/// The loop's lateness split by whether a tuner search was running at the wake-up.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SearchLateness {
+    /// While a search ran.
+    pub searching: LatenessFigures,
+    /// While none did.
+    pub idle: LatenessFigures,
 }
 
 /// The robot station's figures at its end.

@@ -16,9 +16,10 @@ use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use teleop_common::clock::{AfterStall, Clock, MonotonicClock, Pacer};
+use teleop_common::clock::{AfterStall, Clock, Lateness, MonotonicClock, Pacer};
 use teleop_common::link::slot::SlotReader;
 use teleop_common::msg::{Command, LinkState, SafetyReason, SafetyState};
+use teleop_common::schema::robot::{LatenessFigures, SearchLateness};
 use teleop_common::shutdown::{StopCause, StopRequests};
 
 use super::reident::ReidentSample;
@@ -171,6 +172,18 @@ pub struct LoopIo {
     pub wake: Option<std::thread::Thread>,
     /// Counters for the link report.
     pub counters: Arc<LoopCounters>,
+    /// The tuner's status, with a tuner: its `searching` flag splits the loop's lateness.
+    pub tuner_status: Option<Arc<super::tuner::TunerStatus>>,
+}
+
+fn figures_of(l: &Lateness) -> LatenessFigures {
+    LatenessFigures {
+        ticks: l.wakeups(),
+        late_p50_us: l.quantile_us(0.5),
+        late_p99_us: l.quantile_us(0.99),
+        late_max_us: l.max_us(),
+        overruns: l.overruns(),
+    }
 }
 
 /// What the loop reports when it ends.
@@ -195,6 +208,8 @@ pub struct LoopReport {
     pub stalls: u64,
     /// The longest stall \[ms\].
     pub longest_stall_ms: f64,
+    /// With a tuner: the lateness while a search ran and while none did.
+    pub by_search: Option<SearchLateness>,
     /// How control ended.
     pub shutdown: ShutdownFigures,
     /// Whether the plant accepted its safe state (valve centred).
@@ -286,10 +301,19 @@ fn run_loop(
     let mut shutdown = Shutdown::new(cfg.shutdown, dt);
     // Catch up after a stall: the emulated plant's time is the tick count.
     let mut pacer = Pacer::new(period, AfterStall::CatchUp);
+    // [no search running, a search running] at each wake-up, with a tuner.
+    let mut by_search = io
+        .tuner_status
+        .as_ref()
+        .map(|_| [Lateness::new(), Lateness::new()]);
     let max_ticks = cfg.duration_s.map(|d| (d / dt).round() as u64);
     let figures = loop {
         let wake = pacer.wait();
         let tick = wake.tick;
+        if let (Some(split), Some(t)) = (by_search.as_mut(), io.tuner_status.as_ref()) {
+            let i = usize::from(t.searching.load(Ordering::Relaxed));
+            split[i].record(wake.late_s, dt, wake.skipped);
+        }
         if wake.overrun {
             io.counters
                 .overruns
@@ -435,6 +459,10 @@ fn run_loop(
         memory_locked,
         stalls: tick_state.stalls(),
         longest_stall_ms: tick_state.longest_stall_s() * 1e3,
+        by_search: by_search.map(|[idle, searching]| SearchLateness {
+            searching: figures_of(&searching),
+            idle: figures_of(&idle),
+        }),
         shutdown: figures.0,
         valve_centred: figures.1,
     }
