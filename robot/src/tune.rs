@@ -358,26 +358,27 @@ fn write_recoveries(
     )?;
     writeln!(
         out,
-        "  {:>7} {:<44} {:>20} {:>12}  {:>20} {:>12}  {:>7}",
-        "at_s", "disturbance", "tuned", "settled_ise", "gains A", "settled_ise", "tuned/A"
+        "  {:>7} {:>22} {:>12}  {:>22} {:>12}  {:>7}  disturbance",
+        "at_s", "tuned", "settled_ise", "gains A", "settled_ise", "tuned/A"
     )?;
     let ise = |r: &Recovery| r.settled_ise_m2s.map_or("-".into(), |v| format!("{v:.5e}"));
     for (i, r) in tuned.iter().enumerate() {
-        let base = linear.and_then(|l| l.get(i));
+        // Both runs group the same scenario's disturbances: one row each, in one order.
+        let base = linear.and_then(|l| l.get(i)).filter(|b| b.at_s == r.at_s);
         let ratio = match (r.settled_ise_m2s, base.and_then(|b| b.settled_ise_m2s)) {
             (Some(t), Some(b)) if b > 0.0 => format!("{:.3}", t / b),
             _ => "-".into(),
         };
         writeln!(
             out,
-            "  {:>7.3} {:<44} {:>20} {:>12}  {:>20} {:>12}  {:>7}",
+            "  {:>7.3} {:>22} {:>12}  {:>22} {:>12}  {:>7}  {}",
             r.at_s,
-            r.what,
             r.time_text(),
             ise(r),
             base.map_or("-".into(), Recovery::time_text),
             base.map_or("-".into(), ise),
-            ratio
+            ratio,
+            r.what
         )?;
     }
     Ok(())

@@ -25,12 +25,17 @@ struct Tmux {
 
 impl Tmux {
     fn run(&self, args: &[&str]) -> Result<Output, String> {
+        // A server of its own (-L), without the user's configuration (-f /dev/null).
         Command::new("tmux")
-            .arg("-L")
-            .arg(&self.socket)
+            .args(["-L", &self.socket, "-f", "/dev/null"])
             .args(args)
             .output()
-            .map_err(|e| format!("running tmux {args:?} (is tmux installed?): {e}"))
+            .map_err(|e| {
+                format!(
+                    "running tmux {args:?}: {e} (this test needs tmux; .ci/run installs it, \
+                     else `apt-get install tmux`)"
+                )
+            })
     }
 
     fn screen(&self) -> Result<String, String> {
@@ -77,12 +82,41 @@ fn wait_screen(
     ))
 }
 
+/// N of the tuner line's "N of M windows judged".
 fn judged_windows(screen: &str) -> Option<u64> {
     let at = screen.find(" windows judged")?;
     let head = &screen[..at];
     let of = head.rfind(" of ")?;
-    let start = head[..of].rfind(|c: char| !c.is_ascii_digit())? + 1;
-    head[start..of].parse().ok()
+    let digits: String = head[..of]
+        .chars()
+        .rev()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    digits.chars().rev().collect::<String>().parse().ok()
+}
+
+/// The operator's log and the robot's context, for a failure.
+fn context(log: &std::path::Path, robot: &Station) -> String {
+    let log_text = std::fs::read_to_string(log).unwrap_or_default();
+    let tail: String = log_text
+        .lines()
+        .rev()
+        .take(30)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect::<Vec<_>>()
+        .join("\n");
+    format!("operator log (last lines):\n{tail}\n{}", robot.context())
+}
+
+/// Removes the operator's log when the test ends, also on a failure.
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 #[test]
@@ -99,7 +133,25 @@ fn the_running_ui_charts_the_robot_and_the_tuners_windows_in_a_real_terminal() {
         socket: format!("teleop-ui-{}", std::process::id()),
     };
     let log: PathBuf = std::env::temp_dir().join(format!("teleop-ui-{}.log", std::process::id()));
-    let operator = [
+    let _log_guard = RemoveOnDrop(log.clone());
+    let root = b.root.display().to_string();
+    // The operator's command as separate arguments: tmux runs it without a shell.
+    let mut args: Vec<String> = [
+        "new-session",
+        "-d",
+        "-s",
+        "ui",
+        "-x",
+        "140",
+        "-y",
+        "50",
+        "-c",
+        &root,
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    args.extend([
         b.operator.display().to_string(),
         "run".into(),
         "--zenoh".into(),
@@ -114,35 +166,22 @@ fn the_running_ui_charts_the_robot_and_the_tuners_windows_in_a_real_terminal() {
         "120".into(),
         "--log-file".into(),
         log.display().to_string(),
-    ]
-    .join(" ");
-    let root = b.root.display().to_string();
-    let out = tmux
-        .run(&[
-            "new-session",
-            "-d",
-            "-s",
-            "ui",
-            "-x",
-            "140",
-            "-y",
-            "50",
-            "-c",
-            &root,
-            &operator,
-        ])
-        .unwrap();
+    ]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = tmux.run(&args).unwrap();
     assert!(
         out.status.success(),
         "tmux new-session: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A crashed operator's last screen stays readable.
+    let _ = tmux.run(&["set-option", "-t", "ui", "remain-on-exit", "on"]);
 
     // The UI starts disarmed and says how to arm.
     wait_screen(&tmux, ARM_TIMEOUT, "the arm hint", |s| {
         s.contains("press a to arm")
     })
-    .unwrap();
+    .unwrap_or_else(|e| panic!("{e}\n{}", context(&log, &robot)));
     tmux.run(&["send-keys", "-t", "ui", "a"]).unwrap();
 
     // The robot arms on the scripted deadman press, tracks the sine, and the tuner judges
@@ -150,7 +189,7 @@ fn the_running_ui_charts_the_robot_and_the_tuners_windows_in_a_real_terminal() {
     let screen = wait_screen(&tmux, SCREEN_TIMEOUT, "a judged window", |s| {
         judged_windows(s).is_some_and(|n| n >= 1) && s.contains("last: window")
     })
-    .unwrap_or_else(|e| panic!("{e}\n{}", robot.context()));
+    .unwrap_or_else(|e| panic!("{e}\n{}", context(&log, &robot)));
     println!("{screen}");
     assert!(screen.contains("ARMED"), "{screen}");
     assert!(screen.contains("last 10 s"), "no chart:\n{screen}");
@@ -175,11 +214,19 @@ fn the_running_ui_charts_the_robot_and_the_tuners_windows_in_a_real_terminal() {
     );
 
     tmux.run(&["send-keys", "-t", "ui", "q"]).unwrap();
+    // With remain-on-exit the pane stays, dead, once the operator has quit.
     let deadline = Instant::now() + Duration::from_secs(15);
-    while tmux.alive() && Instant::now() < deadline {
+    let quit = || {
+        tmux.run(&["display-message", "-p", "-t", "ui", "#{pane_dead}"])
+            .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "1")
+    };
+    while !quit() && tmux.alive() && Instant::now() < deadline {
         std::thread::sleep(POLL);
     }
-    assert!(!tmux.alive(), "the operator did not quit on q");
+    assert!(
+        quit() || !tmux.alive(),
+        "the operator did not quit on q\n{}",
+        context(&log, &robot)
+    );
     robot.terminate().unwrap();
-    let _ = std::fs::remove_file(&log);
 }

@@ -37,7 +37,7 @@ impl ChartHistory {
             if st.tick < last {
                 self.points.clear();
                 self.windows.clear();
-            } else if st.tick < last + EVERY_TICKS {
+            } else if st.tick < last.saturating_add(EVERY_TICKS) {
                 return;
             }
         }

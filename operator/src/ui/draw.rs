@@ -204,7 +204,7 @@ fn draw_robot(frame: &mut Frame, area: Rect, view: &UiView) {
     }
     // The chart takes the rows the lines (as wrapped) leave, when there are enough.
     let width = usize::from(inner.width).max(1);
-    let text_h: usize = lines.iter().map(|l| l.width().div_ceil(width).max(1)).sum();
+    let text_h: usize = lines.iter().map(|l| wrapped_rows(l, width)).sum();
     let text_h = u16::try_from(text_h).unwrap_or(u16::MAX);
     let spare = inner.height.saturating_sub(text_h);
     if spare > CHART_MIN_HEIGHT && inner.width >= CHART_MIN_WIDTH {
@@ -219,6 +219,28 @@ fn draw_robot(frame: &mut Frame, area: Rect, view: &UiView) {
     } else {
         frame.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), inner);
     }
+}
+
+/// The rows `line` takes when wrapped at word boundaries to `width` columns, as the
+/// paragraph wraps it (a word longer than the width is broken).
+pub(super) fn wrapped_rows(line: &Line, width: usize) -> usize {
+    let text: String = line.spans.iter().map(|s| s.content.as_ref()).collect();
+    let (mut rows, mut col) = (1usize, 0usize);
+    for word in text.split_whitespace() {
+        let w = word.chars().count();
+        let need = if col == 0 { w } else { col + 1 + w };
+        if need <= width {
+            col = need;
+        } else if w <= width {
+            rows += 1;
+            col = w;
+        } else {
+            // Broken across rows: it starts a row of its own.
+            rows += usize::from(col > 0) + (w - 1) / width;
+            col = (w - 1) % width + 1;
+        }
+    }
+    rows
 }
 
 fn draw_safety(frame: &mut Frame, area: Rect, view: &UiView) {

@@ -567,3 +567,15 @@ fn a_tall_robot_panel_charts_the_last_ten_seconds_and_the_tuners_windows() {
     let small = render_text(&charted(), 80, 24);
     assert!(!small.contains("last 10 s"), "{small}");
 }
+
+#[test]
+fn wrapped_rows_counts_word_wrapping() {
+    use ratatui::text::Line;
+    assert_eq!(wrapped_rows(&Line::from("abc def"), 7), 1);
+    assert_eq!(wrapped_rows(&Line::from("abc def"), 6), 2);
+    // Character wrapping would fit "aaaa bbbb cc" in 2 rows of 6; words need 3.
+    assert_eq!(wrapped_rows(&Line::from("aaaa bbbb cc"), 6), 3);
+    assert_eq!(wrapped_rows(&Line::from("aaaaa bbbbb c"), 6), 3);
+    assert_eq!(wrapped_rows(&Line::from("x".repeat(13)), 6), 3);
+    assert_eq!(wrapped_rows(&Line::from(""), 6), 1);
+}

@@ -556,7 +556,9 @@ pub struct RunRecoveries {
     pub recoveries: Vec<crate::tuning::improvement::Recovery>,
 }
 
-/// How long the setpoint must stand still before a move counts as a start of motion \[s\].
+/// How long the setpoint must stand still before a move counts as a start of motion \[s\]
+/// (a ramp slower than [`STILL_M`] per [`STILL_S`], about 0.3 mm/s, reads as standing
+/// still and starting again).
 pub const STILL_S: f64 = 0.3;
 /// How far it may wander while standing still \[m\].
 pub const STILL_M: f64 = 1e-4;
@@ -607,8 +609,9 @@ pub fn recoveries(d: &ReportData) -> Option<RunRecoveries> {
         .collect();
     let window_s = median(&mut lengths).map_or(2.0, |v| (v * 1e3).round() / 1e3);
     let end_s = armed.last().map_or(0.0, |p| p.0);
-    // A sample counts for at most 10 ms: the recorded states are every tick, and a gap
-    // (disarmed, a stop) adds nothing.
+    // A sample counts for at most 10 ms (the recorded states are every tick): a gap
+    // (disarmed, a stop) adds nothing, and a window it leaves mostly empty is left out. One
+    // settled value per segment: the operator's reference is not known to repeat.
     let windows = improvement::binned_ise(&armed, &disturbances, window_s, 0.01);
     Some(RunRecoveries {
         window_s,

@@ -174,19 +174,19 @@ pub fn summary(d: &ReportData) -> String {
         );
         let _ = writeln!(
             o,
-            "  {:>8}  {:<44} {:>20} {:>8} {:>14}",
-            "at [s]", "disturbance", "time", "windows", "settled ISE"
+            "  {:>8}  {:>22} {:>8} {:>14}  disturbance",
+            "at [s]", "time", "windows", "settled ISE"
         );
-        let _ = writeln!(o, "  {:>98}", "[mm²·s]");
+        let _ = writeln!(o, "  {:>56}", "[mm²·s]");
         for x in &r.recoveries {
             let _ = writeln!(
                 o,
-                "  {:>8.2}  {:<44} {:>20} {:>8} {:>14}",
+                "  {:>8.2}  {:>22} {:>8} {:>14}  {}",
                 x.at_s,
-                x.what,
                 x.time_text(),
                 x.windows,
-                opt(x.settled_ise_m2s, 1e6, 3)
+                opt(x.settled_ise_m2s, 1e6, 3),
+                x.what
             );
         }
         let _ = writeln!(

@@ -290,8 +290,8 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                             .chain(last_best.filter(|b| *b != current))
                             .collect();
                         let budget = pacer.budget();
-                        p.status.progress.reset();
                         p.status.with_live(|l| {
+                            p.status.progress.reset();
                             l.searching = Some(f.window.index);
                             l.budget = budget as u64;
                         });

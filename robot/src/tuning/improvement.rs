@@ -26,6 +26,9 @@ pub const BAND: f64 = 0.2;
 /// The fewest windows in a segment for a settled value.
 pub const MIN_WINDOWS: usize = 4;
 
+/// The least share of a bin that samples must cover for [`binned_ise`] to keep it.
+pub const MIN_COVERAGE: f64 = 0.9;
+
 /// One window of the real loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IseWindow {
@@ -98,8 +101,11 @@ pub fn phases(period_s: Option<f64>, window_s: f64) -> usize {
     }
 }
 
-/// The figures of every disturbance (time order) over `windows` (time order, one length),
-/// up to `end_s`, with `phases` windows per period of the reference (see [`phases`]).
+/// The figures of every disturbance (time order) before `end_s` over `windows` (time order,
+/// one length; windows with a non-finite ISE are left out), with `phases` windows per
+/// period of the reference (see [`phases`]). The phase of a window is its place in its
+/// segment modulo `phases`: it assumes the segment's windows follow one another without a
+/// gap, as `tune`'s do (with `phases` 1 a gap changes nothing).
 pub fn recoveries(
     windows: &[IseWindow],
     disturbances: &[Disturbance],
@@ -108,7 +114,7 @@ pub fn recoveries(
 ) -> Vec<Recovery> {
     const EPS_S: f64 = 1e-6;
     let phases = phases.max(1);
-    let mut sorted: Vec<&Disturbance> = disturbances.iter().collect();
+    let mut sorted: Vec<&Disturbance> = disturbances.iter().filter(|d| d.at_s < end_s).collect();
     sorted.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     // Group disturbances at one time.
     let mut groups: Vec<(f64, String)> = Vec::new();
@@ -126,7 +132,7 @@ pub fn recoveries(
         let until_s = groups.get(i + 1).map_or(end_s, |g| g.0);
         let ise: Vec<&IseWindow> = windows
             .iter()
-            .filter(|w| w.t0_s >= at_s - EPS_S && w.t_s <= until_s + EPS_S)
+            .filter(|w| w.ise_m2s.is_finite() && w.t0_s >= at_s - EPS_S && w.t_s <= until_s + EPS_S)
             .collect();
         let n = ise.len();
         let mut r = Recovery {
@@ -209,8 +215,10 @@ pub fn motion_starts(samples: &[(f64, f64)], still_s: f64, still_m: f64) -> Vec<
 /// (bins `[d, d + T)`, `[d + T, d + 2T)`, ... up to the next disturbance, and from the
 /// first sample before the first disturbance): what a recording gives when its windows are
 /// not the tuner's. `samples` are `(t_s, error_m)` in time order; each sample's square
-/// counts for the time to the next, at most `max_dt_s` (a gap in the samples, such as a
-/// stop, adds nothing).
+/// counts for the time to the next, at most `max_dt_s`. A bin the samples cover for less
+/// than [`MIN_COVERAGE`] of its length (a gap: disarmed, a stop) is left out, so that it
+/// counts neither as a window nor towards a settled value. No bins when `window_s` would
+/// cut the samples' span into more than a million.
 pub fn binned_ise(
     samples: &[(f64, f64)],
     disturbances: &[Disturbance],
@@ -220,7 +228,8 @@ pub fn binned_ise(
     let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
         return Vec::new();
     };
-    if !(window_s.is_finite() && window_s > 0.0) {
+    // More than a million windows is not a run's worth: a window far too short.
+    if !(window_s.is_finite() && window_s > 0.0 && (last.0 - first.0) / window_s <= 1e6) {
         return Vec::new();
     }
     let mut starts: Vec<f64> = disturbances
@@ -234,28 +243,44 @@ pub fn binned_ise(
     let mut bins = Vec::new();
     for (i, &s) in starts.iter().enumerate() {
         let end = starts.get(i + 1).copied().unwrap_or(last.0);
-        let mut t0 = s;
-        while t0 + window_s <= end + 1e-9 {
-            bins.push(IseWindow {
-                t0_s: t0,
-                t_s: t0 + window_s,
-                ise_m2s: 0.0,
-            });
-            t0 += window_s;
+        let mut k = 0u32;
+        loop {
+            // From the segment's start by multiples, so that no sum drifts or stalls.
+            let t0 = s + f64::from(k) * window_s;
+            let t1 = t0 + window_s;
+            if !(t1 <= end + 1e-9 && t1 > t0) {
+                break;
+            }
+            bins.push((
+                IseWindow {
+                    t0_s: t0,
+                    t_s: t1,
+                    ise_m2s: 0.0,
+                },
+                0.0f64,
+            ));
+            k += 1;
         }
     }
     let mut b = 0usize;
     for pair in samples.windows(2) {
         let ((t, e), (t_next, _)) = (pair[0], pair[1]);
-        while b < bins.len() && bins[b].t_s <= t {
+        while b < bins.len() && bins[b].0.t_s <= t {
             b += 1;
         }
-        let Some(bin) = bins.get_mut(b) else { break };
+        let Some((bin, covered_s)) = bins.get_mut(b) else {
+            break;
+        };
         if t >= bin.t0_s {
-            bin.ise_m2s += e * e * (t_next.min(bin.t_s) - t).min(max_dt_s);
+            let dt = (t_next.min(bin.t_s) - t).min(max_dt_s);
+            bin.ise_m2s += e * e * dt;
+            *covered_s += dt;
         }
     }
-    bins
+    bins.into_iter()
+        .filter(|(_, covered_s)| *covered_s >= MIN_COVERAGE * window_s)
+        .map(|(bin, _)| bin)
+        .collect()
 }
 
 #[cfg(test)]
@@ -356,11 +381,18 @@ mod tests {
             assert!((b.ise_m2s - 2.0 * 1e-4).abs() < 1e-9, "{b:?}");
         }
         assert!(binned_ise(&[], &[], 2.0, 0.01).is_empty());
-        // A gap of a second in the samples adds at most max_dt_s of the error.
-        let gap: Vec<(f64, f64)> = vec![(0.0, 0.1), (1.0, 0.1), (2.0, 0.1)];
+        // A gap of 1.5 s in 1 ms samples: the bins it covers are left out, not counted as
+        // windows of no error.
+        let gap: Vec<(f64, f64)> = (0..=6000)
+            .map(|k| k as f64 * 1e-3)
+            .filter(|t| !(2.5..4.0).contains(t))
+            .map(|t| (t, 0.01))
+            .collect();
         let bins = binned_ise(&gap, &[], 2.0, 0.01);
-        assert_eq!(bins.len(), 1);
-        assert!((bins[0].ise_m2s - 2.0 * 0.01 * 0.01).abs() < 1e-12);
+        let starts: Vec<f64> = bins.iter().map(|b| b.t0_s).collect();
+        assert_eq!(starts, vec![0.0, 4.0], "{bins:?}");
+        // A window far too short for the run gives no bins (not a loop without end).
+        assert!(binned_ise(&samples, &[], 1e-300, 0.01).is_empty());
     }
 
     #[test]

@@ -157,11 +157,13 @@ impl TuneReport {
     /// The time to improvement after each of the scenario's disturbances (see
     /// [`super::improvement`]), from this run's windows of `cfg.window_s`.
     pub fn recoveries(&self, cfg: &TuneConfig) -> Vec<Recovery> {
+        // The window as run: a whole number of ticks.
+        let window_s = (cfg.window_s / TICK_S).round() * TICK_S;
         let windows: Vec<IseWindow> = self
             .windows
             .iter()
             .map(|w| IseWindow {
-                t0_s: w.t_s - cfg.window_s,
+                t0_s: w.t_s - window_s,
                 t_s: w.t_s,
                 ise_m2s: w.real_ise_m2s,
             })
@@ -171,7 +173,7 @@ impl TuneReport {
             &windows,
             &cfg.scenario.all_disturbances(),
             end_s,
-            improvement::phases(cfg.scenario.reference.period_s(), cfg.window_s),
+            improvement::phases(cfg.scenario.reference.period_s(), window_s),
         )
     }
 }
