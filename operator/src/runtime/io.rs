@@ -15,8 +15,8 @@ use teleop_common::link::ratelog::RateLimitedLog;
 use teleop_common::link::session::Publisher;
 use teleop_common::link::slot::SlotWriter;
 use teleop_common::msg::{
-    LinkState, Message, ModelOutcome, ModelReport, ModelSource, RobotState, SafetyState, Station,
-    SwitchOutcome, TunerState, TuningReport,
+    LinkState, Message, ModelOutcome, ModelReport, ModelSource, RobotState, SafetyReason,
+    SafetyState, Station, SwitchOutcome, TunerState, TuningReport,
 };
 use teleop_common::schema::operator::{
     OperatorLinkEvent, OperatorLinkFigures, OperatorStatus, OperatorSummary, PassivityFigures,
@@ -484,7 +484,10 @@ impl Io {
         v.chart = chart;
         v.model = model.map(|(at_s, m)| model_line(m, now_s - at_s));
         v.safety_state = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety));
-        v.safety_reason = rs.map_or(String::new(), |(s, _)| format!("{:?}", s.safety_reason));
+        // No reason (armed, tracking) shows nothing under the state, not "None".
+        v.safety_reason = rs
+            .filter(|(s, _)| s.safety_reason != SafetyReason::None)
+            .map_or(String::new(), |(s, _)| format!("{:?}", s.safety_reason));
         v.deadman = newest.is_some_and(|s| s.sp.deadman);
         v.clutch = newest.is_some_and(|s| s.sp.clutch);
         v.enabled = newest.is_some_and(|s| s.enabled);
