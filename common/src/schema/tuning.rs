@@ -39,6 +39,16 @@ impl SkipReason {
     }
 }
 
+impl From<SkipReason> for crate::msg::WindowFate {
+    fn from(r: SkipReason) -> Self {
+        match r {
+            SkipReason::Searching => Self::SkippedSearching,
+            SkipReason::Blend => Self::SkippedBlend,
+            SkipReason::NotTracking => Self::SkippedNotTracking,
+        }
+    }
+}
+
 /// A window the live tuner did not judge.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WindowSkipped {

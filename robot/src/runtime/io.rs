@@ -390,7 +390,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                                 tuner_drops: c.tuner_drops.load(Ordering::Relaxed),
                             },
                             tuner: p.tuner_status.as_ref().map(|t| TunerActivity {
-                                searching: t.searching.load(Ordering::Acquire),
+                                searching: t.searching().is_some(),
                                 searches: t.searches.load(Ordering::Acquire),
                                 cancelled: t.cancelled.load(Ordering::Acquire),
                             }),

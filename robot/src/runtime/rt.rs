@@ -305,13 +305,13 @@ fn run_loop(
     let mut by_search = io
         .tuner_status
         .as_ref()
-        .map(|_| [Lateness::new(), Lateness::new()]);
+        .map(|t| (Arc::clone(t), [Lateness::new(), Lateness::new()]));
     let max_ticks = cfg.duration_s.map(|d| (d / dt).round() as u64);
     let figures = loop {
         let wake = pacer.wait();
         let tick = wake.tick;
-        if let (Some(split), Some(t)) = (by_search.as_mut(), io.tuner_status.as_ref()) {
-            let i = usize::from(t.searching.load(Ordering::Relaxed));
+        if let Some((t, split)) = by_search.as_mut() {
+            let i = usize::from(t.searching().is_some());
             split[i].record(wake.late_s, dt, wake.skipped);
         }
         if wake.overrun {
@@ -459,7 +459,7 @@ fn run_loop(
         memory_locked,
         stalls: tick_state.stalls(),
         longest_stall_ms: tick_state.longest_stall_s() * 1e3,
-        by_search: by_search.map(|[idle, searching]| SearchLateness {
+        by_search: by_search.map(|(_, [idle, searching])| SearchLateness {
             searching: figures_of(&searching),
             idle: figures_of(&idle),
         }),

@@ -89,8 +89,9 @@ pub struct TunerParts {
 /// What the tuner is doing (written by the tuner thread, read anywhere).
 #[derive(Debug, Default)]
 pub struct TunerStatus {
-    /// A search is running.
-    pub searching: AtomicBool,
+    /// The window being searched, plus one (0: no search running): one lock-free value the
+    /// loop, the status line and the operator's tuner state all read.
+    searching: AtomicU64,
     /// Searches finished.
     pub searches: AtomicU64,
     /// Searches cancelled by a stop request.
@@ -108,8 +109,6 @@ pub struct TunerStatus {
 struct LiveState {
     /// Loop time of the newest sample taken \[s\].
     t_s: f64,
-    /// The window being searched.
-    searching: Option<u64>,
     /// The running (else the last) search's budget.
     budget: u64,
     /// The last [`MAX_TUNER_FATES`] windows' fates, oldest first.
@@ -126,13 +125,23 @@ impl TunerStatus {
         }
     }
 
+    /// The window being searched, if a search is running.
+    pub fn searching(&self) -> Option<u64> {
+        self.searching.load(Ordering::Acquire).checked_sub(1)
+    }
+
+    fn set_searching(&self, window: Option<u64>) {
+        self.searching
+            .store(window.map_or(0, |w| w.saturating_add(1)), Ordering::Release);
+    }
+
     /// The live tuner's state for the operator, with the loop's period `period_s`.
     pub fn state(&self, period_s: f64) -> TunerState {
         let c = self.window_counts();
         self.with_live(|l| TunerState {
             t_s: l.t_s,
             period_s,
-            searching: l.searching,
+            searching: self.searching(),
             evaluations: self.progress.evaluations(),
             budget: l.budget,
             best_shadow_ise_m2s: self.progress.best_ise_m2s(),
@@ -284,7 +293,6 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                     } else if f.gains != Some(p.switch.target()) {
                         skip(&p, &f, SkipReason::Blend);
                     } else {
-                        p.status.searching.store(true, Ordering::Release);
                         let current = p.switch.target();
                         let warm: Vec<Gains> = std::iter::once(current)
                             .chain(last_best.filter(|b| *b != current))
@@ -292,14 +300,13 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         let budget = pacer.budget();
                         p.status.with_live(|l| {
                             p.status.progress.reset();
-                            l.searching = Some(f.window.index);
                             l.budget = budget as u64;
                         });
+                        p.status.set_searching(Some(f.window.index));
                         let started = Instant::now();
                         let found = search(&p, &runner, &f.window, budget, warm.clone());
                         pacer.observe(found.evaluations, started.elapsed().as_secs_f64());
-                        p.status.searching.store(false, Ordering::Release);
-                        p.status.with_live(|l| l.searching = None);
+                        p.status.set_searching(None);
                         last_best = found.best.map(|b| b.gains()).or(last_best);
                         if found.cancelled {
                             // The station is ending: no decision on a cut search.
@@ -410,11 +417,7 @@ fn skip(p: &TunerParts, f: &Finished, reason: SkipReason) {
         window: w.window,
         t0_s: w.t0_s,
         t_s: w.t_s,
-        fate: match reason {
-            SkipReason::Searching => WindowFate::SkippedSearching,
-            SkipReason::Blend => WindowFate::SkippedBlend,
-            SkipReason::NotTracking => WindowFate::SkippedNotTracking,
-        },
+        fate: reason.into(),
     });
     let _ = p.reports.send(TunerMessage::Skipped(w));
 }
