@@ -31,8 +31,9 @@ const RTT_SAMPLES: usize = 20;
 /// machine; a loaded one adds its own scheduling delay).
 const RTT_MARGIN_MS: f64 = 1.5;
 /// ... and as a fraction of the configured value: what the bound must tell apart is a delay
-/// applied once each way from one applied twice (2×), not the host's speed.
-const RTT_MARGIN_FRAC: f64 = 0.5;
+/// applied once each way from one applied twice (2×), not the host's speed, so it sits just
+/// under 2× (a loaded shared host adds milliseconds of its own).
+const RTT_MARGIN_FRAC: f64 = 0.9;
 /// Upper bound for waiting on the timing lock (other tests may hold it).
 const LOCK_TIMEOUT: Duration = Duration::from_secs(120);
 

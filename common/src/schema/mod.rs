@@ -36,8 +36,10 @@ pub use self::tuning::{
 /// Version of the record layout of this module. 1: the records before this module (the same
 /// names; lateness was called jitter, read through aliases). 2: this module. 3: robot states
 /// carry `tick`, `us_v` and `ps_pa` (0 when read from older recordings), the robot's recording
-/// keeps every tick's state, `/robot/model`, and the emulated rig's truth.
-pub const SCHEMA_VERSION: u32 = 3;
+/// keeps every tick's state, `/robot/model`, and the emulated rig's truth. 4: judged windows
+/// carry the command path's state at their start (`drive_pending_v`, `drive_out_v`; none and
+/// 0 V when read from older recordings).
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// The key of [`SCHEMA_VERSION`] in a recording's metadata record.
 pub const SCHEMA_METADATA_KEY: &str = "schema_version";

@@ -272,6 +272,13 @@ pub struct JudgedWindow {
     pub pid_derivative_mps: f64,
     /// Its last error \[m\] (None: no update yet).
     pub pid_last_error_m: Option<f64>,
+    /// The controller's commands still on their way to the valve at its start, oldest first
+    /// \[V\] (the plant file's `[drive]` delay; absent in older recordings: none).
+    #[serde(default)]
+    pub drive_pending_v: Vec<f64>,
+    /// The amplifier's output at its start \[V\] (absent in older recordings: 0).
+    #[serde(default)]
+    pub drive_out_v: f64,
     /// Reference per tick \[m\].
     pub reference_m: Vec<f64>,
     /// Measured supply pressure per tick \[Pa\].

@@ -162,7 +162,9 @@ mod tests {
         let v = toml::Value::try_from(&p).unwrap();
         let mut found = Vec::new();
         flatten_numbers("", &v, &mut found);
-        found.retain(|k| !k.starts_with("ranges."));
+        // The prior ranges and the command path (`[drive]`: the controller's delay and the
+        // amplifier, which a rig file sets in its own `[drive]`) are not model parameters.
+        found.retain(|k| !k.starts_with("ranges.") && !k.starts_with("drive."));
         let mut keys: Vec<String> = PARAM_KEYS.iter().map(|k| (*k).to_owned()).collect();
         keys.sort();
         found.sort();

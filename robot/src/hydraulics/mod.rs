@@ -5,6 +5,7 @@
 //! Pure: no I/O, no clock. Time enters as `dt_s`.
 
 pub mod batch;
+pub mod drive;
 mod fastmath;
 pub mod keys;
 pub mod lugre;
@@ -13,6 +14,7 @@ pub mod orifice;
 pub mod params;
 
 pub use batch::{BatchInputs, BatchModel, BatchState, LANES};
+pub use drive::{CommandPath, DriveParams};
 pub use keys::{PARAM_KEYS, ParamTable};
 pub use model::{
     ConstantForce, Environment, FreeSpace, HydraulicModel, HydraulicState, Inputs, ModelOptions,

@@ -8,6 +8,8 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, finite, non_negative, positive};
 
+use super::drive::DriveParams;
+
 /// All parameters of the hydraulic model, grouped as in the TOML file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -28,6 +30,8 @@ pub struct HydraulicParams {
     pub end_stop: EndStopParams,
     /// Fixed-step integration.
     pub integrator: IntegratorParams,
+    /// The command path from the controller to the valve: D/A steps, delay, slew.
+    pub drive: DriveParams,
     /// Prior ranges of identification, by dotted key: the keys listed are identified.
     pub ranges: PriorRanges,
 }
@@ -436,6 +440,7 @@ impl Validate for HydraulicParams {
         .map_err(|e| e.prefixed("end_stop"))?;
 
         self.ranges.validate().map_err(|e| e.prefixed("ranges"))?;
+        self.drive.validate().map_err(|e| e.prefixed("drive"))?;
         if self.integrator.substeps == 0 || self.integrator.substeps > 10_000 {
             return Err(Invalid::new(
                 "integrator.substeps",
@@ -481,6 +486,8 @@ mod tests {
             ("[supply]\nps_pa = 1e5\npt_pa = 2e5\n", "supply.pt_pa"),
             ("[fluid]\na3 = 0.5\n", "fluid.a3"),
             ("[integrator]\nsubsteps = 0\n", "integrator.substeps"),
+            ("[drive]\ndelay_ticks = 9\n", "drive.delay_ticks"),
+            ("[drive]\nslew_v_per_s = -1.0\n", "drive.slew_v_per_s"),
             ("[friction]\nvs_mps = inf\n", "friction.vs_mps"),
         ] {
             let err = parse_toml::<HydraulicParams>(text, "x").unwrap_err();

@@ -16,7 +16,7 @@
 //! | column | unit | what |
 //! |---|---|---|
 //! | `t_s` | s | sample time, strictly increasing, one sampling period apart |
-//! | `u_v` | V | valve command applied from this sample to the next |
+//! | `u_v` | V | valve command the controller wrote at this sample (the plant file's `[drive]` takes it to the valve: D/A steps, delay, slew) |
 //! | `ps_pa` | Pa | supply pressure (measured) |
 //! | `pt_pa` | Pa | tank pressure |
 //! | `load_kg` | kg | mass carried on the slider (optional column; 0 when absent) |
@@ -77,6 +77,11 @@ pub struct ExperimentData {
     /// started from the station's state observer), in `hydraulics::model::ix` order; `None`
     /// (files): the replay estimates it from the first samples.
     pub initial_state: Option<[f64; 7]>,
+    /// The commands written before the first sample, oldest first \[V\] (a window cut from
+    /// operation: the last [`MAX_DELAY_TICKS`](crate::hydraulics::drive::MAX_DELAY_TICKS)
+    /// of them, still on their way to the valve at its start; empty for a file, which starts
+    /// with nothing pending).
+    pub u_before_v: Vec<f64>,
 }
 
 impl ExperimentData {

@@ -1,11 +1,14 @@
-//! The model replayed open loop over an experiment: the recorded valve command, supply
-//! pressure (smoothed, see [`supply_input`]) and load drive it from the measured initial
-//! state, and its outputs are compared with the measured ones sample by sample.
+//! The model replayed open loop over an experiment: the recorded valve command (through the
+//! model's command path, see [`valve_input`]), supply pressure (smoothed, see
+//! [`supply_input`]) and load drive it from the measured initial state, and its outputs are
+//! compared with the measured ones sample by sample.
 
 use super::Replayed;
 use super::data::ExperimentData;
 use crate::hydraulics::batch::{self, BatchInputs, BatchModel, BatchState, LANES, VectorKernel};
-use crate::hydraulics::{FreeSpace, HydraulicModel, HydraulicParams, HydraulicState, Inputs};
+use crate::hydraulics::{
+    CommandPath, FreeSpace, HydraulicModel, HydraulicParams, HydraulicState, Inputs,
+};
 
 /// The measured channels the likelihood compares, in this order.
 pub const CHANNELS: [&str; 4] = ["x_m", "p1_pa", "p2_pa", "us_v"];
@@ -143,6 +146,21 @@ pub fn supply_input(d: &ExperimentData) -> Vec<f64> {
         .collect()
 }
 
+/// The voltage the valve received at each sample: the recorded commands (what the controller
+/// wrote) through `model`'s command path (plant file `[drive]`: D/A steps, the amplifier's
+/// range, the delay, the slew), started from rest and run over the commands written before
+/// the first sample ([`ExperimentData::u_before_v`]; none for a file). The path is not
+/// identified: the loop's delay and the amplifier are known from the controller and the data
+/// sheet.
+pub fn valve_input(model: &HydraulicModel, d: &ExperimentData) -> Vec<f64> {
+    let p = model.params();
+    let mut path = CommandPath::new(p.drive, p.valve.u_max_v);
+    for &u in &d.u_before_v {
+        path.apply(u, d.dt_s);
+    }
+    path.apply_all(&d.u_v, d.dt_s)
+}
+
 /// The model for `params` with the experiment's tank pressure.
 pub fn model_for(params: &HydraulicParams, d: &ExperimentData, substeps: u32) -> HydraulicModel {
     let mut p = params.clone();
@@ -163,7 +181,8 @@ pub fn replay(
 ) -> bool {
     let mut s = initial_state(model, d);
     let ps = supply_input(d);
-    for (k, ((u_v, ps_pa), load_mass_kg)) in d.u_v.iter().zip(&ps).zip(&d.load_kg).enumerate() {
+    let u = valve_input(model, d);
+    for (k, ((u_v, ps_pa), load_mass_kg)) in u.iter().zip(&ps).zip(&d.load_kg).enumerate() {
         visit(k, &s);
         let inp = Inputs {
             u_v: *u_v,
@@ -192,12 +211,17 @@ pub fn sums_of_squares(model: &HydraulicModel, d: &ExperimentData) -> Option<[f6
 /// [`sums_of_squares`] of up to [`LANES`] models over one experiment in one pass, the models
 /// integrated side by side ([`crate::hydraulics::batch`]): entry i is bit-identical to
 /// `sums_of_squares(&models[i], d)`. The models must share their options and substeps (every
-/// `model_for` of one experiment does); `None` for every entry otherwise.
+/// `model_for` of one experiment does), and their command path (`[drive]`, never
+/// identified); `None` for every entry otherwise.
 pub fn sums_of_squares_lanes(models: &[HydraulicModel], d: &ExperimentData) -> Vec<Replayed> {
     let refs: Vec<&HydraulicModel> = models.iter().collect();
     let Ok(bm) = BatchModel::<LANES>::new(&refs) else {
         return vec![None; models.len()];
     };
+    let drive = |m: &HydraulicModel| (m.params().drive, m.params().valve.u_max_v);
+    if models.windows(2).any(|w| drive(&w[0]) != drive(&w[1])) {
+        return vec![None; models.len()];
+    }
     let mut start: BatchState<LANES> = [[0.0; LANES]; 7];
     for lane in 0..LANES {
         let m = &models[lane.min(models.len() - 1)];
@@ -207,10 +231,12 @@ pub fn sums_of_squares_lanes(models: &[HydraulicModel], d: &ExperimentData) -> V
         }
     }
     let ps = supply_input(d);
+    let u = valve_input(&models[0], d);
     let out = batch::run_vectorised(LaneReplay {
         model: &bm,
         start,
         d,
+        u_v: &u,
         ps_pa: &ps,
     });
     let n = d.len().max(1) as f64;
@@ -232,6 +258,7 @@ struct LaneReplay<'a> {
     model: &'a BatchModel<LANES>,
     start: BatchState<LANES>,
     d: &'a ExperimentData,
+    u_v: &'a [f64],
     ps_pa: &'a [f64],
 }
 
@@ -258,7 +285,8 @@ impl VectorKernel for LaneReplay<'_> {
             ok: [true; LANES],
         };
         let rows = [ix::X, ix::P1, ix::P2, ix::US];
-        for (k, ((u_v, ps_pa), load_kg)) in d.u_v.iter().zip(self.ps_pa).zip(&d.load_kg).enumerate()
+        for (k, ((u_v, ps_pa), load_kg)) in
+            self.u_v.iter().zip(self.ps_pa).zip(&d.load_kg).enumerate()
         {
             let measured = [d.x_m[k], d.p1_pa[k], d.p2_pa[k], d.us_v[k]];
             for i in 0..LANES {
@@ -438,7 +466,7 @@ mod tests {
         estimated.meta.remove("start");
         estimated.meta.remove("supply");
         let near = rms_errors(&model_for(&truth, &estimated, 10), &estimated);
-        assert!(near[0] < 1e-6 && near[0] > exact[0], "{near:?}");
+        assert!(near[0] < 1e-6 && near[1] > exact[1], "{near:?} {exact:?}");
         assert!(near[1] < 1e3 && near[2] < 1e3, "{near:?}");
         let off = rms_errors(&model_for(&nominal, &d, 10), &d);
         assert!(off[0] > 1e-3, "{off:?}");

@@ -6,6 +6,7 @@
 use std::collections::VecDeque;
 
 use super::data::ExperimentData;
+use crate::hydraulics::drive::MAX_DELAY_TICKS;
 use crate::plant::Measurement;
 
 /// One tick: the sensors, the command applied from them and the observer's estimate.
@@ -27,6 +28,9 @@ pub struct MeasurementWindow {
     capacity: usize,
     dt_s: f64,
     rows: VecDeque<Row>,
+    /// The commands of the last ticks that left the ring, oldest first (at most
+    /// [`MAX_DELAY_TICKS`]): the pending commands at the oldest tick's start.
+    evicted_u_v: VecDeque<f64>,
     since_taken: usize,
 }
 
@@ -37,6 +41,7 @@ impl MeasurementWindow {
             capacity,
             dt_s,
             rows: VecDeque::with_capacity(capacity + 1),
+            evicted_u_v: VecDeque::with_capacity(MAX_DELAY_TICKS as usize + 1),
             since_taken: 0,
         }
     }
@@ -64,14 +69,20 @@ impl MeasurementWindow {
     /// Forgets every tick (a gap in the data: a segment must not span it).
     pub fn clear(&mut self) {
         self.rows.clear();
+        self.evicted_u_v.clear();
         self.since_taken = 0;
     }
 
     /// The measurement at a tick, the command applied from it and the observer's estimate of
     /// the state at it.
     pub fn push(&mut self, m: &Measurement, u_v: f64, state: [f64; 7]) {
-        if self.rows.len() >= self.capacity {
-            self.rows.pop_front();
+        if self.rows.len() >= self.capacity
+            && let Some(old) = self.rows.pop_front()
+        {
+            if self.evicted_u_v.len() >= MAX_DELAY_TICKS as usize {
+                self.evicted_u_v.pop_front();
+            }
+            self.evicted_u_v.push_back(old.u_v);
         }
         self.rows.push_back(Row {
             u_v,
@@ -134,6 +145,15 @@ impl MeasurementWindow {
             force_n: col(|r| r.force_n),
             meta: Default::default(),
             initial_state: rows.first().map(|r| r.state),
+            u_before_v: {
+                let before: Vec<f64> = self
+                    .evicted_u_v
+                    .iter()
+                    .copied()
+                    .chain(self.rows.iter().take(from).map(|r| r.u_v))
+                    .collect();
+                before[before.len().saturating_sub(MAX_DELAY_TICKS as usize)..].to_vec()
+            },
         }
     }
 }
@@ -170,12 +190,17 @@ mod tests {
         assert_eq!(d.us_v, vec![0.5, 0.625, 0.75, 0.875]);
         assert_eq!(d.initial_state, Some([4.0; 7]));
         assert_eq!(d.t_s, vec![0.0, 1e-3, 2e-3, 3e-3]);
+        // The commands before it, for the command path's delay: the ring's and those that
+        // left it.
+        assert_eq!(d.u_before_v, vec![-0.0, -1.0, -2.0, -3.0]);
+        assert_eq!(w.last(5, 1e5).unwrap().u_before_v, vec![-0.0, -1.0, -2.0]);
         // 5 ticks in segments of 2: the newest 4, in two segments, each from its own estimate.
         let s = w.segments(5, 2, 1e5).unwrap();
         assert_eq!(s.len(), 2);
         assert_eq!(s[0].x_m, vec![4.0, 5.0]);
         assert_eq!(s[1].x_m, vec![6.0, 7.0]);
         assert_eq!(s[1].initial_state, Some([6.0; 7]));
+        assert_eq!(s[1].u_before_v, vec![-0.0, -1.0, -2.0, -3.0, -4.0, -5.0]);
         assert!(w.last(6, 1e5).is_none());
         assert!(w.segments(5, 1, 1e5).is_none());
         w.mark_taken();

@@ -19,7 +19,8 @@ use super::scenario::{MassSchedule, Scenario, SupplyStep, supply_fraction};
 use super::sensors::{self, SensorParams};
 use super::{Measurement, Plant, PlantFault, Truth};
 use crate::hydraulics::{
-    HydraulicModel, HydraulicParams, HydraulicState, Inputs, ModelOptions, ParamTable,
+    CommandPath, DriveParams, HydraulicModel, HydraulicParams, HydraulicState, Inputs,
+    ModelOptions, ParamTable,
 };
 
 /// Relative differences of the rig's true parameters from the nominal ones
@@ -114,6 +115,8 @@ impl Validate for ParamOffsets {
 /// sub-tables. A file that sets `[relative]`, `[parameters]` or `[[drift]]` and no `[offsets]`
 /// has no group offsets; a file with none of them has the built-in ones. A key that
 /// `[offsets]` does not name keeps its built-in offset, as before `[relative]` existed.
+/// `[drive]` gives the rig's command path (delay, D/A steps, slew) when it differs from the
+/// plant file's.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RigConfig {
@@ -130,6 +133,9 @@ pub struct RigConfig {
     pub sensors: SensorParams,
     /// The force sensor.
     pub force_sensor: ForceSensorParams,
+    /// The rig's own command path from the controller to the valve (delay, D/A steps,
+    /// slew); when absent, the plant file's `[drive]`.
+    pub drive: Option<DriveParams>,
 }
 
 /// How a drifting parameter moves between its two values.
@@ -188,7 +194,8 @@ impl Drift {
 }
 
 impl RigConfig {
-    /// The nominal plant: no offsets, perfect sensors (for validation runs).
+    /// The nominal plant: no offsets, perfect sensors, the plant file's command path (for
+    /// validation runs).
     pub fn nominal() -> Self {
         Self {
             offsets: Some(ParamOffsets::none()),
@@ -197,6 +204,7 @@ impl RigConfig {
             drift: Vec::new(),
             sensors: SensorParams::ideal(),
             force_sensor: ForceSensorParams::ideal(),
+            drive: None,
         }
     }
 
@@ -215,6 +223,11 @@ impl RigConfig {
                 reason: inv.reason,
             })?;
         Ok(cfg)
+    }
+
+    /// The rig's command path: its own `[drive]`, or the plant file's.
+    pub fn drive_params(&self, nominal: &HydraulicParams) -> DriveParams {
+        self.drive.unwrap_or(nominal.drive)
     }
 
     /// The group offsets in force.
@@ -381,6 +394,9 @@ impl Validate for RigConfig {
             }
         }
         self.sensors.validate().map_err(|e| e.prefixed("sensors"))?;
+        if let Some(d) = &self.drive {
+            d.validate().map_err(|e| e.prefixed("drive"))?;
+        }
         self.force_sensor
             .validate()
             .map_err(|e| e.prefixed("force_sensor"))
@@ -406,6 +422,8 @@ pub struct EmulatedRig {
     safe: bool,
     /// The valve command applied by the last step [V].
     applied_u_v: f64,
+    /// The command path from the controller to the valve.
+    drive: CommandPath,
 }
 
 impl EmulatedRig {
@@ -420,6 +438,7 @@ impl EmulatedRig {
     ) -> Self {
         let truth = cfg.true_params(nominal);
         let model = HydraulicModel::with_options(truth.clone(), opts);
+        let drive = CommandPath::new(cfg.drive_params(nominal), truth.valve.u_max_v);
         let x0 = scenario
             .initial
             .x_m
@@ -439,6 +458,7 @@ impl EmulatedRig {
             fault: None,
             safe: false,
             applied_u_v: 0.0,
+            drive,
         }
     }
 
@@ -467,7 +487,8 @@ impl EmulatedRig {
         self.fault
     }
 
-    /// The valve command the last step applied \[V\] (0 once in the safe state).
+    /// The voltage the valve received over the last step, after the rig's command path
+    /// \[V\] (0 once in the safe state).
     pub fn applied_u_v(&self) -> f64 {
         self.applied_u_v
     }
@@ -505,11 +526,14 @@ impl Plant for EmulatedRig {
         if let Some(f) = self.fault {
             return Err(f);
         }
+        // The safe state and a bad command centre the valve at once (the amplifier's output
+        // goes to 0 V); otherwise the command takes the rig's path to the valve.
         let (u, bad) = if self.safe {
             (0.0, false)
         } else if u_v.is_finite() {
-            (u_v, false)
+            (self.drive.apply(u_v, dt_s), false)
         } else {
+            self.drive = CommandPath::new(*self.drive.params(), self.truth_start.valve.u_max_v);
             (0.0, true)
         };
         self.applied_u_v = u;
@@ -772,6 +796,41 @@ mod tests {
             truth.value_at("cylinder.mass_kg", 12.0),
             Some(start.cylinder.mass_kg)
         );
+    }
+
+    #[test]
+    fn the_command_reaches_the_valve_through_the_rigs_path() {
+        let nominal = HydraulicParams::default();
+        let scenario = Scenario::load("sine").unwrap();
+        let cmds = [1.0, 2.0, -3.0, 25.0, 0.5, 0.5, 0.5];
+        let applied = |text: &str| {
+            let cfg = rig(text).unwrap();
+            let mut r = EmulatedRig::new(&nominal, cfg, ModelOptions::default(), &scenario, 1);
+            cmds.iter()
+                .map(|&u| {
+                    r.step(u, 1e-3).unwrap();
+                    r.applied_u_v()
+                })
+                .collect::<Vec<f64>>()
+        };
+        // The plant file's path: one period of delay, the amplifier's ±10 V, 16-bit steps.
+        let step = nominal.drive.dac_resolution_v;
+        let got = applied("[offsets]\ncs = 0.0\n");
+        assert_eq!(nominal.drive.delay_ticks, 1);
+        assert_eq!(got[0], 0.0);
+        for (g, want) in got[1..].iter().zip([1.0, 2.0, -3.0, 10.0, 0.5, 0.5]) {
+            assert!((g - want).abs() <= step / 2.0, "{got:?}");
+        }
+        // A rig file's own path: no delay or steps, a slew of 2 V per period.
+        let got = applied(
+            "[offsets]\ncs = 0.0\n[drive]\ndelay_ticks = 0\ndac_resolution_v = 0.0\nslew_v_per_s = 2000.0\n",
+        );
+        let want = [1.0, 2.0, 0.0, 2.0, 0.5, 0.5, 0.5];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-12, "{got:?}");
+        }
+        let err = rig("[drive]\ndelay_ticks = 20\n").unwrap_err().to_string();
+        assert!(err.contains("`drive.delay_ticks`"), "{err}");
     }
 
     #[test]

@@ -205,7 +205,12 @@ pub struct TunerOutput {
 }
 
 struct Recorder {
-    start: Option<(f64, crate::hydraulics::HydraulicState, crate::control::Pid)>,
+    start: Option<(
+        f64,
+        crate::hydraulics::HydraulicState,
+        crate::control::Pid,
+        crate::hydraulics::CommandPath,
+    )>,
     refs: Vec<f64>,
     xs: Vec<f64>,
     ps: Vec<f64>,
@@ -465,7 +470,7 @@ fn record(
     if rec.start.is_none() {
         rec.gains = Some(s.gains);
         rec.settled = true;
-        rec.start = Some((s.t_s, obs.estimate(&s.meas), s.pid.clone()));
+        rec.start = Some((s.t_s, obs.estimate(&s.meas), s.pid.clone(), *obs.drive()));
     }
     let e = s.ref_m - s.meas.x_m;
     rec.ise += e * e * dt_s;
@@ -479,12 +484,13 @@ fn record(
     if rec.refs.len() < n {
         return None;
     }
-    let (t0_s, initial, pid) = rec.start.take()?;
+    let (t0_s, initial, pid, drive) = rec.start.take()?;
     let w = WindowData {
         index: rec.index,
         t0_s,
         initial,
         pid,
+        drive,
         reference_m: std::mem::replace(&mut rec.refs, Vec::with_capacity(n)),
         ps_pa: std::mem::replace(&mut rec.ps, Vec::with_capacity(n)),
         fext_n: std::mem::replace(&mut rec.fext, Vec::with_capacity(n)),

@@ -251,7 +251,12 @@ pub fn run_with_hook(
     let mut report = TuneReport::default();
 
     let mut window_index = 0u64;
-    let mut w_start: Option<(f64, crate::hydraulics::HydraulicState, Pid)> = None;
+    let mut w_start: Option<(
+        f64,
+        crate::hydraulics::HydraulicState,
+        Pid,
+        crate::hydraulics::CommandPath,
+    )> = None;
     let (mut refs, mut ps, mut fext) = (
         Vec::with_capacity(window_ticks),
         Vec::with_capacity(window_ticks),
@@ -262,7 +267,12 @@ pub fn run_with_hook(
         let t_s = k as f64 * TICK_S;
         let meas = rig.measure();
         if w_start.is_none() {
-            w_start = Some((t_s, observer.estimate(&meas), pid.clone()));
+            w_start = Some((
+                t_s,
+                observer.estimate(&meas),
+                pid.clone(),
+                *observer.drive(),
+            ));
         }
         let r = cfg.scenario.reference.at(t_s);
         let gains = switch.gains_at(t_s);
@@ -287,7 +297,7 @@ pub fn run_with_hook(
         };
         // A window has ended at t_end.
         let t_end = (k + 1) as f64 * TICK_S;
-        let Some((t0_s, initial, pid0)) = w_start.take() else {
+        let Some((t0_s, initial, pid0, drive)) = w_start.take() else {
             continue;
         };
         let window = WindowData {
@@ -295,6 +305,7 @@ pub fn run_with_hook(
             t0_s,
             initial,
             pid: pid0,
+            drive,
             reference_m: std::mem::take(&mut refs),
             ps_pa: std::mem::take(&mut ps),
             fext_n: std::mem::take(&mut fext),
@@ -422,7 +433,7 @@ pub fn replay(
     windows
         .iter()
         .map(|w| {
-            let window = WindowData::from_record(w, pid);
+            let window = WindowData::from_record(w, pid, nominal.drive, nominal.valve.u_max_v);
             // The search as it ran live: its warm starts and its budget, where recorded.
             let search = SearchSettings {
                 warm_starts: w.warm_starts.clone(),
@@ -477,6 +488,7 @@ pub fn record_window(
         t0_s: start_tick as f64 * TICK_S,
         initial: rig.state().to_owned(),
         pid: pid.clone(),
+        drive: *observer.drive(),
         reference_m: Vec::with_capacity(window_ticks),
         ps_pa: Vec::with_capacity(window_ticks),
         fext_n: Vec::with_capacity(window_ticks),
@@ -487,6 +499,7 @@ pub fn record_window(
         if k == start_tick {
             window.initial = observer.estimate(&meas);
             window.pid = pid.clone();
+            window.drive = *observer.drive();
         }
         let r = cfg.scenario.reference.at(t_s);
         let u = pid.update(&linear, r - meas.x_m, TICK_S).u_v;
@@ -550,6 +563,50 @@ mod tests {
             (0.06..0.09).contains(&max_e),
             "max |ref − shadow| = {max_e} m"
         );
+    }
+
+    /// The shadow models the loop's command path: on a rig with the nominal parameters and
+    /// perfect sensors whose commands wait 3 control periods, a shadow that knows it predicts
+    /// each window's real ISE closely; one that assumes an instantaneous path does not.
+    #[test]
+    fn the_shadow_follows_the_command_path() {
+        use crate::hydraulics::DriveParams;
+        let slow = DriveParams {
+            delay_ticks: 3,
+            slew_v_per_s: 2000.0,
+            ..DriveParams::default()
+        };
+        let mismatch = |shadow_drive: DriveParams| {
+            let mut c = cfg("sine");
+            c.duration_s = 12.0;
+            c.algo = None;
+            c.switch.linear = Gains {
+                k1: 150.0,
+                k2: 0.3,
+                k3: 0.3,
+            };
+            c.rig = RigConfig {
+                drive: Some(slow),
+                ..RigConfig::nominal()
+            };
+            let mut shadow = c.params.clone();
+            shadow.drive = shadow_drive;
+            c.shadow_params = Some(shadow);
+            let r = run(&c, &crate::tuning::shadow::SerialRunner).unwrap();
+            let mut m: Vec<f64> = r
+                .windows
+                .iter()
+                .skip(1)
+                .map(|w| (w.current_shadow_ise_m2s / w.real_ise_m2s - 1.0).abs())
+                .collect();
+            m.sort_by(f64::total_cmp);
+            m[m.len() / 2]
+        };
+        let known = mismatch(slow);
+        let ignored = mismatch(DriveParams::ideal());
+        eprintln!("median |shadow/real − 1|: path modelled {known:.3e}, ignored {ignored:.3e}");
+        assert!(known < 1e-4, "{known}");
+        assert!(ignored > 100.0 * known, "{ignored} vs {known}");
     }
 
     /// The paper's headline (Table 3: 0.0208 → 0.0088, 2.4×): starting from gains A, the

@@ -16,7 +16,9 @@ use teleop_common::config::{Invalid, Validate, in_range, positive};
 use teleop_common::schema::JudgedWindow;
 
 use crate::control::{Gains, Pid, PidConfig};
-use crate::hydraulics::{ConstantForce, HydraulicModel, HydraulicState, Inputs};
+use crate::hydraulics::{
+    CommandPath, ConstantForce, DriveParams, HydraulicModel, HydraulicState, Inputs,
+};
 use crate::plant::Measurement;
 
 /// The control period \[s\].
@@ -101,6 +103,9 @@ pub struct WindowData {
     pub initial: HydraulicState,
     /// The real controller's state at the start (integral, derivative filter).
     pub pid: Pid,
+    /// The command path's state at the start, as the observer followed the real commands:
+    /// the commands still on their way to the valve and the amplifier's output.
+    pub drive: CommandPath,
     /// Reference, one value per tick \[m\].
     pub reference_m: Vec<f64>,
     /// Measured supply pressure per tick \[Pa\].
@@ -121,6 +126,8 @@ impl WindowData {
             pid_integral_v,
             pid_derivative_mps,
             pid_last_error_m,
+            drive_pending_v: self.drive.pending_v(),
+            drive_out_v: self.drive.out_v(),
             reference_m: self.reference_m.clone(),
             ps_pa: self.ps_pa.clone(),
             fext_n: self.fext_n.clone(),
@@ -132,9 +139,11 @@ impl WindowData {
         }
     }
 
-    /// The window a recording kept, for a controller configured `pid`.
-    pub fn from_record(r: &JudgedWindow, pid: PidConfig) -> Self {
+    /// The window a recording kept, for a controller configured `pid` driving a valve through
+    /// `drive` (the shadow's command path and amplifier range ±`u_max_v`).
+    pub fn from_record(r: &JudgedWindow, pid: PidConfig, drive: DriveParams, u_max_v: f64) -> Self {
         Self {
+            drive: CommandPath::with_state(drive, u_max_v, &r.drive_pending_v, r.drive_out_v),
             index: r.window,
             t0_s: r.t0_s,
             initial: HydraulicState(r.initial_state.into()),
@@ -241,6 +250,7 @@ impl Shadow {
         let u_max = w.pid.config().u_max_v;
         let (ref_lo, ref_hi) = w.reference_range_m();
         let mut pid = w.pid.clone();
+        let mut drive = w.drive;
         let mut s = w.initial;
         let mut ise = 0.0;
         let mut saturated_ticks = 0usize;
@@ -284,7 +294,7 @@ impl Shadow {
                 saturated_ticks += 1;
             }
             let inp = Inputs {
-                u_v: out.u_v,
+                u_v: drive.apply(out.u_v, TICK_S),
                 ps_pa: w.ps_pa[k],
                 load_mass_kg: load,
             };
@@ -327,11 +337,13 @@ impl BatchRunner for SerialRunner {
 
 /// Estimates the full model state from the sensors, tick by tick: position, velocity and
 /// pressures as measured; the spool state from the nominal valve dynamics driven by the
-/// real valve command (smoother than differentiating the LVDT); the LuGre bristle state
-/// from the nominal friction dynamics driven by the measured velocity.
+/// real valve command passed through the plant file's command path (smoother than
+/// differentiating the LVDT); the LuGre bristle state from the nominal friction dynamics
+/// driven by the measured velocity.
 #[derive(Debug, Clone)]
 pub struct StateObserver {
     model: HydraulicModel,
+    drive: CommandPath,
     us_v: f64,
     us_rate_v_s: f64,
     z_m: f64,
@@ -339,13 +351,30 @@ pub struct StateObserver {
 
 impl StateObserver {
     /// Runs `model` from now on, keeping the estimated spool and bristle states.
+    /// The command path's state is kept when the new model's `[drive]` is the same.
     pub fn set_model(&mut self, model: HydraulicModel) {
+        if model.params().drive != *self.drive.params()
+            || model.params().valve.u_max_v != self.model.params().valve.u_max_v
+        {
+            self.drive = Self::path(&model);
+        }
         self.model = model;
+    }
+
+    fn path(model: &HydraulicModel) -> CommandPath {
+        CommandPath::new(model.params().drive, model.params().valve.u_max_v)
+    }
+
+    /// The command path as the real commands have driven it: its state at the start of the
+    /// next tick.
+    pub fn drive(&self) -> &CommandPath {
+        &self.drive
     }
 
     /// An observer at rest.
     pub fn new(model: HydraulicModel) -> Self {
         Self {
+            drive: Self::path(&model),
             model,
             us_v: 0.0,
             us_rate_v_s: 0.0,
@@ -366,8 +395,10 @@ impl StateObserver {
         )
     }
 
-    /// Advances the observer over one tick with the command applied `u_v` and measurement `m`.
+    /// Advances the observer over one tick with the controller's command `u_v` and
+    /// measurement `m`.
     pub fn update(&mut self, m: &Measurement, u_v: f64) {
+        let u_v = self.drive.apply(u_v, TICK_S);
         // Integrate spool and bristle with the model's own RK4 on a state whose hydraulic
         // part is pinned to the measurement; only the spool and bristle states are kept.
         let mut s = self.estimate(m);
@@ -393,7 +424,9 @@ impl StateObserver {
             self.us_rate_v_s = s.us_rate_v_s();
             self.z_m = s.z_m();
         } else {
+            let drive = self.drive;
             *self = Self::new(self.model.clone());
+            self.drive = drive;
         }
     }
 }
