@@ -96,6 +96,13 @@ enum Command {
     /// (up to a constant; `-inf` outside the priors) over the data, one per line. Bad lines
     /// print `error: line N: ...` in their place and make the exit status non-zero.
     Loglik(identify_cli::LoglikArgs),
+    /// Run the paper's experiments on the emulated rig and write one markdown report,
+    /// paper.md, with a PNG per figure and a table per result, the paper's value beside ours:
+    /// simulator validity (Fig. 9), PSO against BF-PSO in gain space (Figs. 10-12), Table 3 as
+    /// the gain sets the switch applied and as rows A-G on our rig, the pressure drop
+    /// (Figs. 13-14), the mass disturbance (5.3) and the slow and fast contact with the tuner
+    /// on (5.4, 5.4.1). One progress bar per experiment on stderr; the files written on stdout.
+    Paper(paper_cli::PaperArgs),
 }
 
 /// Where the scenario, parameters and tuner settings come from.
@@ -321,6 +328,7 @@ struct SimulateArgs {
 }
 
 mod identify_cli;
+mod paper_cli;
 mod tune;
 
 fn parse_gains(s: &str) -> Result<Gains, String> {
@@ -456,6 +464,7 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
         Command::Report(args) => report(args),
         Command::Experiment(args) => identify_cli::experiment(args),
         Command::Identify(args) => identify_cli::identify(args),
+        Command::Paper(args) => paper_cli::paper(args),
         Command::Loglik(args) => identify_cli::loglik(args),
     };
     done.map(|()| std::process::ExitCode::SUCCESS)

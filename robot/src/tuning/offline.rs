@@ -59,6 +59,9 @@ pub struct TuneConfig {
     /// Online re-identification of the shadow from the rig's measurements; `None`: the
     /// shadow keeps its parameters.
     pub reidentify: Option<OnlineConfig>,
+    /// Keep every tick's reference, position and force, and each window's shadow trajectory
+    /// for the gains in the loop ([`TuneReport::trace`], [`TuneReport::shadow_paths`]).
+    pub trace: bool,
 }
 
 impl TuneConfig {
@@ -85,8 +88,35 @@ impl TuneConfig {
             seed: 1,
             record_rejections: false,
             reidentify: None,
+            trace: false,
         }
     }
+}
+
+/// One tick of the rig as the loop saw it ([`TuneConfig::trace`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TickTrace {
+    /// Loop time \[s\].
+    pub t_s: f64,
+    /// Reference \[m\].
+    pub ref_m: f64,
+    /// Measured position \[m\].
+    pub x_m: f64,
+    /// Measured velocity [m/s].
+    pub v_mps: f64,
+    /// Force sensor reading, positive in compression \[N\].
+    pub force_n: f64,
+    /// Measured supply pressure \[Pa\].
+    pub ps_pa: f64,
+}
+
+/// The shadow's trajectory over one window for the gains the loop ran then.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ShadowPath {
+    /// Loop time of the window's first tick \[s\].
+    pub t0_s: f64,
+    /// Position at each tick the shadow ran \[m\].
+    pub x_m: Vec<f64>,
 }
 
 /// One window of the run.
@@ -140,6 +170,10 @@ pub struct TuneReport {
     pub fault: Option<PlantFault>,
     /// Every re-identification update, with the time it was made \[s\].
     pub model_updates: Vec<(f64, OnlineUpdate)>,
+    /// Every tick, when [`TuneConfig::trace`].
+    pub trace: Vec<TickTrace>,
+    /// Every window's shadow trajectory for the gains in the loop, when [`TuneConfig::trace`].
+    pub shadow_paths: Vec<ShadowPath>,
 }
 
 impl TuneReport {
@@ -288,6 +322,16 @@ pub fn run_with_hook(
             [est[0], est[1], est[2], est[3], est[4], est[5], est[6]],
         );
         observer.update(&meas, u);
+        if cfg.trace {
+            report.trace.push(TickTrace {
+                t_s,
+                ref_m: r,
+                x_m: meas.x_m,
+                v_mps: meas.v_mps,
+                force_n: meas.force_n,
+                ps_pa: meas.ps_pa,
+            });
+        }
         if let Err(f) = rig.step(u, TICK_S) {
             report.fault = Some(f);
             break;
@@ -321,6 +365,10 @@ pub fn run_with_hook(
         );
         if let Some(e) = judged.search_error {
             return Err(e.into());
+        }
+        if cfg.trace {
+            let (_, x_m) = shadow.trajectory(&window, gains);
+            report.shadow_paths.push(ShadowPath { t0_s, x_m });
         }
         let best = judged.best;
         let evaluations = judged.evaluations;

@@ -10,6 +10,7 @@ use super::data::{ReportData, ReportError, is_change, percentile};
 
 mod draw;
 pub mod identify;
+pub mod paper;
 
 use draw::{Kind, Panel, Series, render};
 

@@ -1,0 +1,134 @@
+//! `teleop-robot paper`: the paper's experiments with a progress bar per experiment.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use teleop_common::config;
+use teleop_robot::hydraulics::HydraulicParams;
+use teleop_robot::paper::{self, PaperConfig, Progress};
+use teleop_robot::plant::RigConfig;
+use teleop_robot::runtime::ThreadedRunner;
+use teleop_robot::tuning::config::TunerConfig;
+
+#[derive(Debug, Args)]
+pub struct PaperArgs {
+    /// Directory for paper.md and its figures (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Plant parameter file (TOML); default: the paper's values.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Emulated-rig file (see deploy/rigs/); default: the built-in offsets and sensors.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Identified plant file (`identify`'s identified.toml): the shadow runs it, and the
+    /// validity test compares it with the nominal model. Default: the nominal parameters.
+    #[arg(long)]
+    shadow_params: Option<PathBuf>,
+    /// Tuner file (optimisers, bounds, filtration, switch); default: deploy/config/tuner.toml's
+    /// values.
+    #[arg(long)]
+    tuner: Option<PathBuf>,
+    /// Seed of every run.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Evaluations of each optimiser in the search-behaviour experiment.
+    #[arg(long, default_value_t = 1000)]
+    search_budget: usize,
+    /// Threads for the shadow's batch evaluation (default: one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// A live run of both stations (`deploy/demo.sh --out DIR`) to report beside the offline
+    /// contact: the operator's summary, with the passivity observer's energy. Repeatable.
+    #[arg(long)]
+    live: Vec<PathBuf>,
+}
+
+/// One bar per experiment on stderr.
+struct Bars {
+    style: ProgressStyle,
+    bar: Option<ProgressBar>,
+}
+
+impl Progress for Bars {
+    fn begin(&mut self, experiment: &str, steps: u64) {
+        let bar = ProgressBar::new(steps);
+        bar.set_style(self.style.clone());
+        bar.set_prefix(experiment.to_owned());
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+        self.bar = Some(bar);
+    }
+
+    fn step(&mut self, what: &str) {
+        if let Some(b) = &self.bar {
+            b.set_message(format!("{what} done"));
+            b.inc(1);
+        }
+    }
+
+    fn end(&mut self, summary: &str) {
+        if let Some(b) = self.bar.take() {
+            b.finish_with_message(summary.to_owned());
+        }
+    }
+}
+
+pub fn paper(a: PaperArgs) -> Result<()> {
+    if a.search_budget == 0 {
+        bail!("--search-budget must be at least 1");
+    }
+    let params: HydraulicParams = match &a.params {
+        Some(p) => config::load_toml(p)?,
+        None => HydraulicParams::default(),
+    };
+    let rig = RigConfig::load(a.rig.as_deref(), &params)?;
+    let identified: Option<HydraulicParams> = match &a.shadow_params {
+        Some(p) => Some(config::load_toml(p)?),
+        None => None,
+    };
+    let tuner: TunerConfig = match &a.tuner {
+        Some(p) => config::load_toml(p)?,
+        None => TunerConfig::default(),
+    };
+    let runner = match a.threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => ThreadedRunner::new(n),
+        None => ThreadedRunner::per_core(),
+    };
+    let cfg = PaperConfig {
+        params,
+        identified,
+        rig,
+        tuner,
+        seed: a.seed,
+        search_budget: a.search_budget,
+        search_box: paper::WIDE_BOX,
+    };
+    let style =
+        ProgressStyle::with_template("{prefix:<34} [{bar:24}] {pos}/{len} {elapsed:>4} {msg}")
+            .map_err(|e| anyhow::anyhow!("progress bar template: {e}"))?
+            .progress_chars("=> ");
+    let live = a
+        .live
+        .iter()
+        .map(|d| paper::read_live(d))
+        .collect::<Result<Vec<_>, _>>()
+        .context("reading the live runs")?;
+    let mut bars = Bars { style, bar: None };
+    let mut results = paper::run(&cfg, &runner, &mut bars).context("running the experiments")?;
+    results.live = live;
+    let files = paper::write(&results, &a.out).context("writing the report")?;
+    for f in &files {
+        println!("{}", f.display());
+    }
+    eprintln!(
+        "paper: {} files in {} ({:.0} s)",
+        files.len(),
+        a.out.display(),
+        results.wall_s
+    );
+    Ok(())
+}
