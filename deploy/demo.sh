@@ -11,13 +11,14 @@
 # everything is. Builds first (release); needs only the Rust toolchain.
 #
 #   deploy/demo.sh [--headless] [--intent NAME|FILE] [--scenario NAME|FILE] [--duration-s S]
-#                  [--port P] [--no-tuner]
+#                  [--port P] [--no-tuner] [--algo bfpso|pso|bfo]
 #
 #   --intent     operator hand intent: deploy/demo/intent.toml (default), or a built-in
 #                (sine, contact-slow, contact-fast, hold) or another intent file
 #   --scenario   robot rig scenario (ball, supply drop): deploy/demo/rig.toml by default with
 #                the default intent; the intent's name for contact-*; free space otherwise
 #   --out DIR    where recordings and the report go (default out/demo-<date>)
+#   --algo NAME  the live tuner's optimiser (default bfpso, the station file's)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,6 +29,7 @@ port=17447
 headless=0
 tuner=()
 out=""
+algo=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --intent|--script) intent=$2; shift 2 ;;
@@ -37,7 +39,8 @@ while [ $# -gt 0 ]; do
     --out) out=$2; shift 2 ;;
     --headless) headless=1; shift ;;
     --no-tuner) tuner=(--no-tuner); shift ;;
-    -h|--help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --algo) algo=$2; shift 2 ;;
+    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "unknown argument: $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -55,6 +58,10 @@ cargo build --release -p teleop-robot -p teleop-operator --bins
 out=${out:-${DEMO_OUT:-out/demo-$(date +%Y%m%d-%H%M%S)}}
 mkdir -p "$out"
 bin=${CARGO_TARGET_DIR:-target}/release
+if [ -n "$algo" ]; then
+  printf '# written by deploy/demo.sh --algo\n[tuner]\nalgo = "%s"\n' "$algo" > "$out/robot.toml"
+  tuner+=(--config "$out/robot.toml")
+fi
 
 robot_pid=""; op_pid=""; tail_pid=""
 stop_all() {

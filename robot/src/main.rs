@@ -105,6 +105,30 @@ enum Command {
     Paper(paper_cli::PaperArgs),
 }
 
+/// Where the plant, rig, shadow and tuner settings come from (`tune`, `evaluate`, `optimize`,
+/// `paper`).
+#[derive(Debug, Args)]
+pub(crate) struct PlantFiles {
+    /// Plant parameter file (TOML); default: the paper's values.
+    #[arg(long)]
+    pub(crate) params: Option<PathBuf>,
+    /// Emulated-rig file (TOML: offsets, relative, parameters, drift, sensors, force_sensor,
+    /// drive; see deploy/rigs/warm-oil.toml); default: built-in offsets and sensors.
+    #[arg(long)]
+    pub(crate) rig: Option<PathBuf>,
+    /// The shadow simulator's plant file (e.g. `identify`'s identified.toml); default: the
+    /// --params file (the rig's nominal parameters).
+    #[arg(long)]
+    pub(crate) shadow_params: Option<PathBuf>,
+    /// Tuner file (TOML: [bfpso], [pso], [bfo], [bounds], [filtration], [switch]); default:
+    /// deploy/config/tuner.toml's values.
+    #[arg(long)]
+    pub(crate) tuner: Option<PathBuf>,
+    /// Threads for the shadow's batch evaluation (default: one per core).
+    #[arg(long)]
+    pub(crate) threads: Option<usize>,
+}
+
 /// Where the scenario, parameters and tuner settings come from.
 #[derive(Debug, Args)]
 struct TunerCommon {
@@ -114,24 +138,8 @@ struct TunerCommon {
     /// Seed of the rig (sensor noise, random loads) and of the searches.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Plant parameter file (TOML); default: the paper's values.
-    #[arg(long)]
-    params: Option<PathBuf>,
-    /// Emulated-rig file (TOML: offsets, relative, parameters, drift, sensors, force_sensor; see
-    /// deploy/rigs/warm-oil.toml); default: built-in offsets and sensors.
-    #[arg(long)]
-    rig: Option<PathBuf>,
-    /// The shadow simulator's plant file (e.g. `identify`'s identified.toml); default: the
-    /// --params file (the rig's nominal parameters).
-    #[arg(long)]
-    shadow_params: Option<PathBuf>,
-    /// Tuner file (TOML: [bfpso], [pso], [bfo], [bounds], [filtration], [switch]); default:
-    /// deploy/config/tuner.toml's values.
-    #[arg(long)]
-    tuner: Option<PathBuf>,
-    /// Threads for the shadow's batch evaluation (default: one per core).
-    #[arg(long)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    files: PlantFiles,
 }
 
 #[derive(Debug, Args)]

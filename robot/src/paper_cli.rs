@@ -6,41 +6,23 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use teleop_common::config;
-use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::paper::{self, PaperConfig, Progress};
-use teleop_robot::plant::RigConfig;
-use teleop_robot::runtime::ThreadedRunner;
-use teleop_robot::tuning::config::TunerConfig;
+
+use crate::PlantFiles;
 
 #[derive(Debug, Args)]
 pub struct PaperArgs {
     /// Directory for paper.md and its figures (created if missing).
     #[arg(long)]
     out: PathBuf,
-    /// Plant parameter file (TOML); default: the paper's values.
-    #[arg(long)]
-    params: Option<PathBuf>,
-    /// Emulated-rig file (see deploy/rigs/); default: the built-in offsets and sensors.
-    #[arg(long)]
-    rig: Option<PathBuf>,
-    /// Identified plant file (`identify`'s identified.toml): the shadow runs it, and the
-    /// validity test compares it with the nominal model. Default: the nominal parameters.
-    #[arg(long)]
-    shadow_params: Option<PathBuf>,
-    /// Tuner file (optimisers, bounds, filtration, switch); default: deploy/config/tuner.toml's
-    /// values.
-    #[arg(long)]
-    tuner: Option<PathBuf>,
+    #[command(flatten)]
+    files: PlantFiles,
     /// Seed of every run.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Evaluations of each optimiser in the search-behaviour experiment.
     #[arg(long, default_value_t = 1000)]
     search_budget: usize,
-    /// Threads for the shadow's batch evaluation (default: one per core).
-    #[arg(long)]
-    threads: Option<usize>,
     /// A live run of both stations (`deploy/demo.sh --out DIR`) to report beside the offline
     /// contact: the operator's summary, with the passivity observer's energy. Repeatable.
     #[arg(long)]
@@ -80,24 +62,7 @@ pub fn paper(a: PaperArgs) -> Result<()> {
     if a.search_budget == 0 {
         bail!("--search-budget must be at least 1");
     }
-    let params: HydraulicParams = match &a.params {
-        Some(p) => config::load_toml(p)?,
-        None => HydraulicParams::default(),
-    };
-    let rig = RigConfig::load(a.rig.as_deref(), &params)?;
-    let identified: Option<HydraulicParams> = match &a.shadow_params {
-        Some(p) => Some(config::load_toml(p)?),
-        None => None,
-    };
-    let tuner: TunerConfig = match &a.tuner {
-        Some(p) => config::load_toml(p)?,
-        None => TunerConfig::default(),
-    };
-    let runner = match a.threads {
-        Some(0) => bail!("--threads must be at least 1"),
-        Some(n) => ThreadedRunner::new(n),
-        None => ThreadedRunner::per_core(),
-    };
+    let (params, rig, identified, tuner, runner) = crate::tune::load_files(&a.files)?;
     let cfg = PaperConfig {
         params,
         identified,

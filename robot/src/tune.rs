@@ -5,6 +5,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use teleop_common::config;
+
+use crate::PlantFiles;
 use teleop_robot::control::Gains;
 use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::identify::online::OnlineConfig;
@@ -21,27 +23,41 @@ use teleop_robot::tuning::switch::SwitchOutcome;
 
 use crate::{EvaluateArgs, OptimizeArgs, TuneArgs, TunerCommon};
 
-fn base_config(c: &TunerCommon) -> Result<(TuneConfig, TunerConfig, ThreadedRunner)> {
-    let params: HydraulicParams = match &c.params {
+/// The plant, rig, shadow and tuner files of `f`, read and checked, and the batch runner.
+pub(crate) fn load_files(
+    f: &PlantFiles,
+) -> Result<(
+    HydraulicParams,
+    RigConfig,
+    Option<HydraulicParams>,
+    TunerConfig,
+    ThreadedRunner,
+)> {
+    let params: HydraulicParams = match &f.params {
         Some(p) => config::load_toml(p)?,
         None => HydraulicParams::default(),
     };
-    let rig = RigConfig::load(c.rig.as_deref(), &params)?;
-    let shadow_params: Option<HydraulicParams> = match &c.shadow_params {
+    let rig = RigConfig::load(f.rig.as_deref(), &params)?;
+    let shadow_params: Option<HydraulicParams> = match &f.shadow_params {
         Some(p) => Some(config::load_toml(p)?),
         None => None,
     };
-    let tuner: TunerConfig = match &c.tuner {
+    let tuner: TunerConfig = match &f.tuner {
         Some(p) => config::load_toml(p)?,
         None => TunerConfig::default(),
     };
-    let scenario = Scenario::load(&c.scenario)?;
-    scenario.check_stroke(params.cylinder.stroke_m)?;
-    let runner = match c.threads {
+    let runner = match f.threads {
         Some(0) => bail!("--threads must be at least 1"),
         Some(n) => ThreadedRunner::new(n),
         None => ThreadedRunner::per_core(),
     };
+    Ok((params, rig, shadow_params, tuner, runner))
+}
+
+fn base_config(c: &TunerCommon) -> Result<(TuneConfig, TunerConfig, ThreadedRunner)> {
+    let (params, rig, shadow_params, tuner, runner) = load_files(&c.files)?;
+    let scenario = Scenario::load(&c.scenario)?;
+    scenario.check_stroke(params.cylinder.stroke_m)?;
     let cfg = TuneConfig {
         params,
         shadow_params,

@@ -117,6 +117,15 @@ pub fn summary(d: &ReportData) -> String {
     if let Some(c) = window_counts(d) {
         let _ = writeln!(o, "  tuner windows: {}", c.line());
     }
+    if !d.tuning.is_empty() {
+        let rejected: u64 = d.tuning.iter().map(|t| t.1.rejected).sum();
+        let evaluated: u64 = d.tuning.iter().map(|t| t.1.evaluations).sum();
+        let _ = writeln!(
+            o,
+            "  filtration: {rejected} of {evaluated} shadow evaluations rejected as unsafe over {} searches",
+            d.tuning.len()
+        );
+    }
     let changes: Vec<&LedgerEntry> = d
         .decisions
         .iter()
