@@ -116,6 +116,11 @@ impl CommandPath {
         p
     }
 
+    /// Back at rest: nothing pending, output 0 V (the amplifier centred at once).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.params, self.u_max_v);
+    }
+
     /// The parameters.
     pub fn params(&self) -> &DriveParams {
         &self.params

@@ -129,18 +129,23 @@ pub fn supply_input(d: &ExperimentData) -> Vec<f64> {
         let mean = d.ps_pa.iter().sum::<f64>() / n as f64;
         return vec![mean; n];
     }
-    let h = SUPPLY_SMOOTHING_HALF_WIDTH;
+    centred_mean(&d.ps_pa, SUPPLY_SMOOTHING_HALF_WIDTH)
+}
+
+/// The mean of `v` over `k − half ..= k + half` at each k, the window cut at the ends.
+pub fn centred_mean(v: &[f64], half: usize) -> Vec<f64> {
+    let n = v.len();
     let mut prefix = Vec::with_capacity(n + 1);
     prefix.push(0.0);
     let mut acc = 0.0;
-    for v in &d.ps_pa {
-        acc += v;
+    for x in v {
+        acc += x;
         prefix.push(acc);
     }
     (0..n)
         .map(|k| {
-            let lo = k.saturating_sub(h);
-            let hi = (k + h + 1).min(n);
+            let lo = k.saturating_sub(half);
+            let hi = (k + half + 1).min(n);
             (prefix[hi] - prefix[lo]) / (hi - lo) as f64
         })
         .collect()

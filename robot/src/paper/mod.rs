@@ -593,11 +593,7 @@ fn second_half_median(r: &TuneReport, duration_s: f64) -> f64 {
         .filter(|w| w.t_s > duration_s / 2.0 + 1e-9)
         .map(|w| w.real_ise_m2s)
         .collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    crate::report::data::median(&mut v).unwrap_or(f64::NAN)
 }
 
 fn rows(
@@ -654,12 +650,7 @@ fn contact(
 pub fn contact_figures(scenario: &str, report: TuneReport) -> ContactRun {
     let tr = &report.trace;
     let hand: Vec<f64> = tr.iter().map(|t| hand_force_n(t.force_n)).collect();
-    let half = (OSCILLATION_HALF_WIDTH_S / TICK_S).round() as usize;
-    let mut prefix = Vec::with_capacity(hand.len() + 1);
-    prefix.push(0.0);
-    for h in &hand {
-        prefix.push(prefix[prefix.len() - 1] + h);
-    }
+    let mean = replay::centred_mean(&hand, (OSCILLATION_HALF_WIDTH_S / TICK_S).round() as usize);
     let (mut ss, mut n, mut max_dev, mut e_ss, mut limited) = (0.0, 0usize, 0.0f64, 0.0, 0usize);
     for (k, t) in tr.iter().enumerate() {
         if hand[k].abs() >= HAND_LIMIT_N {
@@ -668,9 +659,7 @@ pub fn contact_figures(scenario: &str, report: TuneReport) -> ContactRun {
         if t.force_n.abs() <= CONTACT_THRESHOLD_N {
             continue;
         }
-        let (lo, hi) = (k.saturating_sub(half), (k + half + 1).min(hand.len()));
-        let mean = (prefix[hi] - prefix[lo]) / (hi - lo) as f64;
-        let dev = hand[k] - mean;
+        let dev = hand[k] - mean[k];
         ss += dev * dev;
         max_dev = max_dev.max(dev.abs());
         let e = t.ref_m - t.x_m;

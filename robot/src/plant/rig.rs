@@ -533,7 +533,7 @@ impl Plant for EmulatedRig {
         } else if u_v.is_finite() {
             (self.drive.apply(u_v, dt_s), false)
         } else {
-            self.drive = CommandPath::new(*self.drive.params(), self.truth_start.valve.u_max_v);
+            self.drive.reset();
             (0.0, true)
         };
         self.applied_u_v = u;

@@ -161,7 +161,8 @@ fn station_of(path: &Path) -> Result<String, ReportError> {
     })
 }
 
-fn median(v: &mut [f64]) -> Option<f64> {
+/// The upper median of `v` (sorted in place); `None` if empty.
+pub(crate) fn median(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
