@@ -85,6 +85,11 @@ pub struct LiveTuner {
     pub algo: TunerAlgo,
     /// Window length T \[s\].
     pub window_s: f64,
+    /// Length of the first window after the reference starts to move from rest (still for
+    /// a whole window, or the station's start) \[s\]: the first better gains then reach the
+    /// loop inside the first window of motion. 0, or `window_s` and more, keeps every
+    /// window whole.
+    pub onset_window_s: f64,
     /// Most evaluations per search.
     pub budget: usize,
     /// Each search's share of a window, in [0, 1): its budget is what the last searches'
@@ -148,6 +153,7 @@ impl Default for LiveTuner {
             enabled: true,
             algo: TunerAlgo::BfPso,
             window_s: 2.0,
+            onset_window_s: 1.0,
             budget: 2000,
             pace: 0.6,
             threads: 1,
@@ -166,6 +172,9 @@ impl Default for LiveTuner {
 impl Validate for LiveTuner {
     fn validate(&self) -> Result<(), Invalid> {
         in_range("window_s", self.window_s, 0.1, 600.0)?;
+        if self.onset_window_s != 0.0 {
+            in_range("onset_window_s", self.onset_window_s, 0.05, 600.0)?;
+        }
         if self.budget == 0 {
             return Err(Invalid::new("budget", "must be at least 1"));
         }

@@ -94,10 +94,23 @@ pub fn tune(a: TuneArgs) -> Result<()> {
             a.window_s
         );
     }
+    if !a.onset_window_s.is_finite() || a.onset_window_s < 0.0 {
+        bail!(
+            "--onset-window-s must be 0 (off) or a length in seconds, got {}",
+            a.onset_window_s
+        );
+    }
+    if a.onset_window_s > 0.0 && a.onset_window_s < 0.002 {
+        bail!(
+            "--onset-window-s must be 0 (off) or at least 2 ticks (0.002 s), got {}",
+            a.onset_window_s
+        );
+    }
     if a.budget == 0 {
         bail!("--budget must be at least 1");
     }
     cfg.window_s = a.window_s;
+    cfg.onset_window_s = a.onset_window_s;
     cfg.budget_evals = a.budget;
     if a.reidentify {
         if !(a.forgetting > 0.0 && a.forgetting <= 1.0) {
@@ -133,10 +146,15 @@ pub fn tune(a: TuneArgs) -> Result<()> {
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
-        "scenario {} | algo {} | window {} s | {} windows | seed {} | {} thread(s) | {:.1} s wall",
+        "scenario {} | algo {} | window {} s (first of motion {}) | {} windows | seed {} | {} thread(s) | {:.1} s wall",
         cfg.scenario.name,
         a.algo,
         cfg.window_s,
+        if cfg.onset_window_s > 0.0 && cfg.onset_window_s < cfg.window_s {
+            format!("{} s", cfg.onset_window_s)
+        } else {
+            "whole".into()
+        },
         report.windows.len(),
         cfg.seed,
         runner.threads(),

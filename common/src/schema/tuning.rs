@@ -64,15 +64,16 @@ pub struct WindowSkipped {
     pub reason: SkipReason,
 }
 
-/// A partial window the live tuner dropped because the gains changed inside it (a blend);
-/// the window restarted on the first tick with the new gains.
+/// A partial window the live tuner dropped: the gains changed inside it (a blend), and the
+/// window restarted on the first tick with the new gains; or the reference started to move
+/// after standing still, and the first window of motion began there.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WindowRestarted {
     /// The number the restarted window keeps.
     pub window: u64,
     /// The dropped part's start \[s, robot clock\].
     pub t0_s: f64,
-    /// The tick the gains changed \[s\].
+    /// The tick the gains changed, or the motion started \[s\].
     pub t_s: f64,
 }
 
@@ -93,8 +94,9 @@ pub struct WindowCounts {
     pub skipped_blend: u64,
     /// Skipped: the servo did not track throughout.
     pub skipped_not_tracking: u64,
-    /// Partial windows dropped because the gains changed inside them (a blend): the window
-    /// restarts on the first tick with the new gains. Not in `finished`.
+    /// Partial windows dropped because the gains changed inside them (a blend: the window
+    /// restarts on the first tick with the new gains) or because the motion started after
+    /// a rest (the first window of motion begins there). Not in `finished`.
     #[serde(default)]
     pub restarted: u64,
 }
@@ -154,7 +156,7 @@ impl WindowCounts {
         }
         if self.restarted > 0 {
             s += &format!(
-                "; {} partial windows restarted after a gain change",
+                "; {} partial windows restarted after a gain change or at a start of motion",
                 self.restarted
             );
         }

@@ -557,12 +557,8 @@ pub struct RunRecoveries {
     pub recoveries: Vec<crate::tuning::improvement::Recovery>,
 }
 
-/// How long the setpoint must stand still before a move counts as a start of motion \[s\]
-/// (a ramp slower than [`STILL_M`] per [`STILL_S`], about 0.3 mm/s, reads as standing
-/// still and starting again).
-pub const STILL_S: f64 = 0.3;
-/// How far it may wander while standing still \[m\].
-pub const STILL_M: f64 = 1e-4;
+/// When a move counts as a start of motion: the tuner's windows restart there too.
+pub use crate::tuning::onset::{STILL_M, STILL_S};
 
 /// The run's disturbances on the report axis: each start of motion after the setpoint stood
 /// still ([`STILL_S`], [`STILL_M`]) and the emulated rig's supply and load changes.

@@ -283,7 +283,7 @@ pub fn spawn(mut p: IoParts) -> std::io::Result<JoinHandle<IoReport>> {
                             continue;
                         }
                         TunerMessage::Restarted(w) => {
-                            tracing::debug!(window = w.window, "tuner window restarted after a gain change");
+                            tracing::debug!(window = w.window, "tuner window restarted (a gain change or a start of motion)");
                             emit_rec(p.rec.as_ref(), &p.clock, &RobotEvent::WindowRestarted(w));
                             continue;
                         }

@@ -263,6 +263,8 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
             settings: TunerSettings {
                 algo,
                 window_ticks: (cfg.tuner.window_s / (cfg.loop_.period_ms * 1e-3)).round() as usize,
+                onset_ticks: (cfg.tuner.onset_window_s / (cfg.loop_.period_ms * 1e-3)).round()
+                    as usize,
                 budget_evals: cfg.tuner.budget,
                 pace: cfg.tuner.pace,
                 bounds: r.search.bounds,

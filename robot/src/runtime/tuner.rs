@@ -28,6 +28,7 @@ use crate::control::Gains;
 use crate::hydraulics::{HydraulicModel, ModelOptions};
 use crate::tuning::cost::GainBounds;
 use crate::tuning::cost::SearchProgress;
+use crate::tuning::onset::{Cut, WindowPlan};
 use crate::tuning::optim::AlgoParams;
 use crate::tuning::search::{Judged, Live, SearchSettings, judge};
 use crate::tuning::shadow::{Shadow, StateObserver, WindowData};
@@ -40,6 +41,9 @@ pub struct TunerSettings {
     pub algo: Option<AlgoParams>,
     /// Window length \[ticks\].
     pub window_ticks: usize,
+    /// Length of the first window after the reference starts to move from rest \[ticks\]
+    /// ([`WindowPlan`]); 0 keeps every window whole.
+    pub onset_ticks: usize,
     /// Most evaluations per search.
     pub budget_evals: usize,
     /// Each search's share of a window, [0, 1) ([`SearchBudget`]); 0: every search has
@@ -224,6 +228,56 @@ struct Recorder {
     restarts: u64,
     /// Those not yet reported.
     dropped: Vec<WindowRestarted>,
+    /// Window lengths, and the restart at a start of motion.
+    plan: WindowPlan,
+}
+
+impl Recorder {
+    /// Windows of `n` ticks of `dt_s`, the first after a start of motion `onset_ticks` long.
+    fn new(n: usize, onset_ticks: usize, dt_s: f64) -> Self {
+        Self {
+            start: None,
+            refs: Vec::with_capacity(n),
+            xs: Vec::with_capacity(n),
+            ps: Vec::with_capacity(n),
+            fext: Vec::with_capacity(n),
+            ise: 0.0,
+            all_tracking: true,
+            gains: None,
+            settled: true,
+            index: 0,
+            restarts: 0,
+            dropped: Vec::new(),
+            plan: WindowPlan::new(n, onset_ticks, dt_s),
+        }
+    }
+
+    /// Drops what the window holds so far, counted and reported as a restart when it held
+    /// more than a tick: it starts again with the tick at `t_s`.
+    fn drop_partial(&mut self, t_s: f64) {
+        if self.refs.len() > 1 {
+            self.restarts += 1;
+            if let Some((t0_s, ..)) = &self.start {
+                self.dropped.push(WindowRestarted {
+                    window: self.index,
+                    t0_s: *t0_s,
+                    t_s,
+                });
+            }
+        }
+        self.clear();
+    }
+
+    /// Empties the window: it starts again at the next tick recorded.
+    fn clear(&mut self) {
+        self.start = None;
+        self.refs.clear();
+        self.xs.clear();
+        self.ps.clear();
+        self.fext.clear();
+        self.ise = 0.0;
+        self.all_tracking = true;
+    }
 }
 
 /// A finished window of the real loop.
@@ -256,20 +310,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             // workers inherit the policy.
             lower_priority();
             let n = p.settings.window_ticks.max(2);
-            let mut rec = Recorder {
-                start: None,
-                refs: Vec::with_capacity(n),
-                xs: Vec::with_capacity(n),
-                ps: Vec::with_capacity(n),
-                fext: Vec::with_capacity(n),
-                ise: 0.0,
-                all_tracking: true,
-                gains: None,
-                settled: true,
-                index: 0,
-                restarts: 0,
-                dropped: Vec::new(),
-            };
+            let mut rec = Recorder::new(n, p.settings.onset_ticks, p.settings.dt_s);
             let runner = DutyLimited::new(
                 ThreadedRunner::new(p.settings.threads),
                 p.settings.busy_frac,
@@ -281,7 +322,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
             let mut last_best: Option<Gains> = None;
             while !p.stop.load(Ordering::Acquire) {
                 take_swap(&mut p);
-                let (mut finished, got) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                let (mut finished, got) = drain(&mut p, &mut rec, &mut latest_t_s);
                 p.status.with_live(|l| l.t_s = latest_t_s);
                 // Only the newest window is worth a search; older ones ended while the
                 // tuner was busy.
@@ -310,7 +351,10 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         p.status.set_searching(Some(f.window.index));
                         let started = Instant::now();
                         let found = search(&p, &runner, &f.window, budget, warm.clone());
-                        pacer.observe(found.evaluations, started.elapsed().as_secs_f64());
+                        // The rate in evaluations of a whole window: one on the shorter
+                        // first window of motion costs less.
+                        let whole_window_evals = found.evaluations * f.window.reference_m.len() / n;
+                        pacer.observe(whole_window_evals, started.elapsed().as_secs_f64());
                         p.status.set_searching(None);
                         last_best = found.best.map(|b| b.gains()).or(last_best);
                         if found.cancelled {
@@ -321,7 +365,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         // The search took wall time: the loop has moved on. Catch up with the
                         // samples that arrived meanwhile (they belong to the next window), so the
                         // blend starts now, not in the past.
-                        let (during, _) = drain(&mut p, &mut rec, n, &mut latest_t_s);
+                        let (during, _) = drain(&mut p, &mut rec, &mut latest_t_s);
                         let how = SearchRun { warm, budget };
                         decide(&mut p, &f, found, latest_t_s, how);
                         p.status.count(|c| c.judge(f.moving));
@@ -382,19 +426,14 @@ pub(super) fn lower_priority() {
 
 /// Takes every queued sample; returns the windows that finished, oldest first, and whether
 /// any sample came.
-fn drain(
-    p: &mut TunerParts,
-    rec: &mut Recorder,
-    n: usize,
-    latest_t_s: &mut f64,
-) -> (Vec<Finished>, bool) {
+fn drain(p: &mut TunerParts, rec: &mut Recorder, latest_t_s: &mut f64) -> (Vec<Finished>, bool) {
     let mut finished = Vec::new();
     let mut got = false;
     let restarts = rec.restarts;
     while let Ok(s) = p.rx.pop() {
         got = true;
         *latest_t_s = s.t_s;
-        if let Some(done) = record(rec, &mut p.observer, &s, n, p.settings.dt_s) {
+        if let Some(done) = record(rec, &mut p.observer, &s, p.settings.dt_s) {
             finished.push(done);
         }
     }
@@ -442,30 +481,24 @@ fn record(
     rec: &mut Recorder,
     obs: &mut StateObserver,
     s: &TunerSample,
-    n: usize,
     dt_s: f64,
 ) -> Option<Finished> {
+    if rec.plan.push(s.ref_m) == Cut::Restart && rec.start.is_some() {
+        // Motion starts: the window restarts here, shorter ([`WindowPlan`]); what it held
+        // (mostly the rest before) is dropped, and reported as a restart.
+        tracing::debug!(
+            window = rec.index,
+            t_s = s.t_s,
+            ticks = rec.plan.current_ticks(),
+            "motion starts: the first window of motion begins"
+        );
+        rec.drop_partial(s.t_s);
+    }
     if rec.start.is_some() && rec.gains != Some(s.gains) {
         // The gains changed (a blend, a switch, a rollback): what the window holds so far
         // says nothing about one gain set, so it restarts here; after a blend it starts on
         // the first tick with the new gains.
-        if rec.refs.len() > 1 {
-            rec.restarts += 1;
-            if let Some((t0_s, ..)) = &rec.start {
-                rec.dropped.push(WindowRestarted {
-                    window: rec.index,
-                    t0_s: *t0_s,
-                    t_s: s.t_s,
-                });
-            }
-        }
-        rec.start = None;
-        rec.refs.clear();
-        rec.xs.clear();
-        rec.ps.clear();
-        rec.fext.clear();
-        rec.ise = 0.0;
-        rec.all_tracking = true;
+        rec.drop_partial(s.t_s);
     }
     if rec.start.is_none() {
         rec.gains = Some(s.gains);
@@ -481,9 +514,11 @@ fn record(
     rec.ps.push(s.meas.ps_pa);
     rec.fext.push(s.meas.force_n);
     obs.update(&s.meas, s.u_v);
-    if rec.refs.len() < n {
+    if rec.refs.len() < rec.plan.current_ticks() {
         return None;
     }
+    rec.plan.window_ended();
+    let n = rec.plan.window_ticks();
     let (t0_s, initial, pid, drive) = rec.start.take()?;
     let w = WindowData {
         index: rec.index,
@@ -692,25 +727,12 @@ mod tests {
     #[test]
     fn a_window_restarts_where_the_gains_change_and_holds_one_gain_set() {
         let mut obs = StateObserver::new(HydraulicModel::new(HydraulicParams::default()));
-        let mut rec = Recorder {
-            start: None,
-            refs: Vec::new(),
-            xs: Vec::new(),
-            ps: Vec::new(),
-            fext: Vec::new(),
-            ise: 0.0,
-            all_tracking: true,
-            gains: None,
-            settled: true,
-            index: 0,
-            restarts: 0,
-            dropped: Vec::new(),
-        };
+        let n = 100;
+        let mut rec = Recorder::new(n, 0, 1e-3);
         let (a, b) = (
             Gains::from_array([33.0, 0.3, 0.03]),
             Gains::from_array([100.0, 1.0, 0.1]),
         );
-        let n = 100;
         let mut finished = Vec::new();
         // 60 ticks of A, a 20-tick blend (the gains change every tick), then B.
         for k in 0..300 {
@@ -719,7 +741,7 @@ mod tests {
                 60..80 => Gains::from_array([33.0 + k as f64, 0.3, 0.03]),
                 _ => b,
             };
-            if let Some(f) = record(&mut rec, &mut obs, &sample(k, g), n, 1e-3) {
+            if let Some(f) = record(&mut rec, &mut obs, &sample(k, g), 1e-3) {
                 finished.push(f);
             }
         }
@@ -740,6 +762,37 @@ mod tests {
         );
         assert_eq!(finished[0].window.index, 0);
         assert_eq!(finished[1].window.index, 1);
+    }
+
+    #[test]
+    fn the_first_window_of_motion_starts_with_it_and_is_shorter() {
+        let mut obs = StateObserver::new(HydraulicModel::new(HydraulicParams::default()));
+        let mut rec = Recorder::new(100, 40, 1e-3);
+        let g = Gains::from_array([33.0, 0.3, 0.03]);
+        let mut finished = Vec::new();
+        // Still at 0.5 m for 150 ticks, then 2 mm per tick: past the 1 mm band at tick 151.
+        for k in 0..400 {
+            let mut s = sample(k, g);
+            s.ref_m = 0.5 + 2e-3 * k.saturating_sub(150) as f64;
+            if let Some(f) = record(&mut rec, &mut obs, &s, 1e-3) {
+                finished.push(f);
+            }
+        }
+        let lens: Vec<usize> = finished
+            .iter()
+            .map(|f| f.window.reference_m.len())
+            .collect();
+        // A still window, then the 51 still ticks since are dropped at the start of motion
+        // (reported as a restart); the first window of motion (40 ticks from tick 151),
+        // then whole ones.
+        assert_eq!(lens, vec![100, 40, 100, 100], "{lens:?}");
+        assert!(!finished[0].moving);
+        assert!((finished[1].window.t0_s - 0.151).abs() < 1e-12);
+        assert!(finished[1..].iter().all(|f| f.moving && f.gains == Some(g)));
+        assert_eq!(rec.restarts, 1);
+        assert_eq!(rec.dropped.len(), 1);
+        assert!((rec.dropped[0].t0_s - 0.100).abs() < 1e-12);
+        assert!((rec.dropped[0].t_s - 0.151).abs() < 1e-12);
     }
 
     #[test]

@@ -8,6 +8,7 @@ pub mod cost;
 pub mod filtration;
 pub mod improvement;
 pub mod offline;
+pub mod onset;
 pub mod optim;
 pub mod search;
 pub mod shadow;

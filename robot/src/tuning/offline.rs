@@ -10,9 +10,10 @@ use serde::Serialize;
 
 use teleop_common::schema::JudgedWindow;
 
-use super::cost::{GainBounds, WindowedIse};
+use super::cost::GainBounds;
 use super::filtration::FiltrationCounts;
 use super::improvement::{self, IseWindow, Recovery};
+use super::onset::{Cut, WindowPlan};
 use super::optim::{AlgoParams, Bounds, OptimError};
 use super::search::{Live, SearchSettings, judge};
 use super::shadow::{BatchRunner, FiltrationConfig, Shadow, StateObserver, TICK_S, WindowData};
@@ -44,6 +45,9 @@ pub struct TuneConfig {
     pub algo: Option<AlgoParams>,
     /// Window length T \[s\].
     pub window_s: f64,
+    /// Length of the first window after the reference starts to move from rest \[s\]
+    /// ([`super::onset`]); 0, or `window_s` and more, keeps every window whole.
+    pub onset_window_s: f64,
     /// Most evaluations per window's search.
     pub budget_evals: usize,
     /// Search bounds.
@@ -81,6 +85,7 @@ impl TuneConfig {
             pid: PidConfig::default(),
             algo: Some(AlgoParams::BfPso(Default::default())),
             window_s: 2.0,
+            onset_window_s: 1.0,
             budget_evals: 5000,
             bounds: GainBounds::default(),
             filtration: FiltrationConfig::default(),
@@ -124,6 +129,8 @@ pub struct ShadowPath {
 pub struct WindowRecord {
     /// Window index.
     pub window: u64,
+    /// Start of the window \[s\].
+    pub t0_s: f64,
     /// End of the window \[s\].
     pub t_s: f64,
     /// The gains in the real loop at the window's end (after any blend in it).
@@ -174,6 +181,13 @@ pub struct TuneReport {
     pub trace: Vec<TickTrace>,
     /// Every window's shadow trajectory for the gains in the loop, when [`TuneConfig::trace`].
     pub shadow_paths: Vec<ShadowPath>,
+    /// Every tick's time and tracking error, (t \[s\], reference − position \[m\]), and
+    /// the end of the last tick with its error again: the time to improvement is measured on
+    /// them, in windows of its own.
+    pub errors: Vec<(f64, f64)>,
+    /// Windows restarted at a start of motion ([`super::onset`]): the still ticks they held
+    /// were dropped.
+    pub onset_restarts: usize,
 }
 
 impl TuneReport {
@@ -189,23 +203,19 @@ impl TuneReport {
 
 impl TuneReport {
     /// The time to improvement after each of the scenario's disturbances (see
-    /// [`super::improvement`]), from this run's windows of `cfg.window_s`.
+    /// [`super::improvement`]): the real loop's ISE in windows of `cfg.window_s` counted from
+    /// each disturbance ([`improvement::binned_ise`], as the report bins a recording), not
+    /// the tuner's windows, whose first after a start of motion is shorter.
     pub fn recoveries(&self, cfg: &TuneConfig) -> Vec<Recovery> {
         // The window as run: a whole number of ticks.
         let window_s = (cfg.window_s / TICK_S).round() * TICK_S;
-        let windows: Vec<IseWindow> = self
-            .windows
-            .iter()
-            .map(|w| IseWindow {
-                t0_s: w.t_s - window_s,
-                t_s: w.t_s,
-                ise_m2s: w.real_ise_m2s,
-            })
-            .collect();
-        let end_s = self.windows.last().map_or(0.0, |w| w.t_s);
+        let disturbances = cfg.scenario.all_disturbances();
+        let windows: Vec<IseWindow> =
+            improvement::binned_ise(&self.errors, &disturbances, window_s, 1.5 * TICK_S);
+        let end_s = self.errors.last().map_or(0.0, |(t, _)| *t);
         improvement::recoveries(
             &windows,
-            &cfg.scenario.all_disturbances(),
+            &disturbances,
             end_s,
             improvement::phases(cfg.scenario.reference.period_s(), window_s),
         )
@@ -281,8 +291,13 @@ pub fn run_with_hook(
     let mut pid = Pid::new(cfg.pid);
     let mut switch = IntelligentSwitch::new(cfg.switch);
     let linear = cfg.switch.linear;
-    let mut ise = WindowedIse::new(window_ticks, TICK_S);
-    let mut report = TuneReport::default();
+    let mut plan = WindowPlan::new(window_ticks, onset_ticks(cfg), TICK_S);
+    // The window being recorded: its ticks so far and their ISE [m²·s].
+    let (mut w_ticks, mut w_ise_m2s) = (0usize, 0.0f64);
+    let mut report = TuneReport {
+        errors: Vec::with_capacity(total_ticks + 1),
+        ..TuneReport::default()
+    };
 
     let mut window_index = 0u64;
     let mut w_start: Option<(
@@ -300,6 +315,18 @@ pub fn run_with_hook(
     for k in 0..total_ticks {
         let t_s = k as f64 * TICK_S;
         let meas = rig.measure();
+        let r = cfg.scenario.reference.at(t_s);
+        if plan.push(r) == Cut::Restart {
+            // Motion starts: the still ticks so far are dropped, the window starts here.
+            if w_ticks > 0 {
+                report.onset_restarts += 1;
+            }
+            w_start = None;
+            (w_ticks, w_ise_m2s) = (0, 0.0);
+            refs.clear();
+            ps.clear();
+            fext.clear();
+        }
         if w_start.is_none() {
             w_start = Some((
                 t_s,
@@ -308,7 +335,6 @@ pub fn run_with_hook(
                 *observer.drive(),
             ));
         }
-        let r = cfg.scenario.reference.at(t_s);
         let gains = switch.gains_at(t_s);
         let e = r - meas.x_m;
         let u = pid.update(&gains, e, TICK_S).u_v;
@@ -332,13 +358,19 @@ pub fn run_with_hook(
                 ps_pa: meas.ps_pa,
             });
         }
+        report.errors.push((t_s, e));
         if let Err(f) = rig.step(u, TICK_S) {
             report.fault = Some(f);
             break;
         }
-        let Some(real_ise) = ise.push(e) else {
+        w_ise_m2s += e * e * TICK_S;
+        w_ticks += 1;
+        if w_ticks < plan.current_ticks() {
             continue;
-        };
+        }
+        let real_ise = w_ise_m2s;
+        (w_ticks, w_ise_m2s) = (0, 0.0);
+        plan.window_ended();
         // A window has ended at t_end.
         let t_end = (k + 1) as f64 * TICK_S;
         let Some((t0_s, initial, pid0, drive)) = w_start.take() else {
@@ -389,6 +421,7 @@ pub fn run_with_hook(
         }
         report.windows.push(WindowRecord {
             window: window_index,
+            t0_s,
             t_s: t_end,
             gains,
             real_ise_m2s: real_ise,
@@ -449,7 +482,19 @@ pub fn run_with_hook(
         ps.reserve(window_ticks);
         fext.reserve(window_ticks);
     }
+    if let Some(&(t_s, e)) = report.errors.last() {
+        report.errors.push((t_s + TICK_S, e));
+    }
     Ok(report)
+}
+
+/// The first window of motion as run \[ticks\] ([`WindowPlan`]).
+fn onset_ticks(cfg: &TuneConfig) -> usize {
+    if cfg.onset_window_s.is_finite() && cfg.onset_window_s > 0.0 {
+        (cfg.onset_window_s / TICK_S).round() as usize
+    } else {
+        0
+    }
 }
 
 /// What a replay decided on one window.
