@@ -25,6 +25,9 @@ fn rig(path: &str) -> RigConfig {
 fn run(rig_cfg: RigConfig, duration_s: f64, reidentify: bool) -> TuneReport {
     let mut cfg = TuneConfig::new(Scenario::load("sine").unwrap());
     cfg.duration_s = duration_s;
+    // Windows of one length: the first window's prediction error is the yardstick, and a
+    // shorter first window of motion (from rest, barely moving) would set it far lower.
+    cfg.onset_window_s = 0.0;
     cfg.algo = None;
     cfg.shadow_params = Some(rig_cfg.true_params(&cfg.params));
     cfg.rig = rig_cfg;

@@ -437,7 +437,7 @@ pub fn run_with_hook(
         report.ledger.push(entry);
         // The shadow's prediction of the window just ended, before any swap below.
         let rms = samples
-            .last(window_ticks, cfg.params.supply.pt_pa)
+            .last(window.len(), cfg.params.supply.pt_pa)
             .map_or([f64::NAN; 3], |d| {
                 let m = replay::model_for(&shadow_params, &d, shadow_params.integrator.substeps);
                 let r = replay::rms_errors(&m, &d);
@@ -614,6 +614,7 @@ mod tests {
     use super::*;
     use crate::runtime::ThreadedRunner;
     use crate::tuning::filtration::Vetted;
+    use crate::tuning::shadow::Rejection;
 
     fn cfg(name: &str) -> TuneConfig {
         TuneConfig::new(Scenario::load(name).unwrap())
@@ -621,6 +622,32 @@ mod tests {
 
     /// The trajectory the report plots is the evaluation the switch judges: same ISE, one
     /// position per tick, and it follows the reference like the loop it shadows.
+    /// A window that starts just after a step of the reference (the piston 0.1 m behind it,
+    /// outside the window's reference range) is judged on the way in, not rejected as an
+    /// overshoot; a piston that shoots past the step's level still is.
+    #[test]
+    fn a_window_behind_a_step_is_not_an_overshoot() {
+        let c = cfg("pulse"); // 0.5 m, stepping to 0.6 m at 1 s
+        let w = record_window(&c, 1.001, 1.0).unwrap();
+        let (lo, hi) = w.reference_range_m();
+        assert!(
+            (hi - lo).abs() < 1e-12 && (lo - 0.6).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+        assert!(w.initial.x_m() < lo - 0.05, "starts behind the step");
+        let (a_lo, a_hi) = w.allowed_range_m();
+        assert_eq!((a_lo, a_hi), (w.initial.x_m(), hi));
+        let shadow = Shadow::new(
+            HydraulicModel::with_options(c.params.clone(), ModelOptions::default()),
+            c.filtration,
+        );
+        let e = shadow.evaluate(&w, c.switch.linear, f64::INFINITY);
+        assert_eq!(e.rejection, None, "{e:?}");
+        // A loop fast enough to shoot past the step's level is still rejected.
+        let e = shadow.evaluate(&w, Gains::from_array([3000.0, 0.0, 0.0]), f64::INFINITY);
+        assert_eq!(e.rejection, Some(Rejection::Overshoot), "{e:?}");
+    }
+
     #[test]
     fn shadow_trajectory_is_its_evaluation() {
         let c = cfg("sine");

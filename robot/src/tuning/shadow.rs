@@ -32,7 +32,8 @@ pub enum Rejection {
     Diverged,
     /// The valve was saturated for more than the allowed fraction of the window.
     Saturated,
-    /// The position went past the reference's range by more than the overshoot bound.
+    /// The position went past the reference's range (widened to where it started,
+    /// [`WindowData::allowed_range_m`]) by more than the overshoot bound.
     Overshoot,
     /// The piston left the stroke (reached an end stop).
     OutOfStroke,
@@ -66,7 +67,8 @@ pub struct FiltrationConfig {
     pub diverge_error_m: f64,
     /// Largest fraction of the window's ticks with the valve command at its clamp [-].
     pub max_saturated_frac: f64,
-    /// How far x may go past the window's reference range \[m\].
+    /// How far x may go past the window's reference range, widened to where x starts
+    /// ([`WindowData::allowed_range_m`]) \[m\].
     pub overshoot_m: f64,
     /// Margin inside each end of the stroke that counts as leaving it \[m\].
     pub stroke_margin_m: f64,
@@ -175,6 +177,20 @@ impl WindowData {
                 (lo.min(r), hi.max(r))
             })
     }
+
+    /// Where the piston may go without overshooting \[m\]: the reference's range over the
+    /// window, widened to the position the window starts from. A piston that starts outside
+    /// the reference's range (behind a step, or lagging) is on its way in, not overshooting;
+    /// going past where it started, or past the far side, is.
+    pub fn allowed_range_m(&self) -> (f64, f64) {
+        let (lo, hi) = self.reference_range_m();
+        let x0 = self.initial.x_m();
+        if x0.is_finite() {
+            (lo.min(x0), hi.max(x0))
+        } else {
+            (lo, hi)
+        }
+    }
 }
 
 /// The shadow's judgement of one candidate on one window.
@@ -248,7 +264,7 @@ impl Shadow {
         let f = &self.filtration;
         let stroke_m = self.model.params().cylinder.stroke_m;
         let u_max = w.pid.config().u_max_v;
-        let (ref_lo, ref_hi) = w.reference_range_m();
+        let (ref_lo, ref_hi) = w.allowed_range_m();
         let mut pid = w.pid.clone();
         let mut drive = w.drive;
         let mut s = w.initial;
