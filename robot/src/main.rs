@@ -152,9 +152,9 @@ struct TuneArgs {
     /// Window length T [s] (ISE reset after each window).
     #[arg(long, default_value_t = 2.0)]
     window_s: f64,
-    /// Length of the first window after the reference starts to move from rest (a whole
-    /// window of it still, or the run's start) [s]: the first better gains then reach the
-    /// loop inside the first window of motion. 0 keeps every window whole.
+    /// Length of the first window after the reference starts to move from rest (within 0.1
+    /// mm for 0.3 s, or the run's start) [s]: the first better gains then reach the loop
+    /// inside the first window of motion. 0 keeps every window whole.
     #[arg(long, default_value_t = 1.0)]
     onset_window_s: f64,
     /// Most evaluations per window's search.

@@ -85,8 +85,8 @@ pub struct LiveTuner {
     pub algo: TunerAlgo,
     /// Window length T \[s\].
     pub window_s: f64,
-    /// Length of the first window after the reference starts to move from rest (still for
-    /// a whole window, or the station's start) \[s\]: the first better gains then reach the
+    /// Length of the first window after the reference starts to move from rest (within 0.1
+    /// mm for 0.3 s, or the station's start) \[s\]: the first better gains then reach the
     /// loop inside the first window of motion. 0, or `window_s` and more, keeps every
     /// window whole.
     pub onset_window_s: f64,
@@ -303,6 +303,8 @@ mod tests {
             ("[tuner]\npace = 1.0\n", "tuner.pace"),
             ("[tuner]\npace = -0.1\n", "tuner.pace"),
             ("[tuner]\nreid_window_s = 0.5\n", "tuner.reid_window_s"),
+            ("[tuner]\nonset_window_s = -1.0\n", "tuner.onset_window_s"),
+            ("[tuner]\nonset_window_s = 0.01\n", "tuner.onset_window_s"),
             ("[tuner]\nreid_forgetting = 0\n", "tuner.reid_forgetting"),
             ("[tuner]\nreid_min_change = 1\n", "tuner.reid_min_change"),
             ("[monitor]\nlost_stale_ms = nan\n", "monitor.lost_stale_ms"),
