@@ -1,5 +1,6 @@
-//! The cost: ISE over a window with reset (the paper's forgetting factor), and the
-//! adapter that lets an optimiser search gains on the shadow simulator.
+//! The cost: the gain bounds, and the adapter that lets an optimiser search gains on the
+//! shadow simulator by their ISE over a window (reset after each window, the paper's
+//! forgetting factor: the windows are cut by `tuning::onset::WindowPlan`).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -7,46 +8,6 @@ use super::filtration::Filtration;
 use super::optim::Cost;
 use super::shadow::{BatchRunner, Evaluation, Shadow, WindowData};
 use crate::control::Gains;
-
-/// ISE `J = ∫ e² dt` over windows of fixed length; reset to zero after each window.
-#[derive(Debug, Clone, PartialEq)]
-pub struct WindowedIse {
-    window_ticks: usize,
-    dt_s: f64,
-    ticks: usize,
-    acc_m2s: f64,
-}
-
-impl WindowedIse {
-    /// Windows of `window_ticks` ticks of `dt_s` each (`window_ticks ≥ 1`).
-    pub fn new(window_ticks: usize, dt_s: f64) -> Self {
-        Self {
-            window_ticks: window_ticks.max(1),
-            dt_s,
-            ticks: 0,
-            acc_m2s: 0.0,
-        }
-    }
-
-    /// Adds one tick's error; at the end of a window returns its ISE and starts the next.
-    pub fn push(&mut self, e_m: f64) -> Option<f64> {
-        self.acc_m2s += e_m * e_m * self.dt_s;
-        self.ticks += 1;
-        if self.ticks == self.window_ticks {
-            let j = self.acc_m2s;
-            self.acc_m2s = 0.0;
-            self.ticks = 0;
-            Some(j)
-        } else {
-            None
-        }
-    }
-
-    /// The running ISE of the current window [m²·s].
-    pub fn partial_m2s(&self) -> f64 {
-        self.acc_m2s
-    }
-}
 
 /// Gain bounds of the search: `[K1, K2, K3]` low and high.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -252,22 +213,5 @@ impl Cost for ShadowCost<'_> {
 
     fn cancelled(&self) -> bool {
         self.cancel.is_some_and(|c| c.load(Ordering::Acquire))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn windowed_ise_resets_after_each_window() {
-        let mut j = WindowedIse::new(3, 0.5);
-        assert_eq!(j.push(1.0), None);
-        assert_eq!(j.push(1.0), None);
-        assert_eq!(j.push(2.0), Some(0.5 + 0.5 + 2.0));
-        assert_eq!(j.partial_m2s(), 0.0, "forgetting factor: reset");
-        assert_eq!(j.push(0.0), None);
-        assert_eq!(j.push(0.0), None);
-        assert_eq!(j.push(0.0), Some(0.0));
     }
 }

@@ -185,9 +185,6 @@ pub struct TuneReport {
     /// the end of the last tick with its error again: the time to improvement is measured on
     /// them, in windows of its own.
     pub errors: Vec<(f64, f64)>,
-    /// Windows restarted at a start of motion ([`super::onset`]): the still ticks they held
-    /// were dropped.
-    pub onset_restarts: usize,
 }
 
 impl TuneReport {
@@ -292,8 +289,8 @@ pub fn run_with_hook(
     let mut switch = IntelligentSwitch::new(cfg.switch);
     let linear = cfg.switch.linear;
     let mut plan = WindowPlan::new(window_ticks, onset_ticks(cfg), TICK_S);
-    // The window being recorded: its ticks so far and their ISE [m²·s].
-    let (mut w_ticks, mut w_ise_m2s) = (0usize, 0.0f64);
+    // The real loop's ISE over the window being recorded [m²·s]; its ticks are `refs`.
+    let mut w_ise_m2s = 0.0f64;
     let mut report = TuneReport {
         errors: Vec::with_capacity(total_ticks + 1),
         ..TuneReport::default()
@@ -318,11 +315,8 @@ pub fn run_with_hook(
         let r = cfg.scenario.reference.at(t_s);
         if plan.push(r) == Cut::Restart {
             // Motion starts: the still ticks so far are dropped, the window starts here.
-            if w_ticks > 0 {
-                report.onset_restarts += 1;
-            }
             w_start = None;
-            (w_ticks, w_ise_m2s) = (0, 0.0);
+            w_ise_m2s = 0.0;
             refs.clear();
             ps.clear();
             fext.clear();
@@ -364,12 +358,10 @@ pub fn run_with_hook(
             break;
         }
         w_ise_m2s += e * e * TICK_S;
-        w_ticks += 1;
-        if w_ticks < plan.current_ticks() {
+        if refs.len() < plan.current_ticks() {
             continue;
         }
-        let real_ise = w_ise_m2s;
-        (w_ticks, w_ise_m2s) = (0, 0.0);
+        let real_ise = std::mem::take(&mut w_ise_m2s);
         plan.window_ended();
         // A window has ended at t_end.
         let t_end = (k + 1) as f64 * TICK_S;
@@ -620,8 +612,6 @@ mod tests {
         TuneConfig::new(Scenario::load(name).unwrap())
     }
 
-    /// The trajectory the report plots is the evaluation the switch judges: same ISE, one
-    /// position per tick, and it follows the reference like the loop it shadows.
     /// A window that starts just after a step of the reference (the piston 0.1 m behind it,
     /// outside the window's reference range) is judged on the way in, not rejected as an
     /// overshoot; a piston that shoots past the step's level still is.
@@ -648,6 +638,8 @@ mod tests {
         assert_eq!(e.rejection, Some(Rejection::Overshoot), "{e:?}");
     }
 
+    /// The trajectory the report plots is the evaluation the switch judges: same ISE, one
+    /// position per tick, and it follows the reference like the loop it shadows.
     #[test]
     fn shadow_trajectory_is_its_evaluation() {
         let c = cfg("sine");
