@@ -16,9 +16,10 @@ use teleop_robot::tuning::config::TunerConfig;
 use teleop_robot::tuning::cost::ShadowCost;
 use teleop_robot::tuning::filtration::Filtration;
 use teleop_robot::tuning::improvement::{self, Recovery};
+use teleop_robot::tuning::margin::RestLoops;
 use teleop_robot::tuning::offline::{self, TuneConfig};
 use teleop_robot::tuning::optim::{Algo, Bounds};
-use teleop_robot::tuning::shadow::{FiltrationConfig, Shadow};
+use teleop_robot::tuning::shadow::{DEFAULT_MAX_SENSITIVITY, FiltrationConfig, Shadow};
 use teleop_robot::tuning::switch::SwitchOutcome;
 
 use crate::{EvaluateArgs, OptimizeArgs, TuneArgs, TunerCommon};
@@ -216,13 +217,14 @@ pub fn tune(a: TuneArgs) -> Result<()> {
     let t = &report.totals;
     writeln!(
         out,
-        "real ISE: first half {:.5e}, second half {:.5e} m2s | rejected: diverged {} saturated {} overshoot {} out-of-stroke {} | cut short {} | improvements {}",
+        "real ISE: first half {:.5e}, second half {:.5e} m2s | rejected: diverged {} saturated {} overshoot {} out-of-stroke {} low-margin {} | cut short {} | improvements {}",
         report.real_ise_after(0.0) - report.real_ise_after(half),
         report.real_ise_after(half),
         t.diverged,
         t.saturated,
         t.overshoot,
         t.out_of_stroke,
+        t.low_margin,
         t.cut_short,
         t.improvements
     )?;
@@ -445,6 +447,7 @@ fn window_and_shadow(
 
 pub fn evaluate(a: EvaluateArgs) -> Result<()> {
     let (_, _, _, window, shadow) = window_and_shadow(&a.common, &a.window)?;
+    let rest = RestLoops::for_window(shadow.model(), &window, shadow.filtration().max_sensitivity);
     let stdin = std::io::stdin().lock();
     let mut out = BufWriter::new(std::io::stdout().lock());
     let mut bad = 0usize;
@@ -456,7 +459,7 @@ pub fn evaluate(a: EvaluateArgs) -> Result<()> {
         }
         match text.parse::<Gains>() {
             Ok(g) => {
-                let e = shadow.evaluate(&window, g, f64::INFINITY);
+                let e = shadow.judge(rest.as_ref(), &window, g, f64::INFINITY);
                 let cost = e.cost();
                 if a.explain {
                     let why = e.rejection.map_or("accepted", |r| r.name());
@@ -494,7 +497,7 @@ pub fn optimize(a: OptimizeArgs) -> Result<()> {
     let c = cost.filtration().counts();
     writeln!(
         out,
-        "algo {} | scenario {} | window [{}, {}] s | {:.2} s wall | cache hits {} | rejected {} (diverged {} saturated {} overshoot {} out-of-stroke {}) | cut short {}",
+        "algo {} | scenario {} | window [{}, {}] s | {:.2} s wall | cache hits {} | rejected {} (diverged {} saturated {} overshoot {} out-of-stroke {} low-margin {}) | cut short {}",
         algo,
         cfg.scenario.name,
         a.window.window_start_s,
@@ -506,6 +509,7 @@ pub fn optimize(a: OptimizeArgs) -> Result<()> {
         c.saturated,
         c.overshoot,
         c.out_of_stroke,
+        c.low_margin,
         c.cut_short
     )?;
     for (evals, best) in cost.filtration().improvements() {
@@ -517,5 +521,18 @@ pub fn optimize(a: OptimizeArgs) -> Result<()> {
         "best k1={k1} k2={k2} k3={k3} ise={:e} evals={}",
         r.best_cost, r.evaluations
     )?;
+    // The best's loop at rest over the window, whether or not the filtration bounds it.
+    let worst = RestLoops::for_window(shadow.model(), &window, DEFAULT_MAX_SENSITIVITY)
+        .and_then(|l| l.worst(&Gains { k1, k2, k3 }));
+    if let Some(m) = worst {
+        writeln!(
+            out,
+            "best's loop at rest: {} (spectral radius {:.6}), sensitivity peak {:.3} at {:.1} rad/s",
+            if m.stable { "stable" } else { "unstable" },
+            m.spectral_radius,
+            m.peak_sensitivity,
+            m.peak_rad_s
+        )?;
+    }
     Ok(())
 }

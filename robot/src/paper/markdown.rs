@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::{ContactRun, HAND_LIMIT_N, PaperResults, PointKind, SearchRun, TunedRun};
 use crate::tuning::improvement::{Recovery, Verdict};
+use crate::tuning::margin::Margins;
 
 fn file_name(p: &Path) -> String {
     p.file_name()
@@ -157,7 +158,7 @@ fn summary(o: &mut String, r: &PaperResults) {
     };
     let _ = writeln!(
         o,
-        "| Table 3, gain sets applied | 7 sets A→G, cost 0.02079 → 0.00882 (2.36×) | {} set(s) switched in the pressure-drop run; real ISE of gains A's first window / of the window after the last switch: {} | our switch takes a set only when it beats the loop's own gains by 5 % on the same window, and the search reaches the box's corner at once, so it applies fewer sets |",
+        "| Table 3, gain sets applied | 7 sets A→G, cost 0.02079 → 0.00882 (2.36×) | {} set(s) switched in the pressure-drop run; real ISE of gains A's first window / of the window after the last switch: {} | our switch takes a set only when it beats the loop's own gains by 5 % on the same window, and the search stops at once on the margin at rest (Ms ≤ 2), so it applies fewer sets |",
         sw.len(),
         a_to_last
     );
@@ -173,8 +174,9 @@ fn summary(o: &mut String, r: &PaperResults) {
         .collect();
     let _ = writeln!(
         o,
-        "| Table 3, rows A–G on our rig | cost falls from A to G, G/A = 0.424 | G/A = {:.3}; {} | the rows were found on the paper's rig; ours is another plant, so only the trend can carry over |",
+        "| Table 3, rows A–G on our rig | cost falls from A to G, G/A = 0.424 | G/A = {:.3}; {} | the rows were found on the paper's rig; ours is another plant, so only the trend can carry over. On our model {} of the 7 rows are unstable at rest (they ring when the operator stops; the tuner's margin rejects them) |",
         r.rows[6].median_ise_m2s / r.rows[0].median_ise_m2s,
+        r.rows.iter().filter(|w| w.at_rest.is_some_and(|m| !m.stable)).count(),
         if falls {
             "falls at every row".to_owned()
         } else {
@@ -344,14 +346,14 @@ fn table3(o: &mut String, r: &PaperResults) {
     }
     let _ = writeln!(
         o,
-        "\n### The paper's rows on our rig ({} scenario, each row held fixed, median real ISE per 2 s window over the second half)\n\n| Row | K1 | K2 | K3 | Paper cost | Paper / A | Ours [m²·s] | Ours / A |\n|---|---|---|---|---|---|---|---|",
+        "\n### The paper's rows on our rig ({} scenario, each row held fixed, median real ISE per 2 s window over the second half; at rest: the row's loop on the shadow's model linearised at rest at mid-stroke, its sensitivity peak Ms, or unstable)\n\n| Row | K1 | K2 | K3 | Paper cost | Paper / A | Ours [m²·s] | Ours / A | At rest |\n|---|---|---|---|---|---|---|---|---|",
         r.rows_scenario
     );
     let (pa, oa) = (r.rows[0].paper_cost, r.rows[0].median_ise_m2s);
     for row in &r.rows {
         let _ = writeln!(
             o,
-            "| {} | {:.3} | {:.3} | {:.3} | {:.5} | {:.3} | {} | {:.3} |",
+            "| {} | {:.3} | {:.3} | {:.3} | {:.5} | {:.3} | {} | {:.3} | {} |",
             row.label,
             row.gains.k1,
             row.gains.k2,
@@ -359,8 +361,18 @@ fn table3(o: &mut String, r: &PaperResults) {
             row.paper_cost,
             row.paper_cost / pa,
             e3(row.median_ise_m2s),
-            row.median_ise_m2s / oa
+            row.median_ise_m2s / oa,
+            rest_text(row.at_rest)
         );
+    }
+}
+
+/// A loop at rest in a table cell: its sensitivity peak, or that it is unstable.
+fn rest_text(m: Option<Margins>) -> String {
+    match m {
+        Some(m) if m.stable => format!("Ms {:.2}", m.peak_sensitivity),
+        Some(m) => format!("unstable (spectral radius {:.4})", m.spectral_radius),
+        None => "—".into(),
     }
 }
 

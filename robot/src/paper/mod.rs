@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::control::Gains;
-use crate::hydraulics::HydraulicParams;
+use crate::hydraulics::{HydraulicModel, HydraulicParams};
 use crate::identify::experiment::{self, EXPERIMENTS, ExperimentError, ExperimentSettings};
 use crate::identify::replay;
 use crate::plant::{RigConfig, Scenario, ScenarioError};
@@ -34,6 +34,7 @@ use crate::tuning::config::TunerConfig;
 use crate::tuning::cost::{GainBounds, ShadowCost};
 use crate::tuning::filtration::Filtration;
 use crate::tuning::improvement::Recovery;
+use crate::tuning::margin::{LinearPlant, Margins};
 use crate::tuning::offline::{self, TuneConfig, TuneError, TuneReport};
 use crate::tuning::optim::{Algo, Bounds, Cost, OptimError};
 use crate::tuning::shadow::{BatchRunner, Shadow, TICK_S};
@@ -319,6 +320,9 @@ pub struct RowRun {
     pub paper_cost: f64,
     /// Median real ISE per window over the run's second half [m²·s].
     pub median_ise_m2s: f64,
+    /// The row's loop on the shadow's model linearised at rest at mid-stroke, at full supply
+    /// (`tuning::margin`); `None` if the linearisation failed.
+    pub at_rest: Option<Margins>,
 }
 
 /// A contact run with the tuner on.
@@ -610,11 +614,18 @@ fn rows(
         tc.trace = false;
         tc.switch.linear = gains;
         let r = offline::run(&tc, runner)?;
+        let model = HydraulicModel::new(tc.shadow_params().clone());
+        let ps_pa = model.params().supply.ps_pa;
+        let rest = model.rest_state_at_supply(0.5 * model.params().cylinder.stroke_m, ps_pa);
+        let delay = model.params().drive.delay_ticks;
+        let at_rest = LinearPlant::at(&model, &rest, 0.0, ps_pa, 0.0, delay, TICK_S)
+            .map(|p| p.margins(&gains, &tc.pid));
         out.push(RowRun {
             label,
             gains,
             paper_cost,
             median_ise_m2s: second_half_median(&r, tc.duration_s),
+            at_rest,
         });
         progress.step(&label.to_string());
     }

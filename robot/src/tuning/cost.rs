@@ -5,6 +5,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use super::filtration::Filtration;
+use super::margin::RestLoops;
 use super::optim::Cost;
 use super::shadow::{BatchRunner, Evaluation, Shadow, WindowData};
 use crate::control::Gains;
@@ -94,6 +95,8 @@ pub struct ShadowCost<'a> {
     window: &'a WindowData,
     runner: &'a dyn BatchRunner,
     filtration: Filtration,
+    /// The loops at rest every candidate must hold (None: the check is off).
+    rest: Option<RestLoops>,
     /// Set by the caller to end the search (between evaluations).
     cancel: Option<&'a AtomicBool>,
     /// Kept after every batch, if given.
@@ -110,18 +113,23 @@ impl std::fmt::Debug for ShadowCost<'_> {
 }
 
 impl<'a> ShadowCost<'a> {
-    /// A cost on `window`, evaluated by `shadow` through `runner`.
+    /// A cost on `window`, evaluated by `shadow` through `runner`. The shadow's model is
+    /// linearised at rest over the window's range here, once, when its filtration bounds the
+    /// sensitivity.
     pub fn new(
         shadow: &'a Shadow,
         window: &'a WindowData,
         runner: &'a dyn BatchRunner,
         filtration: Filtration,
     ) -> Self {
+        let rest =
+            RestLoops::for_window(shadow.model(), window, shadow.filtration().max_sensitivity);
         Self {
             shadow,
             window,
             runner,
             filtration,
+            rest,
             cancel: None,
             progress: None,
         }
@@ -174,6 +182,7 @@ impl Cost for ShadowCost<'_> {
             gains.len()
         ];
         let (shadow, window, cancel) = (self.shadow, self.window, self.cancel);
+        let rest = self.rest.as_ref();
         self.runner.run(&mut evals, &|i| {
             if cancel.is_some_and(|c| c.load(Ordering::Acquire)) {
                 // Skipped: the run is being cancelled and this value is not kept.
@@ -184,7 +193,8 @@ impl Cost for ShadowCost<'_> {
                 };
             }
             let cutoff = bounds.get(i).copied().unwrap_or(f64::INFINITY);
-            shadow.evaluate(
+            shadow.judge(
+                rest,
                 window,
                 gains[i],
                 if cutoff.is_nan() {

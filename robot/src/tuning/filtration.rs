@@ -1,5 +1,6 @@
 //! Filtration (paper 4.1): candidates that diverge, saturate, overshoot or leave the stroke
-//! are rejected; only improvements are kept. A gain set reaches the switch only as
+//! are rejected, and so are those whose loop at rest lacks the stability margin
+//! ([`super::margin`], beyond the paper); only improvements are kept. A gain set reaches the switch only as
 //! [`Vetted`], which nothing outside `tuning` can construct.
 
 use crate::control::Gains;
@@ -44,6 +45,8 @@ pub struct FiltrationCounts {
     pub overshoot: u64,
     /// Candidates that left the stroke.
     pub out_of_stroke: u64,
+    /// Candidates whose loop at rest is unstable or too sensitive (never run).
+    pub low_margin: u64,
     /// Candidates cut short (their ISE passed the cut-off: not better).
     pub cut_short: u64,
     /// Complete, accepted evaluations that were not better than the best so far.
@@ -55,7 +58,7 @@ pub struct FiltrationCounts {
 impl FiltrationCounts {
     /// All rejections by the filtration's bounds.
     pub fn rejected(&self) -> u64 {
-        self.diverged + self.saturated + self.overshoot + self.out_of_stroke
+        self.diverged + self.saturated + self.overshoot + self.out_of_stroke + self.low_margin
     }
 
     /// The count for one reason.
@@ -65,6 +68,7 @@ impl FiltrationCounts {
             Rejection::Saturated => self.saturated,
             Rejection::Overshoot => self.overshoot,
             Rejection::OutOfStroke => self.out_of_stroke,
+            Rejection::LowMargin => self.low_margin,
         }
     }
 
@@ -74,6 +78,7 @@ impl FiltrationCounts {
         self.saturated += o.saturated;
         self.overshoot += o.overshoot;
         self.out_of_stroke += o.out_of_stroke;
+        self.low_margin += o.low_margin;
         self.cut_short += o.cut_short;
         self.not_better += o.not_better;
         self.improvements += o.improvements;
@@ -114,6 +119,7 @@ impl Filtration {
                 Rejection::Saturated => self.counts.saturated += 1,
                 Rejection::Overshoot => self.counts.overshoot += 1,
                 Rejection::OutOfStroke => self.counts.out_of_stroke += 1,
+                Rejection::LowMargin => self.counts.low_margin += 1,
             }
             if let Some(log) = self.rejected.as_mut() {
                 log.push(gains);
@@ -208,6 +214,6 @@ mod tests {
             f.observe(Gains::PAPER_G, &ev(1e-12, Some(r), false));
         }
         assert!(f.best().is_none());
-        assert_eq!(f.counts().rejected(), 4);
+        assert_eq!(f.counts().rejected(), Rejection::ALL.len() as u64);
     }
 }

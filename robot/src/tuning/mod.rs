@@ -7,6 +7,7 @@ pub mod config;
 pub mod cost;
 pub mod filtration;
 pub mod improvement;
+pub mod margin;
 pub mod offline;
 pub mod onset;
 pub mod optim;

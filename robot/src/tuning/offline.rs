@@ -721,10 +721,13 @@ mod tests {
         assert!(ignored > 100.0 * known, "{ignored} vs {known}");
     }
 
-    /// The paper's headline (Table 3: 0.0208 → 0.0088, 2.4×): starting from gains A, the
-    /// real rig's ISE over the second half of the run is at least 2× lower than with gains A
-    /// throughout, on the same windows.
-    fn halves_the_second_half_ise(name: &str) {
+    /// Starting from gains A, the real rig's ISE over the second half of the run is at least
+    /// `factor`× lower than with gains A throughout, on the same windows. The paper's headline
+    /// (Table 3: 0.0208 → 0.0088, 2.4×) is reached on this model only by gains that ring when
+    /// the operator stops (rows past K1 ≈ 100 are unstable at rest, `tuning::margin`); within
+    /// the margin at rest the sine, pulse and pressure-drop runs gain 1.4–1.8×, the mass and
+    /// contact runs more than 2× (docs/MEASUREMENTS.md).
+    fn lowers_the_second_half_ise(name: &str, factor: f64) {
         let runner = ThreadedRunner::new(2);
         let tuned_cfg = cfg(name);
         let tuned = run(&tuned_cfg, &runner).unwrap();
@@ -746,38 +749,66 @@ mod tests {
             .map(|e| format!("{:.0}s→{}", e.t_s, e.to))
             .collect();
         eprintln!(
-            "{name}: second-half real ISE tuned {j_tuned:.4e} vs gains A {j_linear:.4e}: {:.1}× lower; switches {switches:?}",
+            "{name}: second-half real ISE tuned {j_tuned:.4e} vs gains A {j_linear:.4e}: {:.2}× lower; switches {switches:?}",
             j_linear / j_tuned
         );
         assert!(
-            j_linear >= 2.0 * j_tuned,
-            "{name}: {j_tuned:e} vs {j_linear:e}"
+            j_linear >= factor * j_tuned,
+            "{name}: {j_tuned:e} vs {j_linear:e}, not {factor}× lower"
         );
     }
 
     #[test]
-    fn tuning_halves_ise_sine() {
-        halves_the_second_half_ise("sine");
+    fn tuning_lowers_ise_sine() {
+        lowers_the_second_half_ise("sine", 1.4);
     }
 
     #[test]
-    fn tuning_halves_ise_pulse() {
-        halves_the_second_half_ise("pulse");
+    fn tuning_lowers_ise_pulse() {
+        lowers_the_second_half_ise("pulse", 1.3);
     }
 
     #[test]
-    fn tuning_halves_ise_pressure_drop() {
-        halves_the_second_half_ise("pressure-drop");
+    fn tuning_lowers_ise_pressure_drop() {
+        lowers_the_second_half_ise("pressure-drop", 1.5);
     }
 
     #[test]
     fn tuning_halves_ise_mass() {
-        halves_the_second_half_ise("mass");
+        lowers_the_second_half_ise("mass", 2.0);
     }
 
     #[test]
     fn tuning_halves_ise_contact() {
-        halves_the_second_half_ise("contact-slow");
+        lowers_the_second_half_ise("contact-slow", 2.0);
+    }
+
+    /// The gains a tuned run leaves in the loop hold the piston still when the operator stops:
+    /// on the nominal model, holding a reference 1 mm away at mid-stroke, they settle. With
+    /// the margin check off, the same run leaves gains that ring at the hydraulic mode.
+    #[test]
+    fn the_gains_left_in_the_loop_hold_the_piston_still() {
+        let last_gains = |max_sensitivity: f64| {
+            let mut c = cfg("sine");
+            c.filtration.max_sensitivity = max_sensitivity;
+            let r = run(&c, &ThreadedRunner::new(2)).unwrap();
+            r.ledger
+                .iter()
+                .rev()
+                .find(|e| e.outcome == SwitchOutcome::Switched)
+                .map(|e| e.to)
+                .expect("a switch")
+        };
+        let model = HydraulicModel::new(HydraulicParams::default());
+        let on = last_gains(crate::tuning::shadow::DEFAULT_MAX_SENSITIVITY);
+        let off = last_gains(0.0);
+        let (pp_on, pp_off) = (
+            crate::tuning::margin::holding_peak_to_peak_m(&model, on),
+            crate::tuning::margin::holding_peak_to_peak_m(&model, off),
+        );
+        eprintln!("holding still: {on} {pp_on:.3e} m peak to peak; check off {off} {pp_off:.3e} m");
+        assert!(pp_on < 1e-4, "{on}: {pp_on} m");
+        assert!(pp_off > 1e-3, "{off}: {pp_off} m");
     }
 
     /// With bounds wide enough that the search meets unstable, saturating and overshooting
@@ -786,20 +817,23 @@ mod tests {
     fn no_rejected_candidate_reaches_the_real_loop() {
         let mut c = cfg("pulse");
         c.duration_s = 10.0;
+        // Wide enough for every reason, narrow enough in K1 and K3 that gains holding the
+        // margin at rest are found.
         c.bounds = GainBounds {
             lo: [0.0, 0.0, 0.0],
-            hi: [3000.0, 50.0, 20.0],
+            hi: [400.0, 50.0, 2.0],
         };
         c.budget_evals = 400;
         c.record_rejections = true;
         let r = run(&c, &ThreadedRunner::new(2)).unwrap();
         eprintln!(
-            "rejected {} (diverged {}, saturated {}, overshoot {}, out-of-stroke {}); {} gain sets reached the loop",
+            "rejected {} (diverged {}, saturated {}, overshoot {}, out-of-stroke {}, low-margin {}); {} gain sets reached the loop",
             r.rejected.len(),
             r.totals.diverged,
             r.totals.saturated,
             r.totals.overshoot,
             r.totals.out_of_stroke,
+            r.totals.low_margin,
             r.reached_loop.len()
         );
         assert!(

@@ -20,6 +20,7 @@ use crate::hydraulics::{
     CommandPath, ConstantForce, DriveParams, HydraulicModel, HydraulicState, Inputs,
 };
 use crate::plant::Measurement;
+use crate::tuning::margin::RestLoops;
 
 /// The control period \[s\].
 pub const TICK_S: f64 = 1e-3;
@@ -37,15 +38,20 @@ pub enum Rejection {
     Overshoot,
     /// The piston left the stroke (reached an end stop).
     OutOfStroke,
+    /// The loop linearised at rest where the window's operator may stop is unstable, or its
+    /// sensitivity peak exceeds the bound ([`crate::tuning::margin::RestLoops`]). Judged
+    /// before the window is run.
+    LowMargin,
 }
 
 impl Rejection {
     /// Every reason, for counting.
-    pub const ALL: [Rejection; 4] = [
+    pub const ALL: [Rejection; 5] = [
         Rejection::Diverged,
         Rejection::Saturated,
         Rejection::Overshoot,
         Rejection::OutOfStroke,
+        Rejection::LowMargin,
     ];
 
     /// Kebab-case name.
@@ -55,6 +61,7 @@ impl Rejection {
             Rejection::Saturated => "saturated",
             Rejection::Overshoot => "overshoot",
             Rejection::OutOfStroke => "out-of-stroke",
+            Rejection::LowMargin => "low-margin",
         }
     }
 }
@@ -72,6 +79,10 @@ pub struct FiltrationConfig {
     pub overshoot_m: f64,
     /// Margin inside each end of the stroke that counts as leaving it \[m\].
     pub stroke_margin_m: f64,
+    /// Largest sensitivity peak Ms of the loop linearised at rest over the window's range
+    /// ([`crate::tuning::margin::RestLoops`]); an unstable loop is always rejected. 0 turns
+    /// the check off [-].
+    pub max_sensitivity: f64,
 }
 
 impl Default for FiltrationConfig {
@@ -81,16 +92,35 @@ impl Default for FiltrationConfig {
             max_saturated_frac: 0.5,
             overshoot_m: 0.01,
             stroke_margin_m: 0.0,
+            max_sensitivity: DEFAULT_MAX_SENSITIVITY,
         }
     }
 }
+
+/// The default bound on the sensitivity peak at rest: 2, the least robust end of the range
+/// Åström and Hägglund design PID loops to (1.4–2), a gain margin of at least 2 and a phase
+/// margin of at least 29°.
+pub const DEFAULT_MAX_SENSITIVITY: f64 = 2.0;
 
 impl Validate for FiltrationConfig {
     fn validate(&self) -> Result<(), Invalid> {
         positive("diverge_error_m", self.diverge_error_m)?;
         in_range("max_saturated_frac", self.max_saturated_frac, 0.0, 1.0)?;
         positive("overshoot_m", self.overshoot_m)?;
-        in_range("stroke_margin_m", self.stroke_margin_m, 0.0, 0.1)
+        in_range("stroke_margin_m", self.stroke_margin_m, 0.0, 0.1)?;
+        if self.max_sensitivity != 0.0 {
+            in_range("max_sensitivity", self.max_sensitivity, 1.1, 100.0).map_err(|_| {
+                Invalid::new(
+                    "max_sensitivity",
+                    format!(
+                        "must be 0 (off) or within [1.1, 100], got {}: a sensitivity peak \
+                         below 1.1 leaves almost no gains, and above 100 bounds nothing",
+                        self.max_sensitivity
+                    ),
+                )
+            })?;
+        }
+        Ok(())
     }
 }
 
@@ -243,6 +273,26 @@ impl Shadow {
     /// the part run; a cut-short candidate is not rejected for saturation (it lost anyway).
     pub fn evaluate(&self, w: &WindowData, gains: Gains, cutoff_ise_m2s: f64) -> Evaluation {
         self.run(w, gains, cutoff_ise_m2s, |_| {})
+    }
+
+    /// Judges `gains` on window `w` as a search does: first the margin of the loops at rest
+    /// (`rest`, from [`RestLoops::for_window`]; `None` when the check is off), and only gains
+    /// that hold them are run on the window ([`Shadow::evaluate`]).
+    pub fn judge(
+        &self,
+        rest: Option<&RestLoops>,
+        w: &WindowData,
+        gains: Gains,
+        cutoff_ise_m2s: f64,
+    ) -> Evaluation {
+        if rest.is_some_and(|r| !r.passes(&gains)) {
+            return Evaluation {
+                ise_m2s: f64::INFINITY,
+                cut_short: false,
+                rejection: Some(Rejection::LowMargin),
+            };
+        }
+        self.evaluate(w, gains, cutoff_ise_m2s)
     }
 
     /// Re-runs all of window `w` with `gains` like [`Shadow::evaluate`] and also returns the
