@@ -3,6 +3,7 @@
 //! 1. Shadow candidate evaluations per second on a 2 s window at 10 substeps, 1 and 2 threads.
 //! 2. Wall time of one full default BF-PSO run on that window, against the window length.
 //! 3. BF-PSO vs PSO vs BFO: median best ISE over 20 seeds at equal budgets.
+//! 4. The margin at rest: the time to linearise a window's loops and to judge one candidate.
 //!
 //! `cargo bench -p teleop-robot --bench tuner` (add `-- --quick` for 5 seeds and budgets
 //! 300/1000 only).
@@ -18,9 +19,10 @@ use teleop_robot::plant::Scenario;
 use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::cost::ShadowCost;
 use teleop_robot::tuning::filtration::Filtration;
+use teleop_robot::tuning::margin::RestLoops;
 use teleop_robot::tuning::offline::{TuneConfig, record_window};
 use teleop_robot::tuning::optim::{Algo, AlgoParams, Bounds};
-use teleop_robot::tuning::shadow::{BatchRunner, Evaluation, Shadow};
+use teleop_robot::tuning::shadow::{BatchRunner, Evaluation, FiltrationConfig, Shadow};
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -101,9 +103,9 @@ fn main() {
         );
     }
 
-    // 3. Algorithms at equal budgets: in the shipped bounds (whose optimum on this window lies
-    // on the bounds' corner, see docs/MEASUREMENTS.md) and in wide bounds (an interior
-    // optimum: a real contest).
+    // 3. Algorithms at equal budgets: in the shipped bounds (the optimum on the margin at rest,
+    // inside the box, see docs/MEASUREMENTS.md) and, with the margin off, in wide bounds (the
+    // contest before the margin).
     let runner = ThreadedRunner::new(2);
     let seeds: u64 = if quick { 5 } else { 20 };
     let budgets: &[usize] = if quick {
@@ -112,11 +114,22 @@ fn main() {
         &[300, 1000, 3000]
     };
     let wide = Bounds::new(vec![0.0, 0.0, 0.0], vec![2000.0, 50.0, 20.0]).expect("bounds");
+    let unbounded = Shadow::new(
+        HydraulicModel::new(cfg.params.clone()),
+        FiltrationConfig {
+            max_sensitivity: 0.0,
+            ..cfg.filtration
+        },
+    );
     let sets = [
-        ("shipped bounds [5,200]x[0,2]x[0,0.5]", &bounds),
-        ("wide bounds [0,2000]x[0,50]x[0,20]", &wide),
+        ("shipped bounds [5,200]x[0,2]x[0,0.5]", &bounds, &shadow),
+        (
+            "wide bounds [0,2000]x[0,50]x[0,20], margin off",
+            &wide,
+            &unbounded,
+        ),
     ];
-    for (label, b) in sets {
+    for (label, b, shadow) in sets {
         println!("{label}: median best ISE over {seeds} seeds [m2s] (evaluations used, median):");
         for &budget in budgets {
             let mut line = format!("  budget {budget:>5}:");
@@ -124,7 +137,7 @@ fn main() {
                 let mut best = Vec::new();
                 let mut used = Vec::new();
                 for seed in 0..seeds {
-                    let mut cost = ShadowCost::new(&shadow, &window, &runner, Filtration::new());
+                    let mut cost = ShadowCost::new(shadow, &window, &runner, Filtration::new());
                     let mut opt = AlgoParams::build(algo.default_params()).expect("params");
                     let r = opt.run(&mut cost, b, budget, seed).expect("run");
                     best.push(r.best_cost);
@@ -139,4 +152,28 @@ fn main() {
             println!("{line}");
         }
     }
+
+    // 4. The margin at rest.
+    let mut walls = Vec::new();
+    for _ in 0..21 {
+        let t0 = Instant::now();
+        let loops = RestLoops::for_window(shadow.model(), &window, cfg.filtration.max_sensitivity);
+        walls.push(t0.elapsed().as_secs_f64());
+        std::hint::black_box(loops);
+    }
+    let loops = RestLoops::for_window(shadow.model(), &window, cfg.filtration.max_sensitivity)
+        .expect("the margin is on by default");
+    let mut per = Vec::new();
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        let passed = candidates.iter().filter(|g| loops.passes(g)).count();
+        per.push(t0.elapsed().as_secs_f64() / n as f64);
+        std::hint::black_box(passed);
+    }
+    let passed = candidates.iter().filter(|g| loops.passes(g)).count();
+    println!(
+        "margin at rest: {:.2} ms to linearise a window's 3 loops (median of 21); {:.1} us to judge one candidate (median of 5 batches of {n}; {passed} of the {n} pass)",
+        1e3 * median(&mut walls),
+        1e6 * median(&mut per)
+    );
 }

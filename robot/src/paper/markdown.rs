@@ -176,7 +176,10 @@ fn summary(o: &mut String, r: &PaperResults) {
         o,
         "| Table 3, rows A–G on our rig | cost falls from A to G, G/A = 0.424 | G/A = {:.3}; {} | the rows were found on the paper's rig; ours is another plant, so only the trend can carry over. On our model {} of the 7 rows are unstable at rest (they ring when the operator stops; the tuner's margin rejects them) |",
         r.rows[6].median_ise_m2s / r.rows[0].median_ise_m2s,
-        r.rows.iter().filter(|w| w.at_rest.is_some_and(|m| !m.stable)).count(),
+        r.rows
+            .iter()
+            .filter(|w| w.at_rest.is_some_and(|m| !m.stable))
+            .count(),
         if falls {
             "falls at every row".to_owned()
         } else {

@@ -340,9 +340,12 @@ impl LinearPlant {
 
 /// The loops a candidate must hold where a window's operator may stop: the plant linearised
 /// at rest (valve centred, the piston still, the chamber pressures holding it) at the two ends
-/// and the middle of the window's reference range, at the window's first measured supply
-/// pressure. A candidate passes when every one of them is stable with a sensitivity peak of
-/// at most `max_sensitivity`.
+/// and the middle of the window's reference range.
+///
+/// - At the supply pressure the window ended with (the supply the gains will meet next), every
+///   loop must be stable with a sensitivity peak of at most `max_sensitivity`.
+/// - At the highest supply the window saw, if higher (a supply that fell may come back), every
+///   loop must still be stable.
 ///
 /// At rest the valve's flow does not depend on the chamber pressures (an ideal critically
 /// lapped spool at null), so the hydraulic mode has the least damping it ever has: gains the
@@ -350,10 +353,16 @@ impl LinearPlant {
 /// is left out (the shadow replays it as measured, not as a stiffness).
 #[derive(Debug, Clone)]
 pub struct RestLoops {
-    plants: Vec<LinearPlant>,
+    /// At the window's last supply: stable within the bound.
+    bounded: Vec<LinearPlant>,
+    /// At the window's highest supply, when higher: stable.
+    stable_only: Vec<LinearPlant>,
     pid: PidConfig,
     max_sensitivity: f64,
 }
+
+/// A supply this much above the window's last one (relative) is linearised on its own.
+const SUPPLY_REL_TOL: f64 = 0.01;
 
 impl RestLoops {
     /// The loops for window `w` on `model`; `None` when `max_sensitivity` is 0 (the check is
@@ -366,33 +375,47 @@ impl RestLoops {
         if max_sensitivity <= 0.0 {
             return None;
         }
-        let stroke_m = model.params().cylinder.stroke_m;
-        let (lo, hi) = w.reference_range_m();
-        let ps_pa = w
-            .ps_pa
-            .first()
-            .copied()
-            .unwrap_or(model.params().supply.ps_pa);
-        let delay = w.drive.params().delay_ticks;
-        let plants = [lo, 0.5 * (lo + hi), hi]
-            .iter()
-            .filter(|x| x.is_finite())
-            .filter_map(|&x| {
-                let s = model.rest_state_at_supply(x.clamp(0.0, stroke_m), ps_pa);
-                LinearPlant::at(model, &s, 0.0, ps_pa, 0.0, delay, super::shadow::TICK_S)
-            })
-            .collect();
+        let nominal_pa = model.params().supply.ps_pa;
+        let finite = || {
+            w.ps_pa
+                .iter()
+                .copied()
+                .filter(|p| p.is_finite() && *p > 0.0)
+        };
+        let last_pa = finite().last().unwrap_or(nominal_pa);
+        let highest_pa = finite().fold(last_pa, f64::max);
+        let at = |ps_pa: f64| -> Vec<LinearPlant> {
+            let stroke_m = model.params().cylinder.stroke_m;
+            let (lo, hi) = w.reference_range_m();
+            let delay = w.drive.params().delay_ticks;
+            [lo, 0.5 * (lo + hi), hi]
+                .iter()
+                .filter(|x| x.is_finite())
+                .filter_map(|&x| {
+                    let s = model.rest_state_at_supply(x.clamp(0.0, stroke_m), ps_pa);
+                    LinearPlant::at(model, &s, 0.0, ps_pa, 0.0, delay, super::shadow::TICK_S)
+                })
+                .collect()
+        };
+        let bounded = at(last_pa);
+        let stable_only = if highest_pa > last_pa * (1.0 + SUPPLY_REL_TOL) {
+            at(highest_pa)
+        } else {
+            Vec::new()
+        };
         Some(Self {
-            plants,
+            bounded,
+            stable_only,
             pid: *w.pid.config(),
             max_sensitivity,
         })
     }
 
-    /// The worst of the loops' margins for `gains`: an unstable loop first, else the largest
-    /// sensitivity peak. `None` when no position could be linearised.
+    /// The worst margins of the loops at the window's last supply for `gains`: an unstable
+    /// loop first, else the largest sensitivity peak. `None` when no position could be
+    /// linearised.
     pub fn worst(&self, gains: &Gains) -> Option<Margins> {
-        self.plants
+        self.bounded
             .iter()
             .map(|p| p.margins(gains, &self.pid))
             .max_by(|a, b| {
@@ -402,11 +425,18 @@ impl RestLoops {
             })
     }
 
-    /// Whether `gains` hold every loop stable within the sensitivity bound. A window where no
-    /// position could be linearised passes nothing.
+    /// Whether `gains` hold every loop at the last supply stable within the sensitivity bound
+    /// and every loop at a higher supply stable. A window where no position could be
+    /// linearised passes nothing.
     pub fn passes(&self, gains: &Gains) -> bool {
-        self.worst(gains)
-            .is_some_and(|m| m.stable && m.peak_sensitivity <= self.max_sensitivity)
+        let bounded = self
+            .worst(gains)
+            .is_some_and(|m| m.stable && m.peak_sensitivity <= self.max_sensitivity);
+        bounded
+            && self
+                .stable_only
+                .iter()
+                .all(|p| p.spectral_radius(gains, &self.pid) < 1.0 + RADIUS_TOLERANCE)
     }
 }
 
@@ -580,7 +610,8 @@ mod tests {
         let m = model();
         let w = window_at_rest(&m, 0.3, 2000);
         let loops = RestLoops::for_window(&m, &w, 2.0).expect("on");
-        assert_eq!(loops.plants.len(), 3, "the range's ends and middle");
+        assert_eq!(loops.bounded.len(), 3, "the range's ends and middle");
+        assert!(loops.stable_only.is_empty(), "one supply");
         assert!(loops.passes(&Gains::PAPER_A));
         let a = loops.worst(&Gains::PAPER_A).expect("linearised");
         assert!(a.stable && a.peak_sensitivity < 2.0, "{a:?}");
@@ -589,6 +620,55 @@ mod tests {
         let tight = RestLoops::for_window(&m, &w, 1.2).expect("on");
         assert!(!tight.passes(&Gains::PAPER_A));
         assert!(RestLoops::for_window(&m, &w, 0.0).is_none());
+    }
+
+    #[test]
+    fn the_bound_applies_at_the_last_supply_and_stability_at_the_highest() {
+        let m = model();
+        let full = m.params().supply.ps_pa;
+        let n = 2000;
+        let mut falling = window_at_rest(&m, 0.5, n);
+        falling.ps_pa = (0..n)
+            .map(|k| if k < n / 2 { full } else { 0.5 * full })
+            .collect();
+        let mut low = window_at_rest(&m, 0.5, n);
+        low.ps_pa = vec![0.5 * full; n];
+        let full_w = window_at_rest(&m, 0.5, n);
+        let first_failing = |w: &WindowData, bound: f64| {
+            let loops = RestLoops::for_window(&m, w, bound).expect("on");
+            (10..400)
+                .map(|k| k as f64)
+                .find(|&k1| !loops.passes(&g(k1, 0.0, 0.0)))
+                .expect("a gain that fails")
+        };
+        // Ms <= 2: the falling window admits what the low supply admits, more than full supply.
+        let (k_full, k_low, k_falling) = (
+            first_failing(&full_w, 2.0),
+            first_failing(&low, 2.0),
+            first_failing(&falling, 2.0),
+        );
+        assert_eq!(k_falling, k_low);
+        assert!(k_low > k_full + 5.0, "{k_low} vs {k_full}");
+        // Ms <= 20: the low supply admits gains that are unstable at full supply; the falling
+        // window, which saw full supply, does not.
+        let (k_full, k_low, k_falling) = (
+            first_failing(&full_w, 20.0),
+            first_failing(&low, 20.0),
+            first_failing(&falling, 20.0),
+        );
+        let unstable_full = RestLoops::for_window(&m, &full_w, 100.0)
+            .expect("on")
+            .worst(&g(k_low - 1.0, 0.0, 0.0))
+            .expect("linearised");
+        assert!(
+            !unstable_full.stable,
+            "K1 {} at full supply: {unstable_full:?}",
+            k_low - 1.0
+        );
+        assert!(
+            k_falling < k_low && k_falling > k_full,
+            "{k_full} < {k_falling} < {k_low}"
+        );
     }
 
     #[test]
