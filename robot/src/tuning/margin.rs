@@ -382,7 +382,7 @@ impl RestLoops {
                 .copied()
                 .filter(|p| p.is_finite() && *p > 0.0)
         };
-        let last_pa = finite().last().unwrap_or(nominal_pa);
+        let last_pa = finite().next_back().unwrap_or(nominal_pa);
         let highest_pa = finite().fold(last_pa, f64::max);
         let at = |ps_pa: f64| -> Vec<LinearPlant> {
             let stroke_m = model.params().cylinder.stroke_m;
