@@ -41,7 +41,7 @@ pub const LOWEST_RAD_S: f64 = 0.1;
 
 /// Golden-section steps that refine the peak between the grid's neighbours of its largest
 /// value.
-const REFINE_STEPS: usize = 24;
+const REFINE_STEPS: usize = 16;
 
 /// The states' scales (V, V/s, m, m/s, Pa, Pa, m): the linearisation is done in states divided
 /// by these, so that the matrix exponential and the complex solves work on numbers of similar
@@ -290,6 +290,27 @@ impl LinearPlant {
     /// Stability and the sensitivity peak of the loop closed with `gains`.
     pub fn margins(&self, gains: &Gains, pid: &PidConfig) -> Margins {
         let spectral_radius = self.spectral_radius(gains, pid);
+        let (peak_sensitivity, peak_rad_s) = self.peak(gains, pid, f64::INFINITY);
+        Margins {
+            stable: spectral_radius < 1.0 + RADIUS_TOLERANCE,
+            spectral_radius,
+            peak_sensitivity,
+            peak_rad_s,
+        }
+    }
+
+    /// Whether the loop closed with `gains` is stable with a sensitivity peak of at most
+    /// `max_sensitivity`: [`LinearPlant::margins`] with early exits (an unstable loop is not
+    /// swept, and a sweep stops at the first grid point above the bound).
+    pub fn holds(&self, gains: &Gains, pid: &PidConfig, max_sensitivity: f64) -> bool {
+        self.spectral_radius(gains, pid) < 1.0 + RADIUS_TOLERANCE
+            && self.peak(gains, pid, max_sensitivity).0 <= max_sensitivity
+    }
+
+    /// The sensitivity's peak and where it lies: the grid's largest value refined by
+    /// golden-section steps between its neighbours. Stops at the first grid value above
+    /// `stop_above` and returns it.
+    fn peak(&self, gains: &Gains, pid: &PidConfig, stop_above: f64) -> (f64, f64) {
         let mut best = (0usize, 0.0f64);
         for (i, (&w, &g)) in self
             .omega_rad_s
@@ -303,12 +324,14 @@ impl LinearPlant {
             if s > best.1 || !s.is_finite() {
                 best = (i, s);
             }
+            if !(s <= stop_above) {
+                return (s, w);
+            }
         }
-        // Golden-section refinement between the neighbours of the grid's largest value.
         let last = self.omega_rad_s.len() - 1;
         let mut lo = self.omega_rad_s[best.0.saturating_sub(1)];
         let mut hi = self.omega_rad_s[(best.0 + 1).min(last)];
-        let mut peak = (self.omega_rad_s[best.0], best.1);
+        let mut peak = (best.1, self.omega_rad_s[best.0]);
         let phi = 0.5 * (5f64.sqrt() - 1.0);
         for _ in 0..REFINE_STEPS {
             let a = hi - phi * (hi - lo);
@@ -317,11 +340,11 @@ impl LinearPlant {
                 self.sensitivity_at(gains, pid, a),
                 self.sensitivity_at(gains, pid, b),
             );
-            if sa > peak.1 {
-                peak = (a, sa);
+            if sa > peak.0 {
+                peak = (sa, a);
             }
-            if sb > peak.1 {
-                peak = (b, sb);
+            if sb > peak.0 {
+                peak = (sb, b);
             }
             if sa > sb {
                 hi = b;
@@ -329,12 +352,7 @@ impl LinearPlant {
                 lo = a;
             }
         }
-        Margins {
-            stable: spectral_radius < 1.0 + RADIUS_TOLERANCE,
-            spectral_radius,
-            peak_sensitivity: peak.1,
-            peak_rad_s: peak.0,
-        }
+        peak
     }
 }
 
@@ -429,10 +447,11 @@ impl RestLoops {
     /// and every loop at a higher supply stable. A window where no position could be
     /// linearised passes nothing.
     pub fn passes(&self, gains: &Gains) -> bool {
-        let bounded = self
-            .worst(gains)
-            .is_some_and(|m| m.stable && m.peak_sensitivity <= self.max_sensitivity);
-        bounded
+        !self.bounded.is_empty()
+            && self
+                .bounded
+                .iter()
+                .all(|p| p.holds(gains, &self.pid, self.max_sensitivity))
             && self
                 .stable_only
                 .iter()
@@ -669,6 +688,26 @@ mod tests {
             k_falling < k_low && k_falling > k_full,
             "{k_full} < {k_falling} < {k_low}"
         );
+    }
+
+    #[test]
+    fn the_early_exits_give_the_full_verdict() {
+        let m = model();
+        let lin = rest_plant(&m);
+        let pid = PidConfig::default();
+        let mut both = [0usize; 2];
+        for k1 in [10.0, 30.0, 45.0, 50.0, 70.0, 99.0, 150.0] {
+            for k2 in [0.0, 2.0, 50.0] {
+                for k3 in [0.0, 0.1, 1.0] {
+                    let gains = g(k1, k2, k3);
+                    let full = lin.margins(&gains, &pid);
+                    let want = full.stable && full.peak_sensitivity <= 2.0;
+                    assert_eq!(lin.holds(&gains, &pid, 2.0), want, "{gains:?}: {full:?}");
+                    both[usize::from(want)] += 1;
+                }
+            }
+        }
+        assert!(both[0] > 0 && both[1] > 0, "both verdicts met: {both:?}");
     }
 
     #[test]
