@@ -324,7 +324,7 @@ impl LinearPlant {
             if s > best.1 || !s.is_finite() {
                 best = (i, s);
             }
-            if !(s <= stop_above) {
+            if s.is_nan() || s > stop_above {
                 return (s, w);
             }
         }
