@@ -328,6 +328,9 @@ pub struct RobotSummary {
     /// Searches cancelled by the stop request (None: no tuner).
     #[serde(default)]
     pub searches_cancelled: Option<u64>,
+    /// Searches that ended at their deadline, their best so far decided (None: no tuner).
+    #[serde(default)]
+    pub searches_at_deadline: Option<u64>,
     /// The tuner's windows: judged, and skipped by reason (None: no tuner).
     #[serde(default)]
     pub windows: Option<super::WindowCounts>,

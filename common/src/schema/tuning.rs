@@ -301,6 +301,10 @@ pub struct JudgedWindow {
     /// The search's evaluation budget (absent in older recordings: the station's setting).
     #[serde(default)]
     pub budget_evals: Option<u64>,
+    /// The search ended at its deadline after this many evaluations, keeping its best (None,
+    /// and absent in older recordings: it ended by its own rule or its budget).
+    #[serde(default)]
+    pub deadline_evals: Option<u64>,
 }
 
 #[cfg(test)]

@@ -439,6 +439,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         decode_errors,
         searches,
         searches_cancelled: tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
+        searches_at_deadline: tuner_on.then(|| tuner_status.at_deadline.load(Ordering::Acquire)),
         windows: tuner_on.then(|| tuner_status.window_counts()),
         reidentification: online.map(|_| {
             reident_figures(

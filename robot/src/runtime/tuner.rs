@@ -26,8 +26,7 @@ use super::reident::ModelSwap;
 use super::rt::TunerSample;
 use crate::control::Gains;
 use crate::hydraulics::{HydraulicModel, ModelOptions};
-use crate::tuning::cost::GainBounds;
-use crate::tuning::cost::SearchProgress;
+use crate::tuning::cost::{Deadline, GainBounds, SearchProgress};
 use crate::tuning::onset::{Cut, WindowPlan};
 use crate::tuning::optim::AlgoParams;
 use crate::tuning::search::{Judged, Live, SearchSettings, judge};
@@ -100,6 +99,8 @@ pub struct TunerStatus {
     pub searches: AtomicU64,
     /// Searches cancelled by a stop request.
     pub cancelled: AtomicU64,
+    /// Searches that ended at their deadline ([`SearchBudget::deadline_s`]).
+    pub at_deadline: AtomicU64,
     /// The windows so far: judged, and skipped by reason.
     pub windows: Mutex<WindowCounts>,
     /// The running (else the last) search's evaluations and best shadow ISE so far.
@@ -350,7 +351,18 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         });
                         p.status.set_searching(Some(f.window.index));
                         let started = Instant::now();
-                        let found = search(&p, &runner, &f.window, budget, warm.clone());
+                        let deadline_s = pacer.deadline_s();
+                        let out_of_time = |_: u64| {
+                            deadline_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d)
+                        };
+                        let found = search(
+                            &p,
+                            &runner,
+                            &f.window,
+                            budget,
+                            warm.clone(),
+                            Deadline(&out_of_time),
+                        );
                         // The rate in evaluations of a whole window: one on the shorter
                         // first window of motion costs less.
                         let whole_window_evals = found.evaluations * f.window.reference_m.len() / n;
@@ -366,6 +378,9 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         // samples that arrived meanwhile (they belong to the next window), so the
                         // blend starts now, not in the past.
                         let (during, _) = drain(&mut p, &mut rec, &mut latest_t_s);
+                        if found.deadline_evals.is_some() {
+                            p.status.at_deadline.fetch_add(1, Ordering::AcqRel);
+                        }
                         let how = SearchRun { warm, budget };
                         decide(&mut p, &f, found, latest_t_s, how);
                         p.status.count(|c| c.judge(f.moving));
@@ -545,15 +560,22 @@ fn record(
     Some(out)
 }
 
-/// Sizes each search to the window: the budget that the evaluation rate of the searches so
-/// far (wall time, rests included) fits into `pace` of a window, between [`SearchBudget::MIN`] and
-/// the settings' budget; moved halfway towards that after each search, so one slow search
-/// (a busy machine) does not halve the next one. With `pace` 0 the budget is fixed.
+/// Sizes each search to the window: the budget that the evaluation rate of the last search
+/// (wall time, rests included) fits into `pace` of a window, between [`SearchBudget::MIN`] and
+/// the settings' budget. After a search that ended within its share the budget moves halfway
+/// towards that, so one fast search does not double the next one; after one that overran its
+/// share it moves all the way down at once, since an evaluation's cost varies by 40× between
+/// a candidate the margin at rest rejects and one run on the whole window, and a search that
+/// runs past the next window's end skips it. A paced search also has a deadline
+/// ([`SearchBudget::deadline_s`]), at which it ends with the best it has found: the budget
+/// aims the search at its share, the deadline holds it to the window when the aim is off.
+/// With `pace` 0 the budget is fixed and there is no deadline.
 #[derive(Debug, Clone, PartialEq)]
 struct SearchBudget {
     budget: usize,
     max: usize,
     target_s: f64,
+    deadline_s: Option<f64>,
 }
 
 impl SearchBudget {
@@ -561,6 +583,10 @@ impl SearchBudget {
     const MIN: usize = 40;
     /// The first search's budget, before any rate is known.
     const FIRST: usize = 150;
+    /// A paced search's deadline, as a share of the window: a search that starts as its
+    /// window ends and stops here leaves a tenth of the next window for its decision, so
+    /// the next window is judged (unless the decision blends new gains into it).
+    const DEADLINE_SHARE: f64 = 0.9;
 
     fn new(max: usize, pace: f64, window_s: f64) -> Self {
         let paced = pace > 0.0;
@@ -568,11 +594,18 @@ impl SearchBudget {
             budget: if paced { Self::FIRST.min(max) } else { max },
             max,
             target_s: if paced { pace * window_s } else { 0.0 },
+            deadline_s: paced.then(|| Self::DEADLINE_SHARE.max(pace) * window_s),
         }
     }
 
     fn budget(&self) -> usize {
         self.budget
+    }
+
+    /// How long a search may run before it ends with its best so far \[s\] (None: unpaced,
+    /// it runs its budget out).
+    fn deadline_s(&self) -> Option<f64> {
+        self.deadline_s
     }
 
     /// A search made `evaluations` in `wall_s`.
@@ -581,7 +614,11 @@ impl SearchBudget {
             return;
         }
         let fits = evaluations as f64 / wall_s * self.target_s;
-        let next = 0.5 * (self.budget as f64 + fits);
+        let next = if wall_s > self.target_s {
+            fits
+        } else {
+            0.5 * (self.budget as f64 + fits)
+        };
         self.budget = (next as usize).clamp(Self::MIN.min(self.max), self.max);
     }
 }
@@ -599,6 +636,7 @@ fn search(
     window: &WindowData,
     budget_evals: usize,
     warm_starts: Vec<Gains>,
+    deadline: Deadline<'_>,
 ) -> Judged {
     let settings = SearchSettings {
         algo: p.settings.algo.clone(),
@@ -619,6 +657,7 @@ fn search(
         current,
         Live {
             cancel: Some(&p.stop),
+            deadline: Some(deadline),
             progress: Some(&p.status.progress),
         },
     );
@@ -656,6 +695,7 @@ fn decide(p: &mut TunerParts, fin: &Finished, f: Judged, now_t_s: f64, how: Sear
     let mut judged = window.to_record(real_ise, now_t_s, p.switch.target());
     judged.warm_starts = how.warm;
     judged.budget_evals = Some(how.budget as u64);
+    judged.deadline_evals = f.deadline_evals.map(|n| n as u64);
     let report = f.report(window.index, now_t_s, real_ise);
     let entry = p.switch.decide(now_t_s, &report);
     p.status.mark(WindowMark {
@@ -800,6 +840,9 @@ mod tests {
         // 2 s windows, 60 % of them: 1.2 s. At 250 evaluations/s that is 300.
         let mut p = SearchBudget::new(2000, 0.6, 2.0);
         assert_eq!(p.budget(), SearchBudget::FIRST);
+        // Its deadline is nine tenths of the window (a larger pace moves it out).
+        assert_eq!(p.deadline_s(), Some(1.8));
+        assert_eq!(SearchBudget::new(2000, 0.95, 2.0).deadline_s(), Some(1.9));
         p.observe(150, 0.6);
         assert_eq!(p.budget(), (150 + 300) / 2);
         for _ in 0..20 {
@@ -807,14 +850,17 @@ mod tests {
             p.observe(b, b as f64 / 250.0);
         }
         assert!((299..=300).contains(&p.budget()), "{}", p.budget());
-        // A stalled search (a busy machine) halves it at most, and never below MIN.
+        // A search that overran its share (a busy machine, or costlier candidates) takes the
+        // budget down to what that rate fits at once, and never below MIN.
         let b = p.budget();
-        p.observe(b, 60.0);
-        assert_eq!(p.budget(), (b + 6) / 2);
-        for _ in 0..10 {
-            p.observe(p.budget(), 60.0);
-        }
+        p.observe(b, 2.4);
+        assert_eq!(p.budget(), b / 2);
+        p.observe(p.budget(), 60.0);
         assert_eq!(p.budget(), SearchBudget::MIN);
+        // Within its share, it rises halfway.
+        let b = p.budget();
+        p.observe(b, b as f64 / 250.0);
+        assert_eq!(p.budget(), (b + 300) / 2);
         // A fast machine is capped at the settings' budget.
         for _ in 0..20 {
             p.observe(p.budget(), 1e-3);
@@ -830,6 +876,7 @@ mod tests {
     fn without_pace_every_search_has_the_whole_budget() {
         let mut p = SearchBudget::new(2000, 0.0, 2.0);
         assert_eq!(p.budget(), 2000);
+        assert_eq!(p.deadline_s(), None);
         p.observe(2000, 20.0);
         assert_eq!(p.budget(), 2000);
     }

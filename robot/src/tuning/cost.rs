@@ -45,6 +45,26 @@ impl teleop_common::config::Validate for GainBounds {
     }
 }
 
+/// When a search must end with what it has found: asked before each batch with the number
+/// of candidates evaluated so far. The live tuner's reads the clock (the search's share of
+/// the window); a replay's counts the evaluations the recorded search made, so the pure core
+/// never reads a clock itself.
+#[derive(Clone, Copy)]
+pub struct Deadline<'a>(pub &'a dyn Fn(u64) -> bool);
+
+impl Deadline<'_> {
+    /// Whether it has passed after `evaluations` candidates.
+    pub fn passed(&self, evaluations: u64) -> bool {
+        (self.0)(evaluations)
+    }
+}
+
+impl std::fmt::Debug for Deadline<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Deadline")
+    }
+}
+
 /// A running search's progress, kept by its [`ShadowCost`] for whoever watches it (the live
 /// tuner's state): the evaluations done and the best vetted shadow ISE so far. Lock-free.
 #[derive(Debug)]
@@ -99,6 +119,11 @@ pub struct ShadowCost<'a> {
     rest: Option<RestLoops>,
     /// Set by the caller to end the search (between evaluations).
     cancel: Option<&'a AtomicBool>,
+    /// Asked before every batch with the evaluations made so far: true ends the search with
+    /// what it found ([`Deadline`]).
+    deadline: Option<Deadline<'a>>,
+    /// Candidates evaluated so far.
+    evaluations: u64,
     /// Kept after every batch, if given.
     progress: Option<&'a SearchProgress>,
 }
@@ -131,8 +156,16 @@ impl<'a> ShadowCost<'a> {
             filtration,
             rest,
             cancel: None,
+            deadline: None,
+            evaluations: 0,
             progress: None,
         }
+    }
+
+    /// The same cost, ending its search with what it found once `deadline` says so.
+    pub fn with_deadline(mut self, deadline: Deadline<'a>) -> Self {
+        self.deadline = Some(deadline);
+        self
     }
 
     /// The same cost, keeping `progress` after every batch.
@@ -213,6 +246,7 @@ impl Cost for ShadowCost<'_> {
             self.filtration.observe(*g, e);
             *o = e.cost();
         }
+        self.evaluations += gains.len() as u64;
         if let Some(p) = self.progress {
             p.record(
                 gains.len() as u64,
@@ -223,5 +257,9 @@ impl Cost for ShadowCost<'_> {
 
     fn cancelled(&self) -> bool {
         self.cancel.is_some_and(|c| c.load(Ordering::Acquire))
+    }
+
+    fn out_of_time(&self) -> bool {
+        self.deadline.is_some_and(|d| d.passed(self.evaluations))
     }
 }

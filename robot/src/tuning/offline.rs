@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use teleop_common::schema::JudgedWindow;
 
-use super::cost::GainBounds;
+use super::cost::{Deadline, GainBounds};
 use super::filtration::FiltrationCounts;
 use super::improvement::{self, IseWindow, Recovery};
 use super::onset::{Cut, WindowPlan};
@@ -525,6 +525,8 @@ pub fn replay(
                 budget_evals: w.budget_evals.map_or(search.budget_evals, |b| b as usize),
                 ..search.clone()
             };
+            // A search that ended at its deadline ends after as many evaluations again.
+            let stop_at = |n: u64| w.deadline_evals.is_some_and(|d| n >= d);
             let judged = judge(
                 &shadow,
                 &window,
@@ -532,7 +534,10 @@ pub fn replay(
                 &search,
                 switch.linear,
                 sw.target(),
-                Live::default(),
+                Live {
+                    deadline: Some(Deadline(&stop_at)),
+                    ..Live::default()
+                },
             );
             let report = judged.report(w.window, w.decided_at_s, w.real_ise_m2s);
             Replayed {

@@ -6,7 +6,7 @@
 
 use std::sync::atomic::AtomicBool;
 
-use super::cost::{GainBounds, SearchProgress, ShadowCost};
+use super::cost::{Deadline, GainBounds, SearchProgress, ShadowCost};
 use super::filtration::{Filtration, FiltrationCounts, Vetted};
 use super::optim::{AlgoParams, Bounds, OptimError, StopReason};
 use super::shadow::{BatchRunner, Shadow, WindowData};
@@ -54,6 +54,8 @@ pub struct Judged {
     pub rejected: Vec<Gains>,
     /// The search was cancelled (its result is not to be used).
     pub cancelled: bool,
+    /// The search ended at its deadline after this many evaluations (its best stands).
+    pub deadline_evals: Option<usize>,
     /// The search could not run (bad bounds or optimiser parameters): the estimates stand
     /// alone.
     pub search_error: Option<OptimError>,
@@ -81,11 +83,14 @@ impl Judged {
 }
 
 /// What a live search shares with its caller, each optional: a flag that cancels it between
-/// evaluations, and a progress record it keeps after every batch.
+/// evaluations, a deadline that ends it with what it found, and a progress record it keeps
+/// after every batch.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Live<'a> {
     /// Ends the search once set.
     pub cancel: Option<&'a AtomicBool>,
+    /// Ends the search, keeping its best, once passed.
+    pub deadline: Option<Deadline<'a>>,
     /// Kept by the search.
     pub progress: Option<&'a SearchProgress>,
 }
@@ -119,6 +124,7 @@ pub fn judge(
         history: Vec::new(),
         rejected: Vec::new(),
         cancelled: false,
+        deadline_evals: None,
         search_error: None,
         linear_ise_est_m2s,
         current_shadow_ise_m2s: current_eval.cost(),
@@ -156,6 +162,9 @@ fn search(
     if let Some(p) = live.progress {
         cost = cost.with_progress(p);
     }
+    if let Some(d) = live.deadline {
+        cost = cost.with_deadline(d);
+    }
     let seed = window_seed(settings.seed, window.index);
     let starts: Vec<Vec<f64>> = settings
         .warm_starts
@@ -165,10 +174,98 @@ fn search(
     let result = opt.run_from(&mut cost, &bounds, settings.budget_evals, seed, &starts)?;
     let f = cost.into_filtration();
     judged.cancelled = result.stop_reason == StopReason::Cancelled;
+    judged.deadline_evals =
+        (result.stop_reason == StopReason::Deadline).then_some(result.evaluations);
     judged.best = f.best();
     judged.evaluations = result.evaluations;
     judged.counts = *f.counts();
     judged.history = result.history;
     judged.rejected = f.rejected().map(<[Gains]>::to_vec).unwrap_or_default();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{Pid, PidConfig};
+    use crate::hydraulics::{CommandPath, DriveParams, HydraulicModel, HydraulicParams};
+    use crate::tuning::optim::Algo;
+    use crate::tuning::shadow::{FiltrationConfig, SerialRunner};
+
+    /// A 0.5 s window of a 0.5 Hz, 50 mm sine from rest at mid-stroke.
+    fn sine_window(m: &HydraulicModel) -> WindowData {
+        let n = 500;
+        let ps = m.params().supply.ps_pa;
+        let x0 = 0.3;
+        WindowData {
+            index: 3,
+            t0_s: 0.0,
+            initial: m.rest_state_at_supply(x0, ps),
+            pid: Pid::new(PidConfig::default()),
+            drive: CommandPath::new(DriveParams::default(), m.params().valve.u_max_v),
+            reference_m: (0..n)
+                .map(|k| x0 + 0.05 * (std::f64::consts::PI * k as f64 * 1e-3).sin())
+                .collect(),
+            ps_pa: vec![ps; n],
+            fext_n: vec![0.0; n],
+        }
+    }
+
+    fn settings(budget_evals: usize) -> SearchSettings {
+        SearchSettings {
+            algo: Some(Algo::BfPso.default_params()),
+            bounds: GainBounds::default(),
+            budget_evals,
+            seed: 1,
+            record_rejections: false,
+            warm_starts: vec![Gains::PAPER_A],
+        }
+    }
+
+    #[test]
+    fn a_search_at_its_deadline_keeps_its_best_and_replays_to_the_same_candidate() {
+        let m = HydraulicModel::new(HydraulicParams::default());
+        let shadow = Shadow::new(m.clone(), FiltrationConfig::default());
+        let w = sine_window(&m);
+        let s = settings(300);
+        let run = |deadline: Option<Deadline<'_>>| {
+            judge(
+                &shadow,
+                &w,
+                &SerialRunner,
+                &s,
+                Gains::PAPER_A,
+                Gains::PAPER_A,
+                Live {
+                    deadline,
+                    ..Live::default()
+                },
+            )
+        };
+        let whole = run(None);
+        assert_eq!(whole.deadline_evals, None);
+        assert!(!whole.cancelled);
+        // The deadline passes after 40 evaluations: the search ends at the next batch with
+        // what it has vetted, and is not a cancelled search.
+        let after_40 = |n: u64| n >= 40;
+        let cut = run(Some(Deadline(&after_40)));
+        let n = cut.deadline_evals.expect("ended at its deadline");
+        assert!(!cut.cancelled);
+        assert!(
+            n >= 40 && n < whole.evaluations,
+            "{n} of {}",
+            whole.evaluations
+        );
+        assert_eq!(cut.evaluations, n);
+        let best = cut.best.expect("the warm start at least is vetted");
+        assert!(best.shadow_ise_m2s() <= cut.current_shadow_ise_m2s);
+        // The whole search went on from there: never worse.
+        let whole_best = whole.best.expect("vetted");
+        assert!(whole_best.shadow_ise_m2s() <= best.shadow_ise_m2s());
+        // A replay that stops after the recorded count makes the same search to the digit.
+        let recorded = n as u64;
+        let replay_stop = |k: u64| k >= recorded;
+        let again = run(Some(Deadline(&replay_stop)));
+        assert_eq!(again, cut);
+    }
 }

@@ -168,6 +168,7 @@ impl WindowData {
             gains,
             warm_starts: Vec::new(),
             budget_evals: None,
+            deadline_evals: None,
         }
     }
 

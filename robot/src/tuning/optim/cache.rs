@@ -12,6 +12,8 @@ pub(super) enum Halt {
     Budget,
     /// The cost was cancelled ([`Cost::cancelled`]).
     Cancelled,
+    /// The caller's deadline passed ([`Cost::out_of_time`]).
+    Deadline,
 }
 
 /// What is known about the cost at one position.
@@ -100,10 +102,14 @@ impl<'a> Evaluator<'a> {
     /// position: as many as the budget allows are still evaluated (in order) and count for the
     /// best. Returns `Err(Halt::Cancelled)` without evaluating anything once the cost says it
     /// is cancelled, and also when it was cancelled during this batch (its values may then be
-    /// cut short and are not kept).
+    /// cut short and are not kept). Returns `Err(Halt::Deadline)` without evaluating anything
+    /// once the cost is out of time (the batches before it stand).
     pub(super) fn eval(&mut self, xs: &[Vec<f64>], cutoffs: &[f64]) -> Result<Vec<f64>, Halt> {
         if self.cost.cancelled() {
             return Err(Halt::Cancelled);
+        }
+        if self.cost.out_of_time() {
+            return Err(Halt::Deadline);
         }
         let mut answers: Vec<Option<f64>> = vec![None; xs.len()];
         let mut pending_points: Vec<Vec<f64>> = Vec::new();

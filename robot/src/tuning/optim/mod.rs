@@ -111,6 +111,13 @@ pub trait Cost {
     fn cancelled(&self) -> bool {
         false
     }
+
+    /// Whether the search must end now and keep what it found (its caller's deadline has
+    /// passed). Checked before every batch, so a batch under way is finished and counts: the
+    /// run ends with [`StopReason::Deadline`] and the best exact cost seen. Never by default.
+    fn out_of_time(&self) -> bool {
+        false
+    }
 }
 
 /// A [`Cost`] from a closure evaluated one candidate at a time (cut-offs ignored).
@@ -205,6 +212,8 @@ pub enum StopReason {
     BudgetExhausted,
     /// The cost was cancelled ([`Cost::cancelled`]).
     Cancelled,
+    /// The caller's deadline passed ([`Cost::out_of_time`]).
+    Deadline,
 }
 
 /// The outcome of a run.
@@ -373,6 +382,7 @@ fn run_search(
         Ok(()) => StopReason::Completed,
         Err(Halt::Budget) => StopReason::BudgetExhausted,
         Err(Halt::Cancelled) => StopReason::Cancelled,
+        Err(Halt::Deadline) => StopReason::Deadline,
     };
     Ok(ev.finish(stop))
 }

@@ -818,6 +818,78 @@ fn a_cancelled_cost_ends_every_algorithm_at_the_next_batch() {
     }
 }
 
+/// Sphere cost whose deadline passes once `after` candidates are evaluated; it keeps the
+/// lowest cost it returned.
+struct Timed {
+    evaluations: usize,
+    after: usize,
+    lowest: f64,
+}
+
+impl Cost for Timed {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn evaluate_batch(&mut self, xs: &[Vec<f64>], _bounds: &[f64], out: &mut [f64]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = sphere(x);
+            self.lowest = self.lowest.min(*o);
+        }
+        self.evaluations += xs.len();
+    }
+
+    fn out_of_time(&self) -> bool {
+        self.evaluations >= self.after
+    }
+}
+
+#[test]
+fn a_deadline_ends_every_algorithm_at_the_next_batch_and_keeps_what_it_found() {
+    for algo in Algo::ALL {
+        let mut opt = algo.build_default().unwrap();
+        let mut whole = Timed {
+            evaluations: 0,
+            after: usize::MAX,
+            lowest: f64::INFINITY,
+        };
+        let full = opt.run(&mut whole, &sphere_box(), 400, 7).unwrap();
+        let mut cost = Timed {
+            evaluations: 0,
+            after: 60,
+            lowest: f64::INFINITY,
+        };
+        let r = opt.run(&mut cost, &sphere_box(), 400, 7).unwrap();
+        assert_eq!(r.stop_reason, StopReason::Deadline, "{algo}");
+        // The batch under way is finished: at most one batch past the deadline.
+        assert!(
+            r.evaluations >= 60 && r.evaluations <= 60 + 20,
+            "{algo}: {}",
+            r.evaluations
+        );
+        assert_eq!(cost.evaluations, r.evaluations, "{algo}");
+        // What was evaluated counts: the best is the lowest cost the run saw.
+        assert!(r.best_cost.is_finite(), "{algo}");
+        assert_eq!(r.best_cost, cost.lowest, "{algo}");
+        // A deadline cuts the run short and changes nothing before it: its history is the
+        // whole run's up to there (what a replay of a recorded deadline relies on).
+        assert!(full.evaluations > r.evaluations, "{algo}");
+        assert_eq!(r.history[..], full.history[..r.history.len()], "{algo}");
+        // Out of time from the start: nothing is evaluated.
+        let mut cost = Timed {
+            evaluations: 0,
+            after: 0,
+            lowest: f64::INFINITY,
+        };
+        let r = opt.run(&mut cost, &sphere_box(), 400, 7).unwrap();
+        assert_eq!(
+            (r.stop_reason, r.evaluations),
+            (StopReason::Deadline, 0),
+            "{algo}"
+        );
+    }
+}
+
 // ---------------------------------------------------------------- warm starts
 
 #[test]
