@@ -351,3 +351,95 @@ fn a_second_request_centres_the_valve_at_once() {
     assert!(r.rig.is_safe());
     assert_eq!(r.rig.applied_u_v(), 0.0);
 }
+
+/// The piston's true motion while the loop holds it after a stale-command stop at
+/// `stop_at` s: the peak-to-peak of its position [m] and of the valve command [V] over the
+/// last `judged_s` of `hold_s` in Holding.
+fn hold_after_stale_stop(
+    scenario: &str,
+    gains: Gains,
+    stop_at: f64,
+    hold_s: f64,
+    judged_s: f64,
+) -> (f64, f64) {
+    let mut rig = rig(scenario);
+    let mut tick = RobotTick::new(&tick_config(), 0.5);
+    let (mut last_cmd_s, mut cmd) = (0.0, None);
+    let mut held_since = None;
+    let (mut x_lo, mut x_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut u_lo, mut u_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for k in 0.. {
+        let t = k as f64 * DT;
+        if t < stop_at {
+            let (pos, vel, deadman) = intent(t);
+            last_cmd_s = t;
+            cmd = Some(CommandView {
+                seq: k as u64,
+                setpoint_pos_m: pos,
+                setpoint_vel_mps: vel,
+                deadman,
+                stop_request: false,
+            });
+        }
+        let m = rig.measure();
+        let out = tick.step(
+            &TickInput {
+                now_s: t,
+                command: cmd.map(|c| (c, last_cmd_s)),
+                link: LinkState::Healthy,
+                peer_alive: true,
+                shutdown: false,
+            },
+            &m,
+            &gains,
+        );
+        if out.safety.state == SafetyState::Holding {
+            let since = *held_since.get_or_insert(t);
+            if t - since >= hold_s {
+                break;
+            }
+            if t - since >= hold_s - judged_s {
+                let x = rig.truth().unwrap().state.x_m();
+                (x_lo, x_hi) = (x_lo.min(x), x_hi.max(x));
+                (u_lo, u_hi) = (u_lo.min(out.u_v), u_hi.max(out.u_v));
+            }
+        } else {
+            assert!(
+                held_since.is_none(),
+                "left Holding for {:?} at {t} s",
+                out.safety.state
+            );
+            assert!(
+                t < stop_at + 2.0,
+                "not holding 2 s after the stream stopped"
+            );
+        }
+        rig.step(out.u_v, DT).unwrap();
+    }
+    (x_hi - x_lo, u_hi - u_lo)
+}
+
+#[test]
+fn the_hold_after_a_stop_stays_still() {
+    // A stop's hold lasts as long as the link stays down: the hold gains must hold the
+    // piston still at rest whatever gains were tracking, not just bring it to a standstill
+    // (a loop unstable at rest rings at the hydraulic mode, about 15 Hz, and grows into a
+    // limit cycle over seconds). Judged over the last 2 s of 8 s in Holding.
+    for scenario in ["sine", "pressure-drop"] {
+        for gains in GAINS {
+            for stop_at in [3.0, 3.5, 3.9] {
+                let (x_pp_m, u_pp_v) = hold_after_stale_stop(scenario, gains, stop_at, 8.0, 2.0);
+                eprintln!(
+                    "{scenario} {gains} stop at {stop_at} s: held {:.4} mm peak to peak, valve {:.4} V",
+                    x_pp_m * 1e3,
+                    u_pp_v
+                );
+                assert!(
+                    x_pp_m < 1e-4,
+                    "{scenario} {gains} at {stop_at} s: {} mm",
+                    x_pp_m * 1e3
+                );
+            }
+        }
+    }
+}
