@@ -63,6 +63,8 @@ pub fn paper(a: PaperArgs) -> Result<()> {
         bail!("--search-budget must be at least 1");
     }
     let (params, rig, identified, tuner, runner) = crate::tune::load_files(&a.files)?;
+    // The search-behaviour experiment searches the live tuner's box.
+    let search_box = tuner.bounds;
     let cfg = PaperConfig {
         params,
         identified,
@@ -70,7 +72,7 @@ pub fn paper(a: PaperArgs) -> Result<()> {
         tuner,
         seed: a.seed,
         search_budget: a.search_budget,
-        search_box: paper::WIDE_BOX,
+        search_box,
     };
     let style =
         ProgressStyle::with_template("{prefix:<34} [{bar:24}] {pos}/{len} {elapsed:>4} {msg}")

@@ -76,6 +76,41 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
         assert!(cells.iter().all(|c| !c.trim().is_empty()), "{row}");
     }
 
+    // The sentences that assemble figures say what the figures say.
+    let row_of = |result: &str| {
+        table
+            .iter()
+            .find(|r| r.starts_with(&format!("| {result} |")))
+            .map(|r| r.trim_matches('|').split(" | ").collect::<Vec<_>>())
+            .unwrap_or_else(|| panic!("no `{result}` row"))
+    };
+    let rows = row_of("Table 3, rows A–G on our rig");
+    assert!(
+        rows[2].contains("; falls at every row") || rows[2].contains("; rises at "),
+        "{rows:?}"
+    );
+    let unstable = rows[3]
+        .split("On our model ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse::<usize>().ok());
+    assert!(unstable.is_some_and(|n| n <= 7), "{rows:?}");
+    let search = row_of("Search behaviour (Figs. 10–12)");
+    if md.contains("| none passed |") {
+        assert!(search[3].starts_with("not comparable"), "{search:?}");
+    } else {
+        assert!(search[3].contains(" on speed ("), "{search:?}");
+    }
+    // Table 3 as applied: gains A's first window is the same in the tuned run and in the
+    // run with gains A throughout (they differ only from the first switch on).
+    let first = md
+        .lines()
+        .find(|l| l.starts_with("| 0 (gains A) | "))
+        .expect("gains A's row of Table 3 as applied");
+    let cells: Vec<&str> = first.trim_matches('|').split(" | ").collect();
+    assert_eq!(cells[4].trim(), cells[5].trim(), "{first}");
+    assert_eq!(cells[6].trim(), "1.00", "{first}");
+
     // Table 3's rows A–G on our rig, each with a finite ISE.
     for label in ["A", "B", "C", "D", "E", "F", "G"] {
         let row = md

@@ -50,20 +50,35 @@ fn settled_ratio(run: &TunedRun) -> Option<f64> {
 
 /// Speed and safety, BF-PSO against PSO, said plainly either way.
 fn search_verdict(pso: &SearchRun, bf: &SearchRun) -> String {
+    if !pso.best_ise_m2s.is_finite() && !bf.best_ise_m2s.is_finite() {
+        return "not comparable: neither found a candidate the filtration passes in this box"
+            .to_owned();
+    }
     let speed = match (pso.evals_to_1pct, bf.evals_to_1pct) {
         (Some(p), Some(b)) if b < p => format!("agrees on speed ({b} against {p} evaluations)"),
         (Some(p), Some(b)) => format!("differs on speed ({b} against {p} evaluations)"),
         _ => "speed not comparable".to_owned(),
     };
-    let (rp, rb) = (
-        pso.count(PointKind::Rejected),
-        bf.count(PointKind::Rejected),
+    // Safety per candidate proposed: the two stop after different numbers of evaluations.
+    let share = |s: &SearchRun| {
+        let n = s.points.len().max(1);
+        (
+            s.count(PointKind::Rejected),
+            n,
+            s.count(PointKind::Rejected) as f64 / n as f64,
+        )
+    };
+    let ((rp, np, fp), (rb, nb, fb)) = (share(pso), share(bf));
+    let said = format!(
+        "BF-PSO proposed {rb} unsafe candidates of {nb} ({:.0} %) against PSO's {rp} of {np} ({:.0} %)",
+        100.0 * fb,
+        100.0 * fp
     );
-    let safety = if rb < rp {
-        format!("agrees on safety: BF-PSO proposed {rb} unsafe candidates against PSO's {rp}")
+    let safety = if fb < fp {
+        format!("agrees on safety: {said}")
     } else {
         format!(
-            "differs on safety: BF-PSO proposed {rb} unsafe candidates against PSO's {rp}, so the paper's safety claim does not hold on this window"
+            "differs on safety: {said}, so the paper's safety claim does not hold on this window"
         )
     };
     format!("{speed}; {safety}; the filtration stops every unsafe candidate before a loop sees it")
@@ -141,24 +156,25 @@ fn summary(o: &mut String, r: &PaperResults) {
     let (pso, bf) = (&r.search[0], &r.search[1]);
     let _ = writeln!(
         o,
-        "| Search behaviour (Figs. 10–12) | PSO searches widely and meets bad combinations; BF-PSO converges faster and avoids them | rejected candidates PSO {} vs BF-PSO {}; evaluations to within 1 % of the final best: PSO {} vs BF-PSO {} | {} |",
+        "| Search behaviour (Figs. 10–12) | PSO searches widely and meets bad combinations; BF-PSO converges faster and avoids them | rejected candidates PSO {} of {} vs BF-PSO {} of {}; evaluations to within 1 % of the final best: PSO {} vs BF-PSO {} | {} |",
         pso.count(PointKind::Rejected),
+        pso.points.len(),
         bf.count(PointKind::Rejected),
+        bf.points.len(),
         pso.evals_to_1pct.map_or("—".into(), |n| n.to_string()),
         bf.evals_to_1pct.map_or("—".into(), |n| n.to_string()),
         search_verdict(pso, bf)
     );
     let sw = r.pressure.switches();
-    let a_to_last = match (
-        r.pressure.tuned.windows.first().map(|w| w.real_ise_m2s),
-        sw.last().and_then(|s| s.2),
-    ) {
-        (Some(a), Some(b)) if b > 0.0 => format!("{:.2}×", a / b),
-        _ => "—".into(),
-    };
+    let a_to_last = r
+        .pressure
+        .after_switches()
+        .last()
+        .and_then(|s| Some(s.gains_a_ise_m2s? / s.ise_m2s?))
+        .map_or("—".into(), |v| format!("{v:.2}×"));
     let _ = writeln!(
         o,
-        "| Table 3, gain sets applied | 7 sets A→G, cost 0.02079 → 0.00882 (2.36×) | {} set(s) switched in the pressure-drop run; real ISE of gains A's first window / of the window after the last switch: {} | our switch takes a set only when it beats the loop's own gains by 5 % on the same window, and the search stops at once on the margin at rest (Ms ≤ 2), so it applies fewer sets |",
+        "| Table 3, gain sets applied | 7 sets A→G, cost 0.02079 → 0.00882 (2.36×) | {} set(s) switched in the pressure-drop run; real ISE of gains A / of the last set, on the same window after its switch: {} | our switch takes a set only when it beats the loop's own gains by 5 % on the same window, and the margin at rest (Ms ≤ 2) bounds the search, so its first sets already lie near that bound and it applies fewer |",
         sw.len(),
         a_to_last
     );
@@ -176,15 +192,15 @@ fn summary(o: &mut String, r: &PaperResults) {
         o,
         "| Table 3, rows A–G on our rig | cost falls from A to G, G/A = 0.424 | G/A = {:.3}; {} | the rows were found on the paper's rig; ours is another plant, so only the trend can carry over. On our model {} of the 7 rows are unstable at rest (they ring when the operator stops; the tuner's margin rejects them) |",
         r.rows[6].median_ise_m2s / r.rows[0].median_ise_m2s,
-        r.rows
-            .iter()
-            .filter(|w| w.at_rest.is_some_and(|m| !m.stable))
-            .count(),
         if falls {
             "falls at every row".to_owned()
         } else {
             format!("rises at {}", rises.join(", "))
-        }
+        },
+        r.rows
+            .iter()
+            .filter(|w| w.at_rest.is_some_and(|m| !m.stable))
+            .count()
     );
     let _ = writeln!(
         o,
@@ -296,20 +312,23 @@ fn search(o: &mut String, r: &PaperResults, files: &[PathBuf]) {
     let (sc, a, b) = &r.search_window;
     let _ = writeln!(
         o,
-        "## Search behaviour (paper Figs. 10–12)\n\nPSO and BF-PSO on the shadow's window [{a}, {b}] s of the {sc} scenario, in the box K1 ∈ [{}, {}], K2 ∈ [{}, {}], K3 ∈ [{}, {}], each with its own stopping rule (the shipped box holds no gains the filtration rejects on the emulated rig, so this one is wider).\n\n| Optimiser | Evaluations | Rejected | Cut short | Best K1, K2, K3 | Best ISE [m²·s] | To within 1 % | Wall [s] |\n|---|---|---|---|---|---|---|---|",
+        "## Search behaviour (paper Figs. 10–12)\n\nPSO and BF-PSO on the shadow's window [{a}, {b}] s of the {sc} scenario, in the tuner's box K1 ∈ [{}, {}], K2 ∈ [{}, {}], K3 ∈ [{}, {}], each with its own stopping rule. The filtration rejects the gains whose loop at rest is unstable or has a sensitivity peak above its bound (most of this box) before they are run, and those that overshoot or diverge after.\n\n| Optimiser | Evaluations | Rejected | Cut short | Best K1, K2, K3 | Best ISE [m²·s] | To within 1 % | Wall [s] |\n|---|---|---|---|---|---|---|---|",
         r.bounds.0[0], r.bounds.1[0], r.bounds.0[1], r.bounds.1[1], r.bounds.0[2], r.bounds.1[2]
     );
     for s in &r.search {
+        let best = if s.best_ise_m2s.is_finite() {
+            format!("{:.1}, {:.3}, {:.3}", s.best[0], s.best[1], s.best[2])
+        } else {
+            "none passed".to_owned()
+        };
         let _ = writeln!(
             o,
-            "| {} | {} | {} | {} | {:.1}, {:.3}, {:.3} | {} | {} | {:.2} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.2} |",
             s.algo.name(),
             s.evaluations,
             s.count(PointKind::Rejected),
             s.count(PointKind::CutShort),
-            s.best[0],
-            s.best[1],
-            s.best[2],
+            best,
             e3(s.best_ise_m2s),
             s.evals_to_1pct.map_or("—".into(), |n| n.to_string()),
             s.wall_s
@@ -328,23 +347,25 @@ fn search(o: &mut String, r: &PaperResults, files: &[PathBuf]) {
 fn table3(o: &mut String, r: &PaperResults) {
     let _ = writeln!(
         o,
-        "## Table 3\n\n### The gain sets the switch applied (pressure-drop run)\n\n| At [s] | K1 | K2 | K3 | Real ISE of the next whole window [m²·s] |\n|---|---|---|---|---|"
+        "## Table 3\n\n### The gain sets the switch applied (pressure-drop run)\n\nEach set's real ISE on the first whole window after its switch, and gains A's on the same stretch of the same scenario (the run with gains A throughout).\n\n| At [s] | K1 | K2 | K3 | Real ISE of the next whole window [m²·s] | Gains A on it [m²·s] | A / set |\n|---|---|---|---|---|---|---|"
     );
-    let _ = writeln!(o, "| 0 (gains A) | 33.000 | 0.300 | 0.030 | {} |", {
-        r.pressure
-            .tuned
-            .windows
-            .first()
-            .map_or("—".into(), |w| e3(w.real_ise_m2s))
-    });
-    for (t, g, ise) in r.pressure.switches() {
+    for s in r.pressure.after_switches() {
         let _ = writeln!(
             o,
-            "| {t:.1} | {:.3} | {:.3} | {:.3} | {} |",
-            g.k1,
-            g.k2,
-            g.k3,
-            ise.map_or("—".into(), e3)
+            "| {} | {:.3} | {:.3} | {:.3} | {} | {} | {} |",
+            if s.t_s > 0.0 {
+                format!("{:.1}", s.t_s)
+            } else {
+                "0 (gains A)".to_owned()
+            },
+            s.gains.k1,
+            s.gains.k2,
+            s.gains.k3,
+            s.ise_m2s.map_or("—".into(), e3),
+            s.gains_a_ise_m2s.map_or("—".into(), e3),
+            s.ise_m2s
+                .zip(s.gains_a_ise_m2s)
+                .map_or("—".into(), |(b, a)| format!("{:.2}", a / b))
         );
     }
     let _ = writeln!(

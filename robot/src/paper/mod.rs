@@ -9,10 +9,12 @@
 //! What each experiment is:
 //! - **Simulator validity (Fig. 9):** the identification experiments (paper §3.1) on the rig,
 //!   the model replayed open loop against what the rig's sensors measured.
-//! - **Search behaviour (Figs. 10–12):** PSO and BF-PSO on one shadow window, every candidate
-//!   kept (accepted, cut short, rejected by the filtration) and each one's convergence.
+//! - **Search behaviour (Figs. 10–12):** PSO and BF-PSO on one shadow window in the tuner's
+//!   box, every candidate kept (accepted, cut short, rejected by the filtration) and each
+//!   one's convergence; safety compared as the share of candidates rejected.
 //! - **Table 3:** the gain sets the switch applied in a pressure-drop run with each one's real
-//!   ISE; and the paper's rows A–G, each held fixed on our rig.
+//!   ISE beside gains A's on the same stretch; and the paper's rows A–G, each held fixed on
+//!   our rig.
 //! - **Pressure drop (Figs. 13–14), mass disturbance (5.3):** `tune` runs against gains A
 //!   throughout, with the time to improvement.
 //! - **Contact (5.4, 5.4.1):** the slow and the fast contact with the tuner on: the force in
@@ -131,17 +133,11 @@ pub struct PaperConfig {
     pub seed: u64,
     /// Evaluations of each optimiser in the search-behaviour experiment.
     pub search_budget: usize,
-    /// The box of the search-behaviour experiment ([`WIDE_BOX`] by default: the shipped box
-    /// holds no unsafe gains on the emulated rig, so the filtration would have nothing to
-    /// stop).
+    /// The box of the search-behaviour experiment (`teleop-robot paper` gives it the tuner
+    /// file's bounds: the box the live tuner searches, most of which the margin at rest
+    /// rejects).
     pub search_box: GainBounds,
 }
-
-/// The search-behaviour experiment's default box: K1 ∈ [0, 2000], K2 ∈ [0, 50], K3 ∈ [0, 20].
-pub const WIDE_BOX: GainBounds = GainBounds {
-    lo: [0.0, 0.0, 0.0],
-    hi: [2000.0, 50.0, 20.0],
-};
 
 /// A force-sensor reading above this is contact: 20 standard deviations of the built-in
 /// sensor's noise \[N\].
@@ -288,22 +284,57 @@ pub struct TunedRun {
     pub window_s: f64,
 }
 
+/// A gain set the switch applied, and how it did on the first whole window after.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AppliedSet {
+    /// Time of the switch \[s\].
+    pub t_s: f64,
+    /// The set.
+    pub gains: Gains,
+    /// The real ISE of the first whole window that ran it [m²·s] (None: the run ended
+    /// first).
+    pub ise_m2s: Option<f64>,
+    /// Gains A's real ISE over the same stretch, in the run with gains A throughout
+    /// [m²·s].
+    pub gains_a_ise_m2s: Option<f64>,
+}
+
 impl TunedRun {
     /// The gain sets that reached the loop, with the time of the switch and the real ISE
     /// of the first whole window after it.
     pub fn switches(&self) -> Vec<(f64, Gains, Option<f64>)> {
-        self.tuned
+        self.after_switches()
+            .into_iter()
+            .filter(|s| s.t_s > 0.0)
+            .map(|s| (s.t_s, s.gains, s.ise_m2s))
+            .collect()
+    }
+
+    /// Gains A from the start (time 0, its first whole window) and then every set the
+    /// switch applied, each with its first whole window's real ISE and gains A's over the
+    /// same stretch.
+    pub fn after_switches(&self) -> Vec<AppliedSet> {
+        let start = std::iter::once((0.0, Gains::PAPER_A, f64::NEG_INFINITY));
+        let switched = self
+            .tuned
             .ledger
             .iter()
             .filter(|e| e.outcome == SwitchOutcome::Switched)
-            .map(|e| {
+            .map(|e| (e.t_s, e.to, e.t_s + self.window_s - 1e-9));
+        start
+            .chain(switched)
+            .map(|(t_s, gains, after_s)| {
                 let next = self
                     .tuned
                     .windows
                     .iter()
-                    .find(|w| w.t_s > e.t_s + self.window_s - 1e-9 && w.gains == e.to)
-                    .map(|w| w.real_ise_m2s);
-                (e.t_s, e.to, next)
+                    .find(|w| w.t_s > after_s && w.gains == gains);
+                AppliedSet {
+                    t_s,
+                    gains,
+                    ise_m2s: next.map(|w| w.real_ise_m2s),
+                    gains_a_ise_m2s: next.map(|w| self.baseline.ise_between(w.t0_s, w.t_s)),
+                }
             })
             .collect()
     }
@@ -524,10 +555,11 @@ fn search(
         let r = opt.run(&mut rec, &bounds, cfg.search_budget, cfg.seed)?;
         let wall_s = t0.elapsed().as_secs_f64();
         let at = |i: usize| r.best_x.get(i).copied().unwrap_or(f64::NAN);
+        // Without a vetted candidate there is no best to come within 1 % of.
         let evals_to_1pct = r
             .history
             .iter()
-            .find(|(_, c)| *c <= r.best_cost * 1.01)
+            .find(|(_, c)| r.best_cost.is_finite() && *c <= r.best_cost * 1.01)
             .map(|(n, _)| *n);
         runs.push(SearchRun {
             algo,

@@ -188,6 +188,17 @@ pub struct TuneReport {
 }
 
 impl TuneReport {
+    /// The real loop's ISE over the ticks from `t0_s` up to the end `t_s` (the end of the
+    /// last tick, as [`WindowRecord`]'s), as a window's [m²·s]: another run's window compared
+    /// on the same stretch of the scenario.
+    pub fn ise_between(&self, t0_s: f64, t_s: f64) -> f64 {
+        self.errors
+            .iter()
+            .filter(|(t, _)| *t > t0_s - 0.5 * TICK_S && *t < t_s - 0.5 * TICK_S)
+            .map(|(_, e)| e * e * TICK_S)
+            .sum()
+    }
+
     /// Sum of the real ISE over windows whose end lies after `from_s` [m²·s].
     pub fn real_ise_after(&self, from_s: f64) -> f64 {
         self.windows
@@ -897,6 +908,17 @@ mod tests {
         let w: Vec<f64> = a.windows.iter().map(|w| w.real_ise_m2s).collect();
         let v: Vec<f64> = b.windows.iter().map(|w| w.real_ise_m2s).collect();
         assert_eq!(w, v);
+        // A window's ISE read back from the run's errors over its stretch.
+        assert!(a.windows.len() >= 2);
+        for w in &a.windows {
+            let again = a.ise_between(w.t0_s, w.t_s);
+            assert!(
+                (again - w.real_ise_m2s).abs() <= 1e-9 * w.real_ise_m2s,
+                "window {}: {again} against {}",
+                w.window,
+                w.real_ise_m2s
+            );
+        }
     }
 
     #[test]
