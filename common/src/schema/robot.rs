@@ -331,6 +331,11 @@ pub struct RobotSummary {
     /// Searches that ended at their deadline, their best so far decided (None: no tuner).
     #[serde(default)]
     pub searches_at_deadline: Option<u64>,
+    /// The decided searches' candidates by the filtration's verdict, summed over the run:
+    /// each rejection reason (`low_margin`: never run), `cut_short`, `not_better` and
+    /// `improvements` (None: no tuner).
+    #[serde(default)]
+    pub filtration: Option<std::collections::BTreeMap<String, u64>>,
     /// The tuner's windows: judged, and skipped by reason (None: no tuner).
     #[serde(default)]
     pub windows: Option<super::WindowCounts>,

@@ -1,6 +1,7 @@
 //! Assembles the robot station: Zenoh session, command intake, liveliness, publishers, the
 //! loop, the publisher thread and the tuner thread; runs until told to stop.
 
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
@@ -27,6 +28,7 @@ use crate::identify::window::MeasurementWindow;
 use crate::plant::Plant;
 use crate::station::RobotConfig;
 use crate::tuning::config::TunerConfig;
+use crate::tuning::filtration::FiltrationCounts;
 use crate::tuning::shadow::{Shadow, StateObserver};
 use crate::tuning::switch::IntelligentSwitch;
 
@@ -440,6 +442,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         searches,
         searches_cancelled: tuner_on.then(|| tuner_status.cancelled.load(Ordering::Acquire)),
         searches_at_deadline: tuner_on.then(|| tuner_status.at_deadline.load(Ordering::Acquire)),
+        filtration: tuner_on.then(|| counts_by_name(&tuner_status.filtration_counts())),
         windows: tuner_on.then(|| tuner_status.window_counts()),
         reidentification: online.map(|_| {
             reident_figures(
@@ -477,6 +480,23 @@ impl Drop for CancelOnDrop {
 }
 
 /// What re-identification did over a run of `run_s` seconds of wall time.
+/// The filtration's counts by name, as the summary carries them.
+fn counts_by_name(c: &FiltrationCounts) -> BTreeMap<String, u64> {
+    [
+        ("diverged", c.diverged),
+        ("saturated", c.saturated),
+        ("overshoot", c.overshoot),
+        ("out_of_stroke", c.out_of_stroke),
+        ("low_margin", c.low_margin),
+        ("cut_short", c.cut_short),
+        ("not_better", c.not_better),
+        ("improvements", c.improvements),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect()
+}
+
 fn reident_figures(s: &ReidentStatus, queue_drops: u64, run_s: f64) -> ReidentFigures {
     let busy_ms = s.busy_us.load(Ordering::Acquire) as f64 * 1e-3;
     ReidentFigures {
@@ -548,5 +568,41 @@ fn announce_shutdown(f: &ShutdownFigures, valve_centred: bool) {
             stop_ms = f.stop_ms,
             "no standstill within the shutdown bound: {valve} anyway"
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_summary_names_every_filtration_count() {
+        let c = FiltrationCounts {
+            diverged: 1,
+            saturated: 2,
+            overshoot: 3,
+            out_of_stroke: 4,
+            low_margin: 5,
+            cut_short: 6,
+            not_better: 7,
+            improvements: 8,
+        };
+        let m = counts_by_name(&c);
+        assert_eq!(m.len(), 8);
+        let rejected: u64 = [
+            "diverged",
+            "saturated",
+            "overshoot",
+            "out_of_stroke",
+            "low_margin",
+        ]
+        .iter()
+        .map(|k| m[*k])
+        .sum();
+        assert_eq!(rejected, c.rejected());
+        assert_eq!(
+            (m["cut_short"], m["not_better"], m["improvements"]),
+            (6, 7, 8)
+        );
     }
 }

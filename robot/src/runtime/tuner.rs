@@ -27,6 +27,7 @@ use super::rt::TunerSample;
 use crate::control::Gains;
 use crate::hydraulics::{HydraulicModel, ModelOptions};
 use crate::tuning::cost::{Deadline, GainBounds, SearchProgress};
+use crate::tuning::filtration::FiltrationCounts;
 use crate::tuning::onset::{Cut, WindowPlan};
 use crate::tuning::optim::AlgoParams;
 use crate::tuning::search::{Judged, Live, SearchSettings, judge};
@@ -101,6 +102,8 @@ pub struct TunerStatus {
     pub cancelled: AtomicU64,
     /// Searches that ended at their deadline ([`SearchBudget::deadline_s`]).
     pub at_deadline: AtomicU64,
+    /// The decided searches' filtration counts, summed.
+    filtration: Mutex<FiltrationCounts>,
     /// The windows so far: judged, and skipped by reason.
     pub windows: Mutex<WindowCounts>,
     /// The running (else the last) search's evaluations and best shadow ISE so far.
@@ -127,6 +130,22 @@ impl TunerStatus {
         match self.windows.lock() {
             Ok(g) => *g,
             Err(poisoned) => *poisoned.into_inner(),
+        }
+    }
+
+    /// The decided searches' filtration counts, summed over the run.
+    pub fn filtration_counts(&self) -> FiltrationCounts {
+        // A panic while adding leaves the counts as they were: still the best figures.
+        match self.filtration.lock() {
+            Ok(g) => *g,
+            Err(poisoned) => *poisoned.into_inner(),
+        }
+    }
+
+    fn add_filtration(&self, c: &FiltrationCounts) {
+        match self.filtration.lock() {
+            Ok(mut g) => g.add(c),
+            Err(poisoned) => poisoned.into_inner().add(c),
         }
     }
 
@@ -381,6 +400,7 @@ pub fn spawn(mut p: TunerParts) -> std::io::Result<JoinHandle<u64>> {
                         if found.deadline_evals.is_some() {
                             p.status.at_deadline.fetch_add(1, Ordering::AcqRel);
                         }
+                        p.status.add_filtration(&found.counts);
                         let how = SearchRun { warm, budget };
                         decide(&mut p, &f, found, latest_t_s, how);
                         p.status.count(|c| c.judge(f.moving));
