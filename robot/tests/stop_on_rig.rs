@@ -98,6 +98,18 @@ fn intent(t: f64) -> (f64, f64, bool) {
     (pos, vel, t > 0.6)
 }
 
+/// The operator's command of tick `k` at `t` s ([`intent`]).
+fn command_at(k: usize, t: f64) -> CommandView {
+    let (pos, vel, deadman) = intent(t);
+    CommandView {
+        seq: k as u64,
+        setpoint_pos_m: pos,
+        setpoint_vel_mps: vel,
+        deadman,
+        stop_request: false,
+    }
+}
+
 fn run(scenario: &str, gains: Gains, end: End) -> Run {
     let mut rig = rig(scenario);
     let mut tick = RobotTick::new(&tick_config(), 0.5);
@@ -118,15 +130,8 @@ fn run(scenario: &str, gains: Gains, end: End) -> Run {
     for k in 0..((end_at + 1.5) / DT) as usize {
         let t = k as f64 * DT;
         if matches!(end, End::RequestAt(..)) || t < end_at {
-            let (pos, vel, deadman) = intent(t);
             last_cmd_s = t;
-            cmd = Some(CommandView {
-                seq: k as u64,
-                setpoint_pos_m: pos,
-                setpoint_vel_mps: vel,
-                deadman,
-                stop_request: false,
-            });
+            cmd = Some(command_at(k, t));
         }
         let requests = match end {
             End::RequestAt(..) if second_at.is_some_and(|s| t >= s - 1e-9) => 2,
@@ -371,15 +376,8 @@ fn hold_after_stale_stop(
     for k in 0.. {
         let t = k as f64 * DT;
         if t < stop_at {
-            let (pos, vel, deadman) = intent(t);
             last_cmd_s = t;
-            cmd = Some(CommandView {
-                seq: k as u64,
-                setpoint_pos_m: pos,
-                setpoint_vel_mps: vel,
-                deadman,
-                stop_request: false,
-            });
+            cmd = Some(command_at(k, t));
         }
         let m = rig.measure();
         let out = tick.step(

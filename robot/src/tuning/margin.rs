@@ -490,8 +490,7 @@ pub(crate) fn holding_peak_to_peak_m(m: &HydraulicModel, gains: Gains) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::Pid;
-    use crate::hydraulics::{CommandPath, DriveParams, HydraulicParams};
+    use crate::hydraulics::HydraulicParams;
     use crate::tuning::shadow::{TICK_S, WindowData};
 
     fn model() -> HydraulicModel {
@@ -611,17 +610,8 @@ mod tests {
     }
 
     fn window_at_rest(m: &HydraulicModel, x_m: f64, n: usize) -> WindowData {
-        let ps = m.params().supply.ps_pa;
-        WindowData {
-            index: 0,
-            t0_s: 0.0,
-            initial: m.rest_state_at_supply(x_m, ps),
-            pid: Pid::new(PidConfig::default()),
-            drive: CommandPath::new(DriveParams::default(), m.params().valve.u_max_v),
-            reference_m: (0..n).map(|k| x_m + 0.05 * (k as f64 / n as f64)).collect(),
-            ps_pa: vec![ps; n],
-            fext_n: vec![0.0; n],
-        }
+        let reference_m = (0..n).map(|k| x_m + 0.05 * (k as f64 / n as f64)).collect();
+        WindowData::from_rest(m, x_m, reference_m)
     }
 
     #[test]

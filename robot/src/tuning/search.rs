@@ -187,27 +187,19 @@ fn search(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::{Pid, PidConfig};
-    use crate::hydraulics::{CommandPath, DriveParams, HydraulicModel, HydraulicParams};
+    use crate::hydraulics::{HydraulicModel, HydraulicParams};
     use crate::tuning::optim::Algo;
     use crate::tuning::shadow::{FiltrationConfig, SerialRunner};
 
     /// A 0.5 s window of a 0.5 Hz, 50 mm sine from rest at mid-stroke.
     fn sine_window(m: &HydraulicModel) -> WindowData {
-        let n = 500;
-        let ps = m.params().supply.ps_pa;
         let x0 = 0.3;
+        let reference_m = (0..500)
+            .map(|k| x0 + 0.05 * (std::f64::consts::PI * k as f64 * 1e-3).sin())
+            .collect();
         WindowData {
             index: 3,
-            t0_s: 0.0,
-            initial: m.rest_state_at_supply(x0, ps),
-            pid: Pid::new(PidConfig::default()),
-            drive: CommandPath::new(DriveParams::default(), m.params().valve.u_max_v),
-            reference_m: (0..n)
-                .map(|k| x0 + 0.05 * (std::f64::consts::PI * k as f64 * 1e-3).sin())
-                .collect(),
-            ps_pa: vec![ps; n],
-            fext_n: vec![0.0; n],
+            ..WindowData::from_rest(m, x0, reference_m)
         }
     }
 

@@ -147,6 +147,24 @@ pub struct WindowData {
 }
 
 impl WindowData {
+    /// Window 0 starting at rest at `x_m` at the model's supply, with the default controller
+    /// and command path, no contact, following `reference_m` (for tests).
+    #[cfg(test)]
+    pub(crate) fn from_rest(m: &HydraulicModel, x_m: f64, reference_m: Vec<f64>) -> Self {
+        let n = reference_m.len();
+        let ps = m.params().supply.ps_pa;
+        Self {
+            index: 0,
+            t0_s: 0.0,
+            initial: m.rest_state_at_supply(x_m, ps),
+            pid: Pid::new(PidConfig::default()),
+            drive: CommandPath::new(DriveParams::default(), m.params().valve.u_max_v),
+            reference_m,
+            ps_pa: vec![ps; n],
+            fext_n: vec![0.0; n],
+        }
+    }
+
     /// The window as the recording keeps it, with its real ISE, the decision time and the
     /// gains it ran with.
     pub fn to_record(&self, real_ise_m2s: f64, decided_at_s: f64, gains: Gains) -> JudgedWindow {

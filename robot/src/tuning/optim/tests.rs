@@ -763,70 +763,35 @@ fn params_deserialize_with_defaults_and_deny_unknown_fields() {
 
 // ---------------------------------------------------------------- cancellation
 
-/// A sphere that cancels itself after `after` evaluations.
-struct Cancelling {
+/// A sphere that is cancelled after `cancel_after` evaluations, or out of time after
+/// `deadline_after`; it keeps the lowest cost it returned.
+struct Stopping {
     evaluations: usize,
-    after: usize,
-}
-
-impl Cost for Cancelling {
-    fn dim(&self) -> usize {
-        3
-    }
-
-    fn evaluate_batch(&mut self, xs: &[Vec<f64>], _bounds: &[f64], out: &mut [f64]) {
-        for (x, o) in xs.iter().zip(out.iter_mut()) {
-            *o = sphere(x);
-        }
-        self.evaluations += xs.len();
-    }
-
-    fn cancelled(&self) -> bool {
-        self.evaluations >= self.after
-    }
-}
-
-#[test]
-fn a_cancelled_cost_ends_every_algorithm_at_the_next_batch() {
-    for algo in Algo::ALL {
-        let mut cost = Cancelling {
-            evaluations: 0,
-            after: 25,
-        };
-        let mut opt = algo.build_default().unwrap();
-        let r = opt.run(&mut cost, &sphere_box(), 100_000, 7).unwrap();
-        assert_eq!(r.stop_reason, StopReason::Cancelled, "{algo}");
-        // It stops at the first batch boundary after the cancel: at most one batch more.
-        assert!(
-            r.evaluations >= 25 && r.evaluations <= 25 + 20,
-            "{algo}: {}",
-            r.evaluations
-        );
-        assert_eq!(cost.evaluations, r.evaluations, "{algo}");
-        // Cancelled before it starts: nothing is evaluated.
-        let mut cost = Cancelling {
-            evaluations: 0,
-            after: 0,
-        };
-        let r = opt.run(&mut cost, &sphere_box(), 100_000, 7).unwrap();
-        assert_eq!(
-            (r.stop_reason, r.evaluations),
-            (StopReason::Cancelled, 0),
-            "{algo}"
-        );
-        assert!(r.best_cost.is_infinite());
-    }
-}
-
-/// Sphere cost whose deadline passes once `after` candidates are evaluated; it keeps the
-/// lowest cost it returned.
-struct Timed {
-    evaluations: usize,
-    after: usize,
+    cancel_after: usize,
+    deadline_after: usize,
     lowest: f64,
 }
 
-impl Cost for Timed {
+impl Stopping {
+    fn cancelled_after(n: usize) -> Self {
+        Self {
+            evaluations: 0,
+            cancel_after: n,
+            deadline_after: usize::MAX,
+            lowest: f64::INFINITY,
+        }
+    }
+
+    fn out_of_time_after(n: usize) -> Self {
+        Self {
+            cancel_after: usize::MAX,
+            deadline_after: n,
+            ..Self::cancelled_after(0)
+        }
+    }
+}
+
+impl Cost for Stopping {
     fn dim(&self) -> usize {
         3
     }
@@ -839,8 +804,38 @@ impl Cost for Timed {
         self.evaluations += xs.len();
     }
 
+    fn cancelled(&self) -> bool {
+        self.evaluations >= self.cancel_after
+    }
+
     fn out_of_time(&self) -> bool {
-        self.evaluations >= self.after
+        self.evaluations >= self.deadline_after
+    }
+}
+
+#[test]
+fn a_cancelled_cost_ends_every_algorithm_at_the_next_batch() {
+    for algo in Algo::ALL {
+        let mut cost = Stopping::cancelled_after(25);
+        let mut opt = algo.build_default().unwrap();
+        let r = opt.run(&mut cost, &sphere_box(), 100_000, 7).unwrap();
+        assert_eq!(r.stop_reason, StopReason::Cancelled, "{algo}");
+        // It stops at the first batch boundary after the cancel: at most one batch more.
+        assert!(
+            r.evaluations >= 25 && r.evaluations <= 25 + 20,
+            "{algo}: {}",
+            r.evaluations
+        );
+        assert_eq!(cost.evaluations, r.evaluations, "{algo}");
+        // Cancelled before it starts: nothing is evaluated.
+        let mut cost = Stopping::cancelled_after(0);
+        let r = opt.run(&mut cost, &sphere_box(), 100_000, 7).unwrap();
+        assert_eq!(
+            (r.stop_reason, r.evaluations),
+            (StopReason::Cancelled, 0),
+            "{algo}"
+        );
+        assert!(r.best_cost.is_infinite());
     }
 }
 
@@ -848,17 +843,9 @@ impl Cost for Timed {
 fn a_deadline_ends_every_algorithm_at_the_next_batch_and_keeps_what_it_found() {
     for algo in Algo::ALL {
         let mut opt = algo.build_default().unwrap();
-        let mut whole = Timed {
-            evaluations: 0,
-            after: usize::MAX,
-            lowest: f64::INFINITY,
-        };
+        let mut whole = Stopping::out_of_time_after(usize::MAX);
         let full = opt.run(&mut whole, &sphere_box(), 400, 7).unwrap();
-        let mut cost = Timed {
-            evaluations: 0,
-            after: 60,
-            lowest: f64::INFINITY,
-        };
+        let mut cost = Stopping::out_of_time_after(60);
         let r = opt.run(&mut cost, &sphere_box(), 400, 7).unwrap();
         assert_eq!(r.stop_reason, StopReason::Deadline, "{algo}");
         // The batch under way is finished: at most one batch past the deadline.
@@ -876,11 +863,7 @@ fn a_deadline_ends_every_algorithm_at_the_next_batch_and_keeps_what_it_found() {
         assert!(full.evaluations > r.evaluations, "{algo}");
         assert_eq!(r.history[..], full.history[..r.history.len()], "{algo}");
         // Out of time from the start: nothing is evaluated.
-        let mut cost = Timed {
-            evaluations: 0,
-            after: 0,
-            lowest: f64::INFINITY,
-        };
+        let mut cost = Stopping::out_of_time_after(0);
         let r = opt.run(&mut cost, &sphere_box(), 400, 7).unwrap();
         assert_eq!(
             (r.stop_reason, r.evaluations),
