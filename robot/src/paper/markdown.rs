@@ -165,7 +165,6 @@ fn summary(o: &mut String, r: &PaperResults) {
         bf.evals_to_1pct.map_or("—".into(), |n| n.to_string()),
         search_verdict(pso, bf)
     );
-    let sw = r.pressure.switches();
     let a_to_last = r
         .pressure
         .after_switches()
@@ -175,7 +174,7 @@ fn summary(o: &mut String, r: &PaperResults) {
     let _ = writeln!(
         o,
         "| Table 3, gain sets applied | 7 sets A→G, cost 0.02079 → 0.00882 (2.36×) | {} set(s) switched in the pressure-drop run; real ISE of gains A / of the last set, on the same window after its switch: {} | our switch takes a set only when it beats the loop's own gains by 5 % on the same window, and the margin at rest (Ms ≤ 2) bounds the search, so its first sets already lie near that bound and it applies fewer |",
-        sw.len(),
+        r.pressure.switch_count(),
         a_to_last
     );
     let falls = r
@@ -422,7 +421,7 @@ fn tuned_section(o: &mut String, title: &str, run: &TunedRun, files: &[PathBuf],
     let _ = writeln!(
         o,
         "\nSwitches: {}; rollbacks: {}.",
-        run.switches().len(),
+        run.switch_count(),
         run.tuned
             .ledger
             .iter()

@@ -300,21 +300,20 @@ pub struct AppliedSet {
 }
 
 impl TunedRun {
-    /// The gain sets that reached the loop, with the time of the switch and the real ISE
-    /// of the first whole window after it.
-    pub fn switches(&self) -> Vec<(f64, Gains, Option<f64>)> {
-        self.after_switches()
-            .into_iter()
-            .filter(|s| s.t_s > 0.0)
-            .map(|s| (s.t_s, s.gains, s.ise_m2s))
-            .collect()
+    /// How many gain sets the switch applied.
+    pub fn switch_count(&self) -> usize {
+        self.tuned
+            .ledger
+            .iter()
+            .filter(|e| e.outcome == SwitchOutcome::Switched)
+            .count()
     }
 
-    /// Gains A from the start (time 0, its first whole window) and then every set the
-    /// switch applied, each with its first whole window's real ISE and gains A's over the
-    /// same stretch.
+    /// The starting gains (the baseline's, gains A by default: time 0, their first whole
+    /// window) and then every set the switch applied, each with its first whole window's
+    /// real ISE and the baseline's over the same stretch.
     pub fn after_switches(&self) -> Vec<AppliedSet> {
-        let start = std::iter::once((0.0, Gains::PAPER_A, f64::NEG_INFINITY));
+        let start = (self.baseline.windows.first()).map(|w| (0.0, w.gains, f64::NEG_INFINITY));
         let switched = self
             .tuned
             .ledger
@@ -322,6 +321,7 @@ impl TunedRun {
             .filter(|e| e.outcome == SwitchOutcome::Switched)
             .map(|e| (e.t_s, e.to, e.t_s + self.window_s - 1e-9));
         start
+            .into_iter()
             .chain(switched)
             .map(|(t_s, gains, after_s)| {
                 let next = self
