@@ -122,8 +122,6 @@ pub struct ShadowCost<'a> {
     /// Asked before every batch with the evaluations made so far: true ends the search with
     /// what it found ([`Deadline`]).
     deadline: Option<Deadline<'a>>,
-    /// Candidates evaluated so far.
-    evaluations: u64,
     /// Kept after every batch, if given.
     progress: Option<&'a SearchProgress>,
 }
@@ -157,7 +155,6 @@ impl<'a> ShadowCost<'a> {
             rest,
             cancel: None,
             deadline: None,
-            evaluations: 0,
             progress: None,
         }
     }
@@ -246,7 +243,6 @@ impl Cost for ShadowCost<'_> {
             self.filtration.observe(*g, e);
             *o = e.cost();
         }
-        self.evaluations += gains.len() as u64;
         if let Some(p) = self.progress {
             p.record(
                 gains.len() as u64,
@@ -259,7 +255,7 @@ impl Cost for ShadowCost<'_> {
         self.cancel.is_some_and(|c| c.load(Ordering::Acquire))
     }
 
-    fn out_of_time(&self) -> bool {
-        self.deadline.is_some_and(|d| d.passed(self.evaluations))
+    fn out_of_time(&self, evaluations: usize) -> bool {
+        self.deadline.is_some_and(|d| d.passed(evaluations as u64))
     }
 }

@@ -108,7 +108,7 @@ impl<'a> Evaluator<'a> {
         if self.cost.cancelled() {
             return Err(Halt::Cancelled);
         }
-        if self.cost.out_of_time() {
+        if self.cost.out_of_time(self.evaluations) {
             return Err(Halt::Deadline);
         }
         let mut answers: Vec<Option<f64>> = vec![None; xs.len()];

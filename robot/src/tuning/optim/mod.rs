@@ -113,9 +113,10 @@ pub trait Cost {
     }
 
     /// Whether the search must end now and keep what it found (its caller's deadline has
-    /// passed). Checked before every batch, so a batch under way is finished and counts: the
-    /// run ends with [`StopReason::Deadline`] and the best exact cost seen. Never by default.
-    fn out_of_time(&self) -> bool {
+    /// passed), after `evaluations` real evaluations. Checked before every batch, so a batch
+    /// under way is finished and counts: the run ends with [`StopReason::Deadline`] and the
+    /// best exact cost seen. Never by default.
+    fn out_of_time(&self, _evaluations: usize) -> bool {
         false
     }
 }

@@ -808,8 +808,8 @@ impl Cost for Stopping {
         self.evaluations >= self.cancel_after
     }
 
-    fn out_of_time(&self) -> bool {
-        self.evaluations >= self.deadline_after
+    fn out_of_time(&self, evaluations: usize) -> bool {
+        evaluations >= self.deadline_after
     }
 }
 
