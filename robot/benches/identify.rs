@@ -3,19 +3,26 @@
 //! structure of arrays, compiled for the CPU's vector unit). Three 5 s experiments of the
 //! nominal rig, 2 RK4 steps per sample as `identify` uses.
 //!
+//! After criterion's two groups, which run one after the other, the bench times the two paths
+//! in pairs, alternately (scalar then batched, batched then scalar), and prints the median of
+//! each and the median of the pairs' ratios: a machine whose speed drifts between criterion's
+//! groups (a shared host) moves both halves of a pair alike.
+//!
 //! `cargo bench -p teleop-robot --bench identify`
 
 #![allow(clippy::expect_used)] // a bench with broken built-in data should stop loudly
 
 use std::hint::black_box;
+use std::time::Instant;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group};
 use teleop_robot::hydraulics::{HydraulicParams, LANES};
 use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
 use teleop_robot::identify::{ExperimentData, Posterior, Serial};
 use teleop_robot::plant::RigConfig;
 
-fn identify_bench(c: &mut Criterion) {
+/// The posterior's data: the three experiments identification fits, run on the nominal rig.
+fn fixture() -> (HydraulicParams, Vec<ExperimentData>) {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../deploy/config/plant.toml"
@@ -34,11 +41,21 @@ fn identify_bench(c: &mut Criterion) {
                 .expect("experiment runs")
         })
         .collect();
-    let post = Posterior::new(&nominal, &data, 2, &Serial).expect("posterior");
-    let t0 = post.theta_of(&nominal);
-    let thetas: Vec<Vec<f64>> = (0..LANES)
+    (nominal, data)
+}
+
+/// One group of parameter vectors near the nominal one.
+fn thetas(post: &Posterior<'_>, nominal: &HydraulicParams) -> Vec<Vec<f64>> {
+    let t0 = post.theta_of(nominal);
+    (0..LANES)
         .map(|j| t0.iter().map(|t| t + 0.01 * j as f64).collect())
-        .collect();
+        .collect()
+}
+
+fn identify_bench(c: &mut Criterion) {
+    let (nominal, data) = fixture();
+    let post = Posterior::new(&nominal, &data, 2, &Serial).expect("posterior");
+    let thetas = thetas(&post, &nominal);
 
     let mut g = c.benchmark_group("log_posterior");
     g.sample_size(20);
@@ -61,5 +78,72 @@ fn identify_bench(c: &mut Criterion) {
     g.finish();
 }
 
+/// Pairs timed by [`paired`].
+const PAIRS: usize = 61;
+
+/// The scalar and the batched path timed in alternating pairs; prints per-evaluation medians
+/// and the median ratio with its quartiles.
+fn paired() {
+    let (nominal, data) = fixture();
+    let post = Posterior::new(&nominal, &data, 2, &Serial).expect("posterior");
+    let thetas = thetas(&post, &nominal);
+    let mut out = vec![f64::NEG_INFINITY; LANES];
+    let scalar = || {
+        let t = Instant::now();
+        black_box(
+            thetas
+                .iter()
+                .map(|t| post.log_posterior(black_box(t)))
+                .sum::<f64>(),
+        );
+        t.elapsed().as_secs_f64()
+    };
+    let mut batched = || {
+        let t = Instant::now();
+        post.log_posterior_batch(black_box(&thetas), &mut out);
+        black_box(out.iter().sum::<f64>());
+        t.elapsed().as_secs_f64()
+    };
+    // Warm-up: one of each.
+    scalar();
+    batched();
+    let (mut s_s, mut b_s, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..PAIRS {
+        let (s, b) = if i % 2 == 0 {
+            let s = scalar();
+            (s, batched())
+        } else {
+            let b = batched();
+            (scalar(), b)
+        };
+        s_s.push(s);
+        b_s.push(b);
+        ratio.push(s / b);
+    }
+    let quantile = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    let per_eval_ms = |t: f64| t * 1e3 / LANES as f64;
+    println!(
+        "paired ({PAIRS} pairs of {LANES} evaluations): scalar {:.3} ms, batched {:.3} ms per \
+         evaluation (medians); scalar/batched median {:.3}, quartiles {:.3}–{:.3}",
+        per_eval_ms(quantile(&mut s_s, 0.5)),
+        per_eval_ms(quantile(&mut b_s, 0.5)),
+        quantile(&mut ratio, 0.5),
+        quantile(&mut ratio, 0.25),
+        quantile(&mut ratio, 0.75),
+    );
+}
+
 criterion_group!(benches, identify_bench);
-criterion_main!(benches);
+
+fn main() {
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+    // Criterion's test mode (no `--bench`, as `cargo test --benches` runs it) checks that the
+    // bench runs; the pairs are for measuring only.
+    if std::env::args().any(|a| a == "--bench") {
+        paired();
+    }
+}
