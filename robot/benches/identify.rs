@@ -8,7 +8,8 @@
 //! each and the median of the pairs' ratios: a machine whose speed drifts between criterion's
 //! groups (a shared host) moves both halves of a pair alike.
 //!
-//! `cargo bench -p teleop-robot --bench identify`
+//! `cargo bench -p teleop-robot --bench identify`; the pairs alone:
+//! `cargo bench -p teleop-robot --bench identify -- NONE` (a filter no criterion group matches).
 
 #![allow(clippy::expect_used)] // a bench with broken built-in data should stop loudly
 
