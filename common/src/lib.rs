@@ -7,6 +7,7 @@
 //!   module that imports zenoh; feature `zenoh`).
 //! - [`clock`], [`config`]: time as an input; TOML configuration with checked values.
 //! - [`cpu_probe`]: a probe of the CPUs' availability to real-time threads.
+//! - [`force`]: the paper's force mapping into the hand (35:1, at most 7 N).
 //! - [`sched`]: asking for a real-time scheduling class for the calling thread.
 //! - [`schema`]: one serde type per record the stations write and read back (events, trace,
 //!   window traces, ledger, stop figures), with its version.
@@ -17,6 +18,7 @@ pub mod clock;
 pub mod codec;
 pub mod config;
 pub mod cpu_probe;
+pub mod force;
 pub mod keys;
 pub mod link;
 pub mod msg;

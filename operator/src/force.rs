@@ -26,8 +26,8 @@ pub struct ForceConfig {
 impl Default for ForceConfig {
     fn default() -> Self {
         Self {
-            scale_down: 35.0,
-            limit_n: 7.0,
+            scale_down: teleop_common::force::HAND_SCALE_DOWN,
+            limit_n: teleop_common::force::HAND_LIMIT_N,
             continuous_n: 6.2,
             rate_n_per_s: 200.0,
             stale_ms: 50.0,

@@ -58,11 +58,9 @@ const fn g(k1: f64, k2: f64, k3: f64) -> Gains {
     Gains { k1, k2, k3 }
 }
 
-/// The operator station's rendering of the contact force (deploy/config/operator.toml
-/// `[force]`, the paper's 5.4): robot force ÷ 35, at most 7 N (a PHANTOM Premium's limit).
-pub const HAND_SCALE_DOWN: f64 = 35.0;
-/// The rendered force's limit \[N\].
-pub const HAND_LIMIT_N: f64 = 7.0;
+/// The operator station's rendering of the contact force at its defaults (`[force]` of
+/// deploy/config/operator.toml, the paper's 5.4): robot force ÷ 35, at most 7 N.
+pub use teleop_common::force::{HAND_LIMIT_N, HAND_SCALE_DOWN};
 
 /// Half-width of the moving average that the hand force's oscillation is measured about \[s\].
 pub const OSCILLATION_HALF_WIDTH_S: f64 = 0.025;
