@@ -16,9 +16,10 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use criterion::{Criterion, Throughput, criterion_group};
+use criterion::{Criterion, Throughput};
 use teleop_robot::hydraulics::{HydraulicParams, LANES};
 use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
+use teleop_robot::identify::mcmc::diagnostics::quantile_of_sorted;
 use teleop_robot::identify::{ExperimentData, Posterior, Serial};
 use teleop_robot::plant::RigConfig;
 
@@ -53,11 +54,8 @@ fn thetas(post: &Posterior<'_>, nominal: &HydraulicParams) -> Vec<Vec<f64>> {
         .collect()
 }
 
-fn identify_bench(c: &mut Criterion) {
-    let (nominal, data) = fixture();
-    let post = Posterior::new(&nominal, &data, 2, &Serial).expect("posterior");
-    let thetas = thetas(&post, &nominal);
-
+/// Criterion's two groups: the scalar path, then the batched one.
+fn identify_bench(c: &mut Criterion, post: &Posterior<'_>, thetas: &[Vec<f64>]) {
     let mut g = c.benchmark_group("log_posterior");
     g.sample_size(20);
     g.throughput(Throughput::Elements(LANES as u64));
@@ -72,7 +70,7 @@ fn identify_bench(c: &mut Criterion) {
     g.bench_function("batched", |b| {
         let mut out = vec![f64::NEG_INFINITY; LANES];
         b.iter(|| {
-            post.log_posterior_batch(black_box(&thetas), &mut out);
+            post.log_posterior_batch(black_box(thetas), &mut out);
             out.iter().sum::<f64>()
         })
     });
@@ -84,10 +82,7 @@ const PAIRS: usize = 61;
 
 /// The scalar and the batched path timed in alternating pairs; prints per-evaluation medians
 /// and the median ratio with its quartiles.
-fn paired() {
-    let (nominal, data) = fixture();
-    let post = Posterior::new(&nominal, &data, 2, &Serial).expect("posterior");
-    let thetas = thetas(&post, &nominal);
+fn paired(post: &Posterior<'_>, thetas: &[Vec<f64>]) {
     let mut out = vec![f64::NEG_INFINITY; LANES];
     let scalar = || {
         let t = Instant::now();
@@ -101,7 +96,7 @@ fn paired() {
     };
     let mut batched = || {
         let t = Instant::now();
-        post.log_posterior_batch(black_box(&thetas), &mut out);
+        post.log_posterior_batch(black_box(thetas), &mut out);
         black_box(out.iter().sum::<f64>());
         t.elapsed().as_secs_f64()
     };
@@ -121,30 +116,31 @@ fn paired() {
         b_s.push(b);
         ratio.push(s / b);
     }
-    let quantile = |v: &mut Vec<f64>, q: f64| {
+    for v in [&mut s_s, &mut b_s, &mut ratio] {
         v.sort_by(f64::total_cmp);
-        v[((v.len() - 1) as f64 * q).round() as usize]
-    };
+    }
     let per_eval_ms = |t: f64| t * 1e3 / LANES as f64;
     println!(
         "paired ({PAIRS} pairs of {LANES} evaluations): scalar {:.3} ms, batched {:.3} ms per \
          evaluation (medians); scalar/batched median {:.3}, quartiles {:.3}–{:.3}",
-        per_eval_ms(quantile(&mut s_s, 0.5)),
-        per_eval_ms(quantile(&mut b_s, 0.5)),
-        quantile(&mut ratio, 0.5),
-        quantile(&mut ratio, 0.25),
-        quantile(&mut ratio, 0.75),
+        per_eval_ms(quantile_of_sorted(&s_s, 0.5)),
+        per_eval_ms(quantile_of_sorted(&b_s, 0.5)),
+        quantile_of_sorted(&ratio, 0.5),
+        quantile_of_sorted(&ratio, 0.25),
+        quantile_of_sorted(&ratio, 0.75),
     );
 }
 
-criterion_group!(benches, identify_bench);
-
 fn main() {
-    benches();
-    Criterion::default().configure_from_args().final_summary();
+    let (nominal, data) = fixture();
+    let post = Posterior::new(&nominal, &data, 2, &Serial).expect("posterior");
+    let thetas = thetas(&post, &nominal);
+    let mut c = Criterion::default().configure_from_args();
+    identify_bench(&mut c, &post, &thetas);
+    c.final_summary();
     // Criterion's test mode (no `--bench`, as `cargo test --benches` runs it) checks that the
     // bench runs; the pairs are for measuring only.
     if std::env::args().any(|a| a == "--bench") {
-        paired();
+        paired(&post, &thetas);
     }
 }
