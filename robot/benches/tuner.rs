@@ -19,10 +19,11 @@ use teleop_robot::plant::Scenario;
 use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::cost::ShadowCost;
 use teleop_robot::tuning::filtration::Filtration;
+use teleop_robot::tuning::filtration::{Evaluation, FiltrationConfig};
 use teleop_robot::tuning::margin::RestLoops;
 use teleop_robot::tuning::offline::{TuneConfig, record_window};
 use teleop_robot::tuning::optim::{Algo, AlgoParams, Bounds};
-use teleop_robot::tuning::shadow::{BatchRunner, Evaluation, FiltrationConfig, Shadow};
+use teleop_robot::tuning::shadow::{BatchRunner, Shadow};
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);

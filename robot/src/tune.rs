@@ -15,11 +15,12 @@ use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::config::TunerConfig;
 use teleop_robot::tuning::cost::ShadowCost;
 use teleop_robot::tuning::filtration::Filtration;
+use teleop_robot::tuning::filtration::{DEFAULT_MAX_SENSITIVITY, FiltrationConfig};
 use teleop_robot::tuning::improvement::{self, Recovery};
 use teleop_robot::tuning::margin::RestLoops;
 use teleop_robot::tuning::offline::{self, TuneConfig};
 use teleop_robot::tuning::optim::{Algo, Bounds};
-use teleop_robot::tuning::shadow::{DEFAULT_MAX_SENSITIVITY, FiltrationConfig, Shadow};
+use teleop_robot::tuning::shadow::Shadow;
 use teleop_robot::tuning::switch::SwitchOutcome;
 
 use crate::{EvaluateArgs, OptimizeArgs, TuneArgs, TunerCommon};
@@ -427,7 +428,7 @@ fn window_and_shadow(
     TuneConfig,
     TunerConfig,
     ThreadedRunner,
-    teleop_robot::tuning::shadow::WindowData,
+    teleop_robot::tuning::window::WindowData,
     Shadow,
 )> {
     let (cfg, tuner, runner) = base_config(c)?;

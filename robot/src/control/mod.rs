@@ -13,4 +13,8 @@ pub mod stop_report;
 pub mod tick;
 
 pub use pid::{Gains, Pid, PidConfig, PidOutput};
+
+/// The control period of the shadow, of the offline runs and of the tuner's windows: one
+/// tick of the servo loop \[s\].
+pub const TICK_S: f64 = 1e-3;
 pub mod damping;

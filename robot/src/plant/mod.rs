@@ -6,6 +6,7 @@
 //! driver would implement the same trait.
 
 pub mod contact;
+pub mod observer;
 pub mod rig;
 pub mod scenario;
 pub mod sensors;

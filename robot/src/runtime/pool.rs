@@ -1,7 +1,8 @@
 //! Parallel evaluation of independent shadow runs on scoped threads.
 
 use crate::identify::{Lanes, ParallelMap, Replayed, Series};
-use crate::tuning::shadow::{BatchRunner, Evaluation};
+use crate::tuning::filtration::Evaluation;
+use crate::tuning::shadow::BatchRunner;
 
 /// Splits a batch over `threads` scoped threads (the calling thread takes one share).
 /// Threads live only for the batch: nothing outlives `run`, nothing is shared but `&`.

@@ -22,7 +22,7 @@ use crate::identify::online::{OnlineError, OnlineIdentifier, OnlineUpdate};
 use crate::identify::window::MeasurementWindow;
 use crate::identify::{ExperimentData, Serial};
 use crate::plant::Measurement;
-use crate::tuning::shadow::StateObserver;
+use crate::plant::observer::StateObserver;
 
 /// What the loop hands the identifier each tick.
 #[derive(Debug, Clone, Copy)]

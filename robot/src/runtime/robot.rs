@@ -26,10 +26,11 @@ use crate::hydraulics::{HydraulicModel, HydraulicParams};
 use crate::identify::online::{OnlineError, OnlineIdentifier};
 use crate::identify::window::MeasurementWindow;
 use crate::plant::Plant;
+use crate::plant::observer::StateObserver;
 use crate::station::RobotConfig;
 use crate::tuning::config::TunerConfig;
 use crate::tuning::filtration::FiltrationCounts;
-use crate::tuning::shadow::{Shadow, StateObserver};
+use crate::tuning::shadow::Shadow;
 use crate::tuning::switch::IntelligentSwitch;
 
 /// Why the station could not run.

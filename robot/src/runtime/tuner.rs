@@ -26,13 +26,15 @@ use super::reident::ModelSwap;
 use super::rt::TunerSample;
 use crate::control::Gains;
 use crate::hydraulics::{HydraulicModel, ModelOptions};
+use crate::plant::observer::StateObserver;
 use crate::tuning::cost::{Deadline, GainBounds, SearchProgress};
 use crate::tuning::filtration::FiltrationCounts;
 use crate::tuning::onset::{Cut, WindowPlan};
 use crate::tuning::optim::AlgoParams;
 use crate::tuning::search::{Judged, Live, SearchSettings, judge};
-use crate::tuning::shadow::{Shadow, StateObserver, WindowData};
+use crate::tuning::shadow::Shadow;
 use crate::tuning::switch::{IntelligentSwitch, LedgerEntry};
+use crate::tuning::window::WindowData;
 
 /// Settings of the live tuner.
 #[derive(Debug, Clone)]

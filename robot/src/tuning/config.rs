@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate};
 
 use super::cost::GainBounds;
+use super::filtration::FiltrationConfig;
 use super::optim::{Algo, AlgoParams, BfPsoParams, BfoParams, PsoParams};
-use super::shadow::FiltrationConfig;
 use super::switch::SwitchConfig;
 
 /// The tuner file.

@@ -4,10 +4,11 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use super::filtration::Filtration;
+use super::filtration::{Evaluation, Filtration};
 use super::margin::RestLoops;
 use super::optim::Cost;
-use super::shadow::{BatchRunner, Evaluation, Shadow, WindowData};
+use super::shadow::{BatchRunner, Shadow};
+use super::window::WindowData;
 use crate::control::Gains;
 
 /// Gain bounds of the search: `[K1, K2, K3]` low and high.

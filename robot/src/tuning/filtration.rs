@@ -3,7 +3,132 @@
 //! ([`super::margin`], beyond the paper); only improvements are kept. A gain set reaches the switch only as
 //! [`Vetted`], which nothing outside `tuning` can construct.
 
+use serde::{Deserialize, Serialize};
+use teleop_common::config::{Invalid, Validate, in_range, positive};
+
 use crate::control::Gains;
+
+/// Why a candidate is rejected (paper 4.1, Figs. 11–12).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Rejection {
+    /// The simulated state became non-finite or the error exceeded the divergence bound.
+    Diverged,
+    /// The valve was saturated for more than the allowed fraction of the window.
+    Saturated,
+    /// The position went past the reference's range (widened to where it started,
+    /// [`WindowData::allowed_range_m`](super::window::WindowData::allowed_range_m)) by more
+    /// than the overshoot bound.
+    Overshoot,
+    /// The piston left the stroke (reached an end stop).
+    OutOfStroke,
+    /// The loop linearised at rest where the window's operator may stop is unstable, or its
+    /// sensitivity peak exceeds the bound ([`crate::tuning::margin::RestLoops`]). Judged
+    /// before the window is run.
+    LowMargin,
+}
+
+impl Rejection {
+    /// Every reason, for counting.
+    pub const ALL: [Rejection; 5] = [
+        Rejection::Diverged,
+        Rejection::Saturated,
+        Rejection::Overshoot,
+        Rejection::OutOfStroke,
+        Rejection::LowMargin,
+    ];
+
+    /// Kebab-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::Diverged => "diverged",
+            Rejection::Saturated => "saturated",
+            Rejection::Overshoot => "overshoot",
+            Rejection::OutOfStroke => "out-of-stroke",
+            Rejection::LowMargin => "low-margin",
+        }
+    }
+}
+
+/// Bounds of the filtration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FiltrationConfig {
+    /// |reference − x| beyond this is divergence \[m\].
+    pub diverge_error_m: f64,
+    /// Largest fraction of the window's ticks with the valve command at its clamp [-].
+    pub max_saturated_frac: f64,
+    /// How far x may go past the window's reference range, widened to where x starts
+    /// ([`WindowData::allowed_range_m`](super::window::WindowData::allowed_range_m)) \[m\].
+    pub overshoot_m: f64,
+    /// Margin inside each end of the stroke that counts as leaving it \[m\].
+    pub stroke_margin_m: f64,
+    /// Largest sensitivity peak Ms of the loop linearised at rest over the window's range
+    /// ([`crate::tuning::margin::RestLoops`]); an unstable loop is always rejected. 0 turns
+    /// the check off [-].
+    pub max_sensitivity: f64,
+}
+
+impl Default for FiltrationConfig {
+    fn default() -> Self {
+        Self {
+            diverge_error_m: 0.2,
+            max_saturated_frac: 0.5,
+            overshoot_m: 0.01,
+            stroke_margin_m: 0.0,
+            max_sensitivity: DEFAULT_MAX_SENSITIVITY,
+        }
+    }
+}
+
+/// The default bound on the sensitivity peak at rest: 2, the least robust end of the range
+/// Åström and Hägglund design PID loops to (1.4–2), a gain margin of at least 2 and a phase
+/// margin of at least 29°.
+pub const DEFAULT_MAX_SENSITIVITY: f64 = 2.0;
+
+impl Validate for FiltrationConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        positive("diverge_error_m", self.diverge_error_m)?;
+        in_range("max_saturated_frac", self.max_saturated_frac, 0.0, 1.0)?;
+        positive("overshoot_m", self.overshoot_m)?;
+        in_range("stroke_margin_m", self.stroke_margin_m, 0.0, 0.1)?;
+        if self.max_sensitivity != 0.0 {
+            in_range("max_sensitivity", self.max_sensitivity, 1.1, 100.0).map_err(|_| {
+                Invalid::new(
+                    "max_sensitivity",
+                    format!(
+                        "must be 0 (off) or within [1.1, 100], got {}: a sensitivity peak \
+                         below 1.1 leaves almost no gains, and above 100 bounds nothing",
+                        self.max_sensitivity
+                    ),
+                )
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// The shadow's judgement of one candidate on one window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluation {
+    /// ISE ∫(ref − x)² dt over the window, or over the part run when cut short [m²·s].
+    pub ise_m2s: f64,
+    /// The evaluation stopped once the ISE passed the cut-off: `ise_m2s` is a lower bound.
+    pub cut_short: bool,
+    /// `Some(reason)` when the filtration rejects the candidate.
+    pub rejection: Option<Rejection>,
+}
+
+impl Evaluation {
+    /// The value given to the optimiser: the ISE, or +∞ for a rejected candidate.
+    pub fn cost(&self) -> f64 {
+        if self.rejection.is_some() {
+            f64::INFINITY
+        } else {
+            self.ise_m2s
+        }
+    }
+}
 
 /// A gain set that passed the filtration on the shadow simulator, with its shadow ISE.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,8 +156,6 @@ impl Vetted {
         self.shadow_ise_m2s
     }
 }
-
-use super::shadow::{Evaluation, Rejection};
 
 /// Rejections counted by reason, and what else the filtration saw.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]

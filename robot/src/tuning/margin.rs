@@ -29,7 +29,7 @@
 
 use nalgebra::{Complex, DMatrix, SMatrix, SVector};
 
-use crate::control::{Gains, PidConfig};
+use crate::control::{Gains, PidConfig, TICK_S};
 use crate::hydraulics::{ConstantForce, HydraulicModel, HydraulicState, Inputs};
 
 /// Points of the frequency grid (logarithmic, from [`LOWEST_RAD_S`] to the Nyquist frequency).
@@ -387,7 +387,7 @@ impl RestLoops {
     /// off). Positions where the linearisation is not finite are left out.
     pub fn for_window(
         model: &HydraulicModel,
-        w: &super::shadow::WindowData,
+        w: &super::window::WindowData,
         max_sensitivity: f64,
     ) -> Option<Self> {
         if max_sensitivity <= 0.0 {
@@ -411,7 +411,7 @@ impl RestLoops {
                 .filter(|x| x.is_finite())
                 .filter_map(|&x| {
                     let s = model.rest_state_at_supply(x.clamp(0.0, stroke_m), ps_pa);
-                    LinearPlant::at(model, &s, 0.0, ps_pa, 0.0, delay, super::shadow::TICK_S)
+                    LinearPlant::at(model, &s, 0.0, ps_pa, 0.0, delay, TICK_S)
                 })
                 .collect()
         };
@@ -472,13 +472,13 @@ pub(crate) fn holding_peak_to_peak_m(m: &HydraulicModel, gains: Gains) -> f64 {
     );
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for k in 0..4000 {
-        let out = pid.update(&gains, 0.501 - s.x_m(), super::shadow::TICK_S);
+        let out = pid.update(&gains, 0.501 - s.x_m(), TICK_S);
         let inp = Inputs {
-            u_v: drive.apply(out.u_v, super::shadow::TICK_S),
+            u_v: drive.apply(out.u_v, TICK_S),
             ps_pa: ps,
             load_mass_kg: 0.0,
         };
-        m.advance(&mut s, &inp, &ConstantForce(0.0), super::shadow::TICK_S);
+        m.advance(&mut s, &inp, &ConstantForce(0.0), TICK_S);
         if k >= 3800 {
             lo = lo.min(s.x_m());
             hi = hi.max(s.x_m());
@@ -491,7 +491,7 @@ pub(crate) fn holding_peak_to_peak_m(m: &HydraulicModel, gains: Gains) -> f64 {
 mod tests {
     use super::*;
     use crate::hydraulics::HydraulicParams;
-    use crate::tuning::shadow::{TICK_S, WindowData};
+    use crate::tuning::window::WindowData;
 
     fn model() -> HydraulicModel {
         HydraulicModel::new(HydraulicParams::default())

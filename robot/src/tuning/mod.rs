@@ -14,3 +14,4 @@ pub mod optim;
 pub mod search;
 pub mod shadow;
 pub mod switch;
+pub mod window;

@@ -11,18 +11,21 @@ use serde::Serialize;
 use teleop_common::schema::JudgedWindow;
 
 use super::cost::{Deadline, GainBounds};
+use super::filtration::FiltrationConfig;
 use super::filtration::FiltrationCounts;
 use super::improvement::{self, IseWindow, Recovery};
 use super::onset::{Cut, WindowPlan};
 use super::optim::{AlgoParams, Bounds, OptimError};
 use super::search::{Live, SearchSettings, judge};
-use super::shadow::{BatchRunner, FiltrationConfig, Shadow, StateObserver, TICK_S, WindowData};
+use super::shadow::{BatchRunner, Shadow};
 use super::switch::{IntelligentSwitch, LedgerEntry, SwitchConfig, SwitchOutcome};
-use crate::control::{Gains, Pid, PidConfig};
+use super::window::WindowData;
+use crate::control::{Gains, Pid, PidConfig, TICK_S};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
 use crate::identify::online::{OnlineConfig, OnlineError, OnlineIdentifier, OnlineUpdate};
 use crate::identify::window::MeasurementWindow;
 use crate::identify::{Serial, replay};
+use crate::plant::observer::StateObserver;
 use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
 
 /// Everything an offline tuning run needs.
@@ -621,8 +624,8 @@ pub fn record_window(
 mod tests {
     use super::*;
     use crate::runtime::ThreadedRunner;
+    use crate::tuning::filtration::Rejection;
     use crate::tuning::filtration::Vetted;
-    use crate::tuning::shadow::Rejection;
 
     fn cfg(name: &str) -> TuneConfig {
         TuneConfig::new(Scenario::load(name).unwrap())
@@ -816,7 +819,7 @@ mod tests {
                 .expect("a switch")
         };
         let model = HydraulicModel::new(HydraulicParams::default());
-        let on = last_gains(crate::tuning::shadow::DEFAULT_MAX_SENSITIVITY);
+        let on = last_gains(crate::tuning::filtration::DEFAULT_MAX_SENSITIVITY);
         let off = last_gains(0.0);
         let (pp_on, pp_off) = (
             crate::tuning::margin::holding_peak_to_peak_m(&model, on),

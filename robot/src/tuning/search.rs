@@ -9,8 +9,9 @@ use std::sync::atomic::AtomicBool;
 use super::cost::{Deadline, GainBounds, SearchProgress, ShadowCost};
 use super::filtration::{Filtration, FiltrationCounts, Vetted};
 use super::optim::{AlgoParams, Bounds, OptimError, StopReason};
-use super::shadow::{BatchRunner, Shadow, WindowData};
+use super::shadow::{BatchRunner, Shadow};
 use super::switch::WindowReport;
+use super::window::WindowData;
 use crate::control::Gains;
 
 /// How a window's search runs.
@@ -188,8 +189,9 @@ fn search(
 mod tests {
     use super::*;
     use crate::hydraulics::{HydraulicModel, HydraulicParams};
+    use crate::tuning::filtration::FiltrationConfig;
     use crate::tuning::optim::Algo;
-    use crate::tuning::shadow::{FiltrationConfig, SerialRunner};
+    use crate::tuning::shadow::SerialRunner;
 
     /// A 0.5 s window of a 0.5 Hz, 50 mm sine from rest at mid-stroke.
     fn sine_window(m: &HydraulicModel) -> WindowData {
