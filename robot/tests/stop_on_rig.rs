@@ -1,14 +1,14 @@
 #![allow(clippy::unwrap_used, clippy::panic)] // a test harness: failing loudly is the point
-//! The controlled stops on the emulated rig, without a network: the loop's own tick
-//! ([`RobotTick::step`], the function the 1 kHz loop calls) and the plant, ticked at 1 kHz
-//! in simulated time.
+//! The controlled stops on the emulated rig, without a network: the loop's own composition
+//! ([`ServoLoop::step`], what the 1 kHz loop calls: tick, end of control, plant), ticked at
+//! 1 kHz in simulated time.
 //!
 //! - A stale command: the command stream stops mid-motion; the robot must detect it within
 //!   stale_ms + one tick, stand still within 200 ms and not move past the hold point by more
 //!   than 2 mm.
 //! - A stop request (the loop's shutdown path): mid-motion the station is asked to end; the
 //!   axis must stop (ShutdownStop) and stand still within the same 200 ms, then the loop's
-//!   [`Shutdown`] ends control and the valve is centred (`Plant::safe_state`); a second
+//!   end of control ends it and the valve is centred (`Plant::safe_state`); a second
 //!   request during the stop centres the valve at once.
 
 use teleop_common::shutdown::StopCause;
@@ -17,11 +17,10 @@ use teleop_robot::control::safety::{
     CommandView, LinkState, SafetyConfig, SafetyReason, SafetyState,
 };
 use teleop_robot::control::servo::StopServoConfig;
-use teleop_robot::control::shutdown::{
-    Shutdown, ShutdownConfig, ShutdownFigures, ShutdownInput, ShutdownOutcome,
-};
+use teleop_robot::control::servo_loop::{LoopInput, ServoLoop};
+use teleop_robot::control::shutdown::{ShutdownConfig, ShutdownFigures, ShutdownOutcome};
 use teleop_robot::control::stop_report::{StopFigures, StopObserver};
-use teleop_robot::control::tick::{RobotTick, TickConfig, TickInput};
+use teleop_robot::control::tick::{TickConfig, TickInput};
 use teleop_robot::control::{Gains, PidConfig};
 use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
 use teleop_robot::plant::{EmulatedRig, Plant, RigConfig, Scenario};
@@ -110,17 +109,44 @@ fn command_at(k: usize, t: f64) -> CommandView {
     }
 }
 
+/// The loop's input at tick `k` (`t` s): the newest command `cmd`, last fresh at
+/// `last_cmd_s`, and `requests` stop requests.
+fn input(
+    t: f64,
+    cmd: Option<CommandView>,
+    last_cmd_s: f64,
+    requests: u32,
+    gains: Gains,
+) -> LoopInput {
+    LoopInput {
+        t_s: t,
+        tick: TickInput {
+            now_s: t,
+            command: cmd.map(|c| (c, last_cmd_s)),
+            link: LinkState::Healthy,
+            peer_alive: true,
+            shutdown: false,
+        },
+        requests,
+        cause: StopCause::Sigterm,
+        gains,
+    }
+}
+
+fn servo_loop() -> ServoLoop {
+    ServoLoop::new(&tick_config(), ShutdownConfig::default(), 0.5)
+}
+
 fn run(scenario: &str, gains: Gains, end: End) -> Run {
     let mut rig = rig(scenario);
-    let mut tick = RobotTick::new(&tick_config(), 0.5);
-    let mut shutdown = Shutdown::new(ShutdownConfig::default(), DT);
+    let mut servo = servo_loop();
     let mut obs = StopObserver::new(0.002, 0.05, 0.6);
     let mut last_cmd_s = 0.0;
     let mut cmd = None;
     let mut hold = None;
-    let mut stopping = None;
-    let mut ended = None;
-    let mut at_safe = None;
+    let mut stopping: Option<(SafetyReason, f64, f64)> = None;
+    let mut ended: Option<ShutdownFigures> = None;
+    let mut at_safe: Option<StopFigures> = None;
     let mut recent_x = std::collections::VecDeque::with_capacity(SETTLE_TICKS + 1);
     let mut v_settle_max_mps = f64::NAN;
     let (end_at, second_at) = match end {
@@ -129,6 +155,28 @@ fn run(scenario: &str, gains: Gains, end: End) -> Run {
     };
     for k in 0..((end_at + 1.5) / DT) as usize {
         let t = k as f64 * DT;
+        if ended.is_some() {
+            // After the end of control the loop is gone; the rig, stepped on with whatever
+            // command, keeps its valve centred.
+            let truth = rig.truth().unwrap().state;
+            if let Some(figures) = obs.update(t, truth.x_m(), truth.v_mps(), hold) {
+                let (reason, detect_ms, x0_m) = stopping.unwrap();
+                // Judged up to the end of control: the loop must not centre the valve
+                // before the piston stands still.
+                let figures: StopFigures = at_safe.unwrap_or(figures);
+                return Run {
+                    reason,
+                    detect_ms,
+                    dist_m: (figures.hold_m - x0_m).abs() + figures.past_hold_m,
+                    figures,
+                    shutdown: ended,
+                    v_settle_max_mps,
+                    rig,
+                };
+            }
+            rig.step(10.0, DT).unwrap();
+            continue;
+        }
         if matches!(end, End::RequestAt(..)) || t < end_at {
             last_cmd_s = t;
             cmd = Some(command_at(k, t));
@@ -138,63 +186,35 @@ fn run(scenario: &str, gains: Gains, end: End) -> Run {
             End::RequestAt(..) if t >= end_at - 1e-9 => 1,
             _ => 0,
         };
-        let m = rig.measure();
-        let state_before = tick.safety_state();
-        let out = tick.step(
-            &TickInput {
-                now_s: t,
-                command: cmd.map(|c| (c, last_cmd_s)),
-                link: LinkState::Healthy,
-                peer_alive: true,
-                shutdown: requests > 0,
-            },
-            &m,
-            &gains,
-        );
-        let truth = rig.truth().unwrap().state;
-        if let Some((_, to, reason)) = out.safety.transition {
+        let step = servo.step(&mut rig, &input(t, cmd, last_cmd_s, requests, gains));
+        let truth = step.truth.unwrap().state;
+        if let Some((_, to, reason)) = step.out.safety.transition {
             if to == SafetyState::Stopping {
                 let detect_ms = (t - end_at) * 1e3;
                 obs.start(t, truth.x_m(), truth.v_mps(), detect_ms);
                 stopping = Some((reason, detect_ms, truth.x_m()));
             }
             if to == SafetyState::Holding {
-                hold = Some(out.safety.setpoint_m);
+                hold = Some(step.out.safety.setpoint_m);
             }
         }
         let f = obs.update(t, truth.x_m(), truth.v_mps(), hold);
-        if ended.is_none() {
-            if recent_x.len() == SETTLE_TICKS + 1 {
-                recent_x.pop_front();
-            }
-            recent_x.push_back(truth.x_m());
+        if recent_x.len() == SETTLE_TICKS + 1 {
+            recent_x.pop_front();
         }
-        if ended.is_none() {
-            ended = shutdown.step(&ShutdownInput {
-                t_s: t,
-                requests,
-                cause: StopCause::Sigterm,
-                state_before,
-                state: out.safety.state,
-                x_m: m.x_m,
-                v_mps: m.v_mps,
-            });
-            if ended.is_some() {
-                rig.safe_state().unwrap();
-                at_safe = obs.snapshot();
-                // The true speed over 10 ms, as the loop smooths the measured one.
-                v_settle_max_mps = (10..recent_x.len())
-                    .map(|i| (recent_x[i] - recent_x[i - 10]).abs() / (10.0 * DT))
-                    .fold(0.0, f64::max);
-            }
+        recent_x.push_back(truth.x_m());
+        if step.end.is_some() {
+            ended = step.end;
+            assert!(step.valve_centred && rig.is_safe());
+            at_safe = obs.snapshot();
+            // The true speed over 10 ms, as the loop smooths the measured one.
+            v_settle_max_mps = (10..recent_x.len())
+                .map(|i| (recent_x[i] - recent_x[i - 10]).abs() / (10.0 * DT))
+                .fold(0.0, f64::max);
         }
-        if let Some(mut figures) = f {
+        if let Some(figures) = f {
             let (reason, detect_ms, x0_m) = stopping.unwrap();
-            if let Some(s) = at_safe {
-                // Judged up to the end of control: the loop must not centre the valve
-                // before the piston stands still.
-                figures = s;
-            }
+            let figures: StopFigures = at_safe.unwrap_or(figures);
             return Run {
                 reason,
                 detect_ms,
@@ -205,9 +225,6 @@ fn run(scenario: &str, gains: Gains, end: End) -> Run {
                 rig,
             };
         }
-        // After the end of control the loop is gone; the rig, stepped on with whatever
-        // command, keeps its valve centred.
-        rig.step(out.u_v, DT).unwrap();
     }
     panic!("no stop observed");
 }
@@ -368,7 +385,7 @@ fn hold_after_stale_stop(
     judged_s: f64,
 ) -> (f64, f64) {
     let mut rig = rig(scenario);
-    let mut tick = RobotTick::new(&tick_config(), 0.5);
+    let mut servo = servo_loop();
     let (mut last_cmd_s, mut cmd) = (0.0, None);
     let mut held_since = None;
     let (mut x_lo, mut x_hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -379,25 +396,15 @@ fn hold_after_stale_stop(
             last_cmd_s = t;
             cmd = Some(command_at(k, t));
         }
-        let m = rig.measure();
-        let out = tick.step(
-            &TickInput {
-                now_s: t,
-                command: cmd.map(|c| (c, last_cmd_s)),
-                link: LinkState::Healthy,
-                peer_alive: true,
-                shutdown: false,
-            },
-            &m,
-            &gains,
-        );
+        let step = servo.step(&mut rig, &input(t, cmd, last_cmd_s, 0, gains));
+        let out = &step.out;
         if out.safety.state == SafetyState::Holding {
             let since = *held_since.get_or_insert(t);
             if t - since >= hold_s {
                 break;
             }
             if t - since >= hold_s - judged_s {
-                let x = rig.truth().unwrap().state.x_m();
+                let x = step.truth.unwrap().state.x_m();
                 (x_lo, x_hi) = (x_lo.min(x), x_hi.max(x));
                 (u_lo, u_hi) = (u_lo.min(out.u_v), u_hi.max(out.u_v));
             }
@@ -412,7 +419,6 @@ fn hold_after_stale_stop(
                 "not holding 2 s after the stream stopped"
             );
         }
-        rig.step(out.u_v, DT).unwrap();
     }
     (x_hi - x_lo, u_hi - u_lo)
 }

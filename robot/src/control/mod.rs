@@ -1,12 +1,14 @@
 //! Control: command authority, the paper's linear controller (PID), the safe-stop
 //! supervisor, the servo, one tick of the loop (`tick`), the end of control at a stop
-//! request (`shutdown`) and the stop figures. All pure: time and inputs are arguments.
+//! request (`shutdown`), the two with the plant (`servo_loop`, the loop's one composition)
+//! and the stop figures. All pure: time and inputs are arguments.
 
 pub mod authority;
 pub mod command_age;
 pub mod pid;
 pub mod safety;
 pub mod servo;
+pub mod servo_loop;
 pub mod shutdown;
 pub mod stop_profile;
 pub mod stop_report;

@@ -49,7 +49,7 @@ pub struct PidOutput {
 }
 
 /// The PID state: integral (in volts) and filtered derivative.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pid {
     cfg: PidConfig,
     integral_v: f64,
@@ -164,7 +164,7 @@ mod tests {
         let u = pid.update(&g, 0.001, 1e-3).u_v;
         let want = 10.0 * 0.001 + i; // the integral grows after the output is formed
         assert!((u - want).abs() < 1e-12, "{u} vs {want}");
-        let mut kicked = pid.clone();
+        let mut kicked = pid;
         kicked.rebase(0.03);
         assert!(
             kicked.update(&g, 0.001, 1e-3).u_v < u - 1.0,
@@ -260,7 +260,7 @@ mod tests {
             pid.update(&g, 0.2, 1e-3);
         }
         // The integral is held in volts: a tenfold K2 changes only future increments.
-        let mut same = pid.clone();
+        let mut same = pid;
         let kept = same.update(&g, 0.2, 1e-3).u_v;
         let changed = pid.update(&Gains { k2: 50.0, ..g }, 0.2, 1e-3).u_v;
         assert!((changed - kept).abs() < 1e-12, "{kept} -> {changed}");

@@ -107,7 +107,7 @@ impl RobotTick {
                 shutdown: input.shutdown,
             },
         );
-        let pid_before = self.servo.pid().clone();
+        let pid_before = *self.servo.pid();
         let u_v = self.servo.update(gains, &safety, meas, dt);
         TickOutput {
             watchdog_age_s,
