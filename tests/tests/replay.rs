@@ -2,7 +2,9 @@
 //! with its tuner on (every judged window as its search saw it, `/robot/window`); the
 //! windows, judged again offline by `teleop_robot::tuning::offline::replay` with the
 //! station's settings, give the same candidates and the same decisions as the live tuner made
-//! (the `/robot/tuning` reports and the ledger events of the same recording).
+//! (the `/robot/tuning` reports and the ledger events of the same recording): the same
+//! candidate, the same shadow ISE and the same decision, window by window, through the one
+//! core (`teleop_robot::tuning::core::TunerCore`) that both drive.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -97,16 +99,24 @@ fn a_recordings_windows_replayed_offline_give_the_live_tuners_candidates_and_dec
         tuner.switch,
         PidConfig::default(),
         &ThreadedRunner::new(1),
+    )
+    .unwrap();
+    assert_eq!(
+        replayed.len(),
+        windows.len(),
+        "a window the live tuner judged was not replayed"
     );
     let mut switched = 0;
     for ((again, live), report) in replayed.iter().zip(&ledger).zip(&reports) {
         eprintln!(
-            "FIGURES {name}: window {} live {:?} {:?} -> {} | replay {:?} {:?} -> {}",
+            "FIGURES {name}: window {} live {:?} {:?} {:?} -> {} | replay {:?} {:?} {:?} -> {}",
             live.window,
             report.candidate,
+            report.shadow_ise_m2s,
             live.outcome,
             live.to,
             again.candidate.map(|g| g.to_array()),
+            again.shadow_ise_m2s,
             again.entry.outcome,
             again.entry.to
         );
@@ -115,6 +125,11 @@ fn a_recordings_windows_replayed_offline_give_the_live_tuners_candidates_and_dec
             again.candidate.map(|g| g.to_array()),
             report.candidate,
             "window {}: another candidate",
+            live.window
+        );
+        assert_eq!(
+            again.shadow_ise_m2s, report.shadow_ise_m2s,
+            "window {}: another shadow ISE",
             live.window
         );
         assert_eq!(again.entry.outcome, live.outcome, "window {}", live.window);

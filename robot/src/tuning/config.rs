@@ -2,7 +2,7 @@
 //! bounds, filtration and switch. Every key optional, unknown keys refused.
 
 use serde::{Deserialize, Serialize};
-use teleop_common::config::{Invalid, Validate};
+use teleop_common::config::{Invalid, Validate, in_range};
 
 use super::cost::GainBounds;
 use super::filtration::FiltrationConfig;
@@ -51,6 +51,34 @@ impl Validate for TunerConfig {
             .map_err(|e| e.prefixed("filtration"))?;
         self.switch.validate().map_err(|e| e.prefixed("switch"))
     }
+}
+
+/// The bounds of a tuner window's length \[s\], live (`[tuner] window_s`) and offline
+/// (`tune --window-s`): at least 0.1 s (100 ticks, enough for the shadow's ISE to say
+/// something about the gains), at most 10 minutes.
+pub fn check_window_s(key: &str, window_s: f64) -> Result<(), Invalid> {
+    in_range(key, window_s, 0.1, 600.0)
+}
+
+/// The bounds of the first window of motion's length \[s\]: 0 (off), or within [0.05, 600].
+pub fn check_onset_window_s(key: &str, onset_window_s: f64) -> Result<(), Invalid> {
+    if onset_window_s == 0.0 {
+        return Ok(());
+    }
+    in_range(key, onset_window_s, 0.05, 600.0).map_err(|_| {
+        Invalid::new(
+            key,
+            format!("must be 0 (off) or within [0.05, 600] s, got {onset_window_s}"),
+        )
+    })
+}
+
+/// A search's budget: at least one evaluation.
+pub fn check_budget(key: &str, budget_evals: usize) -> Result<(), Invalid> {
+    if budget_evals == 0 {
+        return Err(Invalid::new(key, "must be at least 1"));
+    }
+    Ok(())
 }
 
 /// The shipped tuner file, which lists every default.

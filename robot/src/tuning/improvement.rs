@@ -18,7 +18,9 @@
 //! A segment of fewer than [`MIN_WINDOWS`] windows (or of fewer than two periods) has no
 //! settled value: too short to say.
 
-use teleop_common::schema::Disturbance;
+use teleop_common::schema::{Disturbance, DisturbanceKind};
+
+use super::onset::{STILL_M, STILL_S};
 
 /// How close to its settled value a window's ISE must be: ±20 %.
 pub const BAND: f64 = 0.2;
@@ -208,6 +210,39 @@ pub fn motion_starts(samples: &[(f64, f64)], still_s: f64, still_m: f64) -> Vec<
         }
         prev_t = t;
     }
+    out
+}
+
+/// A run's disturbances in time order: each start of motion of `setpoints` (`(t_s,
+/// setpoint_m)` in time order; [`motion_starts`] with the tuner's [`STILL_S`] and
+/// [`STILL_M`], so they are where the tuner's windows restart), and `others` (supply and
+/// load changes). With `from_rest` the run's first setpoint ends a rest, as when the loop
+/// comes up standing still (a simulated run); a recording has its own rest before the
+/// operator moves.
+pub fn disturbances(
+    setpoints: &[(f64, f64)],
+    from_rest: bool,
+    others: impl IntoIterator<Item = Disturbance>,
+) -> Vec<Disturbance> {
+    let starts = match (from_rest, setpoints.first()) {
+        (true, Some(&(t0, sp0))) => {
+            let mut with_rest = Vec::with_capacity(setpoints.len() + 1);
+            with_rest.push((t0 - STILL_S, sp0));
+            with_rest.extend_from_slice(setpoints);
+            motion_starts(&with_rest, STILL_S, STILL_M)
+        }
+        _ => motion_starts(setpoints, STILL_S, STILL_M),
+    };
+    let mut out: Vec<Disturbance> = starts
+        .into_iter()
+        .map(|at_s| Disturbance {
+            at_s,
+            kind: DisturbanceKind::MotionStart,
+            label: "start of motion".into(),
+        })
+        .chain(others)
+        .collect();
+    out.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     out
 }
 

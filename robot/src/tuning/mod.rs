@@ -4,6 +4,7 @@
 //! `crate::runtime`.
 
 pub mod config;
+pub mod core;
 pub mod cost;
 pub mod filtration;
 pub mod improvement;
@@ -11,6 +12,8 @@ pub mod margin;
 pub mod offline;
 pub mod onset;
 pub mod optim;
+mod recorder;
+pub mod sample;
 pub mod search;
 pub mod shadow;
 pub mod switch;

@@ -90,7 +90,7 @@ impl Shadow {
         let stroke_m = self.model.params().cylinder.stroke_m;
         let u_max = w.pid.config().u_max_v;
         let (ref_lo, ref_hi) = w.allowed_range_m();
-        let mut pid = w.pid.clone();
+        let mut pid = w.pid;
         let mut drive = w.drive;
         let mut s = w.initial;
         let mut ise = 0.0;
