@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, in_range, positive};
 
 use crate::identify::online::OnlineConfig;
+use crate::tuning::config::{check_budget, check_onset_window_s, check_window_s};
 use crate::tuning::optim::Algo;
 use teleop_common::link::monitor::MonitorConfig;
 
@@ -171,13 +172,9 @@ impl Default for LiveTuner {
 
 impl Validate for LiveTuner {
     fn validate(&self) -> Result<(), Invalid> {
-        in_range("window_s", self.window_s, 0.1, 600.0)?;
-        if self.onset_window_s != 0.0 {
-            in_range("onset_window_s", self.onset_window_s, 0.05, 600.0)?;
-        }
-        if self.budget == 0 {
-            return Err(Invalid::new("budget", "must be at least 1"));
-        }
+        check_window_s("window_s", self.window_s)?;
+        check_onset_window_s("onset_window_s", self.onset_window_s)?;
+        check_budget("budget", self.budget)?;
         if !(0.0..1.0).contains(&self.pace) {
             return Err(Invalid::new(
                 "pace",

@@ -1,10 +1,11 @@
 //! `tune`, `evaluate` and `optimize`: the intelligent scheme offline.
 
 use std::io::{BufRead, BufWriter, Write};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use teleop_common::config;
+use teleop_common::config::{self, Validate};
 
 use crate::PlantFiles;
 use teleop_robot::control::Gains;
@@ -18,7 +19,7 @@ use teleop_robot::tuning::filtration::Filtration;
 use teleop_robot::tuning::filtration::{DEFAULT_MAX_SENSITIVITY, FiltrationConfig};
 use teleop_robot::tuning::improvement::{self, Recovery};
 use teleop_robot::tuning::margin::RestLoops;
-use teleop_robot::tuning::offline::{self, TuneConfig};
+use teleop_robot::tuning::offline::{self, TuneConfig, TuneReport};
 use teleop_robot::tuning::optim::{Algo, Bounds};
 use teleop_robot::tuning::shadow::Shadow;
 use teleop_robot::tuning::switch::SwitchOutcome;
@@ -78,59 +79,21 @@ fn parse_algo(s: &str) -> Result<Algo> {
         .map_err(|e| anyhow::anyhow!("--algo: {e}"))
 }
 
-pub fn tune(a: TuneArgs) -> Result<()> {
+/// The run `a` asks for: the files, the scenario, the optimiser and the command line's
+/// settings, checked once by [`TuneConfig`]'s own bounds.
+fn tune_config(a: &TuneArgs) -> Result<(TuneConfig, ThreadedRunner)> {
     let (mut cfg, tuner, runner) = base_config(&a.common)?;
     cfg.algo = match a.algo.as_str() {
         "none" => None,
         other => Some(tuner.algo_params(parse_algo(other)?)),
     };
     if let Some(d) = a.duration_s {
-        if !d.is_finite() || d <= 0.0 || d > 86_400.0 {
-            bail!("--duration-s must be in (0, 86400], got {d}");
-        }
         cfg.duration_s = d;
-    }
-    if !a.window_s.is_finite() || a.window_s < 0.002 || a.window_s > cfg.duration_s {
-        bail!(
-            "--window-s must be in [0.002, duration], got {}",
-            a.window_s
-        );
-    }
-    if !a.onset_window_s.is_finite() || a.onset_window_s < 0.0 {
-        bail!(
-            "--onset-window-s must be 0 (off) or a length in seconds, got {}",
-            a.onset_window_s
-        );
-    }
-    if a.onset_window_s > 0.0 && a.onset_window_s < 0.002 {
-        bail!(
-            "--onset-window-s must be 0 (off) or at least 2 ticks (0.002 s), got {}",
-            a.onset_window_s
-        );
-    }
-    if a.budget == 0 {
-        bail!("--budget must be at least 1");
     }
     cfg.window_s = a.window_s;
     cfg.onset_window_s = a.onset_window_s;
     cfg.budget_evals = a.budget;
     if a.reidentify {
-        if !(a.forgetting > 0.0 && a.forgetting <= 1.0) {
-            bail!("--forgetting must be in (0, 1], got {}", a.forgetting);
-        }
-        if !a.reid_window_s.is_finite() || a.reid_window_s < 1.0 || a.reid_window_s > cfg.duration_s
-        {
-            bail!(
-                "--reid-window-s must be in [1, duration] (segments are 1 s), got {}",
-                a.reid_window_s
-            );
-        }
-        if !(a.reid_min_change >= 0.0 && a.reid_min_change < 1.0) {
-            bail!(
-                "--reid-min-change must be in [0, 1), got {}",
-                a.reid_min_change
-            );
-        }
         cfg.reidentify = Some(OnlineConfig {
             window_s: a.reid_window_s,
             forgetting: a.forgetting,
@@ -140,28 +103,123 @@ pub fn tune(a: TuneArgs) -> Result<()> {
     } else if a.model_log.is_some() {
         bail!("--model-log needs --reidentify");
     }
+    check_reidentify(&cfg)?;
+    cfg.validate().map_err(|e| match flag_of(&e.key) {
+        Some(flag) => anyhow::anyhow!("{flag}: {}", e.reason),
+        None => anyhow::anyhow!("{e}"),
+    })?;
+    Ok((cfg, runner))
+}
 
+/// The command-line flag of a [`TuneConfig`] key set from the command line.
+fn flag_of(key: &str) -> Option<&'static str> {
+    Some(match key {
+        "duration_s" => "--duration-s",
+        "window_s" => "--window-s",
+        "onset_window_s" => "--onset-window-s",
+        "budget_evals" => "--budget",
+        _ => return None,
+    })
+}
+
+/// The re-identification settings of the command line.
+fn check_reidentify(cfg: &TuneConfig) -> Result<()> {
+    let Some(o) = &cfg.reidentify else {
+        return Ok(());
+    };
+    if !(o.forgetting > 0.0 && o.forgetting <= 1.0) {
+        bail!("--forgetting must be in (0, 1], got {}", o.forgetting);
+    }
+    if !o.window_s.is_finite() || o.window_s < 1.0 || o.window_s > cfg.duration_s {
+        bail!(
+            "--reid-window-s must be in [1, duration] (segments are 1 s), got {}",
+            o.window_s
+        );
+    }
+    if !(o.min_change >= 0.0 && o.min_change < 1.0) {
+        bail!("--reid-min-change must be in [0, 1), got {}", o.min_change);
+    }
+    Ok(())
+}
+
+pub fn tune(a: TuneArgs) -> Result<()> {
+    let (cfg, runner) = tune_config(&a)?;
     let t0 = Instant::now();
     let report = offline::run(&cfg, &runner)?;
     let wall_s = t0.elapsed().as_secs_f64();
-
     let mut out = std::io::stdout().lock();
+    write_header(&mut out, &cfg, &a.algo, &report, runner.threads(), wall_s)?;
+    write_switches(&mut out, &cfg, &report)?;
+    write_windows(&mut out, &report)?;
+    write_totals(&mut out, &cfg, &report)?;
+    write_shadow_fit(&mut out, &cfg, &report)?;
+    // Time to improvement, against the linear gains throughout on the same rig and seed.
+    let baseline = if cfg.algo.is_some() && !a.no_baseline {
+        let base_cfg = TuneConfig {
+            algo: None,
+            reidentify: None,
+            ..cfg.clone()
+        };
+        Some(offline::run(&base_cfg, &runner)?)
+    } else {
+        None
+    };
+    write_recoveries(
+        &mut out,
+        &report.recoveries(&cfg),
+        baseline.as_ref().map(|b| b.recoveries(&cfg)).as_deref(),
+    )?;
+    if let Some(p) = &a.ledger {
+        write_json_lines(p, report.ledger.iter().map(serde_json::to_value))?;
+    }
+    if let Some(p) = &a.model_log {
+        write_json_lines(
+            p,
+            report
+                .model_updates
+                .iter()
+                .map(|(t_s, u)| Ok(serde_json::json!({ "t_s": t_s, "update": u }))),
+        )?;
+    }
+    if let Some(p) = &a.csv {
+        write_windows_csv(p, &report)?;
+    }
+    Ok(())
+}
+
+/// The run's first line: what ran, how long it took.
+fn write_header(
+    out: &mut impl Write,
+    cfg: &TuneConfig,
+    algo: &str,
+    report: &TuneReport,
+    threads: usize,
+    wall_s: f64,
+) -> Result<()> {
+    let c = &report.window_counts;
     writeln!(
         out,
-        "scenario {} | algo {} | window {} s (first of motion {}) | {} windows | seed {} | {} thread(s) | {:.1} s wall",
+        "scenario {} | algo {} | window {} s (first of motion {}) | {} windows judged, {} skipped, {} restarted | seed {} | {} thread(s) | {:.1} s wall",
         cfg.scenario.name,
-        a.algo,
+        algo,
         cfg.window_s,
         if cfg.onset_window_s > 0.0 && cfg.onset_window_s < cfg.window_s {
             format!("{} s", cfg.onset_window_s)
         } else {
             "whole".into()
         },
-        report.windows.len(),
+        c.judged,
+        c.finished - c.judged,
+        c.restarted,
         cfg.seed,
-        runner.threads(),
+        threads,
         wall_s
     )?;
+    Ok(())
+}
+
+/// The switches and rollbacks (the paper's Table 3).
+fn write_switches(out: &mut impl Write, cfg: &TuneConfig, report: &TuneReport) -> Result<()> {
     writeln!(out, "switches (Table 3):")?;
     writeln!(
         out,
@@ -192,6 +250,11 @@ pub fn tune(a: TuneArgs) -> Result<()> {
             e.outcome
         )?;
     }
+    Ok(())
+}
+
+/// Every judged window.
+fn write_windows(out: &mut impl Write, report: &TuneReport) -> Result<()> {
     writeln!(out, "windows:")?;
     writeln!(
         out,
@@ -214,6 +277,11 @@ pub fn tune(a: TuneArgs) -> Result<()> {
             w.outcome
         )?;
     }
+    Ok(())
+}
+
+/// The real ISE of each half of the run and the filtration's totals.
+fn write_totals(out: &mut impl Write, cfg: &TuneConfig, report: &TuneReport) -> Result<()> {
     let half = cfg.duration_s / 2.0;
     let t = &report.totals;
     writeln!(
@@ -229,22 +297,19 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         t.cut_short,
         t.improvements
     )?;
-    // How well the shadow predicts the real loop: its ISE for the gains in the loop against
-    // the real ISE, over the second half's windows in which no blend ran.
+    Ok(())
+}
+
+/// How well the shadow predicts the real loop (its ISE for the gains in the loop against the
+/// real ISE over the second half's windows), its open-loop prediction error, the
+/// re-identification's updates and a plant fault.
+fn write_shadow_fit(out: &mut impl Write, cfg: &TuneConfig, report: &TuneReport) -> Result<()> {
+    let half = cfg.duration_s / 2.0;
     let mut errs: Vec<f64> = report
         .windows
         .iter()
-        .zip(std::iter::once(None).chain(report.windows.iter().map(|w| Some(w.outcome))))
-        .filter(|(w, before)| {
-            w.t_s > half
-                && w.real_ise_m2s > 0.0
-                && w.current_shadow_ise_m2s.is_finite()
-                && !matches!(
-                    before,
-                    Some(SwitchOutcome::Switched | SwitchOutcome::RolledBack)
-                )
-        })
-        .map(|(w, _)| (w.current_shadow_ise_m2s / w.real_ise_m2s - 1.0).abs())
+        .filter(|w| w.t_s > half && w.real_ise_m2s > 0.0 && w.current_shadow_ise_m2s.is_finite())
+        .map(|w| (w.current_shadow_ise_m2s / w.real_ise_m2s - 1.0).abs())
         .collect();
     errs.sort_by(f64::total_cmp);
     let rollbacks = report
@@ -252,20 +317,20 @@ pub fn tune(a: TuneArgs) -> Result<()> {
         .iter()
         .filter(|w| w.outcome == SwitchOutcome::RolledBack)
         .count();
-    if errs.is_empty() {
-        writeln!(
-            out,
-            "shadow vs real ISE: no second-half window without a blend"
-        )?;
-    } else {
+    if let (Some(median), Some(max)) = (errs.get(errs.len() / 2), errs.last()) {
         writeln!(
             out,
             "shadow vs real ISE of the gains in the loop, second half: median |shadow/real - 1| \
              {:.2} %, max {:.2} %, within 15 % in {} of {} windows | rollbacks {rollbacks}",
-            100.0 * errs[errs.len() / 2],
-            100.0 * errs[errs.len() - 1],
+            100.0 * median,
+            100.0 * max,
             errs.iter().filter(|e| **e <= 0.15).count(),
             errs.len()
+        )?;
+    } else {
+        writeln!(
+            out,
+            "shadow vs real ISE: no judged window in the second half"
         )?;
     }
     // The shadow's open-loop prediction error per window: the first and the last 10 s.
@@ -307,77 +372,56 @@ pub fn tune(a: TuneArgs) -> Result<()> {
     if let Some(f) = report.fault {
         writeln!(out, "plant fault: {f}")?;
     }
-    // Time to improvement, against the linear gains throughout on the same rig and seed.
-    let baseline = if cfg.algo.is_some() && !a.no_baseline {
-        let base_cfg = TuneConfig {
-            algo: None,
-            reidentify: None,
-            ..cfg.clone()
-        };
-        Some(offline::run(&base_cfg, &runner)?)
-    } else {
-        None
-    };
-    write_recoveries(
-        &mut out,
-        &report.recoveries(&cfg),
-        baseline.as_ref().map(|b| b.recoveries(&cfg)).as_deref(),
-    )?;
+    Ok(())
+}
 
-    if let Some(p) = &a.ledger {
-        let mut w = BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
-        );
-        for e in &report.ledger {
-            serde_json::to_writer(&mut w, e)?;
-            writeln!(w)?;
-        }
-        w.flush()
-            .with_context(|| format!("writing {}", p.display()))?;
+/// Writes `values` to `path`, one JSON value per line.
+fn write_json_lines(
+    path: &Path,
+    values: impl Iterator<Item = serde_json::Result<serde_json::Value>>,
+) -> Result<()> {
+    let mut w = BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    for v in values {
+        serde_json::to_writer(&mut w, &v?)?;
+        writeln!(w)?;
     }
-    if let Some(p) = &a.model_log {
-        let mut w = BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
-        );
-        for (t_s, u) in &report.model_updates {
-            serde_json::to_writer(&mut w, &serde_json::json!({ "t_s": t_s, "update": u }))?;
-            writeln!(w)?;
-        }
-        w.flush()
-            .with_context(|| format!("writing {}", p.display()))?;
-    }
-    if let Some(p) = &a.csv {
-        let mut w = BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
-        );
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// The per-window CSV of `--csv`.
+fn write_windows_csv(path: &Path, report: &TuneReport) -> Result<()> {
+    let mut w = BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(
+        w,
+        "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,current_shadow_ise,shadow_rms_x,\
+         shadow_rms_p1,shadow_rms_p2,model_version"
+    )?;
+    for r in &report.windows {
         writeln!(
             w,
-            "window,t_s,k1,k2,k3,real_ise,shadow_ise,switched,current_shadow_ise,shadow_rms_x,\
-             shadow_rms_p1,shadow_rms_p2,model_version"
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.window,
+            r.t_s,
+            r.gains.k1,
+            r.gains.k2,
+            r.gains.k3,
+            r.real_ise_m2s,
+            r.shadow_ise_m2s.map_or(String::new(), |v| v.to_string()),
+            u8::from(r.outcome == SwitchOutcome::Switched),
+            r.current_shadow_ise_m2s,
+            r.shadow_rms[0],
+            r.shadow_rms[1],
+            r.shadow_rms[2],
+            r.model_version
         )?;
-        for r in &report.windows {
-            writeln!(
-                w,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                r.window,
-                r.t_s,
-                r.gains.k1,
-                r.gains.k2,
-                r.gains.k3,
-                r.real_ise_m2s,
-                r.shadow_ise_m2s.map_or(String::new(), |v| v.to_string()),
-                u8::from(r.outcome == SwitchOutcome::Switched),
-                r.current_shadow_ise_m2s,
-                r.shadow_rms[0],
-                r.shadow_rms[1],
-                r.shadow_rms[2],
-                r.model_version
-            )?;
-        }
-        w.flush()
-            .with_context(|| format!("writing {}", p.display()))?;
     }
-    Ok(())
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// The time-to-improvement table: each disturbance, the tuned run's figures and, when

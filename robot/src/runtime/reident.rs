@@ -1,7 +1,8 @@
-//! The re-identification thread: takes the loop's samples through its own wait-free queue,
-//! runs its own state observer over them, cuts a window every `window_s` of tracking,
+//! The re-identification thread: takes the loop's samples (with the one state observer's
+//! estimates) through its own wait-free queue, cuts a window every `window_s` of tracking,
 //! updates the shadow's posterior on it ([`OnlineIdentifier::update`]), hands new shadow
-//! parameters to the tuner thread when the swap rule says so, and reports every update to the
+//! parameters to the tuner thread and to the observer when the swap rule says so, and reports
+//! every update to the
 //! publisher. Its pace is its own: a search in the tuner thread does not hold it up. It never
 //! touches the plant or the loop: it runs at the tuner's priority (SCHED_IDLE) and rests
 //! after each update so that it is busy at most the tuner's `busy_frac` of the wall time.
@@ -17,25 +18,12 @@ use std::time::{Duration, Instant};
 use teleop_common::msg::{ModelOutcome, ModelParam, ModelReport, ModelSource};
 use teleop_common::shutdown::StopRequests;
 
-use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
+use super::priority::lower_priority;
 use crate::identify::online::{OnlineError, OnlineIdentifier, OnlineUpdate};
 use crate::identify::window::MeasurementWindow;
 use crate::identify::{ExperimentData, Serial};
-use crate::plant::Measurement;
-use crate::plant::observer::StateObserver;
-
-/// What the loop hands the identifier each tick.
-#[derive(Debug, Clone, Copy)]
-pub struct ReidentSample {
-    /// Loop time \[s\].
-    pub t_s: f64,
-    /// The sensors.
-    pub meas: Measurement,
-    /// The valve command applied from them \[V\].
-    pub u_v: f64,
-    /// Whether the servo is tracking the operator (Armed or SpeedLimited).
-    pub tracking: bool,
-}
+use crate::tuning::core::ModelSwap;
+use crate::tuning::sample::LoopSample;
 
 /// One window for the identifier: its segments (each with the observer's estimate at its
 /// start) and the loop time at its end.
@@ -43,15 +31,6 @@ pub struct ReidentSample {
 struct ReidentJob {
     segments: Vec<ExperimentData>,
     t_end_s: f64,
-}
-
-/// New parameters for the shadow and the state observer.
-#[derive(Debug, Clone)]
-pub struct ModelSwap {
-    /// The shadow's parameters.
-    pub params: HydraulicParams,
-    /// Their version (swaps so far).
-    pub version: u64,
 }
 
 /// What the identifier has done (written by its thread, read anywhere).
@@ -76,10 +55,9 @@ pub struct ReidentStatus {
 pub struct ReidentParts {
     /// The running posterior.
     pub identifier: OnlineIdentifier,
-    /// The loop's samples.
-    pub rx: rtrb::Consumer<ReidentSample>,
-    /// State observer (the shadow's model): each segment is replayed from its estimate.
-    pub observer: StateObserver,
+    /// The loop's samples, with the observer's estimates (each segment is replayed from its
+    /// first sample's).
+    pub rx: rtrb::Consumer<LoopSample>,
     /// The last measurements.
     pub window: MeasurementWindow,
     /// Ticks per identification window.
@@ -92,8 +70,8 @@ pub struct ReidentParts {
     pub source: ModelSource,
     /// The parameters of the last report with any (a skipped window's report repeats them).
     pub last_params: Vec<ModelParam>,
-    /// New shadow parameters to the tuner thread.
-    pub swaps: mpsc::Sender<ModelSwap>,
+    /// New shadow parameters to the tuner thread and to the state observer.
+    pub swaps: Vec<mpsc::Sender<ModelSwap>>,
     /// Reports to the publisher.
     pub reports: mpsc::Sender<ModelReport>,
     /// Most of the wall time it may be busy, (0, 1] (the tuner's).
@@ -115,7 +93,7 @@ pub fn spawn(mut p: ReidentParts) -> std::io::Result<JoinHandle<()>> {
         .name("reident".into())
         .spawn(move || {
             let _guard = p.requests.panic_guard("reident");
-            super::tuner::lower_priority();
+            lower_priority();
             let rest_per_busy = if p.busy_frac > 0.0 && p.busy_frac < 1.0 {
                 1.0 / p.busy_frac - 1.0
             } else {
@@ -161,13 +139,11 @@ fn drain(p: &mut ReidentParts) -> Option<ReidentJob> {
     job
 }
 
-/// Keeps a sample (with the observer's estimate of the state at its tick, before the
-/// observer takes it) and cuts a window when `window_ticks` ticks of tracking have come since
-/// the last. A tick the servo does not track, or a sensor fault, ends the data: a window never
-/// spans a stop.
-fn keep(p: &mut ReidentParts, s: &ReidentSample) -> Option<ReidentJob> {
-    let state: [f64; 7] = p.observer.estimate(&s.meas).0.into();
-    p.observer.update(&s.meas, s.u_v);
+/// Keeps a sample (with the observer's estimate of the state at its tick) and cuts a window
+/// when `window_ticks` ticks of tracking have come since the last. A tick the servo does not
+/// track, or a sensor fault, ends the data: a window never spans a stop.
+fn keep(p: &mut ReidentParts, s: &LoopSample) -> Option<ReidentJob> {
+    let state: [f64; 7] = s.estimate.0.into();
     if !s.tracking || !s.meas.is_finite() {
         p.window.clear();
         return None;
@@ -217,20 +193,18 @@ fn handle(
             p.status.swaps.store(swaps, Ordering::Release);
             if u.swapped {
                 let params = p.identifier.shadow_params();
-                p.observer.set_model(HydraulicModel::with_options(
-                    params.clone(),
-                    ModelOptions::default(),
-                ));
                 tracing::info!(
                     update = u.update,
                     version = swaps,
                     moved = ?u.moved,
                     "re-identification: the shadow's parameters swapped"
                 );
-                let _ = p.swaps.send(ModelSwap {
-                    params,
-                    version: swaps,
-                });
+                for tx in &p.swaps {
+                    let _ = tx.send(ModelSwap {
+                        params: params.clone(),
+                        version: swaps,
+                    });
+                }
             } else {
                 tracing::debug!(update = u.update, "re-identification: shadow kept");
             }
