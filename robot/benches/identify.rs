@@ -19,9 +19,9 @@ use std::time::Instant;
 use criterion::{Criterion, Throughput};
 use teleop_robot::hydraulics::{HydraulicParams, LANES};
 use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
-use teleop_robot::identify::mcmc::diagnostics::quantile_of_sorted;
 use teleop_robot::identify::{ExperimentData, Posterior, Serial};
 use teleop_robot::plant::RigConfig;
+use teleop_robot::stats::{self, quantile_of_sorted};
 
 /// The posterior's data: the three experiments identification fits, run on the nominal rig.
 fn fixture() -> (HydraulicParams, Vec<ExperimentData>) {
@@ -117,7 +117,7 @@ fn paired(post: &Posterior<'_>, thetas: &[Vec<f64>]) {
         ratio.push(s / b);
     }
     for v in [&mut s_s, &mut b_s, &mut ratio] {
-        v.sort_by(f64::total_cmp);
+        stats::sort(v);
     }
     let per_eval_ms = |t: f64| t * 1e3 / LANES as f64;
     println!(

@@ -17,6 +17,7 @@ use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::identify::online::OnlineConfig;
 use teleop_robot::plant::{RigConfig, Scenario};
 use teleop_robot::runtime::ThreadedRunner;
+use teleop_robot::stats;
 use teleop_robot::tuning::offline::{self, TuneConfig, TuneReport};
 use teleop_robot::tuning::shadow::BatchRunner;
 
@@ -69,7 +70,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         .map(|w| (w.t_s, w.shadow_rms[0]))
         .collect();
     let start = x.first().ok_or("no windows")?.1;
-    let mut drifting: Vec<(f64, f64)> = x
+    let drifting: Vec<(f64, f64)> = x
         .iter()
         .filter(|(t, _)| *t <= 60.0)
         .map(|(t, v)| (*t, v / start))
@@ -79,8 +80,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         .copied()
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .ok_or("no windows")?;
-    drifting.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let median = drifting[drifting.len() / 2].1;
+    let mut ratios: Vec<f64> = drifting.iter().map(|d| d.1).collect();
+    stats::sort(&mut ratios);
+    let median = stats::upper_median_of_sorted(&ratios);
     let swaps = on.model_updates.iter().filter(|(_, u)| u.swapped).count();
     if series {
         for (t, v) in &x {

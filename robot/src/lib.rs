@@ -5,6 +5,7 @@
 //! - [`control`]: the linear controller (pure).
 //! - [`sim`]: offline simulation in simulated time (`teleop-robot simulate`).
 //! - [`identify`]: identification of the shadow simulator from experiments (MCMC).
+//! - [`stats`]: medians and quantiles of a sample.
 //! - [`tuning`]: BF-PSO, PSO, BFO, cost and filtration, shadow simulator, intelligent switch.
 
 pub mod control;
@@ -16,4 +17,5 @@ pub mod report;
 pub mod runtime;
 pub mod sim;
 pub mod station;
+pub mod stats;
 pub mod tuning;

@@ -12,6 +12,7 @@ use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS, Prediction};
 use super::run::Identification;
 use crate::hydraulics::HydraulicParams;
+use crate::stats;
 
 /// A 95 % band per channel and the point predictions, for one experiment.
 #[derive(Debug, Clone, PartialEq)]
@@ -106,9 +107,9 @@ pub fn band(
         for t in 0..n {
             col.clear();
             col.extend(samples.iter().map(|s| s[ch][t]).filter(|v| v.is_finite()));
-            col.sort_by(f64::total_cmp);
-            lo[ch].push(super::mcmc::diagnostics::quantile_of_sorted(&col, 0.025));
-            hi[ch].push(super::mcmc::diagnostics::quantile_of_sorted(&col, 0.975));
+            stats::sort(&mut col);
+            lo[ch].push(stats::quantile_of_sorted(&col, 0.025));
+            hi[ch].push(stats::quantile_of_sorted(&col, 0.975));
         }
     }
     Band {

@@ -13,6 +13,7 @@ use super::mcmc::{self, Draws, LogDensity, McmcError, Progress};
 use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS};
 use crate::hydraulics::HydraulicParams;
+use crate::stats;
 
 /// Which sampler draws the posterior.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -341,7 +342,7 @@ pub fn identify(
     for (j, key) in post.keys().iter().enumerate() {
         let traces = draws.parameter_traces(j).unwrap_or_default();
         let mut values: Vec<f64> = traces.iter().flatten().map(|t| t.exp()).collect();
-        values.sort_by(f64::total_cmp);
+        stats::sort(&mut values);
         let n = values.len().max(1) as f64;
         let mean = values.iter().sum::<f64>() / n;
         let sd =
@@ -361,8 +362,8 @@ pub fn identify(
             map: best_theta[j].exp(),
             mean,
             sd,
-            q025: diagnostics::quantile_of_sorted(&values, 0.025),
-            q975: diagnostics::quantile_of_sorted(&values, 0.975),
+            q025: stats::quantile_of_sorted(&values, 0.025),
+            q975: stats::quantile_of_sorted(&values, 0.975),
             rhat,
             ess_bulk,
             ess_tail,

@@ -627,7 +627,8 @@ fn second_half_median(r: &TuneReport, duration_s: f64) -> f64 {
         .filter(|w| w.t_s > duration_s / 2.0 + 1e-9)
         .map(|w| w.real_ise_m2s)
         .collect();
-    crate::report::data::median(&mut v).unwrap_or(f64::NAN)
+    crate::stats::sort(&mut v);
+    crate::stats::upper_median_of_sorted(&v)
 }
 
 fn rows(

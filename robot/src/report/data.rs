@@ -17,6 +17,8 @@ use teleop_common::schema::{
 };
 use teleop_common::telemetry::{self, RecordError, RecordedMessage, topics};
 
+use crate::stats;
+
 /// Why a report could not be made.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -161,13 +163,14 @@ fn station_of(path: &Path) -> Result<String, ReportError> {
     })
 }
 
-/// The upper median of `v` (sorted in place); `None` if empty.
-pub(crate) fn median(v: &mut [f64]) -> Option<f64> {
+/// The upper median of `v` ([`stats::upper_median_of_sorted`], `v` sorted in place); `None`
+/// if empty.
+fn upper_median(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
-    v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
+    stats::sort(v);
+    Some(stats::upper_median_of_sorted(v))
 }
 
 /// Robot-side series in loop time, shifted once the offset is known.
@@ -262,7 +265,7 @@ impl ReportData {
             }
         })?;
         self.check_schema("robot", path, &info)?;
-        let offset = median(&mut b.loop_offsets).unwrap_or_else(|| {
+        let offset = upper_median(&mut b.loop_offsets).unwrap_or_else(|| {
             self.notes.push(
                 "robot recording: no status event to align loop time with the clock; loop time used as is".into(),
             );
@@ -343,8 +346,8 @@ impl ReportData {
             .iter()
             .map(|(rx_s, st)| rx_s - st.t_ns as f64 * 1e-9)
             .collect();
-        let one_way_s = median(&mut rtts.clone()).unwrap_or(0.0) * 1e-6 / 2.0;
-        let offset = match median(&mut diffs) {
+        let one_way_s = upper_median(&mut rtts.clone()).unwrap_or(0.0) * 1e-6 / 2.0;
+        let offset = match upper_median(&mut diffs) {
             Some(d) => Some(d - one_way_s),
             None => {
                 self.notes.push(
@@ -514,13 +517,10 @@ fn operator_event(e: &OperatorEvent) -> Option<String> {
     }
 }
 
-/// Exact percentile (nearest rank) of an ascending slice.
+/// Exact percentile (nearest rank, [`stats::nearest_rank_of_sorted`]) of an ascending slice;
+/// `None` if empty.
 pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let rank = (q * sorted.len() as f64).ceil() as usize;
-    Some(sorted[rank.clamp(1, sorted.len()) - 1])
+    (!sorted.is_empty()).then(|| stats::nearest_rank_of_sorted(sorted, q))
 }
 
 /// Tracking while armed: (samples, RMS \[m\], max |e| \[m\]) of setpoint − position.
@@ -604,7 +604,7 @@ pub fn recoveries(d: &ReportData) -> Option<RunRecoveries> {
         .chain(d.windows.iter().map(|w| w.ref_m.len() as f64 * w.dt_s))
         .filter(|v| v.is_finite() && *v > 0.0)
         .collect();
-    let window_s = median(&mut lengths).map_or(2.0, |v| (v * 1e3).round() / 1e3);
+    let window_s = upper_median(&mut lengths).map_or(2.0, |v| (v * 1e3).round() / 1e3);
     let end_s = armed.last().map_or(0.0, |p| p.0);
     // A sample counts for at most 10 ms (the recorded states are every tick): a gap
     // (disarmed, a stop) adds nothing, and a window it leaves mostly empty is left out. One

@@ -208,7 +208,7 @@ pub fn summary(d: &ReportData) -> String {
     let _ = writeln!(o, "\n## Latency");
     if !d.rtt_us.is_empty() {
         let mut v = d.rtt_us.clone();
-        v.sort_by(f64::total_cmp);
+        crate::stats::sort(&mut v);
         let p = |q| opt(percentile(&v, q), 1.0, 0);
         let _ = writeln!(
             o,

@@ -24,6 +24,7 @@
 //! parameter per chain, all of the same length.
 
 use super::{Draws, McmcError};
+use crate::stats::{self, quantile_of_sorted};
 use nalgebra::{Complex, DMatrix};
 
 /// Minimum number of draws per chain accepted by the R-hat and ESS functions,
@@ -244,7 +245,7 @@ pub fn summarise(draws: &Draws) -> Result<Vec<ParameterSummary>, McmcError> {
                 return Err(McmcError::NonFinite("the draws"));
             }
             let (mean, sd) = pooled_mean_sd(&traces);
-            pooled.sort_by(f64::total_cmp);
+            stats::sort(&mut pooled);
             Ok(ParameterSummary {
                 mean,
                 sd,
@@ -293,20 +294,6 @@ pub fn correlation_matrix(draws: &Draws) -> Result<DMatrix<f64>, McmcError> {
             }
         },
     ))
-}
-
-/// Quantile `p` of an ascending slice by linear interpolation between order
-/// statistics (type 7 of Hyndman & Fan). NaN for an empty slice or `p`
-/// outside [0, 1].
-pub fn quantile_of_sorted(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() || !(0.0..=1.0).contains(&p) {
-        return f64::NAN;
-    }
-    let position = p * (sorted.len() - 1) as f64;
-    let below = position.floor() as usize;
-    let above = (below + 1).min(sorted.len() - 1);
-    let fraction = position - below as f64;
-    sorted[below] + fraction * (sorted[above] - sorted[below])
 }
 
 /// Inverse of the standard normal CDF, Φ⁻¹(p), by Wichura's algorithm AS 241
@@ -694,7 +681,7 @@ fn rank_normalise(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
 /// |θ − median| with the median taken over all pooled draws.
 fn fold_about_median(chains: &[Vec<f64>]) -> Vec<Vec<f64>> {
     let mut pooled: Vec<f64> = chains.concat();
-    pooled.sort_by(f64::total_cmp);
+    stats::sort(&mut pooled);
     let median = quantile_of_sorted(&pooled, 0.5);
     chains
         .iter()
@@ -784,7 +771,7 @@ fn ess_of_chains(chains: &[Vec<f64>]) -> f64 {
 /// ESS of the indicator θ ≤ q_p on split chains, NaN if the indicator is constant.
 fn ess_of_quantile_indicator(traces: &[Vec<f64>], p: f64) -> f64 {
     let mut pooled: Vec<f64> = traces.concat();
-    pooled.sort_by(f64::total_cmp);
+    stats::sort(&mut pooled);
     let threshold = quantile_of_sorted(&pooled, p);
     let indicators: Vec<Vec<f64>> = traces
         .iter()

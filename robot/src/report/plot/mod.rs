@@ -427,7 +427,7 @@ fn rtt(d: &ReportData) -> Option<Vec<Panel>> {
         return None;
     }
     let mut v = d.rtt_us.clone();
-    v.sort_by(f64::total_cmp);
+    crate::stats::sort(&mut v);
     let hi = percentile(&v, 0.999)?.max(1.0) * 1.2;
     let bins = 80usize;
     let w = hi / bins as f64;
