@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use teleop_common::config::Validate;
 use teleop_robot::paper::{self, PaperConfig, Progress};
 
 use crate::PlantFiles;
@@ -59,9 +60,6 @@ impl Progress for Bars {
 }
 
 pub fn paper(a: PaperArgs) -> Result<()> {
-    if a.search_budget == 0 {
-        bail!("--search-budget must be at least 1");
-    }
     let (params, rig, identified, tuner, runner) = crate::tune::load_files(&a.files)?;
     // The search-behaviour experiment searches the live tuner's box.
     let search_box = tuner.bounds;
@@ -74,6 +72,10 @@ pub fn paper(a: PaperArgs) -> Result<()> {
         search_budget: a.search_budget,
         search_box,
     };
+    // The files were checked as they loaded: what can fail here is a flag, named as one.
+    if let Err(e) = cfg.validate() {
+        bail!("--{} {}", e.key.replace('_', "-"), e.reason);
+    }
     let style =
         ProgressStyle::with_template("{prefix:<34} [{bar:24}] {pos}/{len} {elapsed:>4} {msg}")
             .map_err(|e| anyhow::anyhow!("progress bar template: {e}"))?

@@ -4,7 +4,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::{ContactRun, HAND_LIMIT_N, PaperResults, PointKind, SearchRun, TunedRun};
+use super::runs::{
+    ContactRun, HAND_LIMIT_N, PaperResults, PointKind, SearchRun, TunedRun, ValidityRun,
+};
 use crate::tuning::improvement::{Recovery, Verdict};
 use crate::tuning::margin::Margins;
 
@@ -133,13 +135,21 @@ pub fn render(r: &PaperResults, files: &[PathBuf]) -> String {
     o
 }
 
+/// The side-by-side table: each result, the paper's figure, ours, and why they differ.
 fn summary(o: &mut String, r: &PaperResults) {
+    summary_validity_and_search(o, r);
+    summary_table3(o, r);
+    summary_disturbances(o, r);
+    summary_contact(o, r);
+}
+
+/// The side-by-side table's head and its simulator-validity and search-behaviour rows.
+fn summary_validity_and_search(o: &mut String, r: &PaperResults) {
     let _ = writeln!(
         o,
         "## Side by side\n\n| Result | Paper | Ours | Where they differ, and why |\n|---|---|---|---|"
     );
-    let worst =
-        |f: &dyn Fn(&super::ValidityRun) -> f64| r.validity.iter().map(f).fold(0.0, f64::max);
+    let worst = |f: &dyn Fn(&ValidityRun) -> f64| r.validity.iter().map(f).fold(0.0, f64::max);
     let nominal_x = worst(&|v| v.nominal_rms[0]);
     let id_x = r
         .validity
@@ -165,6 +175,10 @@ fn summary(o: &mut String, r: &PaperResults) {
         bf.evals_to_1pct.map_or("—".into(), |n| n.to_string()),
         search_verdict(pso, bf)
     );
+}
+
+/// The rows of Table 3: the gain sets applied, and the paper's rows on our rig.
+fn summary_table3(o: &mut String, r: &PaperResults) {
     let a_to_last = r
         .pressure
         .after_switches()
@@ -201,6 +215,10 @@ fn summary(o: &mut String, r: &PaperResults) {
             .filter(|w| w.at_rest.is_some_and(|m| !m.stable))
             .count()
     );
+}
+
+/// The pressure-drop and mass-disturbance rows.
+fn summary_disturbances(o: &mut String, r: &PaperResults) {
     let _ = writeln!(
         o,
         "| Pressure drop (5.2) | \"converged almost immediately\" | time to improvement after the drop {}; settled ISE tuned / gains A {} | measured per 2 s window, so the finest figure is one window |",
@@ -213,6 +231,10 @@ fn summary(o: &mut String, r: &PaperResults) {
         recovery_text(main_recovery(&r.mass.recoveries)),
         settled_ratio(&r.mass).map_or("—".into(), |v| format!("{v:.3}"))
     );
+}
+
+/// The contact rows, offline and live, and the note on what ran where.
+fn summary_contact(o: &mut String, r: &PaperResults) {
     for c in &r.contact {
         let _ = writeln!(
             o,

@@ -4,7 +4,9 @@ use std::path::Path;
 
 use super::draw::{Kind, Panel, Series, decimate, render, render_grid};
 use super::{C_BAD, C_GOOD, C_GREY, C_OTHER, C_REAL, C_REF, C_SHADOW, mm};
-use crate::paper::{ContactRun, PointKind, SearchRun, TunedRun, ValidityRun, hand_force_n};
+use crate::paper::runs::{
+    CONTACT_THRESHOLD_N, ContactRun, PointKind, SearchRun, TunedRun, ValidityRun, hand_force_n,
+};
 use crate::report::ReportError;
 use crate::tuning::shadow::TICK_S;
 use teleop_common::msg::SwitchOutcome;
@@ -237,7 +239,7 @@ pub fn contact(path: &Path, c: &ContactRun) -> Result<(), ReportError> {
         .collect();
     let loop_pts: Vec<(f64, f64)> = tr
         .iter()
-        .filter(|t| t.force_n.abs() > crate::paper::CONTACT_THRESHOLD_N)
+        .filter(|t| t.force_n.abs() > CONTACT_THRESHOLD_N)
         .map(|t| (mm(t.x_m), t.force_n))
         .collect();
     let panels = [
