@@ -17,9 +17,9 @@
 //! fixed order: the split permutation, then per walker of a half its
 //! stretch factor and partner, then per walker its acceptance uniform.
 
+use super::chains::{Chains, Kernel};
 use super::{
-    Draws, LogDensity, McmcError, Progress, check_target_dim, diagnostics, evaluate_batch,
-    evaluate_starts, report_progress, seeded_rng, streams, validate_starts,
+    Draws, LogDensity, McmcError, Progress, evaluate_batch, seeded_rng, streams, validate_starts,
 };
 use nalgebra::DMatrix;
 use rand::Rng;
@@ -73,15 +73,17 @@ impl EnsembleConfig {
 /// of the [`Draws`].
 #[derive(Debug, Clone)]
 pub struct EnsembleSampler {
+    walkers: Chains,
+    stretch: Stretch,
+}
+
+/// Everything of an [`EnsembleSampler`] but its walkers: the stream, the counts and the
+/// buffers; one iteration (both halves) is its [`Kernel::iterate`].
+#[derive(Debug, Clone)]
+struct Stretch {
     config: EnsembleConfig,
     dim: usize,
-    walkers: Vec<Vec<f64>>,
-    /// Log densities of `walkers`; `None` until the first `run` evaluates the starts.
-    walker_log_densities: Option<Vec<f64>>,
     rng: ChaCha8Rng,
-    draws: Draws,
-    draw_log_densities: Vec<Vec<f64>>,
-    iterations: usize,
     accepted: Vec<usize>,
     scratch: Scratch,
 }
@@ -126,20 +128,18 @@ impl EnsembleSampler {
         }
         let half = n_walkers / 2;
         Ok(Self {
-            config,
-            dim,
-            walkers: starts,
-            walker_log_densities: None,
-            rng: seeded_rng(seed, streams::ENSEMBLE),
-            draws: Draws::empty(dim, n_walkers),
-            draw_log_densities: vec![Vec::new(); n_walkers],
-            iterations: 0,
-            accepted: vec![0; n_walkers],
-            scratch: Scratch {
-                order: (0..n_walkers).collect(),
-                proposals: vec![vec![0.0; dim]; half],
-                proposal_log_densities: vec![f64::NEG_INFINITY; half],
-                log_stretch_factors: vec![0.0; half],
+            walkers: Chains::new(dim, starts),
+            stretch: Stretch {
+                config,
+                dim,
+                rng: seeded_rng(seed, streams::ENSEMBLE),
+                accepted: vec![0; n_walkers],
+                scratch: Scratch {
+                    order: (0..n_walkers).collect(),
+                    proposals: vec![vec![0.0; dim]; half],
+                    proposal_log_densities: vec![f64::NEG_INFINITY; half],
+                    log_stretch_factors: vec![0.0; half],
+                },
             },
         })
     }
@@ -156,38 +156,95 @@ impl EnsembleSampler {
         &mut self,
         target: &T,
         n_iter: usize,
-        mut progress: Option<&mut dyn FnMut(&Progress)>,
+        progress: Option<&mut dyn FnMut(&Progress)>,
     ) -> Result<(), McmcError> {
-        check_target_dim(target, self.dim)?;
-        let mut log_densities = match self.walker_log_densities.take() {
-            Some(values) => values,
-            None => evaluate_starts(target, &self.walkers)?,
-        };
-        let mut outcome = Ok(());
-        for done in 1..=n_iter {
-            if let Err(error) = self.iterate(target, &mut log_densities) {
-                outcome = Err(error);
-                break;
-            }
-            report_progress(
-                &mut progress,
-                self.config.progress_every,
-                done,
-                n_iter,
-                || self.progress(done, n_iter),
-            );
-        }
-        self.walker_log_densities = Some(log_densities);
-        outcome
+        let every = self.stretch.config.progress_every;
+        self.walkers
+            .run(&mut self.stretch, target, n_iter, every, progress)
     }
 
+    /// The configuration the sampler was built with.
+    pub fn config(&self) -> &EnsembleConfig {
+        &self.stretch.config
+    }
+
+    /// Number of parameters.
+    pub fn dim(&self) -> usize {
+        self.stretch.dim
+    }
+
+    /// Number of walkers.
+    pub fn n_walkers(&self) -> usize {
+        self.walkers.n_chains()
+    }
+
+    /// Iterations completed, which equals the number of stored draws per walker.
+    pub fn iterations(&self) -> usize {
+        self.walkers.iterations()
+    }
+
+    /// All stored draws, one chain per walker.
+    pub fn samples(&self) -> &Draws {
+        self.walkers.draws()
+    }
+
+    /// The stored draws without the first `burn` of every walker.
+    pub fn samples_after(&self, burn: usize) -> Draws {
+        self.walkers.draws().after(burn)
+    }
+
+    /// Log density of every stored draw, per walker.
+    pub fn log_densities(&self) -> &[Vec<f64>] {
+        self.walkers.log_densities()
+    }
+
+    /// Log densities of the stored draws without the first `burn` of every walker.
+    pub fn log_densities_after(&self, burn: usize) -> Vec<Vec<f64>> {
+        self.walkers.log_densities_after(burn)
+    }
+
+    /// Current position of every walker.
+    pub fn current_walkers(&self) -> &[Vec<f64>] {
+        self.walkers.states()
+    }
+
+    /// Accepted proposals per walker.
+    pub fn accepted(&self) -> &[usize] {
+        &self.stretch.accepted
+    }
+
+    /// Fraction of accepted proposals per walker (emcee's
+    /// `acceptance_fraction`); zeros before the first iteration.
+    pub fn acceptance_fraction(&self) -> Vec<f64> {
+        let iterations = self.walkers.iterations();
+        self.stretch
+            .accepted
+            .iter()
+            .map(|&count| {
+                if iterations == 0 {
+                    0.0
+                } else {
+                    count as f64 / iterations as f64
+                }
+            })
+            .collect()
+    }
+
+    /// Fraction of accepted proposals over the whole ensemble.
+    pub fn mean_acceptance_fraction(&self) -> f64 {
+        self.walkers.acceptance_rate(self.stretch.moves())
+    }
+}
+
+impl Kernel for Stretch {
     /// One iteration: both halves updated in turn.
     fn iterate<T: LogDensity + ?Sized>(
         &mut self,
         target: &T,
+        walkers: &mut [Vec<f64>],
         log_densities: &mut [f64],
     ) -> Result<(), McmcError> {
-        let half = self.walkers.len() / 2;
+        let half = walkers.len() / 2;
         self.scratch.order.shuffle(&mut self.rng);
         for active_first in [true, false] {
             let (first, second) = self.scratch.order.split_at(half);
@@ -201,8 +258,8 @@ impl EnsembleSampler {
                 let partner = complement[self.rng.random_range(0..half)];
                 for ((proposal, &position), &anchor) in self.scratch.proposals[slot]
                     .iter_mut()
-                    .zip(&self.walkers[walker])
-                    .zip(&self.walkers[partner])
+                    .zip(&walkers[walker])
+                    .zip(&walkers[partner])
                 {
                     *proposal = anchor + z * (position - anchor);
                 }
@@ -218,106 +275,17 @@ impl EnsembleSampler {
                     + self.scratch.proposal_log_densities[slot]
                     - log_densities[walker];
                 if self.rng.random::<f64>().ln() < log_ratio {
-                    std::mem::swap(&mut self.walkers[walker], &mut self.scratch.proposals[slot]);
+                    std::mem::swap(&mut walkers[walker], &mut self.scratch.proposals[slot]);
                     log_densities[walker] = self.scratch.proposal_log_densities[slot];
                     self.accepted[walker] += 1;
                 }
             }
         }
-        self.draws.push(&self.walkers);
-        for (stored, &value) in self.draw_log_densities.iter_mut().zip(log_densities.iter()) {
-            stored.push(value);
-        }
-        self.iterations += 1;
         Ok(())
     }
 
-    fn progress(&self, iterations_done: usize, iterations_total: usize) -> Progress {
-        Progress {
-            iterations_done,
-            iterations_total,
-            iterations_overall: self.iterations,
-            acceptance_rate: self.mean_acceptance_fraction(),
-            max_split_rhat: diagnostics::progress_split_rhat(&self.draws),
-        }
-    }
-
-    /// The configuration the sampler was built with.
-    pub fn config(&self) -> &EnsembleConfig {
-        &self.config
-    }
-
-    /// Number of parameters.
-    pub fn dim(&self) -> usize {
-        self.dim
-    }
-
-    /// Number of walkers.
-    pub fn n_walkers(&self) -> usize {
-        self.walkers.len()
-    }
-
-    /// Iterations completed, which equals the number of stored draws per walker.
-    pub fn iterations(&self) -> usize {
-        self.iterations
-    }
-
-    /// All stored draws, one chain per walker.
-    pub fn samples(&self) -> &Draws {
-        &self.draws
-    }
-
-    /// The stored draws without the first `burn` of every walker.
-    pub fn samples_after(&self, burn: usize) -> Draws {
-        self.draws.after(burn)
-    }
-
-    /// Log density of every stored draw, per walker.
-    pub fn log_densities(&self) -> &[Vec<f64>] {
-        &self.draw_log_densities
-    }
-
-    /// Log densities of the stored draws without the first `burn` of every walker.
-    pub fn log_densities_after(&self, burn: usize) -> Vec<Vec<f64>> {
-        self.draw_log_densities
-            .iter()
-            .map(|walker| walker[burn.min(walker.len())..].to_vec())
-            .collect()
-    }
-
-    /// Current position of every walker.
-    pub fn current_walkers(&self) -> &[Vec<f64>] {
-        &self.walkers
-    }
-
-    /// Accepted proposals per walker.
-    pub fn accepted(&self) -> &[usize] {
-        &self.accepted
-    }
-
-    /// Fraction of accepted proposals per walker (emcee's
-    /// `acceptance_fraction`); zeros before the first iteration.
-    pub fn acceptance_fraction(&self) -> Vec<f64> {
-        self.accepted
-            .iter()
-            .map(|&count| {
-                if self.iterations == 0 {
-                    0.0
-                } else {
-                    count as f64 / self.iterations as f64
-                }
-            })
-            .collect()
-    }
-
-    /// Fraction of accepted proposals over the whole ensemble.
-    pub fn mean_acceptance_fraction(&self) -> f64 {
-        let attempts = self.iterations * self.walkers.len();
-        if attempts == 0 {
-            0.0
-        } else {
-            self.accepted.iter().sum::<usize>() as f64 / attempts as f64
-        }
+    fn moves(&self) -> usize {
+        self.accepted.iter().sum()
     }
 }
 

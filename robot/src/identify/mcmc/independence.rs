@@ -67,7 +67,7 @@ impl GaussianProposal {
         -0.5 * normals.iter().map(|z| z * z).sum::<f64>()
     }
 
-    /// ln q(`x`) up to the same constant as [`Self::sample`]: −½‖L⁻¹(x − μ)‖².
+    /// ln q(`x`) up to the normalising constant, as `sample` returns it: −½‖L⁻¹(x − μ)‖².
     pub fn log_density(&self, x: &[f64]) -> f64 {
         let offset =
             DVector::from_iterator(self.dim(), x.iter().zip(&self.mean).map(|(xi, mi)| xi - mi));

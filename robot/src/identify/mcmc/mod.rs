@@ -9,6 +9,8 @@
 //! - [`independence`]: the fixed Gaussian proposal of those independence steps
 //!   (the Laplace approximation at the MAP).
 //! - [`ensemble`]: the affine-invariant ensemble sampler with the stretch move.
+//! - `chains`: the run driver both samplers share (the chains' storage, the run loop,
+//!   progress); each sampler supplies one iteration.
 //! - [`diagnostics`]: rank-normalised split R-hat, effective sample sizes,
 //!   integrated autocorrelation times, posterior summaries and
 //!   simulation-based-calibration helpers.
@@ -21,6 +23,7 @@
 //! can evaluate them concurrently. The random streams are consumed in a fixed
 //! order that does not depend on how the batch is evaluated.
 
+mod chains;
 pub mod diagnostics;
 pub mod dram;
 pub mod ensemble;

@@ -1,10 +1,6 @@
 //! Delayed-rejection adaptive Metropolis (DRAM) with several chains advanced
 //! in lockstep.
 //!
-//! One file, about 740 lines: the lockstep state, its adaptation, the two-stage acceptance
-//! and the independence steps' acceptance (on which detailed balance rests) read best
-//! together.
-//!
 //! The method is that of Haario, Laine, Mira & Saksman (2006), "DRAM:
 //! Efficient adaptive MCMC", Statistics and Computing 16:339–354, as in
 //! Laine's mcmcstat and its Python port pymcmcstat:
@@ -45,25 +41,22 @@
 //! (independence coin, when independence steps are on), stage-1 normals,
 //! stage-1 uniform, stage-2 normals, stage-2 uniform.
 
+mod adapt;
+
+use super::chains::{Chains, Kernel};
 use super::independence::GaussianProposal;
 use super::{
-    Draws, LogDensity, McmcError, Progress, check_target_dim, cholesky_factor, correlated_step,
-    diagnostics, evaluate_batch, evaluate_starts, fill_standard_normal, report_progress,
-    seeded_rng, validate_starts,
+    Draws, LogDensity, McmcError, Progress, cholesky_factor, correlated_step, evaluate_batch,
+    fill_standard_normal, seeded_rng, validate_starts,
 };
-use nalgebra::{DMatrix, DVector};
+use adapt::{RunningMoments, cholesky_with_jitter};
+use nalgebra::DMatrix;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 /// Minimum number of chains of a [`MultiDram`]; Vehtari et al. (2021)
 /// recommend at least four chains for R-hat.
 pub const MIN_CHAINS: usize = 4;
-
-/// Smallest jitter tried, relative to the mean diagonal of the proposal covariance.
-const FIRST_JITTER: f64 = 1e-12;
-
-/// Factor between successive jitter attempts.
-const JITTER_GROWTH: f64 = 10.0;
 
 /// Settings of a [`MultiDram`] run.
 #[derive(Debug, Clone, PartialEq)]
@@ -163,22 +156,24 @@ impl DramConfig {
 /// followed by one of `b` gives the same draws as a single run of `a + b`.
 #[derive(Debug, Clone)]
 pub struct MultiDram {
+    chains: Chains,
+    lockstep: Lockstep,
+}
+
+/// Everything of a [`MultiDram`] but its chains: the proposal, its adaptation, the
+/// random streams and the counts; one lockstep iteration is its [`Kernel::iterate`].
+#[derive(Debug, Clone)]
+struct Lockstep {
     config: DramConfig,
     dim: usize,
     /// s_d = 2.4² / d.
     scale_factor: f64,
-    states: Vec<Vec<f64>>,
-    /// Log densities of `states`; `None` until the first `run` evaluates the starts.
-    state_log_densities: Option<Vec<f64>>,
     rngs: Vec<ChaCha8Rng>,
     proposal_covariance: DMatrix<f64>,
     proposal_factor: DMatrix<f64>,
     /// The independence steps' current proposal (the configured one, or its adaptation).
     independence: Option<GaussianProposal>,
     moments: RunningMoments,
-    draws: Draws,
-    draw_log_densities: Vec<Vec<f64>>,
-    iterations: usize,
     stage1_accepted: Vec<usize>,
     stage2_proposed: Vec<usize>,
     stage2_accepted: Vec<usize>,
@@ -203,6 +198,24 @@ struct Scratch {
     stage2_proposals: Vec<Vec<f64>>,
     stage2_log_densities: Vec<f64>,
     stage2_chains: Vec<usize>,
+}
+
+impl Scratch {
+    fn new(dim: usize, n_chains: usize) -> Self {
+        let per_chain_vectors = vec![vec![0.0; dim]; n_chains];
+        Self {
+            stage1_normals: per_chain_vectors.clone(),
+            stage1_proposals: per_chain_vectors.clone(),
+            stage1_log_densities: vec![f64::NEG_INFINITY; n_chains],
+            stage1_accept: vec![false; n_chains],
+            stage1_independent: vec![false; n_chains],
+            stage1_log_q: vec![0.0; n_chains],
+            stage2_normals: per_chain_vectors.clone(),
+            stage2_proposals: per_chain_vectors,
+            stage2_log_densities: vec![f64::NEG_INFINITY; n_chains],
+            stage2_chains: Vec::with_capacity(n_chains),
+        }
+    }
 }
 
 impl MultiDram {
@@ -252,40 +265,26 @@ impl MultiDram {
         let rngs = (0..n_chains)
             .map(|chain| seeded_rng(seed, chain as u64))
             .collect();
-        let per_chain_vectors = vec![vec![0.0; dim]; n_chains];
         let independence = config.independence.as_ref().map(|m| m.proposal.clone());
         Ok(Self {
-            config,
-            dim,
-            scale_factor,
-            states: starts,
-            state_log_densities: None,
-            rngs,
-            proposal_covariance,
-            proposal_factor,
-            independence,
-            moments: RunningMoments::new(dim),
-            draws: Draws::empty(dim, n_chains),
-            draw_log_densities: vec![Vec::new(); n_chains],
-            iterations: 0,
-            stage1_accepted: vec![0; n_chains],
-            stage2_proposed: vec![0; n_chains],
-            stage2_accepted: vec![0; n_chains],
-            independence_proposed: vec![0; n_chains],
-            independence_accepted: vec![0; n_chains],
-            jittered_adaptations: 0,
-            skipped_adaptations: 0,
-            scratch: Scratch {
-                stage1_normals: per_chain_vectors.clone(),
-                stage1_proposals: per_chain_vectors.clone(),
-                stage1_log_densities: vec![f64::NEG_INFINITY; n_chains],
-                stage1_accept: vec![false; n_chains],
-                stage1_independent: vec![false; n_chains],
-                stage1_log_q: vec![0.0; n_chains],
-                stage2_normals: per_chain_vectors.clone(),
-                stage2_proposals: per_chain_vectors,
-                stage2_log_densities: vec![f64::NEG_INFINITY; n_chains],
-                stage2_chains: Vec::with_capacity(n_chains),
+            chains: Chains::new(dim, starts),
+            lockstep: Lockstep {
+                config,
+                dim,
+                scale_factor,
+                rngs,
+                proposal_covariance,
+                proposal_factor,
+                independence,
+                moments: RunningMoments::new(dim),
+                stage1_accepted: vec![0; n_chains],
+                stage2_proposed: vec![0; n_chains],
+                stage2_accepted: vec![0; n_chains],
+                independence_proposed: vec![0; n_chains],
+                independence_accepted: vec![0; n_chains],
+                jittered_adaptations: 0,
+                skipped_adaptations: 0,
+                scratch: Scratch::new(dim, n_chains),
             },
         })
     }
@@ -301,37 +300,178 @@ impl MultiDram {
         &mut self,
         target: &T,
         n_iter: usize,
-        mut progress: Option<&mut dyn FnMut(&Progress)>,
+        progress: Option<&mut dyn FnMut(&Progress)>,
     ) -> Result<(), McmcError> {
-        check_target_dim(target, self.dim)?;
-        let mut log_densities = match self.state_log_densities.take() {
-            Some(values) => values,
-            None => evaluate_starts(target, &self.states)?,
-        };
-        let mut outcome = Ok(());
-        for done in 1..=n_iter {
-            if let Err(error) = self.iterate(target, &mut log_densities) {
-                outcome = Err(error);
-                break;
-            }
-            report_progress(
-                &mut progress,
-                self.config.progress_every,
-                done,
-                n_iter,
-                || self.progress(done, n_iter),
-            );
-        }
-        self.state_log_densities = Some(log_densities);
-        outcome
+        let every = self.lockstep.config.progress_every;
+        self.chains
+            .run(&mut self.lockstep, target, n_iter, every, progress)
     }
 
-    /// One lockstep iteration of all chains.
+    /// The configuration the sampler was built with.
+    pub fn config(&self) -> &DramConfig {
+        &self.lockstep.config
+    }
+
+    /// Number of parameters.
+    pub fn dim(&self) -> usize {
+        self.lockstep.dim
+    }
+
+    /// Number of chains.
+    pub fn n_chains(&self) -> usize {
+        self.chains.n_chains()
+    }
+
+    /// Iterations completed, which equals the number of stored draws per chain.
+    pub fn iterations(&self) -> usize {
+        self.chains.iterations()
+    }
+
+    /// All stored draws.
+    pub fn samples(&self) -> &Draws {
+        self.chains.draws()
+    }
+
+    /// The stored draws without the first `burn` of every chain.
+    pub fn samples_after(&self, burn: usize) -> Draws {
+        self.chains.draws().after(burn)
+    }
+
+    /// Log density of every stored draw, per chain.
+    pub fn log_densities(&self) -> &[Vec<f64>] {
+        self.chains.log_densities()
+    }
+
+    /// Log densities of the stored draws without the first `burn` of every chain.
+    pub fn log_densities_after(&self, burn: usize) -> Vec<Vec<f64>> {
+        self.chains.log_densities_after(burn)
+    }
+
+    /// Current state of every chain.
+    pub fn current_states(&self) -> &[Vec<f64>] {
+        self.chains.states()
+    }
+
+    /// Stage-1 acceptances per chain.
+    pub fn stage1_accepted(&self) -> &[usize] {
+        &self.lockstep.stage1_accepted
+    }
+
+    /// Stage-2 proposals per chain (the stage-1 rejections when delayed
+    /// rejection is enabled).
+    pub fn stage2_proposed(&self) -> &[usize] {
+        &self.lockstep.stage2_proposed
+    }
+
+    /// Stage-2 acceptances per chain.
+    pub fn stage2_accepted(&self) -> &[usize] {
+        &self.lockstep.stage2_accepted
+    }
+
+    /// Independence proposals per chain.
+    pub fn independence_proposed(&self) -> &[usize] {
+        &self.lockstep.independence_proposed
+    }
+
+    /// Independence proposals accepted per chain.
+    pub fn independence_accepted(&self) -> &[usize] {
+        &self.lockstep.independence_accepted
+    }
+
+    /// Fraction of the independence proposals accepted over all chains; `None` before the
+    /// first one (or without independence steps).
+    pub fn independence_acceptance(&self) -> Option<f64> {
+        let proposed: usize = self.lockstep.independence_proposed.iter().sum();
+        (proposed > 0).then(|| {
+            self.lockstep.independence_accepted.iter().sum::<usize>() as f64 / proposed as f64
+        })
+    }
+
+    /// Fraction of chain-iterations that moved the chain at either stage;
+    /// zero before the first iteration.
+    pub fn acceptance_rate(&self) -> f64 {
+        self.chains.acceptance_rate(self.lockstep.moves())
+    }
+
+    /// Covariance C of the current stage-1 proposal; the stage-2 proposal
+    /// uses `dr_scale` · C.
+    pub fn proposal_covariance(&self) -> &DMatrix<f64> {
+        &self.lockstep.proposal_covariance
+    }
+
+    /// Sample covariance (divisor n − 1) of all stored draws of all chains,
+    /// the estimate the adaptation uses; `None` before two draws exist.
+    pub fn running_covariance(&self) -> Option<DMatrix<f64>> {
+        self.lockstep.moments.covariance()
+    }
+
+    /// Adaptations whose covariance needed added jitter on the diagonal to
+    /// become positive definite.
+    pub fn jittered_adaptations(&self) -> usize {
+        self.lockstep.jittered_adaptations
+    }
+
+    /// Adaptations that kept the previous proposal because the pooled
+    /// covariance was zero, non-finite, or not made positive definite by
+    /// jitter up to its own mean diagonal.
+    pub fn skipped_adaptations(&self) -> usize {
+        self.lockstep.skipped_adaptations
+    }
+}
+
+impl Kernel for Lockstep {
+    /// One lockstep iteration of all chains: stage-1 proposals as one batch, the stage-1
+    /// decisions, the stage-2 proposals of the chains rejected as a second batch, and
+    /// their decisions.
     fn iterate<T: LogDensity + ?Sized>(
         &mut self,
         target: &T,
+        states: &mut [Vec<f64>],
         log_densities: &mut [f64],
     ) -> Result<(), McmcError> {
+        self.propose_stage1(states);
+        evaluate_batch(
+            target,
+            &self.scratch.stage1_proposals,
+            &mut self.scratch.stage1_log_densities,
+        )?;
+        let stage2_step = self.config.dr_scale.sqrt();
+        self.decide_stage1(states, log_densities, stage2_step);
+        let n_stage2 = self.scratch.stage2_chains.len();
+        if n_stage2 > 0 {
+            evaluate_batch(
+                target,
+                &self.scratch.stage2_proposals[..n_stage2],
+                &mut self.scratch.stage2_log_densities[..n_stage2],
+            )?;
+        }
+        self.move_stage1(states, log_densities);
+        self.decide_stage2(states, log_densities, stage2_step);
+        Ok(())
+    }
+
+    /// Pools the stored states into the running moments and refreshes the proposal when
+    /// the iteration count says so.
+    fn stored(&mut self, states: &[Vec<f64>], iterations: usize) {
+        for state in states {
+            self.moments.push(state);
+        }
+        if iterations >= self.config.adapt_start
+            && (iterations - self.config.adapt_start).is_multiple_of(self.config.adapt_interval)
+        {
+            self.adapt();
+        }
+    }
+
+    fn moves(&self) -> usize {
+        self.stage1_accepted.iter().sum::<usize>() + self.stage2_accepted.iter().sum::<usize>()
+    }
+}
+
+impl Lockstep {
+    /// Every chain's stage-1 proposal: its independence coin, then a draw from q or a
+    /// random-walk step.
+    fn propose_stage1(&mut self, states: &[Vec<f64>]) {
         let scratch = &mut self.scratch;
         let weight = self.config.independence.as_ref().map(|m| m.weight);
         let mix = self.independence.as_ref();
@@ -350,7 +490,7 @@ impl MultiDram {
                     fill_standard_normal(rng, &mut scratch.stage1_normals[chain]);
                     correlated_step(
                         &mut scratch.stage1_proposals[chain],
-                        &self.states[chain],
+                        &states[chain],
                         &self.proposal_factor,
                         &scratch.stage1_normals[chain],
                         1.0,
@@ -358,13 +498,13 @@ impl MultiDram {
                 }
             }
         }
-        evaluate_batch(
-            target,
-            &scratch.stage1_proposals,
-            &mut scratch.stage1_log_densities,
-        )?;
+    }
 
-        let stage2_step = self.config.dr_scale.sqrt();
+    /// Every chain's stage-1 decision, and the stage-2 proposal of each random-walk
+    /// rejection when delayed rejection is on (listed in `stage2_chains`).
+    fn decide_stage1(&mut self, states: &[Vec<f64>], log_densities: &[f64], stage2_step: f64) {
+        let scratch = &mut self.scratch;
+        let mix = self.independence.as_ref();
         scratch.stage2_chains.clear();
         for (chain, rng) in self.rngs.iter_mut().enumerate() {
             let independent = scratch.stage1_independent[chain];
@@ -373,7 +513,7 @@ impl MultiDram {
                 && independent
             {
                 // The proposal's density does not cancel: + ln q(x) − ln q(y).
-                log_ratio += q.log_density(&self.states[chain]) - scratch.stage1_log_q[chain];
+                log_ratio += q.log_density(&states[chain]) - scratch.stage1_log_q[chain];
                 self.independence_proposed[chain] += 1;
             }
             let accept = rng.random::<f64>().ln() < log_ratio;
@@ -386,7 +526,7 @@ impl MultiDram {
                 fill_standard_normal(rng, &mut scratch.stage2_normals[chain]);
                 correlated_step(
                     &mut scratch.stage2_proposals[slot],
-                    &self.states[chain],
+                    &states[chain],
                     &self.proposal_factor,
                     &scratch.stage2_normals[chain],
                     stage2_step,
@@ -394,25 +534,28 @@ impl MultiDram {
                 scratch.stage2_chains.push(chain);
             }
         }
-        let n_stage2 = scratch.stage2_chains.len();
-        if n_stage2 > 0 {
-            evaluate_batch(
-                target,
-                &scratch.stage2_proposals[..n_stage2],
-                &mut scratch.stage2_log_densities[..n_stage2],
-            )?;
-        }
+    }
 
+    /// Moves the chains whose stage-1 proposal was accepted.
+    fn move_stage1(&mut self, states: &mut [Vec<f64>], log_densities: &mut [f64]) {
+        let scratch = &mut self.scratch;
         for (chain, &accept) in scratch.stage1_accept.iter().enumerate() {
             if accept {
-                std::mem::swap(
-                    &mut self.states[chain],
-                    &mut scratch.stage1_proposals[chain],
-                );
+                std::mem::swap(&mut states[chain], &mut scratch.stage1_proposals[chain]);
                 log_densities[chain] = scratch.stage1_log_densities[chain];
                 self.stage1_accepted[chain] += 1;
             }
         }
+    }
+
+    /// The stage-2 decisions of the chains rejected at stage 1, and their moves.
+    fn decide_stage2(
+        &mut self,
+        states: &mut [Vec<f64>],
+        log_densities: &mut [f64],
+        stage2_step: f64,
+    ) {
+        let scratch = &mut self.scratch;
         for (slot, &chain) in scratch.stage2_chains.iter().enumerate() {
             self.stage2_proposed[chain] += 1;
             let log_q1_ratio = stage1_log_density_ratio(
@@ -427,30 +570,11 @@ impl MultiDram {
                 log_q1_ratio,
             );
             if self.rngs[chain].random::<f64>().ln() < log_alpha {
-                std::mem::swap(&mut self.states[chain], &mut scratch.stage2_proposals[slot]);
+                std::mem::swap(&mut states[chain], &mut scratch.stage2_proposals[slot]);
                 log_densities[chain] = scratch.stage2_log_densities[slot];
                 self.stage2_accepted[chain] += 1;
             }
         }
-
-        self.draws.push(&self.states);
-        for ((stored, &value), state) in self
-            .draw_log_densities
-            .iter_mut()
-            .zip(log_densities.iter())
-            .zip(&self.states)
-        {
-            stored.push(value);
-            self.moments.push(state);
-        }
-        self.iterations += 1;
-        if self.iterations >= self.config.adapt_start
-            && (self.iterations - self.config.adapt_start)
-                .is_multiple_of(self.config.adapt_interval)
-        {
-            self.adapt();
-        }
-        Ok(())
     }
 
     /// Refreshes the stage-1 proposal from the pooled running covariance.
@@ -481,215 +605,6 @@ impl MultiDram {
             None => self.skipped_adaptations += 1,
         }
     }
-
-    fn progress(&self, iterations_done: usize, iterations_total: usize) -> Progress {
-        Progress {
-            iterations_done,
-            iterations_total,
-            iterations_overall: self.iterations,
-            acceptance_rate: self.acceptance_rate(),
-            max_split_rhat: diagnostics::progress_split_rhat(&self.draws),
-        }
-    }
-
-    /// The configuration the sampler was built with.
-    pub fn config(&self) -> &DramConfig {
-        &self.config
-    }
-
-    /// Number of parameters.
-    pub fn dim(&self) -> usize {
-        self.dim
-    }
-
-    /// Number of chains.
-    pub fn n_chains(&self) -> usize {
-        self.states.len()
-    }
-
-    /// Iterations completed, which equals the number of stored draws per chain.
-    pub fn iterations(&self) -> usize {
-        self.iterations
-    }
-
-    /// All stored draws.
-    pub fn samples(&self) -> &Draws {
-        &self.draws
-    }
-
-    /// The stored draws without the first `burn` of every chain.
-    pub fn samples_after(&self, burn: usize) -> Draws {
-        self.draws.after(burn)
-    }
-
-    /// Log density of every stored draw, per chain.
-    pub fn log_densities(&self) -> &[Vec<f64>] {
-        &self.draw_log_densities
-    }
-
-    /// Log densities of the stored draws without the first `burn` of every chain.
-    pub fn log_densities_after(&self, burn: usize) -> Vec<Vec<f64>> {
-        self.draw_log_densities
-            .iter()
-            .map(|chain| chain[burn.min(chain.len())..].to_vec())
-            .collect()
-    }
-
-    /// Current state of every chain.
-    pub fn current_states(&self) -> &[Vec<f64>] {
-        &self.states
-    }
-
-    /// Stage-1 acceptances per chain.
-    pub fn stage1_accepted(&self) -> &[usize] {
-        &self.stage1_accepted
-    }
-
-    /// Stage-2 proposals per chain (the stage-1 rejections when delayed
-    /// rejection is enabled).
-    pub fn stage2_proposed(&self) -> &[usize] {
-        &self.stage2_proposed
-    }
-
-    /// Stage-2 acceptances per chain.
-    pub fn stage2_accepted(&self) -> &[usize] {
-        &self.stage2_accepted
-    }
-
-    /// Independence proposals per chain.
-    pub fn independence_proposed(&self) -> &[usize] {
-        &self.independence_proposed
-    }
-
-    /// Independence proposals accepted per chain.
-    pub fn independence_accepted(&self) -> &[usize] {
-        &self.independence_accepted
-    }
-
-    /// Fraction of the independence proposals accepted over all chains; `None` before the
-    /// first one (or without independence steps).
-    pub fn independence_acceptance(&self) -> Option<f64> {
-        let proposed: usize = self.independence_proposed.iter().sum();
-        (proposed > 0)
-            .then(|| self.independence_accepted.iter().sum::<usize>() as f64 / proposed as f64)
-    }
-
-    /// Fraction of chain-iterations that moved the chain at either stage;
-    /// zero before the first iteration.
-    pub fn acceptance_rate(&self) -> f64 {
-        let moves: usize =
-            self.stage1_accepted.iter().sum::<usize>() + self.stage2_accepted.iter().sum::<usize>();
-        let attempts = self.iterations * self.states.len();
-        if attempts == 0 {
-            0.0
-        } else {
-            moves as f64 / attempts as f64
-        }
-    }
-
-    /// Covariance C of the current stage-1 proposal; the stage-2 proposal
-    /// uses `dr_scale` · C.
-    pub fn proposal_covariance(&self) -> &DMatrix<f64> {
-        &self.proposal_covariance
-    }
-
-    /// Sample covariance (divisor n − 1) of all stored draws of all chains,
-    /// the estimate the adaptation uses; `None` before two draws exist.
-    pub fn running_covariance(&self) -> Option<DMatrix<f64>> {
-        self.moments.covariance()
-    }
-
-    /// Adaptations whose covariance needed added jitter on the diagonal to
-    /// become positive definite.
-    pub fn jittered_adaptations(&self) -> usize {
-        self.jittered_adaptations
-    }
-
-    /// Adaptations that kept the previous proposal because the pooled
-    /// covariance was zero, non-finite, or not made positive definite by
-    /// jitter up to its own mean diagonal.
-    pub fn skipped_adaptations(&self) -> usize {
-        self.skipped_adaptations
-    }
-}
-
-/// Running mean and scatter matrix of a stream of points (Welford's update).
-#[derive(Debug, Clone)]
-struct RunningMoments {
-    count: usize,
-    mean: DVector<f64>,
-    /// Σ (x − mean)(x − mean)ᵀ over the points seen.
-    scatter: DMatrix<f64>,
-}
-
-impl RunningMoments {
-    fn new(dim: usize) -> Self {
-        Self {
-            count: 0,
-            mean: DVector::zeros(dim),
-            scatter: DMatrix::zeros(dim, dim),
-        }
-    }
-
-    fn push(&mut self, point: &[f64]) {
-        self.count += 1;
-        let n = self.count as f64;
-        let delta = DVector::from_column_slice(point) - &self.mean;
-        // M₂ ← M₂ + (n − 1)/n · δδᵀ with δ the deviation from the old mean;
-        // the rank-one update keeps the matrix exactly symmetric.
-        self.scatter.ger((n - 1.0) / n, &delta, &delta, 1.0);
-        self.mean.axpy(1.0 / n, &delta, 1.0);
-    }
-
-    fn covariance(&self) -> Option<DMatrix<f64>> {
-        (self.count >= 2).then(|| &self.scatter / (self.count as f64 - 1.0))
-    }
-}
-
-/// A positive-definite matrix and its lower Cholesky factor.
-#[derive(Debug)]
-struct Factorised {
-    matrix: DMatrix<f64>,
-    factor: DMatrix<f64>,
-    jittered: bool,
-}
-
-/// Cholesky factor of `matrix`, adding τ·I with τ = 10⁻¹², 10⁻¹¹, … up to
-/// 1 times the mean diagonal when the plain factorisation fails. `None` if
-/// the matrix is not finite, has a non-positive mean diagonal, or stays
-/// indefinite.
-fn cholesky_with_jitter(matrix: DMatrix<f64>) -> Option<Factorised> {
-    if matrix.iter().any(|v| !v.is_finite()) {
-        return None;
-    }
-    if let Some(cholesky) = nalgebra::Cholesky::new(matrix.clone()) {
-        return Some(Factorised {
-            factor: cholesky.l(),
-            matrix,
-            jittered: false,
-        });
-    }
-    let dim = matrix.nrows();
-    let mean_diagonal = matrix.trace() / dim as f64;
-    if mean_diagonal <= 0.0 {
-        return None;
-    }
-    let mut jitter = FIRST_JITTER * mean_diagonal;
-    while jitter <= mean_diagonal {
-        let mut jittered = matrix.clone();
-        for i in 0..dim {
-            jittered[(i, i)] += jitter;
-        }
-        if let Some(cholesky) = nalgebra::Cholesky::new(jittered.clone()) {
-            return Some(Factorised {
-                factor: cholesky.l(),
-                matrix: jittered,
-                jittered: true,
-            });
-        }
-        jitter *= JITTER_GROWTH;
-    }
-    None
 }
 
 /// ln q₁(y₂, y₁) − ln q₁(x, y₁) for y₁ = x + L z₁ and y₂ = x + s L z₂ with
@@ -739,6 +654,7 @@ mod tests {
 
     use super::*;
     use crate::identify::mcmc::test_support::{BatchRecorder, GaussianTarget};
+    use nalgebra::DVector;
     use rand::Rng;
     use rand_distr::StandardNormal;
 
@@ -858,47 +774,6 @@ mod tests {
         assert!((ln_one_minus_exp(-1e-20) - (1e-20f64).ln()).abs() < 1e-12);
         assert!((ln_one_minus_exp(-50.0) + (-50.0f64).exp()).abs() < 1e-30);
         assert!((ln_one_minus_exp(-1.0) - (1.0 - (-1.0f64).exp()).ln()).abs() < 1e-15);
-    }
-
-    #[test]
-    fn cholesky_with_jitter_repairs_singular_and_rejects_hopeless_matrices() {
-        let singular = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]);
-        let repaired = cholesky_with_jitter(singular.clone()).unwrap();
-        assert!(repaired.jittered);
-        assert!((&repaired.factor * repaired.factor.transpose() - &repaired.matrix).amax() < 1e-12);
-        assert!((&repaired.matrix - &singular).amax() <= 1.0);
-        let definite = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 1.0]);
-        assert!(!cholesky_with_jitter(definite).unwrap().jittered);
-        assert!(cholesky_with_jitter(DMatrix::zeros(2, 2)).is_none());
-        let negative = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, -5.0]);
-        assert!(cholesky_with_jitter(negative).is_none());
-        let mut with_nan = DMatrix::identity(2, 2);
-        with_nan[(0, 1)] = f64::NAN;
-        assert!(cholesky_with_jitter(with_nan).is_none());
-    }
-
-    #[test]
-    fn running_moments_match_two_pass_estimates() {
-        let points = [[1.0, 2.0], [3.0, -1.0], [0.5, 0.5], [2.0, 4.0], [-1.0, 0.0]];
-        let mut moments = RunningMoments::new(2);
-        for p in &points {
-            moments.push(p);
-        }
-        let n = points.len() as f64;
-        let mean: Vec<f64> = (0..2)
-            .map(|j| points.iter().map(|p| p[j]).sum::<f64>() / n)
-            .collect();
-        let covariance = moments.covariance().unwrap();
-        for i in 0..2 {
-            for j in 0..2 {
-                let expected = points
-                    .iter()
-                    .map(|p| (p[i] - mean[i]) * (p[j] - mean[j]))
-                    .sum::<f64>()
-                    / (n - 1.0);
-                assert!((covariance[(i, j)] - expected).abs() < 1e-12);
-            }
-        }
     }
 
     #[test]
