@@ -1,15 +1,21 @@
 //! `experiment`, `identify` and `loglik`: learning the shadow simulator from the rig's data.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
 use teleop_common::config;
+use teleop_common::config::Validate;
 use teleop_robot::hydraulics::HydraulicParams;
+use teleop_robot::identify::data::ExperimentData;
 use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
-use teleop_robot::identify::{DataRules, data, recording};
+use teleop_robot::identify::run::{self, Identification, IdentifySettings, SamplerKind, Stage};
+use teleop_robot::identify::{DataRules, Posterior, data, output, predictive, recording};
 use teleop_robot::plant::RigConfig;
+use teleop_robot::report::plot::identify as plots;
 use teleop_robot::runtime::ThreadedRunner;
 
 /// `teleop-robot experiment`.
@@ -230,11 +236,6 @@ fn data_rules(dt_ms: f64, min_duration_s: f64) -> Result<DataRules> {
 }
 
 pub fn identify(a: IdentifyArgs) -> Result<()> {
-    use indicatif::{ProgressBar, ProgressStyle};
-    use teleop_robot::identify::run::{self, IdentifySettings, SamplerKind, Stage};
-    use teleop_robot::identify::{Posterior, output, predictive};
-    use teleop_robot::report::plot::identify as plots;
-
     let start = load_start(&a.params)?;
     if a.list_params {
         for k in start.ranges.keys() {
@@ -245,39 +246,7 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     let Some(out) = a.out.clone() else {
         bail!("--out is required");
     };
-    let sampler = match a.sampler.as_str() {
-        "dram" => SamplerKind::Dram,
-        "ensemble" => SamplerKind::Ensemble,
-        other => bail!("--sampler must be dram or ensemble, got `{other}`"),
-    };
-    if a.chains < 4 {
-        bail!(
-            "--chains must be at least 4 (R-hat needs several chains), got {}",
-            a.chains
-        );
-    }
-    if !(0.0..=1.0).contains(&a.independence_weight) {
-        bail!(
-            "--independence-weight must be in [0, 1], got {}",
-            a.independence_weight
-        );
-    }
-    if a.iterations < 100 {
-        bail!("--iterations must be at least 100, got {}", a.iterations);
-    }
-    let max_iterations = a.max_iterations.unwrap_or(32 * a.iterations);
-    if max_iterations < a.iterations {
-        bail!(
-            "--max-iterations ({max_iterations}) must be at least --iterations ({})",
-            a.iterations
-        );
-    }
-    if !(a.burn_in_fraction.is_finite() && (0.0..0.95).contains(&a.burn_in_fraction)) {
-        bail!(
-            "--burn-in-fraction must be in [0, 0.95), got {}",
-            a.burn_in_fraction
-        );
-    }
+    let settings = identify_settings(&a)?;
     if a.substeps == 0 || a.substeps > 100 {
         bail!("--substeps must be in 1..=100, got {}", a.substeps);
     }
@@ -287,11 +256,96 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         Some(n) => ThreadedRunner::new(n),
         None => ThreadedRunner::per_core(),
     };
-    // Every file is read and checked before any sampling.
+    let (fit_data, held_out) = read_fit_and_held_out(&a, &rules, start.supply.pt_pa)?;
+    let truth = fit_data[0].truth();
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let mut post = Posterior::new(&start, &fit_data, a.substeps, &runner)?;
+    eprintln!(
+        "identifying {} parameters from {} file(s) ({} held out)",
+        post.dim(),
+        fit_data.len(),
+        held_out.len()
+    );
+    let (id, wall_s) = identify_with_bar(&mut post, &start, &truth, &settings)?;
+    let mut files = Vec::new();
+    let predictions = predict(
+        &id,
+        &post,
+        &start,
+        (&fit_data, &held_out),
+        &a,
+        &out,
+        &mut files,
+    )?;
+    let info = run_info(&a, &settings, &id, (&fit_data, &held_out), wall_s);
+    let names: Vec<String> = fit_data.iter().map(|d| d.name.clone()).collect();
+    let summary = output::summary(&id, info, predictions, &names);
+    let table = output::table(&summary, &id);
+    write_outputs(&id, &summary, &table, a.force, &out, &mut files)?;
+    print!("{table}");
+    for f in &files {
+        println!("wrote {}", f.display());
+    }
+    if !id.converged {
+        let msg = format!(
+            "the chains have not converged: {}",
+            id.not_converged.join("; ")
+        );
+        if a.force {
+            eprintln!("warning: {msg}; identified.toml written anyway (--force)");
+        } else {
+            bail!(
+                "{msg}; no identified.toml written (after {} iterations; run longer with \
+                 --iterations or --max-iterations, or --force)",
+                id.iterations
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The identification's settings from the flags, checked by [`IdentifySettings`]'s own
+/// bounds; a bad value is named by its flag.
+fn identify_settings(a: &IdentifyArgs) -> Result<IdentifySettings> {
+    let sampler = match a.sampler.as_str() {
+        "dram" => SamplerKind::Dram,
+        "ensemble" => SamplerKind::Ensemble,
+        other => bail!("--sampler must be dram or ensemble, got `{other}`"),
+    };
+    let settings = IdentifySettings {
+        sampler,
+        chains: a.chains,
+        delayed_rejection: a.delayed_rejection,
+        independence_weight: a.independence_weight,
+        walkers: a.walkers,
+        iterations: a.iterations,
+        max_iterations: a.max_iterations.unwrap_or(32 * a.iterations),
+        burn_in_fraction: a.burn_in_fraction,
+        seed: a.seed,
+        ..IdentifySettings::default()
+    };
+    match settings.validate() {
+        Ok(()) => Ok(settings),
+        Err(e) if e.key == "max_iterations" => bail!(
+            "--max-iterations ({}) must be at least --iterations ({})",
+            settings.max_iterations,
+            settings.iterations
+        ),
+        Err(e) => bail!("--{} {}", e.key.replace('_', "-"), e.reason),
+    }
+}
+
+/// Every `--data` file's experiments, split by their `held_out` mark, and the
+/// `--held-out` files'; all read and checked before any sampling.
+fn read_fit_and_held_out(
+    a: &IdentifyArgs,
+    rules: &DataRules,
+    pt_pa: f64,
+) -> Result<(Vec<ExperimentData>, Vec<ExperimentData>)> {
     let mut fit_data = Vec::new();
     let mut held_out = Vec::new();
     for p in &a.data {
-        for d in read_data(p, &rules, start.supply.pt_pa)? {
+        for d in read_data(p, rules, pt_pa)? {
             if d.meta.get("held_out").is_some_and(|v| v == "true") {
                 held_out.push(d);
             } else {
@@ -300,33 +354,23 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         }
     }
     for p in &a.held_out {
-        held_out.extend(read_data(p, &rules, start.supply.pt_pa)?);
+        held_out.extend(read_data(p, rules, pt_pa)?);
     }
     if fit_data.is_empty() {
         bail!("every --data file is marked held_out: nothing to identify from");
     }
-    let truth = fit_data[0].truth();
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let mut post = Posterior::new(&start, &fit_data, a.substeps, &runner)?;
-    let settings = IdentifySettings {
-        sampler,
-        chains: a.chains,
-        delayed_rejection: a.delayed_rejection,
-        independence_weight: a.independence_weight,
-        walkers: a.walkers,
-        iterations: a.iterations,
-        max_iterations,
-        burn_in_fraction: a.burn_in_fraction,
-        seed: a.seed,
-        ..IdentifySettings::default()
-    };
-    eprintln!(
-        "identifying {} parameters from {} file(s) ({} held out)",
-        post.dim(),
-        fit_data.len(),
-        held_out.len()
-    );
-    let bar = ProgressBar::new(a.iterations as u64);
+    Ok((fit_data, held_out))
+}
+
+/// [`run::identify`] with a progress bar on stderr (the MAP's fits, then the sampling);
+/// returns the identification and its wall time [s].
+fn identify_with_bar(
+    post: &mut Posterior<'_>,
+    start: &HydraulicParams,
+    truth: &BTreeMap<String, f64>,
+    settings: &IdentifySettings,
+) -> Result<(Identification, f64)> {
+    let bar = ProgressBar::new(settings.iterations as u64);
     bar.set_style(
         ProgressStyle::with_template(
             "{prefix:>8} [{bar:36}] {pos}/{len} {elapsed_precise} ETA {eta_precise} {msg}",
@@ -338,64 +382,76 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
     let t0 = Instant::now();
     // When sampling began: the MAP's share of the wall time.
     let mut sampling_from: Option<Instant> = None;
-    let id = run::identify(
-        &mut post,
-        &start,
-        &truth,
-        &settings,
-        &mut |stage, p| match stage {
-            Stage::Fit => {
-                bar.set_prefix("MAP");
-                bar.set_message(format!("fit {}/{}", p.iterations_done, p.iterations_total));
+    let id = run::identify(post, start, truth, settings, &mut |stage, p| match stage {
+        Stage::Fit => {
+            bar.set_prefix("MAP");
+            bar.set_message(format!("fit {}/{}", p.iterations_done, p.iterations_total));
+        }
+        Stage::Sample => {
+            sampling_from.get_or_insert_with(Instant::now);
+            bar.set_prefix("sampling");
+            // A run extended until convergence lengthens the bar by each block.
+            let end = p.iterations_overall + p.iterations_total - p.iterations_done;
+            if end as u64 > bar.length().unwrap_or(0) {
+                bar.set_length(end as u64);
             }
-            Stage::Sample => {
-                sampling_from.get_or_insert_with(Instant::now);
-                bar.set_prefix("sampling");
-                // A run extended until convergence lengthens the bar by each block.
-                let end = p.iterations_overall + p.iterations_total - p.iterations_done;
-                if end as u64 > bar.length().unwrap_or(0) {
-                    bar.set_length(end as u64);
-                }
-                bar.set_position(p.iterations_overall as u64);
-                let rhat = p
-                    .max_split_rhat
-                    .map_or("—".to_owned(), |r| format!("{r:.3}"));
-                bar.set_message(format!("acc {:.2} R-hat {rhat}", p.acceptance_rate));
-            }
-        },
-    )?;
+            bar.set_position(p.iterations_overall as u64);
+            let rhat = p
+                .max_split_rhat
+                .map_or("—".to_owned(), |r| format!("{r:.3}"));
+            bar.set_message(format!("acc {:.2} R-hat {rhat}", p.acceptance_rate));
+        }
+    })?;
     bar.finish_and_clear();
     let wall_s = t0.elapsed().as_secs_f64();
     let map_s = sampling_from.map_or(wall_s, |t| (t - t0).as_secs_f64());
     tracing::info!(map_s, sampling_s = wall_s - map_s, "identification done");
+    Ok((id, wall_s))
+}
 
-    let mut files = Vec::new();
+/// The predictive band of every experiment, fitted then held out: its line of the summary,
+/// and its figure (added to `files`).
+fn predict(
+    id: &Identification,
+    post: &Posterior<'_>,
+    start: &HydraulicParams,
+    (fit_data, held_out): (&[ExperimentData], &[ExperimentData]),
+    a: &IdentifyArgs,
+    out: &Path,
+    files: &mut Vec<PathBuf>,
+) -> Result<Vec<output::PredictionLine>> {
     let mut predictions = Vec::new();
     for (d, held) in fit_data
         .iter()
         .map(|d| (d, false))
         .chain(held_out.iter().map(|d| (d, true)))
     {
-        let b = predictive::band(&id, &post, &start, d, 100, a.seed);
+        let b = predictive::band(id, post, start, d, 100, a.seed);
         predictions.push(predictive::prediction_line(
             &b,
             d,
             &id.identified,
-            &start,
+            start,
             held,
         ));
-        files.push(plots::predictive(&b, d, held, &out)?);
+        files.push(plots::predictive(&b, d, held, out)?);
     }
-    let info = output::RunInfo {
-        data: fit_data
-            .iter()
-            .map(|d| d.path.display().to_string())
-            .collect(),
-        held_out: held_out
-            .iter()
-            .map(|d| d.path.display().to_string())
-            .collect(),
-        sampler: match sampler {
+    Ok(predictions)
+}
+
+/// The run's description for the summary: its data, its sampler in words, its length.
+fn run_info(
+    a: &IdentifyArgs,
+    settings: &IdentifySettings,
+    id: &Identification,
+    (fit_data, held_out): (&[ExperimentData], &[ExperimentData]),
+    wall_s: f64,
+) -> output::RunInfo {
+    let paths = |v: &[ExperimentData]| v.iter().map(|d| d.path.display().to_string()).collect();
+    output::RunInfo {
+        data: paths(fit_data),
+        held_out: paths(held_out),
+        sampler: match settings.sampler {
             SamplerKind::Dram => {
                 let walk = if a.delayed_rejection {
                     "adaptive Metropolis with delayed rejection"
@@ -420,56 +476,47 @@ pub fn identify(a: IdentifyArgs) -> Result<()> {
         substeps: a.substeps,
         seed: a.seed,
         wall_s,
-    };
-    let names: Vec<String> = fit_data.iter().map(|d| d.name.clone()).collect();
-    let summary = output::summary(&id, info, predictions, &names);
-    let table = output::table(&summary, &id);
+    }
+}
+
+/// Writes posterior.md, summary.json, correlation.csv, the traces' and pairs' figures, and
+/// identified.toml when the chains converged (or `force`); a stale identified.toml is
+/// removed otherwise. Every file written is added to `files`.
+fn write_outputs(
+    id: &Identification,
+    summary: &output::Summary,
+    table: &str,
+    force: bool,
+    out: &Path,
+    files: &mut Vec<PathBuf>,
+) -> Result<()> {
     let write = |name: &str, text: &str, files: &mut Vec<PathBuf>| -> Result<()> {
         let p = out.join(name);
         std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
         files.push(p);
         Ok(())
     };
-    write("posterior.md", &table, &mut files)?;
+    write("posterior.md", table, files)?;
     write(
         "summary.json",
-        &serde_json::to_string_pretty(&summary).context("summary as JSON")?,
-        &mut files,
+        &serde_json::to_string_pretty(summary).context("summary as JSON")?,
+        files,
     )?;
-    write("correlation.csv", &output::correlation_csv(&id), &mut files)?;
+    write("correlation.csv", &output::correlation_csv(id), files)?;
     let traces = out.join("traces.png");
-    plots::traces(&id, &traces)?;
+    plots::traces(id, &traces)?;
     files.push(traces);
     let pairs = out.join("pairs.png");
-    plots::pairs(&id, &pairs)?;
+    plots::pairs(id, &pairs)?;
     files.push(pairs);
     let toml_path = out.join("identified.toml");
-    if id.converged || a.force {
-        let text = output::plant_toml(&id.identified, &summary).context("identified plant")?;
-        write("identified.toml", &text, &mut files)?;
+    if id.converged || force {
+        let text = output::plant_toml(&id.identified, summary).context("identified plant")?;
+        write("identified.toml", &text, files)?;
     } else if toml_path.exists() {
         // An older run's file would be mistaken for this one's.
         std::fs::remove_file(&toml_path)
             .with_context(|| format!("removing the stale {}", toml_path.display()))?;
-    }
-    print!("{table}");
-    for f in &files {
-        println!("wrote {}", f.display());
-    }
-    if !id.converged {
-        let msg = format!(
-            "the chains have not converged: {}",
-            id.not_converged.join("; ")
-        );
-        if a.force {
-            eprintln!("warning: {msg}; identified.toml written anyway (--force)");
-        } else {
-            bail!(
-                "{msg}; no identified.toml written (after {} iterations; run longer with \
-                 --iterations or --max-iterations, or --force)",
-                id.iterations
-            );
-        }
     }
     Ok(())
 }

@@ -10,6 +10,7 @@
 //! residuals at the mode is the inverse of the Laplace covariance.
 
 use nalgebra::{DMatrix, DVector};
+use teleop_common::config::{self, Invalid, Validate};
 
 use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS};
@@ -32,6 +33,16 @@ impl Default for FitSettings {
             fd_step: 1e-5,
             tol_log_post: 1e-3,
         }
+    }
+}
+
+impl Validate for FitSettings {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.max_iterations == 0 {
+            return Err(Invalid::new("max_iterations", "must be at least 1"));
+        }
+        config::positive("fd_step", self.fd_step)?;
+        config::positive("tol_log_post", self.tol_log_post)
     }
 }
 
@@ -150,6 +161,49 @@ fn channel_ss(r: &[f64]) -> [f64; N_CHANNELS] {
     ss
 }
 
+/// The damped Gauss–Newton step −(A + μ·diag A)⁻¹ g (Marquardt's damping, relative to the
+/// diagonal); `None` when the damped matrix is not positive definite.
+fn damped_step(a: &DMatrix<f64>, g: &DVector<f64>, mu: f64) -> Option<DVector<f64>> {
+    let mut m = a.clone();
+    for j in 0..a.nrows() {
+        m[(j, j)] += mu * a[(j, j)].max(1e-300);
+    }
+    let chol = m.cholesky()?;
+    Some(chol.solve(&(-g)))
+}
+
+/// The gain ratio of a step: the actual decrease `f_old − f_new` over the decrease the
+/// quadratic model (gradient `g`, matrix `a`) predicted for `step`; 0 when it predicted none.
+fn gain_ratio(
+    f_old: f64,
+    f_new: f64,
+    step: &DVector<f64>,
+    g: &DVector<f64>,
+    a: &DMatrix<f64>,
+) -> f64 {
+    let predicted = -(step.dot(g)) - 0.5 * (step.transpose() * a * step)[(0, 0)];
+    if predicted > 0.0 {
+        (f_old - f_new) / predicted
+    } else {
+        0.0
+    }
+}
+
+/// The Laplace covariance from the Jacobian at the mode: (JᵀJ + RᵀR)⁻¹ with the Gaussian
+/// prior's RᵀR when there is one; and whether JᵀJ + RᵀR was singular.
+fn laplace_covariance(
+    jac: &DMatrix<f64>,
+    prior_rr: Option<&DMatrix<f64>>,
+    lo: &[f64],
+    hi: &[f64],
+) -> (DMatrix<f64>, bool) {
+    let mut h = jac.transpose() * jac;
+    if let Some(rr) = prior_rr {
+        h += rr;
+    }
+    invert_spd(&h, lo, hi)
+}
+
 /// Finds the posterior's mode from `start` (clamped into the box); `None` when the model
 /// diverges at the start.
 pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> Option<Fit> {
@@ -192,16 +246,11 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
             a += rr;
             g += pg;
         }
-        let mut m = a.clone();
-        for j in 0..d {
-            m[(j, j)] += mu * a[(j, j)].max(1e-300);
-        }
-        let Some(chol) = m.cholesky() else {
+        let Some(delta) = damped_step(&a, &g, mu) else {
             mu *= nu;
             nu *= 2.0;
             continue;
         };
-        let delta = chol.solve(&(-&g));
         let mut cand: Vec<f64> = theta.iter().zip(delta.iter()).map(|(t, s)| t + s).collect();
         clamp(&mut cand);
         let step: DVector<f64> =
@@ -220,12 +269,7 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
                 rescale(&mut r_old_scale, &scale);
                 let f_old = 0.5 * rv.norm_squared() + prior_f(&theta);
                 let f_new = 0.5 * r_old_scale.iter().map(|v| v * v).sum::<f64>() + prior_f(&cand);
-                let predicted = -(step.dot(&g)) - 0.5 * (step.transpose() * &a * &step)[(0, 0)];
-                let rho = if predicted > 0.0 {
-                    (f_old - f_new) / predicted
-                } else {
-                    0.0
-                };
+                let rho = gain_ratio(f_old, f_new, &step, &g, &a);
                 mu *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
                 nu = 2.0;
                 let gain = lp_new - lp;
@@ -254,11 +298,7 @@ pub fn fit_map(post: &Posterior<'_>, start: &[f64], settings: &FitSettings) -> O
     // The Laplace covariance at the mode from a fresh Jacobian.
     let jac = jacobian(post, &theta, &r, &scale, settings.fd_step);
     evaluations += d;
-    let mut h = jac.transpose() * &jac;
-    if let Some(rr) = &prior_rr {
-        h += rr;
-    }
-    let (covariance, singular) = invert_spd(&h, lo, hi);
+    let (covariance, singular) = laplace_covariance(&jac, prior_rr.as_ref(), lo, hi);
     Some(Fit {
         theta,
         log_post: lp,

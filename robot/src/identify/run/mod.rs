@@ -2,18 +2,18 @@
 //! residuals' autocorrelation, the chains started around the MAP, the diagnostics, and the
 //! verdicts (converged or not, weakly identified parameters).
 
+mod sampling;
+
 use nalgebra::DMatrix;
 
 use super::fit::{self, Fit, FitSettings};
 use super::mcmc::diagnostics::{self, ConvergenceDiagnostics};
-use super::mcmc::dram::{DramConfig, IndependenceMix, MultiDram};
-use super::mcmc::ensemble::{EnsembleConfig, EnsembleSampler};
-use super::mcmc::independence::GaussianProposal;
-use super::mcmc::{self, Draws, LogDensity, McmcError, Progress};
+use super::mcmc::{Draws, McmcError, Progress};
 use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS};
 use crate::hydraulics::HydraulicParams;
 use crate::stats;
+use teleop_common::config::{self, Invalid, Validate};
 
 /// Which sampler draws the posterior.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -92,6 +92,81 @@ impl Default for IdentifySettings {
             weak_ratio: 0.5,
             progress_every: 100,
         }
+    }
+}
+
+impl IdentifySettings {
+    /// Fewest DRAM chains: R-hat needs several.
+    pub const MIN_CHAINS: usize = crate::identify::mcmc::dram::MIN_CHAINS;
+    /// Fewest iterations of the first run.
+    pub const MIN_ITERATIONS: usize = 100;
+    /// The burn-in fraction lies in [0, this).
+    pub const MAX_BURN_IN_FRACTION: f64 = 0.95;
+}
+
+impl Validate for IdentifySettings {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.chains < Self::MIN_CHAINS {
+            return Err(Invalid::new(
+                "chains",
+                format!(
+                    "must be at least {} (R-hat needs several chains), got {}",
+                    Self::MIN_CHAINS,
+                    self.chains
+                ),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.independence_weight) {
+            return Err(Invalid::new(
+                "independence_weight",
+                format!("must be in [0, 1], got {}", self.independence_weight),
+            ));
+        }
+        if self.iterations < Self::MIN_ITERATIONS {
+            return Err(Invalid::new(
+                "iterations",
+                format!(
+                    "must be at least {}, got {}",
+                    Self::MIN_ITERATIONS,
+                    self.iterations
+                ),
+            ));
+        }
+        if self.max_iterations < self.iterations {
+            return Err(Invalid::new(
+                "max_iterations",
+                format!(
+                    "must be at least iterations ({}), got {}",
+                    self.iterations, self.max_iterations
+                ),
+            ));
+        }
+        if !(self.burn_in_fraction.is_finite()
+            && (0.0..Self::MAX_BURN_IN_FRACTION).contains(&self.burn_in_fraction))
+        {
+            return Err(Invalid::new(
+                "burn_in_fraction",
+                format!(
+                    "must be in [0, {}), got {}",
+                    Self::MAX_BURN_IN_FRACTION,
+                    self.burn_in_fraction
+                ),
+            ));
+        }
+        config::positive("start_spread", self.start_spread)?;
+        self.fit.validate_in("fit")?;
+        if !(self.rhat_max.is_finite() && self.rhat_max >= 1.0) {
+            return Err(Invalid::new(
+                "rhat_max",
+                format!("must be finite and at least 1, got {}", self.rhat_max),
+            ));
+        }
+        config::non_negative("ess_min", self.ess_min)?;
+        config::positive("weak_ratio", self.weak_ratio)?;
+        if self.progress_every == 0 {
+            return Err(Invalid::new("progress_every", "must be at least 1"));
+        }
+        Ok(())
     }
 }
 
@@ -220,7 +295,28 @@ pub fn identify(
     settings: &IdentifySettings,
     progress: &mut dyn FnMut(Stage, &Progress),
 ) -> Result<Identification, RunError> {
-    let d = post.dim();
+    let fitted = fit_twice(post, start, settings, progress)?;
+    let fit2 = &fitted.fits[1];
+    let mut cb = |p: &Progress| progress(Stage::Sample, p);
+    let run = sampling::sample(&*post, fit2, settings, &mut cb)?;
+    judge(post, start, truth, settings, fitted, run)
+}
+
+/// The two MAP fits and what lies between them: the first from `start`, the channel weights
+/// from its residuals' autocorrelation, the second from the first; then the held supplies.
+struct Fitted {
+    fits: [Fit; 2],
+    residual_tau: [f64; N_CHANNELS],
+    held_supplies: Option<Vec<fit::HeldSupply>>,
+}
+
+/// Fits the MAP twice, weighting the channels in between (see [`Fitted`]).
+fn fit_twice(
+    post: &mut Posterior<'_>,
+    start: &HydraulicParams,
+    settings: &IdentifySettings,
+    progress: &mut dyn FnMut(Stage, &Progress),
+) -> Result<Fitted, RunError> {
     let theta0 = post.theta_of(start);
     progress(Stage::Fit, &idle_progress(0, 2));
     let fit1 = fit::fit_map(post, &theta0, &settings.fit).ok_or(RunError::StartDiverges)?;
@@ -230,77 +326,28 @@ pub fn identify(
     let fit2 = fit::fit_map(post, &fit1.theta, &settings.fit).ok_or(RunError::StartDiverges)?;
     progress(Stage::Fit, &idle_progress(2, 2));
     let held_supplies = fit::held_supplies(post, &fit2.theta, settings.fit.fd_step);
+    Ok(Fitted {
+        fits: [fit1, fit2],
+        residual_tau,
+        held_supplies,
+    })
+}
 
-    let n_starts = match settings.sampler {
-        SamplerKind::Dram => settings.chains.max(mcmc::dram::MIN_CHAINS),
-        SamplerKind::Ensemble => settings.walkers.unwrap_or(2 * d + 2),
-    };
-    let starts = starts_in_support(post, &fit2, settings, n_starts)?;
-    let mut cb = |p: &Progress| progress(Stage::Sample, p);
-    let run = match settings.sampler {
-        SamplerKind::Dram => {
-            // The adapted proposal's ridge ε·I must stay well below the posterior's narrowest
-            // direction, or every step is too long there: 10⁻⁴ of the Laplace covariance's
-            // smallest eigenvalue (1 kHz data can pin a direction of ln θ to an sd of 10⁻⁷,
-            // below the sd 10⁻⁶ of a fixed ε = 10⁻¹²).
-            let lambda_min = fit2
-                .covariance
-                .clone()
-                .symmetric_eigenvalues()
-                .iter()
-                .copied()
-                .fold(f64::INFINITY, f64::min);
-            let regularisation = if lambda_min.is_finite() && lambda_min > 0.0 {
-                1e-4 * lambda_min
-            } else {
-                1e-12
-            };
-            let independence = if settings.independence_weight > 0.0 {
-                Some(IndependenceMix {
-                    proposal: GaussianProposal::new(fit2.theta.clone(), &fit2.covariance)?,
-                    weight: settings.independence_weight,
-                    adapt: true,
-                })
-            } else {
-                None
-            };
-            let cfg = DramConfig {
-                regularisation,
-                delayed_rejection: settings.delayed_rejection,
-                progress_every: settings.progress_every.max(1),
-                independence,
-                ..DramConfig::default()
-            };
-            let cov = fit2.covariance.clone();
-            run_dram(&*post, cfg, starts, cov, settings, &mut cb)?
-        }
-        SamplerKind::Ensemble => {
-            let cfg = EnsembleConfig {
-                progress_every: settings.progress_every.max(1),
-                ..EnsembleConfig::default()
-            };
-            let mut s = EnsembleSampler::new(cfg, starts, settings.seed)?;
-            s.run(&*post, settings.iterations, Some(&mut cb))?;
-            let mut done = settings.iterations;
-            while !chains_converged(&s.samples_after(burn_of(done, settings)), settings)
-                && let Some(block) = next_block(done, settings)
-            {
-                s.run(&*post, block, Some(&mut cb))?;
-                done += block;
-            }
-            let burn = burn_of(done, settings);
-            SamplerRun {
-                draws: s.samples_after(burn),
-                log_post: s.log_densities_after(burn),
-                acceptance: s.mean_acceptance_fraction(),
-                independence_acceptance: None,
-                evaluations: s.n_walkers() * (done + 1),
-                iterations: done,
-            }
-        }
-    };
-
-    let SamplerRun {
+/// The chains' verdicts and the identified plant from the fits and the sampler's run.
+fn judge(
+    post: &Posterior<'_>,
+    start: &HydraulicParams,
+    truth: &std::collections::BTreeMap<String, f64>,
+    settings: &IdentifySettings,
+    fitted: Fitted,
+    run: sampling::SamplerRun,
+) -> Result<Identification, RunError> {
+    let Fitted {
+        fits,
+        residual_tau,
+        held_supplies,
+    } = fitted;
+    let sampling::SamplerRun {
         draws,
         log_post: draw_log_post,
         acceptance,
@@ -320,67 +367,21 @@ pub fn identify(
     )?;
     let summaries = diagnostics::summarise(&draws)?;
     let correlation = diagnostics::correlation_matrix(&draws)?;
-    let (lo, hi) = post.bounds();
-
-    // The identified point: the best of the MAP and every draw.
-    let mut best_theta = fit2.theta.clone();
-    let mut best_log_post = fit2.log_post;
-    for (c, lps) in draw_log_post.iter().enumerate() {
-        for (i, lp) in lps.iter().enumerate() {
-            if *lp > best_log_post
-                && let Some(t) = chains.draw(c, i)
-            {
-                best_log_post = *lp;
-                best_theta = t.to_vec();
-            }
-        }
-    }
-
-    let mut params = Vec::with_capacity(d);
-    let mut not_converged = Vec::new();
-    let mut weak = Vec::new();
+    let (best_theta, best_log_post) = best_point(&fits[1], &draw_log_post, &chains);
+    let columns = Columns {
+        draws: &draws,
+        conv: &conv,
+        taus: &taus,
+        summaries: &summaries,
+        bounds: post.bounds(),
+        best_theta: &best_theta,
+    };
+    let mut params = Vec::with_capacity(post.dim());
+    let (mut not_converged, mut weak) = (Vec::new(), Vec::new());
     for (j, key) in post.keys().iter().enumerate() {
-        let traces = draws.parameter_traces(j).unwrap_or_default();
-        let mut values: Vec<f64> = traces.iter().flatten().map(|t| t.exp()).collect();
-        stats::sort(&mut values);
-        let n = values.len().max(1) as f64;
-        let mean = values.iter().sum::<f64>() / n;
-        let sd =
-            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
-        let prior_sd = (hi[j] - lo[j]) / 12f64.sqrt();
-        let sd_ratio = summaries[j].sd / prior_sd;
-        let ConvergenceDiagnostics {
-            rhat,
-            ess_bulk,
-            ess_tail,
-            ..
-        } = conv[j];
-        let p = ParamPosterior {
-            key: key.clone(),
-            start: start.get(key).unwrap_or(f64::NAN),
-            truth: truth.get(key).copied(),
-            map: best_theta[j].exp(),
-            mean,
-            sd,
-            q025: stats::quantile_of_sorted(&values, 0.025),
-            q975: stats::quantile_of_sorted(&values, 0.975),
-            rhat,
-            ess_bulk,
-            ess_tail,
-            iat: taus[j].tau,
-            sd_ratio,
-            weak: sd_ratio > settings.weak_ratio,
-        };
-        let mut why = Vec::new();
-        if rhat.is_nan() || rhat > settings.rhat_max {
-            why.push(format!("R-hat {rhat:.3}"));
-        }
-        let ess = ess_bulk.min(ess_tail);
-        if ess.is_nan() || ess < settings.ess_min {
-            why.push(format!("ESS {ess:.0}"));
-        }
-        if !why.is_empty() {
-            not_converged.push(format!("{key} ({})", why.join(", ")));
+        let p = columns.posterior(j, key, start, truth, settings);
+        if let Some(why) = convergence_failure(&p, settings) {
+            not_converged.push(format!("{key} ({why})"));
         }
         if p.weak {
             weak.push(key.clone());
@@ -395,7 +396,7 @@ pub fn identify(
         correlation,
         sigma,
         residual_tau,
-        fits: [fit1, fit2],
+        fits,
         best_theta,
         best_log_post,
         identified,
@@ -411,6 +412,95 @@ pub fn identify(
         not_converged,
         weak,
     })
+}
+
+/// The identified point: the best of the MAP and every draw of the chains, with its log
+/// posterior.
+fn best_point(map: &Fit, draw_log_post: &[Vec<f64>], chains: &Draws) -> (Vec<f64>, f64) {
+    let mut best_theta = map.theta.clone();
+    let mut best_log_post = map.log_post;
+    for (c, lps) in draw_log_post.iter().enumerate() {
+        for (i, lp) in lps.iter().enumerate() {
+            if *lp > best_log_post
+                && let Some(t) = chains.draw(c, i)
+            {
+                best_log_post = *lp;
+                best_theta = t.to_vec();
+            }
+        }
+    }
+    (best_theta, best_log_post)
+}
+
+/// What each parameter's row is read from.
+struct Columns<'a> {
+    /// The posterior's draws (θ).
+    draws: &'a Draws,
+    conv: &'a [ConvergenceDiagnostics],
+    taus: &'a [diagnostics::IntegratedTime],
+    summaries: &'a [diagnostics::ParameterSummary],
+    /// The prior's box in θ.
+    bounds: (&'a [f64], &'a [f64]),
+    best_theta: &'a [f64],
+}
+
+impl Columns<'_> {
+    /// Parameter `j`'s posterior: its moments and interval in the parameter's units, its
+    /// diagnostics, and whether it is weakly identified.
+    fn posterior(
+        &self,
+        j: usize,
+        key: &str,
+        start: &HydraulicParams,
+        truth: &std::collections::BTreeMap<String, f64>,
+        settings: &IdentifySettings,
+    ) -> ParamPosterior {
+        let traces = self.draws.parameter_traces(j).unwrap_or_default();
+        let mut values: Vec<f64> = traces.iter().flatten().map(|t| t.exp()).collect();
+        stats::sort(&mut values);
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let sd =
+            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+        let (lo, hi) = self.bounds;
+        let prior_sd = (hi[j] - lo[j]) / 12f64.sqrt();
+        let sd_ratio = self.summaries[j].sd / prior_sd;
+        let ConvergenceDiagnostics {
+            rhat,
+            ess_bulk,
+            ess_tail,
+            ..
+        } = self.conv[j];
+        ParamPosterior {
+            key: key.to_owned(),
+            start: start.get(key).unwrap_or(f64::NAN),
+            truth: truth.get(key).copied(),
+            map: self.best_theta[j].exp(),
+            mean,
+            sd,
+            q025: stats::quantile_of_sorted(&values, 0.025),
+            q975: stats::quantile_of_sorted(&values, 0.975),
+            rhat,
+            ess_bulk,
+            ess_tail,
+            iat: self.taus[j].tau,
+            sd_ratio,
+            weak: sd_ratio > settings.weak_ratio,
+        }
+    }
+}
+
+/// Why `p` fails the convergence bar (its R-hat, its smaller ESS), or `None`.
+fn convergence_failure(p: &ParamPosterior, settings: &IdentifySettings) -> Option<String> {
+    let mut why = Vec::new();
+    if p.rhat.is_nan() || p.rhat > settings.rhat_max {
+        why.push(format!("R-hat {:.3}", p.rhat));
+    }
+    let ess = p.ess_bulk.min(p.ess_tail);
+    if ess.is_nan() || ess < settings.ess_min {
+        why.push(format!("ESS {ess:.0}"));
+    }
+    (!why.is_empty()).then(|| why.join(", "))
 }
 
 /// The posterior with the held supplies marginalised to first order: each draw plus
@@ -446,74 +536,6 @@ pub fn widen(chains: &Draws, supplies: &[fit::HeldSupply], seed: u64) -> Result<
     Draws::from_chains(chains.dim(), &nested)
 }
 
-/// What a sampler run gives.
-struct SamplerRun {
-    /// The draws after burn-in.
-    draws: Draws,
-    /// Their log densities.
-    log_post: Vec<Vec<f64>>,
-    /// The acceptance rate.
-    acceptance: f64,
-    /// DRAM's independence steps' acceptance, when it took any.
-    independence_acceptance: Option<f64>,
-    /// Log-density evaluations spent.
-    evaluations: usize,
-    /// Iterations run per chain or walker.
-    iterations: usize,
-}
-
-/// Burn-in of a run of `done` iterations.
-fn burn_of(done: usize, settings: &IdentifySettings) -> usize {
-    ((done as f64) * settings.burn_in_fraction) as usize
-}
-
-/// The next block of iterations after `done`, or `None` at `max_iterations`: a quarter of
-/// `done` (so that a long run-on checks convergence a logarithmic number of times), at least
-/// an eighth of the first run and 100.
-fn next_block(done: usize, settings: &IdentifySettings) -> Option<usize> {
-    let left = settings.max_iterations.saturating_sub(done);
-    (left > 0).then(|| left.min((done / 4).max(settings.iterations / 8).max(100)))
-}
-
-/// Whether `draws` meet the convergence bar (every R-hat and ESS).
-fn chains_converged(draws: &Draws, settings: &IdentifySettings) -> bool {
-    diagnostics::convergence(draws).is_ok_and(|conv| {
-        conv.iter()
-            .all(|c| c.rhat <= settings.rhat_max && c.ess_bulk.min(c.ess_tail) >= settings.ess_min)
-    })
-}
-
-/// DRAM on `target` from `starts`: `settings.iterations`, then blocks until the chains
-/// converge or reach `settings.max_iterations`.
-fn run_dram<T: LogDensity + ?Sized>(
-    target: &T,
-    cfg: DramConfig,
-    starts: Vec<Vec<f64>>,
-    initial_cov: DMatrix<f64>,
-    settings: &IdentifySettings,
-    cb: &mut dyn FnMut(&Progress),
-) -> Result<SamplerRun, McmcError> {
-    let mut s = MultiDram::new(cfg, starts, initial_cov, settings.seed)?;
-    s.run(target, settings.iterations, Some(&mut *cb))?;
-    let mut done = settings.iterations;
-    while !chains_converged(&s.samples_after(burn_of(done, settings)), settings)
-        && let Some(block) = next_block(done, settings)
-    {
-        s.run(target, block, Some(&mut *cb))?;
-        done += block;
-    }
-    let burn = burn_of(done, settings);
-    let evals = s.stage1_accepted().len() * done + s.stage2_proposed().iter().sum::<usize>();
-    Ok(SamplerRun {
-        draws: s.samples_after(burn),
-        log_post: s.log_densities_after(burn),
-        acceptance: s.acceptance_rate(),
-        independence_acceptance: s.independence_acceptance(),
-        evaluations: evals,
-        iterations: done,
-    })
-}
-
 /// The stage an identification is in, for progress display.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
@@ -533,44 +555,94 @@ fn idle_progress(done: usize, total: usize) -> Progress {
     }
 }
 
-/// `n` starts from N(MAP, spread²·cov), each redrawn (up to 100 times) until it lies in the
-/// prior's box with a finite posterior; the MAP itself if none does.
-fn starts_in_support(
-    post: &Posterior<'_>,
-    fit: &Fit,
-    settings: &IdentifySettings,
-    n: usize,
-) -> Result<Vec<Vec<f64>>, RunError> {
-    let mut out = Vec::with_capacity(n);
-    let mut round = 0u64;
-    while out.len() < n && round < 100 {
-        let cand = mcmc::gaussian_ball(
-            &fit.theta,
-            &fit.covariance,
-            settings.start_spread,
-            n - out.len(),
-            settings.seed.wrapping_add(round.wrapping_mul(0x9e37_79b9)),
-        )?;
-        let mut lp = vec![0.0; cand.len()];
-        post.log_posterior_batch(&cand, &mut lp);
-        out.extend(
-            cand.into_iter()
-                .zip(lp)
-                .filter(|(_, l)| l.is_finite())
-                .map(|(c, _)| c),
-        );
-        round += 1;
-    }
-    while out.len() < n {
-        out.push(fit.theta.clone());
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::DVector;
+
+    #[test]
+    fn the_default_settings_pass_and_a_bad_value_is_named_by_its_key() {
+        assert_eq!(IdentifySettings::default().validate(), Ok(()));
+        let key = |c: IdentifySettings| c.validate().map_err(|e| e.key);
+        let d = IdentifySettings::default;
+        let bad = [
+            (IdentifySettings { chains: 3, ..d() }, "chains"),
+            (
+                IdentifySettings {
+                    independence_weight: 1.5,
+                    ..d()
+                },
+                "independence_weight",
+            ),
+            (
+                IdentifySettings {
+                    iterations: 99,
+                    ..d()
+                },
+                "iterations",
+            ),
+            (
+                IdentifySettings {
+                    max_iterations: 1_000,
+                    ..d()
+                },
+                "max_iterations",
+            ),
+            (
+                IdentifySettings {
+                    burn_in_fraction: 0.95,
+                    ..d()
+                },
+                "burn_in_fraction",
+            ),
+            (
+                IdentifySettings {
+                    start_spread: 0.0,
+                    ..d()
+                },
+                "start_spread",
+            ),
+            (
+                IdentifySettings {
+                    rhat_max: 0.9,
+                    ..d()
+                },
+                "rhat_max",
+            ),
+            (
+                IdentifySettings {
+                    ess_min: -1.0,
+                    ..d()
+                },
+                "ess_min",
+            ),
+            (
+                IdentifySettings {
+                    weak_ratio: f64::NAN,
+                    ..d()
+                },
+                "weak_ratio",
+            ),
+            (
+                IdentifySettings {
+                    progress_every: 0,
+                    ..d()
+                },
+                "progress_every",
+            ),
+        ];
+        for (settings, want) in bad {
+            assert_eq!(key(settings), Err(want.to_owned()));
+        }
+        let fit = FitSettings {
+            max_iterations: 0,
+            ..FitSettings::default()
+        };
+        assert_eq!(
+            key(IdentifySettings { fit, ..d() }),
+            Err("fit.max_iterations".into())
+        );
+    }
 
     /// Widening adds the supplies' covariance to the chains': from chains at 0 and ±1
     /// alternately in the first coordinate, two directions give the sample covariance
