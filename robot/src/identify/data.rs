@@ -303,7 +303,6 @@ pub fn read_csv(path: &Path, rules: &DataRules) -> Result<ExperimentData, DataEr
 /// Parses and checks the text of one data file; `path` names it in errors.
 pub fn parse_csv(text: &str, path: &Path, rules: &DataRules) -> Result<ExperimentData, DataError> {
     let p = || path.to_owned();
-    let expected = REQUIRED_COLUMNS.join(",");
     let mut d = ExperimentData {
         name: path
             .file_stem()
@@ -314,41 +313,12 @@ pub fn parse_csv(text: &str, path: &Path, rules: &DataRules) -> Result<Experimen
         ..ExperimentData::default()
     };
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
-    let (header_line, header) = loop {
-        let Some((n, l)) = lines.next() else {
-            return Err(DataError::NoHeader {
-                path: p(),
-                expected,
-            });
-        };
-        let l = l.trim();
-        if l.is_empty() {
-            continue;
-        }
-        if let Some(c) = l.strip_prefix('#') {
-            if let Some((k, v)) = c.split_once('=') {
-                d.meta.insert(k.trim().to_owned(), v.trim().to_owned());
-            }
-            continue;
-        }
-        break (n, l);
-    };
+    let (header_line, header) = read_header(&mut lines, &mut d.meta, path)?;
     if let Some(name) = d.meta.get("experiment") {
         d.name = name.clone();
     }
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    let find = |name: &str| cols.iter().position(|c| *c == name);
-    let mut idx = [0usize; 8];
-    for (slot, name) in idx.iter_mut().zip(REQUIRED_COLUMNS) {
-        *slot = find(name).ok_or_else(|| DataError::MissingColumn {
-            path: p(),
-            line: header_line,
-            column: name.to_owned(),
-            expected: expected.clone(),
-        })?;
-    }
-    let load_ix = find("load_kg");
-    let force_ix = find("force_n");
+    let columns = Columns::find(&cols, header_line, path)?;
     let mut fields: Vec<&str> = Vec::with_capacity(cols.len());
     for (n, l) in lines {
         let l = l.trim();
@@ -365,10 +335,92 @@ pub fn parse_csv(text: &str, path: &Path, rules: &DataRules) -> Result<Experimen
                 want: cols.len(),
             });
         }
+        let s = columns.sample(&fields, &cols, n, path)?;
+        if let Some(&prev) = d.t_s.last() {
+            check_step(prev, s.t_s, rules, n, path)?;
+        }
+        d.push(s);
+    }
+    if d.duration_s() < rules.min_duration_s {
+        return Err(DataError::TooShort {
+            path: p(),
+            rows: d.len(),
+            got_s: d.duration_s(),
+            min_s: rules.min_duration_s,
+        });
+    }
+    Ok(d)
+}
+
+/// Reads up to the header line (its number and its text): blank lines are skipped, and
+/// `# key = value` comments go into `meta`.
+fn read_header<'t>(
+    lines: &mut impl Iterator<Item = (usize, &'t str)>,
+    meta: &mut BTreeMap<String, String>,
+    path: &Path,
+) -> Result<(usize, &'t str), DataError> {
+    loop {
+        let Some((n, l)) = lines.next() else {
+            return Err(DataError::NoHeader {
+                path: path.to_owned(),
+                expected: REQUIRED_COLUMNS.join(","),
+            });
+        };
+        let l = l.trim();
+        if l.is_empty() {
+            continue;
+        }
+        if let Some(c) = l.strip_prefix('#') {
+            if let Some((k, v)) = c.split_once('=') {
+                meta.insert(k.trim().to_owned(), v.trim().to_owned());
+            }
+            continue;
+        }
+        return Ok((n, l));
+    }
+}
+
+/// Where each column of a [`Sample`] is in a row: the required ones and the optional load
+/// and force.
+struct Columns {
+    required: [usize; 8],
+    load: Option<usize>,
+    force: Option<usize>,
+}
+
+impl Columns {
+    /// The columns in the header `cols` (on line `header_line`); every required one must be
+    /// there.
+    fn find(cols: &[&str], header_line: usize, path: &Path) -> Result<Self, DataError> {
+        let find = |name: &str| cols.iter().position(|c| *c == name);
+        let mut required = [0usize; 8];
+        for (slot, name) in required.iter_mut().zip(REQUIRED_COLUMNS) {
+            *slot = find(name).ok_or_else(|| DataError::MissingColumn {
+                path: path.to_owned(),
+                line: header_line,
+                column: name.to_owned(),
+                expected: REQUIRED_COLUMNS.join(","),
+            })?;
+        }
+        Ok(Self {
+            required,
+            load: find("load_kg"),
+            force: find("force_n"),
+        })
+    }
+
+    /// The sample of row `fields` (line `n`): every value a finite number.
+    fn sample(
+        &self,
+        fields: &[&str],
+        cols: &[&str],
+        n: usize,
+        path: &Path,
+    ) -> Result<Sample, DataError> {
         let num = |ix: usize| -> Result<f64, DataError> {
             let raw = fields[ix];
             let bad = |reason: String| DataError::BadValue {
-                path: p(),
+                path: path.to_owned(),
                 line: n,
                 column: cols[ix].to_owned(),
                 reason,
@@ -382,7 +434,8 @@ pub fn parse_csv(text: &str, path: &Path, rules: &DataRules) -> Result<Experimen
                 Err(bad(format!("`{raw}` is not a finite number")))
             }
         };
-        let s = Sample {
+        let idx = &self.required;
+        Ok(Sample {
             t_s: num(idx[0])?,
             u_v: num(idx[1])?,
             ps_pa: num(idx[2])?,
@@ -391,41 +444,41 @@ pub fn parse_csv(text: &str, path: &Path, rules: &DataRules) -> Result<Experimen
             p1_pa: num(idx[5])?,
             p2_pa: num(idx[6])?,
             us_v: num(idx[7])?,
-            load_kg: load_ix.map(num).transpose()?.unwrap_or(0.0),
-            force_n: force_ix.map(num).transpose()?.unwrap_or(0.0),
-        };
-        if let Some(&prev) = d.t_s.last() {
-            let step = s.t_s - prev;
-            if step <= 0.0 {
-                return Err(DataError::Time {
-                    path: p(),
-                    line: n,
-                    reason: format!("time does not increase ({prev} then {})", s.t_s),
-                });
-            }
-            if (step - rules.dt_s).abs() > rules.dt_tolerance * rules.dt_s {
-                return Err(DataError::Time {
-                    path: p(),
-                    line: n,
-                    reason: format!(
-                        "step of {step:.6} s; the sampling period must be {} s (give the data's \
-                         period with --dt-ms, or resample)",
-                        rules.dt_s
-                    ),
-                });
-            }
-        }
-        d.push(s);
+            load_kg: self.load.map(num).transpose()?.unwrap_or(0.0),
+            force_n: self.force.map(num).transpose()?.unwrap_or(0.0),
+        })
     }
-    if d.duration_s() < rules.min_duration_s {
-        return Err(DataError::TooShort {
-            path: p(),
-            rows: d.len(),
-            got_s: d.duration_s(),
-            min_s: rules.min_duration_s,
+}
+
+/// Checks the step from time `prev_s` to `t_s` (line `n`): increasing, and the sampling
+/// period within its tolerance.
+fn check_step(
+    prev_s: f64,
+    t_s: f64,
+    rules: &DataRules,
+    n: usize,
+    path: &Path,
+) -> Result<(), DataError> {
+    let step = t_s - prev_s;
+    if step <= 0.0 {
+        return Err(DataError::Time {
+            path: path.to_owned(),
+            line: n,
+            reason: format!("time does not increase ({prev_s} then {t_s})"),
         });
     }
-    Ok(d)
+    if (step - rules.dt_s).abs() > rules.dt_tolerance * rules.dt_s {
+        return Err(DataError::Time {
+            path: path.to_owned(),
+            line: n,
+            reason: format!(
+                "step of {step:.6} s; the sampling period must be {} s (give the data's \
+                 period with --dt-ms, or resample)",
+                rules.dt_s
+            ),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

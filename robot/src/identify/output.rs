@@ -147,6 +147,17 @@ pub fn summary(
 /// The posterior table and verdicts as markdown.
 pub fn table(s: &Summary, id: &Identification) -> String {
     let mut o = String::new();
+    run_lines(&mut o, s);
+    held_supplies(&mut o, s);
+    verdicts(&mut o, s);
+    parameter_table(&mut o, s);
+    correlated_pairs(&mut o, id);
+    predictions(&mut o, s);
+    o
+}
+
+/// The run: data, sampler, acceptance, the identified point and the residuals.
+fn run_lines(o: &mut String, s: &Summary) {
     let _ = writeln!(o, "# Identification\n");
     let _ = writeln!(o, "- data: {}", s.run.data.join(", "));
     if !s.run.held_out.is_empty() {
@@ -192,6 +203,10 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             1.0 / s.residual_tau[c]
         );
     }
+}
+
+/// The held supplies and their standard errors, when the run held any.
+fn held_supplies(o: &mut String, s: &Summary) {
     match &s.held_supplies {
         Some(v) if !v.is_empty() => {
             let _ = writeln!(
@@ -216,6 +231,10 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             );
         }
     }
+}
+
+/// Convergence and the weakly identified parameters.
+fn verdicts(o: &mut String, s: &Summary) {
     let verdict = if s.converged {
         "converged: every R-hat ≤ 1.01 and every bulk and tail ESS ≥ 400".to_owned()
     } else {
@@ -235,6 +254,10 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             s.weak.join(", ")
         );
     }
+}
+
+/// One row per parameter (with its true value when known), and the coverage of the true values.
+fn parameter_table(o: &mut String, s: &Summary) {
     let has_truth = s.params.iter().any(|l| l.posterior.truth.is_some());
     let _ = writeln!(o);
     if has_truth {
@@ -298,6 +321,10 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             s.params.len()
         );
     }
+}
+
+/// The strongly correlated pairs.
+fn correlated_pairs(o: &mut String, id: &Identification) {
     let pairs = strong_pairs(id);
     let _ = writeln!(
         o,
@@ -309,6 +336,10 @@ pub fn table(s: &Summary, id: &Identification) -> String {
     for (a, b, r) in pairs {
         let _ = writeln!(o, "- {a} – {b}: ρ = {r:+.3}");
     }
+}
+
+/// The open-loop prediction errors per experiment, when predicted.
+fn predictions(o: &mut String, s: &Summary) {
     if !s.predictions.is_empty() {
         let _ = writeln!(
             o,
@@ -344,7 +375,6 @@ pub fn table(s: &Summary, id: &Identification) -> String {
             );
         }
     }
-    o
 }
 
 /// Pairs of parameters with |ρ| ≥ [`STRONG_CORRELATION`], strongest first.

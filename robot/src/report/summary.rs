@@ -1,6 +1,8 @@
 //! The report's text summary: inputs, tracking and force, the switch list (like the paper's
 //! Table 3), latency percentiles, safety events and stops. Pure: formats a [`ReportData`].
 
+use std::fmt::Write;
+
 use teleop_common::msg::{LinkReport, LinkState, SwitchOutcome};
 use teleop_common::schema::LedgerEntry;
 
@@ -37,8 +39,19 @@ fn link_line(name: &str, l: &LinkReport) -> String {
 /// The text summary: inputs, tracking and force, the switch list (like the paper's Table 3),
 /// latency percentiles, safety events and stops.
 pub fn summary(d: &ReportData) -> String {
-    use std::fmt::Write;
     let mut o = String::new();
+    recordings(&mut o, d);
+    tracking_and_force(&mut o, d);
+    switch(&mut o, d);
+    time_to_improvement(&mut o, d);
+    latency(&mut o, d);
+    safety(&mut o, d);
+    events(&mut o, d);
+    o
+}
+
+/// The run's inputs: each recording, the clock alignment and the reader's notes.
+fn recordings(o: &mut String, d: &ReportData) {
     let _ = writeln!(o, "# Teleoperation run report\n");
     let _ = writeln!(o, "## Recordings");
     for (name, src) in [("robot", &d.robot), ("operator", &d.operator)] {
@@ -81,7 +94,10 @@ pub fn summary(d: &ReportData) -> String {
     for n in &d.notes {
         let _ = writeln!(o, "  note: {n}");
     }
+}
 
+/// Tracking while armed and the largest forces.
+fn tracking_and_force(o: &mut String, d: &ReportData) {
     let _ = writeln!(o, "\n## Tracking and force");
     let (n, rms, max) = armed_tracking(&d.states);
     if n > 0 {
@@ -100,7 +116,10 @@ pub fn summary(d: &ReportData) -> String {
         let hmax = d.hand.iter().map(|h| h.hand_n.abs()).fold(0.0f64, f64::max);
         let _ = writeln!(o, "  largest force in the hand {hmax:.2} N");
     }
+}
 
+/// The switch's decisions: counts, the tuner's windows and searches, and every change of gains.
+fn switch(o: &mut String, d: &ReportData) {
     let _ = writeln!(o, "\n## Intelligent switch (cf. the paper's Table 3)");
     let count = |k: SwitchOutcome| d.decisions.iter().filter(|x| x.outcome == k).count();
     let evals: u64 = d.tuning.last().map_or(0, |t| t.1.evaluations);
@@ -126,6 +145,21 @@ pub fn summary(d: &ReportData) -> String {
             d.tuning.len()
         );
     }
+    switch_changes(o, d);
+    if !d.tuning.is_empty() {
+        let first = d.tuning.first().map(|t| t.1.real_ise_m2s * 1e6);
+        let last = d.tuning.last().map(|t| t.1.real_ise_m2s * 1e6);
+        let _ = writeln!(
+            o,
+            "  rig ISE per window: first {} mm²·s, last {} mm²·s",
+            opt(first, 1.0, 2),
+            opt(last, 1.0, 2)
+        );
+    }
+}
+
+/// Every change of gains, one line and its reason each (like the paper's Table 3).
+fn switch_changes(o: &mut String, d: &ReportData) {
     let changes: Vec<&LedgerEntry> = d
         .decisions
         .iter()
@@ -161,17 +195,10 @@ pub fn summary(d: &ReportData) -> String {
             let _ = writeln!(o, "  {:>6} {:>8}  {}", "", "", x.reason);
         }
     }
-    if !d.tuning.is_empty() {
-        let first = d.tuning.first().map(|t| t.1.real_ise_m2s * 1e6);
-        let last = d.tuning.last().map(|t| t.1.real_ise_m2s * 1e6);
-        let _ = writeln!(
-            o,
-            "  rig ISE per window: first {} mm²·s, last {} mm²·s",
-            opt(first, 1.0, 2),
-            opt(last, 1.0, 2)
-        );
-    }
+}
 
+/// The time to improvement after each disturbance, when the recording has one.
+fn time_to_improvement(o: &mut String, d: &ReportData) {
     if let Some(r) = recoveries(d) {
         let _ = writeln!(o, "\n## Time to improvement");
         let _ = writeln!(
@@ -204,7 +231,10 @@ pub fn summary(d: &ReportData) -> String {
              scenario prints both)"
         );
     }
+}
 
+/// Round-trip percentiles and each side's link report.
+fn latency(o: &mut String, d: &ReportData) {
     let _ = writeln!(o, "\n## Latency");
     if !d.rtt_us.is_empty() {
         let mut v = d.rtt_us.clone();
@@ -242,7 +272,10 @@ pub fn summary(d: &ReportData) -> String {
             );
         }
     }
+}
 
+/// Safety transitions and stops.
+fn safety(o: &mut String, d: &ReportData) {
     let _ = writeln!(o, "\n## Safety");
     if d.safety.is_empty() {
         let _ = writeln!(o, "  no safety transition recorded");
@@ -272,6 +305,10 @@ pub fn summary(d: &ReportData) -> String {
             opt(Some(x.past_hold_m), 1e3, 2)
         );
     }
+}
+
+/// The first 40 events.
+fn events(o: &mut String, d: &ReportData) {
     if !d.events.is_empty() {
         let _ = writeln!(o, "\n## Events");
         let shown = 40;
@@ -282,7 +319,6 @@ pub fn summary(d: &ReportData) -> String {
             let _ = writeln!(o, "  … {} more", d.events.len() - shown);
         }
     }
-    o
 }
 
 /// The tuner's windows in the recording: judged (one trace each, moving when its recorded

@@ -139,11 +139,9 @@ pub(super) fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     Some((lo - pad, hi + pad))
 }
 
-pub(super) fn draw_panel(
-    area: &DrawingArea<BitMapBackend<'_>, Shift>,
-    p: &Panel,
-) -> Result<(), String> {
-    let e = |x: plotters::drawing::DrawingAreaErrorKind<_>| x.to_string();
+/// The panel's series ready to draw: positive values only on a log axis, finite points,
+/// lines decimated to the plot's width, steps drawn as steps, y on the axis's scale.
+fn prepared_series(p: &Panel) -> Vec<Series> {
     let ty = |y: f64| if p.log_y { y.max(1e-300).log10() } else { y };
     let mut series: Vec<Series> = p.series.clone();
     for s in &mut series {
@@ -161,6 +159,12 @@ pub(super) fn draw_panel(
             q.1 = ty(q.1);
         }
     }
+    series
+}
+
+/// The axes' ranges `(x0, x1, y0, y1)` of the prepared `series`: padded, widened by a bar's
+/// width, the named rows' when the y axis names them, never empty; `None` without data.
+fn axes(p: &Panel, series: &[Series]) -> Option<(f64, f64, f64, f64)> {
     let xs = series.iter().flat_map(|s| s.points.iter().map(|q| q.0));
     let ys = series.iter().flat_map(|s| {
         s.points.iter().map(|q| q.1).chain(match s.kind {
@@ -169,9 +173,7 @@ pub(super) fn draw_panel(
         })
     });
     let (Some((mut x0, mut x1)), Some((mut y0, mut y1))) = (range(xs), range(ys)) else {
-        area.titled(&format!("{} — no data", p.title), ("sans-serif", 20))
-            .map_err(e)?;
-        return Ok(());
+        return None;
     };
     if let Some(b) = series.iter().find_map(|s| match s.kind {
         Kind::Bars(w) => Some(w),
@@ -195,16 +197,15 @@ pub(super) fn draw_panel(
     if y1 <= y0 {
         y1 = y0 + 1.0;
     }
-    let mut chart = ChartBuilder::on(area)
-        .caption(&p.title, ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(42)
-        .y_label_area_size(if p.y_names.is_empty() { 80 } else { 110 })
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(e)?;
+    Some((x0, x1, y0, y1))
+}
+
+/// The y axis's labels: the row's name, a power of ten on a log axis, else the value in at
+/// most four decimals (or in exponent form outside [1e-3, 1e5)).
+fn y_formatter(p: &Panel) -> impl Fn(&f64) -> String + use<> {
     let names = p.y_names.clone();
     let log_y = p.log_y;
-    let y_fmt = move |v: &f64| -> String {
+    move |v: &f64| -> String {
         if !names.is_empty() {
             return names
                 .iter()
@@ -223,7 +224,28 @@ pub(super) fn draw_panel(
                 .trim_end_matches('.')
                 .to_string()
         }
+    }
+}
+
+pub(super) fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    p: &Panel,
+) -> Result<(), String> {
+    let e = |x: plotters::drawing::DrawingAreaErrorKind<_>| x.to_string();
+    let series = prepared_series(p);
+    let Some((x0, x1, y0, y1)) = axes(p, &series) else {
+        area.titled(&format!("{} — no data", p.title), ("sans-serif", 20))
+            .map_err(e)?;
+        return Ok(());
     };
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(if p.y_names.is_empty() { 80 } else { 110 })
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(e)?;
+    let y_fmt = y_formatter(p);
     let mut mesh = chart.configure_mesh();
     mesh.x_desc(p.x_label.as_str())
         .y_desc(p.y_label.as_str())
