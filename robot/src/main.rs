@@ -1,9 +1,10 @@
 //! `teleop-robot`: the robot controller's command line.
 //!
-//! One file, over 600 lines: one clap definition and one thin handler per subcommand, so the
-//! command line and its help read in one place; the work is in the library.
+//! One clap definition of the subcommands and a thin handler each; the longer handlers and
+//! their flags have a file of their own (`station_cli`, `simulate_cli`, `identify_cli`,
+//! `paper_cli`, `tune`); the work is in the library.
 
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -11,9 +12,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use teleop_common::config;
 use teleop_robot::control::Gains;
-use teleop_robot::hydraulics::{HydraulicParams, ModelOptions};
-use teleop_robot::plant::{RigConfig, Scenario, scenario::BUILTIN};
-use teleop_robot::sim::{self, PlantKind, Row, SimConfig, ValveInput};
+use teleop_robot::hydraulics::HydraulicParams;
+use teleop_robot::plant::{Scenario, scenario::BUILTIN};
 
 /// The robot controller of the ITER welding/machining teleoperation system: hydraulic servo
 /// model, emulated rig, the 1 kHz loop, the tuner and the switch.
@@ -31,7 +31,7 @@ enum Command {
     /// Columns: t_s,ref_m,x_m,v_mps,p1_pa,p2_pa,us_v,u_v,friction_n,fext_n. Row k holds the true
     /// state at t = k ms and the valve command applied from there to the next row. A one-line
     /// summary (ISE, max |e|, final x) goes to stderr.
-    Simulate(SimulateArgs),
+    Simulate(simulate_cli::SimulateArgs),
     /// List the built-in scenarios.
     Scenarios,
     /// Run the whole intelligent scheme offline in simulated time: the emulated rig as the real
@@ -50,7 +50,7 @@ enum Command {
     /// stops along the stop profile (ShutdownStop) and holds, the valve is centred once it
     /// stands still (at the latest after [shutdown] max_stop_ms), then the station exits
     /// within [shutdown] exit_ms. A second Ctrl-C/SIGTERM centres the valve at once.
-    Run(RunArgs),
+    Run(station_cli::RunArgs),
     /// Run one optimiser on one scenario window with at most N evaluations and print the best
     /// gains (last line: `best k1=… k2=… k3=… ise=… evals=…`).
     Optimize(OptimizeArgs),
@@ -198,71 +198,6 @@ struct TuneArgs {
 }
 
 #[derive(Debug, Args)]
-struct RunArgs {
-    /// Robot station file (TOML; see deploy/config/robot.toml); defaults when absent.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Zenoh configuration (JSON5; see deploy/zenoh/); Zenoh's defaults when absent.
-    #[arg(long)]
-    zenoh: Option<PathBuf>,
-    /// Listen on this endpoint (repeatable), replacing the Zenoh file's, e.g. tcp/127.0.0.1:7447.
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Connect to this endpoint (repeatable), replacing the Zenoh file's.
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Rig name (overrides the station file): keys are teleop/<rig>/...
-    #[arg(long)]
-    rig_name: Option<String>,
-    /// Scenario whose disturbances and initial state the emulated rig takes (its reference is
-    /// ignored: the operator commands the robot). Default: free space, mid-stroke.
-    #[arg(long)]
-    scenario: Option<String>,
-    /// Plant: emulated (true parameters offset from nominal, sensor noise) or nominal.
-    #[arg(long, default_value = "emulated")]
-    plant: PlantKind,
-    /// Seed of the rig (sensor noise, random loads).
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Stop after this long [s]; runs until Ctrl-C when absent.
-    #[arg(long)]
-    duration_s: Option<f64>,
-    /// Plant parameter file (TOML).
-    #[arg(long)]
-    params: Option<PathBuf>,
-    /// Emulated-rig file (TOML; see deploy/rigs/warm-oil.toml); default: built-in.
-    #[arg(long)]
-    rig: Option<PathBuf>,
-    /// The shadow simulator's plant file (e.g. `identify`'s identified.toml); overrides the
-    /// station file's tuner.shadow_params; default: the --params file.
-    #[arg(long)]
-    shadow_params: Option<PathBuf>,
-    /// Tuner search file (TOML, like deploy/config/tuner.toml); overrides the station file's.
-    #[arg(long)]
-    tuner: Option<PathBuf>,
-    /// Turn the live tuner off (the linear gains stay).
-    #[arg(long)]
-    no_tuner: bool,
-    /// Re-identify the shadow online from the station's own measurements (sets the station
-    /// file's tuner.reidentify; its reid_* keys set the window, forgetting and smallest
-    /// change). Reports go to teleop/<rig>/robot/model and the recording.
-    #[arg(long)]
-    reidentify: bool,
-    /// Record the station's streams and events (every tick's robot state, link, tuning and
-    /// re-identification reports, safety/authority/stop events, an emulated rig's true
-    /// parameters) into this MCAP file (Foxglove reads it; `teleop-robot export` turns it into
-    /// CSV, `identify --data` reads it). Flushed every second.
-    #[arg(long)]
-    record: Option<PathBuf>,
-    /// Override safety.stale_ms [ms].
-    #[arg(long)]
-    stale_ms: Option<f64>,
-    /// Override loop.rt_priority (0: normal scheduling).
-    #[arg(long)]
-    rt_priority: Option<u8>,
-}
-
-#[derive(Debug, Args)]
 struct WindowArgs {
     /// Start of the window [s] (the linear gains run the rig up to it).
     #[arg(long, default_value_t = 4.0)]
@@ -297,51 +232,10 @@ struct OptimizeArgs {
     budget: usize,
 }
 
-#[derive(Debug, Args)]
-struct SimulateArgs {
-    /// Built-in scenario name (see `teleop-robot scenarios`) or path to a scenario TOML file.
-    #[arg(long, default_value = "sine")]
-    scenario: String,
-    /// Controller gains K1,K2,K3 [V/m, V/(m s), V s/m]; default: the paper's row A.
-    #[arg(long, default_value = "33,0.3,0.03", value_parser = parse_gains)]
-    gains: Gains,
-    /// Run length [s]; default: the scenario's.
-    #[arg(long)]
-    duration_s: Option<f64>,
-    /// Plant: `nominal` (nominal parameters, perfect sensors) or `emulated` (true parameters
-    /// offset from nominal, sensor noise).
-    #[arg(long, default_value = "nominal")]
-    plant: PlantKind,
-    /// Seed for sensor noise, random loads and random valve input.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Output CSV path, `-` for stdout; no CSV when absent.
-    #[arg(long)]
-    csv: Option<PathBuf>,
-    /// Open loop: drive the valve directly instead of the controller.
-    /// Forms: step:to=V,at=S[,from=V] | sine:amp=V,freq=HZ[,offset=V] | random:amp=V,hold=S.
-    #[arg(long)]
-    valve_input: Option<ValveInput>,
-    /// RK4 substeps per 1 ms tick (overrides the parameter file).
-    #[arg(long)]
-    substeps: Option<u32>,
-    /// Turn LuGre friction off (validation runs).
-    #[arg(long)]
-    no_friction: bool,
-    /// Turn leakage off (validation runs).
-    #[arg(long)]
-    no_leakage: bool,
-    /// Plant parameter file (TOML); default: the paper's values (deploy/config/plant.toml).
-    #[arg(long)]
-    params: Option<PathBuf>,
-    /// Emulated-rig file (TOML: offsets, relative, parameters, drift, sensors, force_sensor; see
-    /// deploy/rigs/warm-oil.toml); default: built-in.
-    #[arg(long)]
-    rig: Option<PathBuf>,
-}
-
 mod identify_cli;
 mod paper_cli;
+mod simulate_cli;
+mod station_cli;
 mod tune;
 
 fn parse_gains(s: &str) -> Result<Gains, String> {
@@ -468,9 +362,9 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
     let done = match command {
         Command::CheckHost(args) => return check_host(args),
         Command::Scenarios => scenarios(),
-        Command::Simulate(args) => simulate(args),
+        Command::Simulate(args) => simulate_cli::simulate(args),
         Command::Tune(args) => tune::tune(args),
-        Command::Run(args) => run_station(args),
+        Command::Run(args) => station_cli::run_station(args),
         Command::Evaluate(args) => tune::evaluate(args),
         Command::Optimize(args) => tune::optimize(args),
         Command::Export(args) => export(args),
@@ -570,198 +464,6 @@ fn report(a: ReportArgs) -> Result<()> {
     println!();
     for f in &r.files {
         println!("wrote {}", f.display());
-    }
-    Ok(())
-}
-
-fn run_station(a: RunArgs) -> Result<()> {
-    use teleop_common::link::session::SessionConfig;
-    use teleop_common::shutdown::StopRequests;
-    use teleop_robot::plant::{EmulatedRig, scenario::Reference};
-    use teleop_robot::runtime::robot::{self, RobotRun};
-    use teleop_robot::station::RobotConfig;
-    use teleop_robot::tuning::config::TunerConfig;
-
-    let mut cfg: RobotConfig = match &a.config {
-        Some(p) => config::load_toml(p)?,
-        None => RobotConfig::default(),
-    };
-    if let Some(r) = a.rig_name {
-        cfg.rig = r;
-    }
-    if let Some(ms) = a.stale_ms {
-        cfg.safety.stale_ms = ms;
-    }
-    if let Some(p) = a.rt_priority {
-        cfg.loop_.rt_priority = p;
-    }
-    if a.no_tuner {
-        cfg.tuner.enabled = false;
-    }
-    if a.reidentify {
-        if a.no_tuner {
-            bail!(
-                "--reidentify re-identifies the tuner's shadow: it needs the tuner (drop --no-tuner)"
-            );
-        }
-        cfg.tuner.reidentify = true;
-    }
-    config::check(&cfg, "station settings")?;
-    let search_file = a
-        .tuner
-        .clone()
-        .or(cfg.tuner.search_file.clone().map(PathBuf::from));
-    let search: TunerConfig = match &search_file {
-        Some(p) => config::load_toml(p)?,
-        None => TunerConfig::default(),
-    };
-    let params: HydraulicParams = match &a.params {
-        Some(p) => config::load_toml(p)?,
-        None => HydraulicParams::default(),
-    };
-    let rig = RigConfig::load(a.rig.as_deref(), &params)?;
-    let shadow_file =
-        a.shadow_params
-            .clone()
-            .or(cfg.tuner.shadow_params.clone().map(PathBuf::from));
-    let shadow: HydraulicParams = match &shadow_file {
-        Some(p) => config::load_toml(p)?,
-        None => params.clone(),
-    };
-    let scenario = match &a.scenario {
-        Some(s) => Scenario::load(s)?,
-        None => Scenario {
-            name: "free".into(),
-            description: "free space, mid-stroke".into(),
-            duration_s: 86_400.0,
-            reference: Reference::Hold {
-                pos_m: 0.5 * params.cylinder.stroke_m,
-            },
-            initial: Default::default(),
-            supply: Vec::new(),
-            mass: None,
-            contact: None,
-        },
-    };
-    scenario.check_stroke(params.cylinder.stroke_m)?;
-    if let Some(d) = a.duration_s
-        && (!d.is_finite() || d <= 0.0)
-    {
-        bail!("--duration-s must be > 0, got {d}");
-    }
-    let rig_cfg = match a.plant {
-        PlantKind::Nominal => RigConfig::nominal(),
-        PlantKind::Emulated => rig,
-    };
-    let rig_truth = a.record.as_ref().map(|_| {
-        let mut t = rig_cfg.truth_record(&params);
-        t.disturbances = scenario.disturbances();
-        t
-    });
-    let plant = EmulatedRig::new(&params, rig_cfg, ModelOptions::default(), &scenario, a.seed);
-    let requests = StopRequests::new();
-    requests
-        .install_signals()
-        .context("installing the signal handler")?;
-    let summary = robot::run(RobotRun {
-        config: cfg,
-        session: SessionConfig {
-            file: a.zenoh,
-            listen: a.listen,
-            connect: a.connect,
-            overrides: Vec::new(),
-        },
-        search,
-        nominal: shadow,
-        plant: Box::new(plant),
-        duration_s: a.duration_s,
-        requests,
-        record: a.record,
-        rig_truth,
-        shadow_source: if shadow_file.is_some() {
-            teleop_common::msg::ModelSource::Identified
-        } else {
-            teleop_common::msg::ModelSource::Nominal
-        },
-    })?;
-    tracing::info!(
-        ticks = summary.loop_report.ticks,
-        overruns = summary.loop_report.overruns,
-        late_p99_us = summary.loop_report.late_p99_us,
-        late_max_us = summary.loop_report.late_max_us,
-        searches = summary.searches,
-        teardown_ms = summary.teardown_ms,
-        "robot station stopped"
-    );
-    Ok(())
-}
-
-fn simulate(a: SimulateArgs) -> Result<()> {
-    let mut params: HydraulicParams = match &a.params {
-        Some(p) => config::load_toml(p)?,
-        None => HydraulicParams::default(),
-    };
-    if let Some(n) = a.substeps {
-        if n == 0 || n > 10_000 {
-            bail!("--substeps must be in 1..=10000, got {n}");
-        }
-        params.integrator.substeps = n;
-    }
-    let rig = RigConfig::load(a.rig.as_deref(), &params)?;
-    let scenario = Scenario::load(&a.scenario)?;
-    scenario.check_stroke(params.cylinder.stroke_m)?;
-    let duration_s = a.duration_s.unwrap_or(scenario.duration_s);
-    if !duration_s.is_finite() || duration_s <= 0.0 || duration_s > 86_400.0 {
-        bail!("--duration-s must be in (0, 86400], got {duration_s}");
-    }
-    let cfg = SimConfig {
-        duration_s,
-        params,
-        rig,
-        plant: a.plant,
-        gains: a.gains,
-        valve_input: a.valve_input,
-        options: ModelOptions {
-            friction: !a.no_friction,
-            leakage: !a.no_leakage,
-        },
-        seed: a.seed,
-        ..SimConfig::new(scenario)
-    };
-
-    let mut out: Option<Box<dyn Write>> = match &a.csv {
-        None => None,
-        Some(p) if p.as_os_str() == "-" => Some(Box::new(BufWriter::new(std::io::stdout().lock()))),
-        Some(p) => Some(Box::new(BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
-        ))),
-    };
-    if let Some(w) = out.as_mut() {
-        writeln!(w, "{}", Row::CSV_HEADER)?;
-    }
-    let t0 = Instant::now();
-    let summary = sim::run(&cfg, |row| match out.as_mut() {
-        Some(w) => sim::write_csv_row(w, row),
-        None => Ok(()),
-    })?;
-    if let Some(mut w) = out {
-        w.flush().context("flushing CSV")?;
-    }
-    let wall_s = t0.elapsed().as_secs_f64();
-    eprintln!(
-        "scenario={} plant={:?} gains={} ise_m2s={:.6e} max_abs_e_m={:.6} final_x_m={:.6} rows={} wall_s={:.3} speed={:.0}x",
-        cfg.scenario.name,
-        cfg.plant,
-        cfg.gains,
-        summary.ise_m2s,
-        summary.max_abs_e_m,
-        summary.final_x_m,
-        summary.rows,
-        wall_s,
-        cfg.duration_s / wall_s.max(1e-9),
-    );
-    if let Some(f) = summary.fault {
-        bail!("plant fault at row {}: {f}", summary.rows);
     }
     Ok(())
 }

@@ -6,6 +6,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use teleop_common::config::{self, Invalid, Validate};
 
 use crate::control::{Gains, Pid, PidConfig};
 use crate::hydraulics::{HydraulicParams, ModelOptions};
@@ -116,20 +117,48 @@ impl std::str::FromStr for ValveInput {
                 freq_hz: take("freq", None)?,
                 offset_v: take("offset", Some(0.0))?,
             },
-            "random" => {
-                let amp_v = take("amp", None)?;
-                let hold_s = take("hold", Some(0.05))?;
-                if hold_s <= 0.0 {
-                    return Err(err("hold must be > 0".into()));
-                }
-                ValveInput::Random { amp_v, hold_s }
-            }
+            "random" => ValveInput::Random {
+                amp_v: take("amp", None)?,
+                hold_s: take("hold", Some(0.05))?,
+            },
             other => return Err(err(format!("unknown kind {other:?}"))),
         };
+        input
+            .validate()
+            .map_err(|e| err(format!("{} {}", e.key, e.reason)))?;
         if let Some(k) = kv.keys().next() {
             return Err(err(format!("unknown key {k:?}")));
         }
         Ok(input)
+    }
+}
+
+impl Validate for ValveInput {
+    /// Keys as the spec names them (`to`, `at`, `from`, `amp`, `freq`, `offset`, `hold`).
+    fn validate(&self) -> Result<(), Invalid> {
+        match *self {
+            ValveInput::Step { from_v, to_v, at_s } => {
+                config::finite("to", to_v)?;
+                config::finite("at", at_s)?;
+                config::finite("from", from_v)
+            }
+            ValveInput::Sine {
+                amp_v,
+                freq_hz,
+                offset_v,
+            } => {
+                config::finite("amp", amp_v)?;
+                config::finite("freq", freq_hz)?;
+                config::finite("offset", offset_v)
+            }
+            ValveInput::Random { amp_v, hold_s } => {
+                config::finite("amp", amp_v)?;
+                if hold_s.is_nan() || hold_s <= 0.0 {
+                    return Err(Invalid::new("hold", "must be > 0"));
+                }
+                config::finite("hold", hold_s)
+            }
+        }
     }
 }
 
@@ -187,6 +216,37 @@ pub struct SimConfig {
     pub duration_s: f64,
     /// Seed for sensor noise, random loads and random inputs.
     pub seed: u64,
+}
+
+impl SimConfig {
+    /// The longest run \[s\].
+    pub const MAX_DURATION_S: f64 = 86_400.0;
+}
+
+impl Validate for SimConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        self.scenario.validate_in("scenario")?;
+        self.params.validate_in("params")?;
+        self.rig.validate_in("rig")?;
+        self.pid.validate_in("pid")?;
+        config::finite("gains.k1", self.gains.k1)?;
+        config::finite("gains.k2", self.gains.k2)?;
+        config::finite("gains.k3", self.gains.k3)?;
+        if let Some(input) = &self.valve_input {
+            input.validate_in("valve_input")?;
+        }
+        if !(self.duration_s > 0.0 && self.duration_s <= Self::MAX_DURATION_S) {
+            return Err(Invalid::new(
+                "duration_s",
+                format!(
+                    "must be in (0, {}], got {}",
+                    Self::MAX_DURATION_S,
+                    self.duration_s
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl SimConfig {
@@ -350,6 +410,34 @@ pub fn write_csv_row(w: &mut impl std::io::Write, r: &Row) -> std::io::Result<()
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_default_run_passes_and_a_bad_value_is_named_by_its_key() {
+        let scenario = Scenario::load("sine").unwrap();
+        let cfg = SimConfig::new(scenario);
+        assert_eq!(cfg.validate(), Ok(()));
+        let key = |c: &SimConfig| c.validate().map_err(|e| e.key);
+        let mut c = cfg.clone();
+        c.duration_s = 0.0;
+        assert_eq!(key(&c), Err("duration_s".into()));
+        c.duration_s = SimConfig::MAX_DURATION_S + 1.0;
+        assert_eq!(key(&c), Err("duration_s".into()));
+        let mut c = cfg.clone();
+        c.gains.k2 = f64::INFINITY;
+        assert_eq!(key(&c), Err("gains.k2".into()));
+        let mut c = cfg.clone();
+        c.pid.u_max_v = 0.0;
+        assert_eq!(key(&c), Err("pid.u_max_v".into()));
+        let mut c = cfg.clone();
+        c.params.integrator.substeps = 0;
+        assert_eq!(key(&c), Err("params.integrator.substeps".into()));
+        let mut c = cfg;
+        c.valve_input = Some(ValveInput::Random {
+            amp_v: 1.0,
+            hold_s: 0.0,
+        });
+        assert_eq!(key(&c), Err("valve_input.hold".into()));
+    }
 
     #[test]
     fn valve_input_specs() {

@@ -36,6 +36,7 @@
 //! window's time).
 
 use nalgebra::DMatrix;
+use teleop_common::config::{self, Invalid, Validate};
 
 use super::data::ExperimentData;
 use super::fit::{self, FitSettings};
@@ -111,6 +112,40 @@ impl Default for OnlineConfig {
     }
 }
 
+impl Validate for OnlineConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        config::positive("window_s", self.window_s)?;
+        config::positive("segment_s", self.segment_s)?;
+        if self.segment_s > self.window_s {
+            return Err(Invalid::new(
+                "segment_s",
+                format!(
+                    "must be at most window_s ({}), got {}",
+                    self.window_s, self.segment_s
+                ),
+            ));
+        }
+        if !(self.forgetting > 0.0 && self.forgetting <= 1.0) {
+            return Err(Invalid::new(
+                "forgetting",
+                format!("must be in (0, 1], got {}", self.forgetting),
+            ));
+        }
+        if self.substeps == 0 {
+            return Err(Invalid::new("substeps", "must be at least 1"));
+        }
+        self.fit.validate_in("fit")?;
+        config::positive("interval_z", self.interval_z)?;
+        if !(0.0..1.0).contains(&self.min_change) {
+            return Err(Invalid::new(
+                "min_change",
+                format!("must be in [0, 1), got {}", self.min_change),
+            ));
+        }
+        config::non_negative("lead_s", self.lead_s)
+    }
+}
+
 /// Weight of the newest update in the innovations' running mean square.
 const INNOVATION_WEIGHT: f64 = 0.3;
 
@@ -171,24 +206,9 @@ pub enum OnlineError {
     /// The model diverged on the window from the current mode.
     #[error("the model diverges on the window from the current parameters")]
     Diverged,
-    /// The settings are out of range.
-    #[error(
-        "forgetting must be in (0, 1], segment_s in (0, window_s], min_change in [0, 1) and \
-         lead_s finite and at least 0; got forgetting {forgetting}, window_s {window_s}, \
-         segment_s {segment_s}, min_change {min_change}, lead_s {lead_s}"
-    )]
-    Config {
-        /// λ given.
-        forgetting: f64,
-        /// Window given \[s\].
-        window_s: f64,
-        /// Segment given \[s\].
-        segment_s: f64,
-        /// Smallest change acted on, given.
-        min_change: f64,
-        /// Lead given \[s\].
-        lead_s: f64,
-    },
+    /// The settings are out of range; names the key.
+    #[error("online re-identification: {0}")]
+    Config(#[from] Invalid),
 }
 
 /// The running posterior and the parameters the shadow runs.
@@ -222,23 +242,7 @@ impl OnlineIdentifier {
         start: &HydraulicParams,
         covariance: Option<DMatrix<f64>>,
     ) -> Result<Self, OnlineError> {
-        let valid = config.forgetting > 0.0
-            && config.forgetting <= 1.0
-            && config.window_s.is_finite()
-            && config.segment_s > 0.0
-            && config.segment_s <= config.window_s
-            && (0.0..1.0).contains(&config.min_change)
-            && config.lead_s.is_finite()
-            && config.lead_s >= 0.0;
-        if !valid {
-            return Err(OnlineError::Config {
-                forgetting: config.forgetting,
-                window_s: config.window_s,
-                segment_s: config.segment_s,
-                min_change: config.min_change,
-                lead_s: config.lead_s,
-            });
-        }
+        config.validate()?;
         let mut base = start.clone();
         let all: Vec<&str> = config
             .groups
@@ -337,19 +341,15 @@ impl OnlineIdentifier {
         p
     }
 
-    /// One update from `window` (the segments of the station's last measurements, ending at
-    /// `t_s`), replays on `runner`. The running posterior always moves to the window's; the shadow's
-    /// parameters change only under the rule in the module's documentation.
-    pub fn update(
-        &mut self,
-        window: &[ExperimentData],
-        t_s: f64,
-        runner: &dyn ParallelMap,
-    ) -> Result<OnlineUpdate, OnlineError> {
-        // The start's values lie inside the ranges (checked in `new`); the posterior's θ are
-        // given explicitly, so its base only supplies the parameters not identified.
-        let data = window;
-        let mut post = Posterior::new(&self.base, data, self.config.substeps, runner)?;
+    /// The window's posterior over the identifier's θ, the groups tied. The start's values
+    /// lie inside the ranges (checked in `new`); the posterior's θ are given explicitly, so
+    /// its base only supplies the parameters not identified.
+    fn window_posterior<'a>(
+        &self,
+        window: &'a [ExperimentData],
+        runner: &'a dyn ParallelMap,
+    ) -> Result<Posterior<'a>, OnlineError> {
+        let mut post = Posterior::new(&self.base, window, self.config.substeps, runner)?;
         for g in self.config.groups {
             if let [leader, followers @ ..] = g
                 && !followers.is_empty()
@@ -361,6 +361,60 @@ impl OnlineIdentifier {
         if post.keys() != self.keys.as_slice() {
             return Err(IdentifyError::UnknownKey(post.keys().join(",")).into());
         }
+        Ok(post)
+    }
+
+    /// The keys whose new mode lies outside the interval about the shadow's value and moved
+    /// by at least `min_change`.
+    fn moved_keys(&self, fit: &fit::Fit) -> Vec<String> {
+        let z = self.config.interval_z;
+        self.keys
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| {
+                // The Laplace interval, or the updates' own scatter when that is wider (the
+                // window's likelihood ignores the model's own error).
+                let sd = fit.covariance[(j, j)]
+                    .max(self.innovation_var[j])
+                    .max(0.0)
+                    .sqrt();
+                let step = (fit.theta[j] - self.shadow_theta[j]).abs();
+                step > z * sd && step > self.config.min_change.ln_1p()
+            })
+            .map(|(_, k)| k.clone())
+            .collect()
+    }
+
+    /// Every key's value and interval under the belief `new`, the tied keys at their ratios.
+    fn summary_of(&self, new: &Belief) -> Vec<ParamSummary> {
+        let z = self.config.interval_z;
+        self.keys
+            .iter()
+            .enumerate()
+            .flat_map(|(j, k)| {
+                let (t, sd) = (new.theta[j], new.sd(j));
+                std::iter::once((k.clone(), 1.0))
+                    .chain(self.tied[j].iter().cloned())
+                    .map(move |(key, ratio)| ParamSummary {
+                        key,
+                        value: ratio * t.exp(),
+                        q025: ratio * (t - z * sd).exp(),
+                        q975: ratio * (t + z * sd).exp(),
+                    })
+            })
+            .collect()
+    }
+
+    /// One update from `window` (the segments of the station's last measurements, ending at
+    /// `t_s`), replays on `runner`. The running posterior always moves to the window's; the shadow's
+    /// parameters change only under the rule in the module's documentation.
+    pub fn update(
+        &mut self,
+        window: &[ExperimentData],
+        t_s: f64,
+        runner: &dyn ParallelMap,
+    ) -> Result<OnlineUpdate, OnlineError> {
+        let mut post = self.window_posterior(window, runner)?;
         // The prior's mean: the last mode carried forward at its rate of change (a drift
         // continues between windows), kept in the box.
         let dt_s = self.last_t_s.map_or(0.0, |t| (t_s - t).max(0.0));
@@ -382,23 +436,7 @@ impl OnlineIdentifier {
         let fit = fit::fit_map(&post, &theta0, &self.config.fit).ok_or(OnlineError::Diverged)?;
         self.updates += 1;
 
-        let z = self.config.interval_z;
-        let moved: Vec<String> = self
-            .keys
-            .iter()
-            .enumerate()
-            .filter(|&(j, _)| {
-                // The Laplace interval, or the updates' own scatter when that is wider (the
-                // window's likelihood ignores the model's own error).
-                let sd = fit.covariance[(j, j)]
-                    .max(self.innovation_var[j])
-                    .max(0.0)
-                    .sqrt();
-                let step = (fit.theta[j] - self.shadow_theta[j]).abs();
-                step > z * sd && step > self.config.min_change.ln_1p()
-            })
-            .map(|(_, k)| k.clone())
-            .collect();
+        let moved = self.moved_keys(&fit);
         let loglik = |theta: &[f64]| -> f64 {
             post.total_ss(theta)
                 .map_or(f64::NEG_INFINITY, |ss| post.log_posterior_from_ss(&ss))
@@ -410,22 +448,7 @@ impl OnlineIdentifier {
             covariance: fit.covariance,
         };
         let swapped = !moved.is_empty() && loglik_new > loglik_shadow;
-        let posterior = self
-            .keys
-            .iter()
-            .enumerate()
-            .flat_map(|(j, k)| {
-                let (t, sd) = (new.theta[j], new.sd(j));
-                std::iter::once((k.clone(), 1.0))
-                    .chain(self.tied[j].iter().cloned())
-                    .map(move |(key, ratio)| ParamSummary {
-                        key,
-                        value: ratio * t.exp(),
-                        q025: ratio * (t - z * sd).exp(),
-                        q975: ratio * (t + z * sd).exp(),
-                    })
-            })
-            .collect();
+        let posterior = self.summary_of(&new);
         if dt_s > 0.0 {
             for ((r, new_t), old_t) in self.rate.iter_mut().zip(&new.theta).zip(&self.belief.theta)
             {
@@ -472,6 +495,64 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_defaults_pass_and_a_bad_value_is_named_by_its_key() {
+        assert_eq!(OnlineConfig::default().validate(), Ok(()));
+        let key = |c: OnlineConfig| c.validate().map_err(|e| e.key);
+        let d = OnlineConfig::default;
+        assert_eq!(
+            key(OnlineConfig {
+                window_s: 0.0,
+                ..d()
+            }),
+            Err("window_s".into())
+        );
+        assert_eq!(
+            key(OnlineConfig {
+                segment_s: 3.0,
+                ..d()
+            }),
+            Err("segment_s".into())
+        );
+        assert_eq!(
+            key(OnlineConfig {
+                forgetting: 1.5,
+                ..d()
+            }),
+            Err("forgetting".into())
+        );
+        assert_eq!(
+            key(OnlineConfig { substeps: 0, ..d() }),
+            Err("substeps".into())
+        );
+        assert_eq!(
+            key(OnlineConfig {
+                interval_z: -1.0,
+                ..d()
+            }),
+            Err("interval_z".into())
+        );
+        assert_eq!(
+            key(OnlineConfig {
+                min_change: 1.0,
+                ..d()
+            }),
+            Err("min_change".into())
+        );
+        assert_eq!(
+            key(OnlineConfig {
+                lead_s: f64::NAN,
+                ..d()
+            }),
+            Err("lead_s".into())
+        );
+        let fit = FitSettings {
+            fd_step: 0.0,
+            ..FitSettings::default()
+        };
+        assert_eq!(key(OnlineConfig { fit, ..d() }), Err("fit.fd_step".into()));
+    }
+
+    #[test]
     fn settings_out_of_range_are_refused() {
         let p = HydraulicParams::default();
         for cfg in [
@@ -502,7 +583,7 @@ mod tests {
         ] {
             assert!(matches!(
                 OnlineIdentifier::new(cfg, &p, None),
-                Err(OnlineError::Config { .. })
+                Err(OnlineError::Config(_))
             ));
         }
         let unknown = OnlineConfig {
