@@ -8,12 +8,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use teleop_common::config::{self, Invalid, Validate};
 
-use crate::control::{Gains, Pid, PidConfig};
+use crate::control::{Gains, Pid, PidConfig, TICK_S};
 use crate::hydraulics::{HydraulicParams, ModelOptions};
 use crate::plant::{EmulatedRig, Plant, PlantFault, RigConfig, Scenario};
-
-/// The control period \[s\].
-pub const TICK_S: f64 = 1e-3;
 
 /// Which plant to drive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -9,6 +9,7 @@ use super::runs::{
     SearchPoint, SearchRun, SearchWindow, TunedRun, ValidityRun, hand_force_n,
 };
 use super::{PAPER_TABLE3, PaperConfig, PaperError, Progress};
+use crate::control::TICK_S;
 use crate::hydraulics::HydraulicModel;
 use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
 use crate::identify::replay;
@@ -17,7 +18,7 @@ use crate::tuning::filtration::Filtration;
 use crate::tuning::margin::LinearPlant;
 use crate::tuning::offline::{self, TuneConfig, TuneReport};
 use crate::tuning::optim::{Algo, Bounds, Cost};
-use crate::tuning::shadow::{BatchRunner, Shadow, TICK_S};
+use crate::tuning::shadow::{BatchRunner, Shadow};
 use teleop_common::msg::SwitchOutcome;
 
 /// Records every candidate on its way to the cost.

@@ -21,6 +21,7 @@
 use teleop_common::schema::{Disturbance, DisturbanceKind};
 
 use super::onset::{STILL_M, STILL_S};
+use crate::stats;
 
 /// How close to its settled value a window's ISE must be: ±20 %.
 pub const BAND: f64 = 0.2;
@@ -158,8 +159,8 @@ pub fn recoveries(
                     .filter(|j| j % phases == p)
                     .map(|j| ise[j].ise_m2s)
                     .collect();
-                v.sort_by(f64::total_cmp);
-                median(&v)
+                stats::sort(&mut v);
+                stats::median_of_sorted(&v)
             })
             .collect();
         r.settled_ise_m2s = Some(settled.iter().sum::<f64>() / phases as f64);
@@ -180,16 +181,6 @@ pub fn recoveries(
         out.push(r);
     }
     out
-}
-
-/// The median of sorted values (the mean of the middle two for an even count; NaN if none).
-fn median(sorted: &[f64]) -> f64 {
-    let n = sorted.len();
-    match n {
-        0 => f64::NAN,
-        _ if n % 2 == 1 => sorted[n / 2],
-        _ => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
-    }
 }
 
 /// Where a setpoint starts to move after standing still: the last sample of each still

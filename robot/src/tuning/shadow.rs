@@ -11,14 +11,11 @@
 //! trajectory would have produced (a contact model is not identified online; see
 //! ARCHITECTURE.md).
 
-use crate::control::Gains;
+use crate::control::{Gains, TICK_S};
 use crate::hydraulics::{ConstantForce, HydraulicModel, Inputs};
 use crate::tuning::filtration::{Evaluation, FiltrationConfig, Rejection};
 use crate::tuning::margin::RestLoops;
 use crate::tuning::window::WindowData;
-
-// The tick's old path, for the paper and report modules until they import it from `control`.
-pub use crate::control::TICK_S;
 
 /// The shadow simulator: the nominal model and the filtration bounds.
 #[derive(Debug, Clone)]

@@ -4,11 +4,11 @@ use std::path::Path;
 
 use super::draw::{Kind, Panel, Series, decimate, render, render_grid};
 use super::{C_BAD, C_GOOD, C_GREY, C_OTHER, C_REAL, C_REF, C_SHADOW, mm};
+use crate::control::TICK_S;
 use crate::paper::runs::{
     CONTACT_THRESHOLD_N, ContactRun, PointKind, SearchRun, TunedRun, ValidityRun, hand_force_n,
 };
 use crate::report::ReportError;
-use crate::tuning::shadow::TICK_S;
 use teleop_common::msg::SwitchOutcome;
 
 /// Points per line kept after decimation.
