@@ -469,6 +469,108 @@ impl SafetySupervisor {
         self.reason = reason;
     }
 
+    /// A fault (`cause`) this tick: Faulted, the re-arm forgotten, the setpoint on the
+    /// measured position.
+    fn step_faulted(&mut self, cause: SafetyReason, input: &SafetyInput) {
+        if self.state != SafetyState::Faulted {
+            self.enter(SafetyState::Faulted, cause);
+        }
+        self.rearm = Rearm::default();
+        self.vel_mps = 0.0;
+        self.stop = None;
+        if let Some(x) = self.clamp_stroke(input.x_m)
+            && input.x_m.is_finite()
+        {
+            self.setpoint_m = x;
+        }
+    }
+
+    /// Armed or speed-limited: a stop cause begins the stop from where the axis is;
+    /// otherwise the setpoint follows the fresh command within the speed limit.
+    fn step_tracking(&mut self, dt: f64, input: &SafetyInput) {
+        if let Some(cause) = self.stop_cause(input) {
+            self.enter(SafetyState::Stopping, cause);
+            // Stop the axis where it is, not where the setpoint was: the piston
+            // may lag the setpoint by centimetres, and driving it on to the old
+            // setpoint would be motion after the stop began. The ramp starts from
+            // the measured position and velocity (bounded by the speed limit).
+            if let Some(x) = self.clamp_stroke(input.x_m) {
+                self.setpoint_m = x;
+            }
+            let v = if input.v_mps.is_finite() {
+                input.v_mps
+            } else {
+                0.0
+            };
+            self.begin_stop(v.clamp(-self.cfg.max_speed_mps, self.cfg.max_speed_mps));
+            self.ramp(dt);
+        } else {
+            let (st, reason, limit) = if input.link == LinkState::Degraded {
+                (
+                    SafetyState::SpeedLimited,
+                    SafetyReason::LinkDegraded,
+                    self.cfg.degraded_speed_mps,
+                )
+            } else {
+                (
+                    SafetyState::Armed,
+                    SafetyReason::None,
+                    self.cfg.max_speed_mps,
+                )
+            };
+            self.enter(st, reason);
+            // stop_cause returned None, so a fresh command exists.
+            if let Some(cmd) = self.fresh_command(input) {
+                // First-order hold: between commands (and while a dropout is
+                // shorter than stale_ms) the target moves on at the command's
+                // own velocity, instead of stopping dead at its position.
+                let age_s = input.command_age_s.clamp(0.0, self.cfg.stale_ms * 1e-3);
+                self.follow(dt, cmd.setpoint_pos_m + cmd.setpoint_vel_mps * age_s, limit);
+            }
+        }
+    }
+
+    /// Stopping: the ramp to standstill, then Holding.
+    fn step_stopping(&mut self, dt: f64, input: &SafetyInput) {
+        if self.vel_mps == 0.0 {
+            self.hold_m = self.setpoint_m;
+            self.holding_since_s = input.now_s;
+            self.enter(SafetyState::Holding, self.reason);
+        } else {
+            self.ramp(dt);
+        }
+    }
+
+    /// Disarmed, Holding or Faulted: the hold judged once settled, re-arming when asked.
+    fn step_still(&mut self, input: &SafetyInput) {
+        // Judged once the servo had `hold_settle_ms` to bring the piston to the
+        // hold point (a NaN time never judges: the position check still faults).
+        let settled = (input.now_s - self.holding_since_s) * 1e3 >= self.cfg.hold_settle_ms;
+        let hold_failed = self.state == SafetyState::Holding
+            && settled
+            // x_m is finite here (checked by fault_cause).
+            && (input.x_m - self.hold_m).abs() > self.cfg.hold_tolerance_m;
+        if hold_failed {
+            self.enter(SafetyState::Faulted, SafetyReason::HoldFailure);
+            self.rearm = Rearm::default();
+            self.vel_mps = 0.0;
+        } else if self.track_rearm(input) {
+            if self.state == SafetyState::Faulted {
+                self.hold_m = self.clamp_stroke(input.x_m).unwrap_or(self.hold_m);
+            }
+            self.setpoint_m = self.hold_m;
+            self.vel_mps = 0.0;
+            self.enter(SafetyState::Armed, SafetyReason::None);
+        } else if self.state == SafetyState::Faulted {
+            // Valve centred: report the measured position (bumpless re-arm).
+            self.setpoint_m = self.clamp_stroke(input.x_m).unwrap_or(self.setpoint_m);
+            self.vel_mps = 0.0;
+        } else {
+            self.setpoint_m = self.hold_m;
+            self.vel_mps = 0.0;
+        }
+    }
+
     /// Advances the supervisor by one tick of `dt_s` seconds with `input`.
     pub fn step(&mut self, dt_s: f64, input: &SafetyInput) -> SafetyOutput {
         let dt = if dt_s.is_finite() && dt_s > 0.0 {
@@ -479,102 +581,13 @@ impl SafetySupervisor {
         let prev = self.state;
 
         if let Some(cause) = Self::fault_cause(input) {
-            if self.state != SafetyState::Faulted {
-                self.enter(SafetyState::Faulted, cause);
-            }
-            self.rearm = Rearm::default();
-            self.vel_mps = 0.0;
-            self.stop = None;
-            if let Some(x) = self.clamp_stroke(input.x_m)
-                && input.x_m.is_finite()
-            {
-                self.setpoint_m = x;
-            }
+            self.step_faulted(cause, input);
         } else {
             match self.state {
-                SafetyState::Armed | SafetyState::SpeedLimited => {
-                    if let Some(cause) = self.stop_cause(input) {
-                        self.enter(SafetyState::Stopping, cause);
-                        // Stop the axis where it is, not where the setpoint was: the piston
-                        // may lag the setpoint by centimetres, and driving it on to the old
-                        // setpoint would be motion after the stop began. The ramp starts from
-                        // the measured position and velocity (bounded by the speed limit).
-                        if let Some(x) = self.clamp_stroke(input.x_m) {
-                            self.setpoint_m = x;
-                        }
-                        let v = if input.v_mps.is_finite() {
-                            input.v_mps
-                        } else {
-                            0.0
-                        };
-                        self.begin_stop(v.clamp(-self.cfg.max_speed_mps, self.cfg.max_speed_mps));
-                        self.ramp(dt);
-                    } else {
-                        let (st, reason, limit) = if input.link == LinkState::Degraded {
-                            (
-                                SafetyState::SpeedLimited,
-                                SafetyReason::LinkDegraded,
-                                self.cfg.degraded_speed_mps,
-                            )
-                        } else {
-                            (
-                                SafetyState::Armed,
-                                SafetyReason::None,
-                                self.cfg.max_speed_mps,
-                            )
-                        };
-                        self.enter(st, reason);
-                        // stop_cause returned None, so a fresh command exists.
-                        if let Some(cmd) = self.fresh_command(input) {
-                            // First-order hold: between commands (and while a dropout is
-                            // shorter than stale_ms) the target moves on at the command's
-                            // own velocity, instead of stopping dead at its position.
-                            let age_s = input.command_age_s.clamp(0.0, self.cfg.stale_ms * 1e-3);
-                            self.follow(
-                                dt,
-                                cmd.setpoint_pos_m + cmd.setpoint_vel_mps * age_s,
-                                limit,
-                            );
-                        }
-                    }
-                }
-                SafetyState::Stopping => {
-                    if self.vel_mps == 0.0 {
-                        self.hold_m = self.setpoint_m;
-                        self.holding_since_s = input.now_s;
-                        self.enter(SafetyState::Holding, self.reason);
-                    } else {
-                        self.ramp(dt);
-                    }
-                }
+                SafetyState::Armed | SafetyState::SpeedLimited => self.step_tracking(dt, input),
+                SafetyState::Stopping => self.step_stopping(dt, input),
                 SafetyState::Disarmed | SafetyState::Holding | SafetyState::Faulted => {
-                    // Judged once the servo had `hold_settle_ms` to bring the piston to the
-                    // hold point (a NaN time never judges: the position check still faults).
-                    let settled =
-                        (input.now_s - self.holding_since_s) * 1e3 >= self.cfg.hold_settle_ms;
-                    let hold_failed = self.state == SafetyState::Holding
-                        && settled
-                        // x_m is finite here (checked by fault_cause).
-                        && (input.x_m - self.hold_m).abs() > self.cfg.hold_tolerance_m;
-                    if hold_failed {
-                        self.enter(SafetyState::Faulted, SafetyReason::HoldFailure);
-                        self.rearm = Rearm::default();
-                        self.vel_mps = 0.0;
-                    } else if self.track_rearm(input) {
-                        if self.state == SafetyState::Faulted {
-                            self.hold_m = self.clamp_stroke(input.x_m).unwrap_or(self.hold_m);
-                        }
-                        self.setpoint_m = self.hold_m;
-                        self.vel_mps = 0.0;
-                        self.enter(SafetyState::Armed, SafetyReason::None);
-                    } else if self.state == SafetyState::Faulted {
-                        // Valve centred: report the measured position (bumpless re-arm).
-                        self.setpoint_m = self.clamp_stroke(input.x_m).unwrap_or(self.setpoint_m);
-                        self.vel_mps = 0.0;
-                    } else {
-                        self.setpoint_m = self.hold_m;
-                        self.vel_mps = 0.0;
-                    }
+                    self.step_still(input);
                 }
             }
         }

@@ -219,33 +219,14 @@ impl IntelligentSwitch {
         }
 
         // 1. Rollback.
-        if !self.on_linear() {
-            let limit = est * (1.0 + self.cfg.rollback_margin_frac);
-            let why = if !usable(real) {
-                Some(format!("real ISE {real:e} m²·s is not usable"))
-            } else if !usable(est) {
-                Some(format!(
-                    "linear ISE estimate {est:e} m²·s is not usable: cannot show the \
-                     current gains beat the linear controller"
-                ))
-            } else if real > limit {
-                Some(format!(
-                    "real ISE {real:e} m²·s > linear estimate {est:e} m²·s × (1 + {}) = \
-                     {limit:e} m²·s",
-                    self.cfg.rollback_margin_frac
-                ))
-            } else {
-                None
-            };
-            if let Some(why) = why {
-                let linear = self.cfg.linear;
-                self.blend_to(t_s, linear);
-                return entry(
-                    linear,
-                    SwitchOutcome::RolledBack,
-                    format!("{why}: back to linear {linear}"),
-                );
-            }
+        if let Some(why) = self.rollback_reason(real, est) {
+            let linear = self.cfg.linear;
+            self.blend_to(t_s, linear);
+            return entry(
+                linear,
+                SwitchOutcome::RolledBack,
+                format!("{why}: back to linear {linear}"),
+            );
         }
 
         // 2. Switch, 3. keep / reject.
@@ -259,32 +240,7 @@ impl IntelligentSwitch {
         let cand = c.gains();
         let sh = c.shadow_ise_m2s();
         let bar = real * (1.0 - self.cfg.margin_frac);
-        let reject = if !usable(real) {
-            Some(format!("real ISE {real:e} m²·s is not usable"))
-        } else if !usable(sh) {
-            Some(format!("candidate shadow ISE {sh:e} m²·s is not usable"))
-        } else if !cand.is_valid() {
-            Some(format!("candidate gains {cand} are not finite and >= 0"))
-        } else if sh >= bar {
-            Some(format!(
-                "candidate shadow ISE {sh:e} m²·s not below real {real:e} m²·s × (1 − {}) = \
-                 {bar:e} m²·s",
-                self.cfg.margin_frac
-            ))
-        } else if let Some(cur) = r
-            .current_shadow_ise_m2s
-            .filter(|c| usable(*c) && sh >= *c * (1.0 - self.cfg.margin_frac))
-        {
-            Some(format!(
-                "candidate shadow ISE {sh:e} m²·s not below the current gains' shadow ISE \
-                 {cur:e} m²·s × (1 − {})",
-                self.cfg.margin_frac
-            ))
-        } else if cand == self.to {
-            Some(format!("candidate {cand} is already the target"))
-        } else {
-            None
-        };
+        let reject = self.reject_reason(real, cand, sh, r.current_shadow_ise_m2s);
         match reject {
             Some(why) => entry(
                 self.to,
@@ -303,6 +259,69 @@ impl IntelligentSwitch {
                     ),
                 )
             }
+        }
+    }
+
+    /// Why the gains in use must go back to the linear ones (never while on them): a real ISE
+    /// or linear estimate that is not usable, or a real ISE above the estimate by more than
+    /// the rollback margin.
+    fn rollback_reason(&self, real: f64, est: f64) -> Option<String> {
+        if self.on_linear() {
+            return None;
+        }
+        let limit = est * (1.0 + self.cfg.rollback_margin_frac);
+        if !usable(real) {
+            Some(format!("real ISE {real:e} m²·s is not usable"))
+        } else if !usable(est) {
+            Some(format!(
+                "linear ISE estimate {est:e} m²·s is not usable: cannot show the \
+                 current gains beat the linear controller"
+            ))
+        } else if real > limit {
+            Some(format!(
+                "real ISE {real:e} m²·s > linear estimate {est:e} m²·s × (1 + {}) = \
+                 {limit:e} m²·s",
+                self.cfg.rollback_margin_frac
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// Why candidate `cand` with shadow ISE `sh` is not switched to, against the real ISE
+    /// and the current gains' shadow ISE; None: switch.
+    fn reject_reason(
+        &self,
+        real: f64,
+        cand: Gains,
+        sh: f64,
+        current_shadow_ise_m2s: Option<f64>,
+    ) -> Option<String> {
+        let bar = real * (1.0 - self.cfg.margin_frac);
+        if !usable(real) {
+            Some(format!("real ISE {real:e} m²·s is not usable"))
+        } else if !usable(sh) {
+            Some(format!("candidate shadow ISE {sh:e} m²·s is not usable"))
+        } else if !cand.is_valid() {
+            Some(format!("candidate gains {cand} are not finite and >= 0"))
+        } else if sh >= bar {
+            Some(format!(
+                "candidate shadow ISE {sh:e} m²·s not below real {real:e} m²·s × (1 − {}) = \
+                 {bar:e} m²·s",
+                self.cfg.margin_frac
+            ))
+        } else if let Some(cur) =
+            current_shadow_ise_m2s.filter(|c| usable(*c) && sh >= *c * (1.0 - self.cfg.margin_frac))
+        {
+            Some(format!(
+                "candidate shadow ISE {sh:e} m²·s not below the current gains' shadow ISE \
+                 {cur:e} m²·s × (1 − {})",
+                self.cfg.margin_frac
+            ))
+        } else if cand == self.to {
+            Some(format!("candidate {cand} is already the target"))
+        } else {
+            None
         }
     }
 

@@ -8,7 +8,7 @@ use teleop_common::clock::MonotonicClock;
 use teleop_common::keys::Keys;
 use teleop_common::msg::LinkState;
 use teleop_common::schema::RobotEvent;
-use teleop_common::shutdown::StopCause;
+use teleop_common::shutdown::{StopCause, StopRequests};
 
 use super::background::Background;
 use super::link::StationLink;
@@ -18,6 +18,7 @@ use super::teardown::{announce_shutdown, summary, teardown};
 use crate::runtime::io::{self, IoParts};
 use crate::runtime::msg::{LoopCounters, link_to_u8};
 use crate::runtime::rt::{self, LoopConfig, LoopIo, LoopParts};
+use crate::station::RobotConfig;
 use crate::tuning::switch::IntelligentSwitch;
 
 /// Runs the station to the end.
@@ -26,12 +27,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     let keys = Keys::new(&cfg.rig)?;
     let clock = MonotonicClock::new();
     let started = Instant::now();
-    let memory_locked = cfg.loop_.lock_memory && rt::lock_memory();
-    if cfg.loop_.lock_memory && !memory_locked {
-        tracing::warn!(
-            "mlockall refused (needs CAP_IPC_LOCK or a memlock limit): the loop may page-fault"
-        );
-    }
+    let memory_locked = lock_memory(cfg.loop_.lock_memory);
     let recorder = start_recording(&r, clock)?;
     let link = StationLink::open(&r, &keys, clock)?;
     let counters = Arc::new(LoopCounters::default());
@@ -65,12 +61,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
     })
     .map_err(|e| StationError::Thread("publisher", e))?;
     let loop_handle = rt::spawn(
-        LoopConfig {
-            period_s,
-            rt_priority: (cfg.loop_.rt_priority > 0).then_some(cfg.loop_.rt_priority),
-            duration_s: r.duration_s,
-            shutdown: cfg.shutdown,
-        },
+        loop_config(cfg, r.duration_s, period_s),
         LoopParts {
             plant: r.plant,
             safety: cfg.safety,
@@ -99,10 +90,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
 
     // Control ends only through the loop's own end (valve centred), or its panic (the
     // loop's parts centre the valve as they drop).
-    let loop_report = loop_handle.join().map_err(|_| {
-        r.requests.request(StopCause::ThreadPanicked);
-        StationError::Panicked("loop")
-    })?;
+    let loop_report = loop_handle.join().map_err(|_| loop_panicked(&r.requests))?;
     let centred_at = Instant::now();
     announce_shutdown(&loop_report.shutdown, loop_report.valve_centred);
     io::emit_rec(
@@ -113,6 +101,7 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
             valve_centred: loop_report.valve_centred,
         },
     );
+    // After the end of control: every wait below ends by the exit deadline.
     let torn = teardown(
         cfg,
         centred_at,
@@ -131,15 +120,47 @@ pub fn run(r: RobotRun) -> Result<RobotRunReport, StationError> {
         &counters,
         started.elapsed().as_secs_f64(),
     );
-    // The summary goes to stdout only (the recording is finished by now).
-    match serde_json::to_value(RobotEvent::Summary(Box::new(summary))) {
-        Ok(v) => io::emit(&v),
-        Err(e) => tracing::warn!("summary not written: {e}"),
-    }
+    emit_summary(summary);
     Ok(RobotRunReport {
         loop_report,
         io: torn.io,
         searches: torn.searches,
         teardown_ms: torn.teardown_ms,
     })
+}
+
+/// Locks the process's memory when asked; whether it is locked (a refusal is logged).
+fn lock_memory(asked: bool) -> bool {
+    let locked = asked && rt::lock_memory();
+    if asked && !locked {
+        tracing::warn!(
+            "mlockall refused (needs CAP_IPC_LOCK or a memlock limit): the loop may page-fault"
+        );
+    }
+    locked
+}
+
+/// The summary, to stdout only (the recording is finished by now).
+fn emit_summary(summary: teleop_common::schema::robot::RobotSummary) {
+    match serde_json::to_value(RobotEvent::Summary(Box::new(summary))) {
+        Ok(v) => io::emit(&v),
+        Err(e) => tracing::warn!("summary not written: {e}"),
+    }
+}
+
+/// The loop's timing and shutdown settings from the station's.
+fn loop_config(cfg: &RobotConfig, duration_s: Option<f64>, period_s: f64) -> LoopConfig {
+    LoopConfig {
+        period_s,
+        rt_priority: (cfg.loop_.rt_priority > 0).then_some(cfg.loop_.rt_priority),
+        duration_s,
+        shutdown: cfg.shutdown,
+    }
+}
+
+/// The loop thread panicked (its parts centred the valve as they dropped): the station is
+/// asked to stop.
+fn loop_panicked(requests: &StopRequests) -> StationError {
+    requests.request(StopCause::ThreadPanicked);
+    StationError::Panicked("loop")
 }
