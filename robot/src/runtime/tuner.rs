@@ -1,7 +1,7 @@
 //! The tuner thread: a thin driver of the intelligent controller's core
 //! ([`TunerCore`], the same one offline `tune` drives). It takes the loop's samples from a
 //! wait-free queue into the core, runs each window's search in wall time (sized to the
-//! window by [`SearchBudget`], ended at its deadline, cancelled at a stop request), hands the
+//! window by `SearchBudget`, ended at its deadline, cancelled at a stop request), hands the
 //! switch's new state to the loop through another wait-free queue and the core's records
 //! to the publisher. It never touches the plant and never blocks the loop: while it
 //! searches, samples wait in the queue, and the windows that end meanwhile are skipped by
@@ -27,7 +27,7 @@ use crate::tuning::switch::IntelligentSwitch;
 /// How the live tuner spends wall time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LiveSettings {
-    /// Each search's share of a window, [0, 1) ([`SearchBudget`]); 0: every search has the
+    /// Each search's share of a window, [0, 1) (`SearchBudget`); 0: every search has the
     /// core's whole budget and no deadline.
     pub pace: f64,
     /// Threads for the shadow's batches.

@@ -47,7 +47,7 @@ pub struct CoreSettings {
     /// Window length \[ticks\] (at least 2).
     pub window_ticks: usize,
     /// Length of the first window after the reference starts to move from rest \[ticks\]
-    /// ([`WindowPlan`]); 0 keeps every window whole.
+    /// ([`super::onset::WindowPlan`]); 0 keeps every window whole.
     pub onset_ticks: usize,
     /// The control period \[s\].
     pub dt_s: f64,

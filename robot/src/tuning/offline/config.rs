@@ -37,7 +37,7 @@ pub struct TuneConfig {
     /// Window length T \[s\].
     pub window_s: f64,
     /// Length of the first window after the reference starts to move from rest \[s\]
-    /// ([`super::onset`]); 0, or `window_s` and more, keeps every window whole.
+    /// ([`crate::tuning::onset`]); 0, or `window_s` and more, keeps every window whole.
     pub onset_window_s: f64,
     /// Most evaluations per window's search.
     pub budget_evals: usize,
@@ -55,8 +55,8 @@ pub struct TuneConfig {
     /// shadow keeps its parameters.
     pub reidentify: Option<OnlineConfig>,
     /// Keep every tick's reference, position and force, each window's shadow trajectory for
-    /// the gains in the loop and the core's records ([`TuneReport::trace`],
-    /// [`TuneReport::shadow_paths`], [`TuneReport::records`]).
+    /// the gains in the loop and the core's records ([`super::TuneReport::trace`],
+    /// [`super::TuneReport::shadow_paths`], [`super::TuneReport::records`], and its samples).
     pub trace: bool,
 }
 

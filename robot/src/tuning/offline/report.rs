@@ -146,7 +146,7 @@ impl TuneReport {
     }
 
     /// The time to improvement after each of the run's disturbances (see
-    /// [`super::improvement`]): the real loop's ISE in windows of `cfg.window_s` counted from
+    /// [`crate::tuning::improvement`]): the real loop's ISE in windows of `cfg.window_s` counted from
     /// each disturbance ([`improvement::binned_ise`], as the report bins a recording), not
     /// the tuner's windows, whose first after a start of motion is shorter.
     pub fn recoveries(&self, cfg: &TuneConfig) -> Vec<Recovery> {
