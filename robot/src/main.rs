@@ -4,6 +4,10 @@
 //! their flags have a file of their own (`station_cli`, `simulate_cli`, `identify_cli`,
 //! `paper_cli`, `tune`); the work is in the library.
 
+// The flags' doc comments are clap's help text, where `[s]` is a unit, not a link, and
+// `<rig>` a placeholder, not a tag.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
+
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
