@@ -19,7 +19,8 @@ use std::time::Instant;
 use criterion::{Criterion, Throughput};
 use teleop_robot::hydraulics::{HydraulicParams, LANES};
 use teleop_robot::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
-use teleop_robot::identify::{ExperimentData, Posterior, Serial};
+use teleop_robot::identify::{ExperimentData, Posterior};
+use teleop_robot::parallel::Serial;
 use teleop_robot::plant::RigConfig;
 use teleop_robot::stats::{self, quantile_of_sorted};
 

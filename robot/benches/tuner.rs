@@ -15,6 +15,7 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use teleop_robot::control::Gains;
 use teleop_robot::hydraulics::HydraulicModel;
+use teleop_robot::parallel::MapInto;
 use teleop_robot::plant::Scenario;
 use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::cost::ShadowCost;
@@ -23,7 +24,7 @@ use teleop_robot::tuning::filtration::{Evaluation, FiltrationConfig};
 use teleop_robot::tuning::margin::RestLoops;
 use teleop_robot::tuning::offline::{TuneConfig, record_window};
 use teleop_robot::tuning::optim::{Algo, AlgoParams, Bounds};
-use teleop_robot::tuning::shadow::{BatchRunner, Shadow};
+use teleop_robot::tuning::shadow::Shadow;
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -70,7 +71,7 @@ fn main() {
         let mut samples = Vec::new();
         for _ in 0..5 {
             let t0 = Instant::now();
-            runner.run(&mut out, &|i| {
+            runner.map_into(&mut out, &|i| {
                 shadow.evaluate(&window, candidates[i], f64::INFINITY)
             });
             samples.push(n as f64 / t0.elapsed().as_secs_f64());

@@ -15,11 +15,11 @@ use std::path::Path;
 
 use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::identify::online::OnlineConfig;
+use teleop_robot::parallel::ParallelMap;
 use teleop_robot::plant::{RigConfig, Scenario};
 use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::stats;
 use teleop_robot::tuning::offline::{self, TuneConfig, TuneReport};
-use teleop_robot::tuning::shadow::BatchRunner;
 
 fn rig(path: Option<&str>) -> Result<RigConfig, Box<dyn Error>> {
     let p = path.map(std::path::PathBuf::from).unwrap_or_else(|| {
@@ -40,7 +40,7 @@ fn run(
     cfg.rig = rig_cfg;
     cfg.reidentify = Some(oc);
     let runner = ThreadedRunner::new(1);
-    Ok(offline::run(&cfg, &runner as &dyn BatchRunner)?)
+    Ok(offline::run(&cfg, &runner as &dyn ParallelMap)?)
 }
 
 fn main() -> Result<(), Box<dyn Error>> {

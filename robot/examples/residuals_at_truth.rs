@@ -13,7 +13,8 @@ use std::path::PathBuf;
 
 use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::identify::run::residual_taus;
-use teleop_robot::identify::{DataRules, Posterior, Serial, data, replay};
+use teleop_robot::identify::{DataRules, Posterior, data, replay};
+use teleop_robot::parallel::Serial;
 
 fn main() -> Result<(), Box<dyn Error>> {
     let files: Vec<PathBuf> = std::env::args().skip(1).map(PathBuf::from).collect();

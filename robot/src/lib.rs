@@ -12,6 +12,7 @@ pub mod control;
 pub mod hydraulics;
 pub mod identify;
 pub mod paper;
+pub mod parallel;
 pub mod plant;
 pub mod report;
 pub mod runtime;

@@ -10,10 +10,10 @@ use std::path::Path;
 
 use teleop_robot::hydraulics::HydraulicParams;
 use teleop_robot::identify::online::OnlineConfig;
+use teleop_robot::parallel::ParallelMap;
 use teleop_robot::plant::{RigConfig, Scenario};
 use teleop_robot::runtime::ThreadedRunner;
 use teleop_robot::tuning::offline::{self, TuneConfig, TuneReport};
-use teleop_robot::tuning::shadow::BatchRunner;
 
 fn rig(path: &str) -> RigConfig {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path);
@@ -33,7 +33,7 @@ fn run(rig_cfg: RigConfig, duration_s: f64, reidentify: bool) -> TuneReport {
     cfg.rig = rig_cfg;
     cfg.reidentify = reidentify.then(OnlineConfig::default);
     let runner = ThreadedRunner::new(1);
-    offline::run(&cfg, &runner as &dyn BatchRunner).unwrap()
+    offline::run(&cfg, &runner as &dyn ParallelMap).unwrap()
 }
 
 fn x_rms(r: &TuneReport) -> Vec<(f64, f64)> {

@@ -14,6 +14,7 @@ use teleop_common::config::{self, Invalid, Validate};
 
 use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS};
+use crate::parallel::MapInto;
 
 /// Settings of the fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,7 +134,7 @@ fn jacobian(
         })
         .collect();
     let mut cols: Vec<Option<Vec<f64>>> = vec![None; d];
-    post.runner().map_vec(&mut cols, &|j| {
+    post.runner().map_into(&mut cols, &|j| {
         let mut t = theta.to_vec();
         t[j] += steps[j];
         residuals(post, &t, scale)
@@ -482,8 +483,9 @@ pub fn held_supply_covariance(supplies: &[HeldSupply], dim: usize) -> DMatrix<f6
 mod tests {
     use super::*;
     use crate::hydraulics::HydraulicParams;
+    use crate::identify::ExperimentData;
     use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
-    use crate::identify::{ExperimentData, Serial};
+    use crate::parallel::Serial;
     use crate::plant::RigConfig;
 
     /// Two experiments of `seconds` on the default emulated rig, the nominal parameters and the

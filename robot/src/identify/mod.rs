@@ -2,8 +2,8 @@
 //! experiments, their data files, the posterior of the model's parameters given them, and
 //! its sampling.
 //!
-//! Pure and seeded: no threads of its own (batches of replays go to a [`ParallelMap`] the
-//! caller provides), no clock, no I/O but the data files' text.
+//! Pure and seeded: no threads of its own (batches of replays go to a [`crate::parallel::ParallelMap`]
+//! the caller provides), no clock, no I/O but the data files' text.
 //!
 //! - [`experiment`]: the three identification experiments and the held-out one, run on any
 //!   [`crate::plant::Plant`].
@@ -50,38 +50,6 @@ pub type Series = Option<Vec<f64>>;
 /// The replays of one batch of parameter vectors over one experiment (up to
 /// [`crate::hydraulics::LANES`] of them).
 pub type Lanes = Vec<Replayed>;
-
-/// Runs independent replays, possibly in parallel: fills `out[i] = f(i)` for every i.
-pub trait ParallelMap: Sync + std::fmt::Debug {
-    /// Fills `out[i] = f(i)` for every i.
-    fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync));
-    /// Fills `out[i] = f(i)` for every i.
-    fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync));
-    /// Fills `out[i] = f(i)` for every i.
-    fn map_lanes(&self, out: &mut [Lanes], f: &(dyn Fn(usize) -> Lanes + Sync));
-}
-
-/// Every replay on the calling thread.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Serial;
-
-impl ParallelMap for Serial {
-    fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync)) {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = f(i);
-        }
-    }
-    fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync)) {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = f(i);
-        }
-    }
-    fn map_lanes(&self, out: &mut [Lanes], f: &(dyn Fn(usize) -> Lanes + Sync)) {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = f(i);
-        }
-    }
-}
 
 /// Why identification cannot proceed.
 #[derive(Debug, thiserror::Error)]

@@ -38,12 +38,13 @@
 use nalgebra::DMatrix;
 use teleop_common::config::{self, Invalid, Validate};
 
+use super::IdentifyError;
 use super::data::ExperimentData;
 use super::fit::{self, FitSettings};
 use super::posterior::{GaussianPrior, Posterior, tied_scale};
 use super::run::residual_taus;
-use super::{IdentifyError, ParallelMap};
 use crate::hydraulics::HydraulicParams;
+use crate::parallel::ParallelMap;
 
 /// Settings of online re-identification.
 #[derive(Debug, Clone, Copy, PartialEq)]

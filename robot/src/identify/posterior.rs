@@ -21,8 +21,9 @@ use nalgebra::{DMatrix, DVector};
 
 use super::data::ExperimentData;
 use super::replay::{self, N_CHANNELS};
-use super::{IdentifyError, Lanes, ParallelMap};
+use super::{IdentifyError, Lanes};
 use crate::hydraulics::{HydraulicParams, LANES};
+use crate::parallel::{MapInto, ParallelMap};
 
 /// The posterior of the identified parameters over some experiments.
 #[derive(Debug)]
@@ -404,7 +405,7 @@ impl<'a> Posterior<'a> {
             .flat_map(|g| (0..e_n).map(move |e| (g, e)))
             .collect();
         let mut replayed: Vec<Lanes> = vec![Vec::new(); jobs.len()];
-        self.runner.map_lanes(&mut replayed, &|j| {
+        self.runner.map_into(&mut replayed, &|j| {
             let (g, e) = jobs[j];
             let d = &self.data[e];
             let models: Vec<_> = groups[g]
@@ -462,8 +463,8 @@ impl super::mcmc::LogDensity for Posterior<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::identify::Serial;
     use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
+    use crate::parallel::Serial;
     use crate::plant::RigConfig;
     use crate::runtime::pool::ThreadedRunner;
 

@@ -12,6 +12,7 @@ use super::posterior::Posterior;
 use super::replay::{self, N_CHANNELS, Prediction};
 use super::run::Identification;
 use crate::hydraulics::HydraulicParams;
+use crate::parallel::MapInto;
 use crate::stats;
 
 /// A 95 % band per channel and the point predictions, for one experiment.
@@ -75,7 +76,7 @@ pub fn band(
     // channels end to end; the noise is then added in draw order, so the band does not
     // depend on the threads.
     let mut replays: Vec<Option<Vec<f64>>> = vec![None; n_draws];
-    post.runner().map_vec(&mut replays, &|k| {
+    post.runner().map_into(&mut replays, &|k| {
         let theta = pick(k)?;
         let p = replay::predict(&replay::model_for(&post.params(theta), d, substeps), d);
         Some(

@@ -13,12 +13,13 @@ use crate::control::TICK_S;
 use crate::hydraulics::HydraulicModel;
 use crate::identify::experiment::{self, EXPERIMENTS, ExperimentSettings};
 use crate::identify::replay;
+use crate::parallel::ParallelMap;
 use crate::tuning::cost::ShadowCost;
 use crate::tuning::filtration::Filtration;
 use crate::tuning::margin::LinearPlant;
 use crate::tuning::offline::{self, TuneConfig, TuneReport};
 use crate::tuning::optim::{Algo, Bounds, Cost};
-use crate::tuning::shadow::{BatchRunner, Shadow};
+use crate::tuning::shadow::Shadow;
 use teleop_common::msg::SwitchOutcome;
 
 /// Records every candidate on its way to the cost.
@@ -102,7 +103,7 @@ const SEARCH_WINDOW: (f64, f64) = (4.0, 2.0);
 
 pub(super) fn search(
     cfg: &PaperConfig,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     progress: &mut dyn Progress,
 ) -> Result<(SearchWindow, Vec<SearchRun>), PaperError> {
     progress.begin("search behaviour (Figs. 10-12)", 2);
@@ -161,7 +162,7 @@ pub(super) fn search(
 pub(super) fn tuned(
     cfg: &PaperConfig,
     scenario: &str,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     progress: &mut dyn Progress,
 ) -> Result<TunedRun, PaperError> {
     progress.begin(scenario, 2);
@@ -206,7 +207,7 @@ fn second_half_median(r: &TuneReport, duration_s: f64) -> f64 {
 pub(super) fn rows(
     cfg: &PaperConfig,
     scenario: &str,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     progress: &mut dyn Progress,
 ) -> Result<Vec<RowRun>, PaperError> {
     progress.begin("Table 3 rows A-G", PAPER_TABLE3.len() as u64);
@@ -242,7 +243,7 @@ pub(super) fn rows(
 
 pub(super) fn contact(
     cfg: &PaperConfig,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     progress: &mut dyn Progress,
 ) -> Result<Vec<ContactRun>, PaperError> {
     progress.begin("contact, tuner on (5.4, 5.4.1)", 2);

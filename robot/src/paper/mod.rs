@@ -30,6 +30,7 @@ use std::time::Instant;
 use crate::control::Gains;
 use crate::hydraulics::HydraulicParams;
 use crate::identify::experiment::ExperimentError;
+use crate::parallel::ParallelMap;
 use crate::plant::{RigConfig, Scenario, ScenarioError};
 use crate::report::ReportError;
 use crate::report::plot::paper as plots;
@@ -37,7 +38,6 @@ use crate::tuning::config::TunerConfig;
 use crate::tuning::cost::GainBounds;
 use crate::tuning::offline::{TuneConfig, TuneError};
 use crate::tuning::optim::{Algo, OptimError};
-use crate::tuning::shadow::BatchRunner;
 use teleop_common::config::{Invalid, Validate};
 use teleop_common::schema::operator::OperatorEvent;
 
@@ -192,7 +192,7 @@ pub fn read_live(dir: &Path) -> Result<LiveRun, PaperError> {
 /// Runs every experiment.
 pub fn run(
     cfg: &PaperConfig,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     progress: &mut dyn Progress,
 ) -> Result<PaperResults, PaperError> {
     let t0 = Instant::now();

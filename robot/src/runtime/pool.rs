@@ -1,8 +1,7 @@
-//! Parallel evaluation of independent shadow runs on scoped threads.
+//! Parallel evaluation of independent jobs (shadow runs, replays) on scoped threads: the
+//! threaded [`ParallelMap`].
 
-use crate::identify::{Lanes, ParallelMap, Replayed, Series};
-use crate::tuning::filtration::Evaluation;
-use crate::tuning::shadow::BatchRunner;
+use crate::parallel::ParallelMap;
 
 /// Splits a batch over `threads` scoped threads (the calling thread takes one share).
 /// Threads live only for the batch: nothing outlives `run`, nothing is shared but `&`.
@@ -30,60 +29,27 @@ impl ThreadedRunner {
     }
 }
 
-impl ThreadedRunner {
-    /// Fills `out[i] = f(i)` for every i, the indices spread over the workers.
-    pub fn map_into<T: Send>(&self, out: &mut [T], f: &(dyn Fn(usize) -> T + Sync)) {
-        let n = out.len();
-        if self.threads == 1 || n < 2 {
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = f(i);
-            }
+impl ParallelMap for ThreadedRunner {
+    /// The indices spread over the workers, interleaved (i ≡ t mod threads), which balances
+    /// candidates that stop early.
+    fn for_each_index(&self, n: usize, f: &(dyn Fn(usize) + Sync)) {
+        let threads = self.threads.min(n);
+        if threads <= 1 {
+            (0..n).for_each(f);
             return;
         }
-        // Interleaved assignment (i ≡ t mod threads) balances candidates that stop early.
-        let threads = self.threads.min(n);
-        let mut shares: Vec<Vec<(usize, T)>> = Vec::with_capacity(threads);
         std::thread::scope(|scope| {
             let handles: Vec<_> = (1..threads)
-                .map(|t| {
-                    scope.spawn(move || {
-                        (t..n)
-                            .step_by(threads)
-                            .map(|i| (i, f(i)))
-                            .collect::<Vec<_>>()
-                    })
-                })
+                .map(|t| scope.spawn(move || (t..n).step_by(threads).for_each(f)))
                 .collect();
-            shares.push((0..n).step_by(threads).map(|i| (i, f(i))).collect());
+            (0..n).step_by(threads).for_each(f);
             for h in handles {
-                match h.join() {
-                    Ok(v) => shares.push(v),
+                if let Err(p) = h.join() {
                     // A panicking evaluation is a bug; re-raise it on the caller's thread.
-                    Err(p) => std::panic::resume_unwind(p),
+                    std::panic::resume_unwind(p);
                 }
             }
         });
-        for (i, e) in shares.into_iter().flatten() {
-            out[i] = e;
-        }
-    }
-}
-
-impl BatchRunner for ThreadedRunner {
-    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync)) {
-        self.map_into(out, f);
-    }
-}
-
-impl ParallelMap for ThreadedRunner {
-    fn map(&self, out: &mut [Replayed], f: &(dyn Fn(usize) -> Replayed + Sync)) {
-        self.map_into(out, f);
-    }
-    fn map_vec(&self, out: &mut [Series], f: &(dyn Fn(usize) -> Series + Sync)) {
-        self.map_into(out, f);
-    }
-    fn map_lanes(&self, out: &mut [Lanes], f: &(dyn Fn(usize) -> Lanes + Sync)) {
-        self.map_into(out, f);
     }
 }
 
@@ -117,10 +83,10 @@ impl<R> DutyLimited<R> {
     }
 }
 
-impl<R: BatchRunner> BatchRunner for DutyLimited<R> {
-    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync)) {
+impl<R: ParallelMap> ParallelMap for DutyLimited<R> {
+    fn for_each_index(&self, n: usize, f: &(dyn Fn(usize) + Sync)) {
         let start = std::time::Instant::now();
-        self.inner.run(out, f);
+        self.inner.for_each_index(n, f);
         let rest = self.rest_after(start.elapsed());
         if !rest.is_zero() {
             std::thread::sleep(rest);
@@ -131,6 +97,8 @@ impl<R: BatchRunner> BatchRunner for DutyLimited<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::parallel::MapInto;
+    use crate::tuning::filtration::Evaluation;
     use std::time::Duration;
 
     #[test]
@@ -152,7 +120,7 @@ mod tests {
         }
         let r = DutyLimited::new(ThreadedRunner::new(2), 1.0);
         let mut out = unset(5);
-        r.run(&mut out, &|i| done((i * i) as f64));
+        r.map_into(&mut out, &|i| done((i * i) as f64));
         assert!(
             out.iter()
                 .enumerate()
@@ -183,7 +151,7 @@ mod tests {
         for threads in 1..4 {
             let r = ThreadedRunner::new(threads);
             let mut out = unset(7);
-            r.run(&mut out, &|i| done(i as f64));
+            r.map_into(&mut out, &|i| done(i as f64));
             for (i, e) in out.iter().enumerate() {
                 assert_eq!(e.ise_m2s, i as f64);
             }

@@ -19,9 +19,10 @@ use teleop_common::msg::{ModelOutcome, ModelParam, ModelReport, ModelSource};
 use teleop_common::shutdown::StopRequests;
 
 use super::priority::lower_priority;
+use crate::identify::ExperimentData;
 use crate::identify::online::{OnlineError, OnlineIdentifier, OnlineUpdate};
 use crate::identify::window::MeasurementWindow;
-use crate::identify::{ExperimentData, Serial};
+use crate::parallel::Serial;
 use crate::tuning::core::ModelSwap;
 use crate::tuning::sample::LoopSample;
 

@@ -32,11 +32,12 @@ use super::optim::{Bounds, OptimError};
 use super::recorder::{Finished, WindowRecorder};
 use super::sample::LoopSample;
 use super::search::{self, Judged, Live, SearchSettings};
-use super::shadow::{BatchRunner, Shadow};
+use super::shadow::Shadow;
 use super::switch::{IntelligentSwitch, LedgerEntry};
 use super::window::WindowData;
 use crate::control::{Gains, PidConfig};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
+use crate::parallel::ParallelMap;
 
 /// Every how many ticks [`ShadowWindow`] keeps a sample (5: 200 Hz at a 1 kHz loop).
 pub const TRACE_DECIMATION: usize = 5;
@@ -303,7 +304,7 @@ impl TunerCore {
 
     /// Judges `job`'s window on the shadow: the estimates, then the search, cancelled, ended
     /// at its deadline and watched through `live`.
-    pub fn search(&self, job: &SearchJob, runner: &dyn BatchRunner, live: Live<'_>) -> Judged {
+    pub fn search(&self, job: &SearchJob, runner: &dyn ParallelMap, live: Live<'_>) -> Judged {
         let settings = SearchSettings {
             warm_starts: job.warm_starts.clone(),
             budget_evals: job.budget_evals,
@@ -383,7 +384,7 @@ impl TunerCore {
         &mut self,
         w: &JudgedWindow,
         pid: PidConfig,
-        runner: &dyn BatchRunner,
+        runner: &dyn ParallelMap,
     ) -> Option<JudgedRecord> {
         if self.searching {
             return None;
@@ -530,10 +531,10 @@ impl TunerCore {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::parallel::Serial;
     use crate::tuning::filtration::FiltrationConfig;
     use crate::tuning::optim::Algo;
     use crate::tuning::sample::test_sample;
-    use crate::tuning::shadow::SerialRunner;
     use crate::tuning::switch::SwitchConfig;
 
     const DT: f64 = 1e-3;
@@ -599,7 +600,7 @@ mod tests {
         // Window 2 ends while the search is out.
         run(&mut c, n, &|_| {});
         assert_eq!(skipped(&c.take_records()), vec![(2, SkipReason::Searching)]);
-        let judged = c.search(&job, &SerialRunner, Live::default());
+        let judged = c.search(&job, &Serial, Live::default());
         let d = c.decide(job, judged);
         assert!(!c.is_searching());
         let recs = c.take_records();
@@ -656,7 +657,7 @@ mod tests {
         });
         assert_eq!(c.model_version(), 0);
         assert_eq!(c.shadow().model().params(), &HydraulicParams::default());
-        let judged = c.search(&job, &SerialRunner, Live::default());
+        let judged = c.search(&job, &Serial, Live::default());
         c.decide(job, judged);
         assert_eq!(c.model_version(), 1);
         assert_eq!(c.shadow().model().params(), &params);
@@ -680,14 +681,14 @@ mod tests {
             c.push(&s);
         }
         let job = c.take_search(60).unwrap();
-        let judged = c.search(&job, &SerialRunner, Live::default());
+        let judged = c.search(&job, &Serial, Live::default());
         c.decide(job, judged);
         let Some(TunerRecord::Judged(live)) = c.take_records().pop() else {
             panic!("no judged window");
         };
         let mut again = core(n, 0, 60);
         let r = again
-            .replay(&live.judged, PidConfig::default(), &SerialRunner)
+            .replay(&live.judged, PidConfig::default(), &Serial)
             .unwrap();
         assert_eq!(r.report, live.report);
         assert_eq!(r.entry, live.entry);

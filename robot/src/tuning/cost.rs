@@ -7,9 +7,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use super::filtration::{Evaluation, Filtration};
 use super::margin::RestLoops;
 use super::optim::Cost;
-use super::shadow::{BatchRunner, Shadow};
+use super::shadow::Shadow;
 use super::window::WindowData;
 use crate::control::Gains;
+use crate::parallel::{MapInto, ParallelMap};
 
 /// Gain bounds of the search: `[K1, K2, K3]` low and high.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -114,7 +115,7 @@ impl SearchProgress {
 pub struct ShadowCost<'a> {
     shadow: &'a Shadow,
     window: &'a WindowData,
-    runner: &'a dyn BatchRunner,
+    runner: &'a dyn ParallelMap,
     filtration: Filtration,
     /// The loops at rest every candidate must hold (None: the check is off).
     rest: Option<RestLoops>,
@@ -143,7 +144,7 @@ impl<'a> ShadowCost<'a> {
     pub fn new(
         shadow: &'a Shadow,
         window: &'a WindowData,
-        runner: &'a dyn BatchRunner,
+        runner: &'a dyn ParallelMap,
         filtration: Filtration,
     ) -> Self {
         let rest =
@@ -214,7 +215,7 @@ impl Cost for ShadowCost<'_> {
         ];
         let (shadow, window, cancel) = (self.shadow, self.window, self.cancel);
         let rest = self.rest.as_ref();
-        self.runner.run(&mut evals, &|i| {
+        self.runner.map_into(&mut evals, &|i| {
             if cancel.is_some_and(|c| c.load(Ordering::Acquire)) {
                 // Skipped: the run is being cancelled and this value is not kept.
                 return Evaluation {

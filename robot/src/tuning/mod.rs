@@ -1,7 +1,7 @@
 //! The intelligent controller (paper sections 2, 4, 4.1): optimisers, cost and filtration,
 //! the shadow simulator, and the intelligent switch. All pure and seeded; parallel batch
-//! evaluation goes through [`shadow::BatchRunner`], whose threaded implementation lives in
-//! `crate::runtime`.
+//! evaluation goes through [`crate::parallel::ParallelMap`], whose threaded implementation
+//! lives in `crate::runtime`.
 
 pub mod config;
 pub mod core;

@@ -9,10 +9,11 @@ use std::sync::atomic::AtomicBool;
 use super::cost::{Deadline, GainBounds, SearchProgress, ShadowCost};
 use super::filtration::{Filtration, FiltrationCounts, Vetted};
 use super::optim::{AlgoParams, Bounds, OptimError, StopReason};
-use super::shadow::{BatchRunner, Shadow};
+use super::shadow::Shadow;
 use super::switch::WindowReport;
 use super::window::WindowData;
 use crate::control::Gains;
+use crate::parallel::ParallelMap;
 
 /// How a window's search runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,7 +103,7 @@ pub struct Live<'a> {
 pub fn judge(
     shadow: &Shadow,
     window: &WindowData,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     settings: &SearchSettings,
     linear: Gains,
     current: Gains,
@@ -144,7 +145,7 @@ fn search(
     judged: &mut Judged,
     shadow: &Shadow,
     window: &WindowData,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     settings: &SearchSettings,
     algo: &AlgoParams,
     live: Live<'_>,
@@ -189,9 +190,9 @@ fn search(
 mod tests {
     use super::*;
     use crate::hydraulics::{HydraulicModel, HydraulicParams};
+    use crate::parallel::Serial;
     use crate::tuning::filtration::FiltrationConfig;
     use crate::tuning::optim::Algo;
-    use crate::tuning::shadow::SerialRunner;
 
     /// A 0.5 s window of a 0.5 Hz, 50 mm sine from rest at mid-stroke.
     fn sine_window(m: &HydraulicModel) -> WindowData {
@@ -226,7 +227,7 @@ mod tests {
             judge(
                 &shadow,
                 &w,
-                &SerialRunner,
+                &Serial,
                 &s,
                 Gains::PAPER_A,
                 Gains::PAPER_A,

@@ -153,22 +153,3 @@ impl Shadow {
         }
     }
 }
-
-/// Runs independent evaluations, possibly in parallel. The serial runner lives here; the
-/// threaded one is in `crate::runtime` (only runtime modules start threads).
-pub trait BatchRunner: Sync {
-    /// Fills `out[i] = f(i)` for every i.
-    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync));
-}
-
-/// One candidate after another, on the calling thread.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct SerialRunner;
-
-impl BatchRunner for SerialRunner {
-    fn run(&self, out: &mut [Evaluation], f: &(dyn Fn(usize) -> Evaluation + Sync)) {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = f(i);
-        }
-    }
-}

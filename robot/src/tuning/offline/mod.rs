@@ -21,26 +21,27 @@ use teleop_common::config::Validate;
 use crate::control::{Pid, TICK_S};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
 use crate::identify::online::{OnlineError, OnlineIdentifier};
+use crate::identify::replay as model_replay;
 use crate::identify::window::MeasurementWindow;
-use crate::identify::{Serial, replay as model_replay};
+use crate::parallel::ParallelMap;
+use crate::parallel::Serial;
 use crate::plant::EmulatedRig;
 use crate::plant::Plant;
 use crate::plant::observer::StateObserver;
 use crate::tuning::core::{ForceHook, JudgedRecord, ModelSwap, TunerCore, TunerRecord};
 use crate::tuning::sample::LoopSample;
 use crate::tuning::search::Live;
-use crate::tuning::shadow::BatchRunner;
 use config::ticks;
 
 /// Runs the scheme; `runner` evaluates the shadow's batches.
-pub fn run(cfg: &TuneConfig, runner: &dyn BatchRunner) -> Result<TuneReport, TuneError> {
+pub fn run(cfg: &TuneConfig, runner: &dyn ParallelMap) -> Result<TuneReport, TuneError> {
     run_with_hook(cfg, runner, &mut |_, _, _| None)
 }
 
 /// As [`run`], with a hook called at each window's end before the switch decides.
 pub fn run_with_hook(
     cfg: &TuneConfig,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
     hook: &mut ForceHook<'_>,
 ) -> Result<TuneReport, TuneError> {
     cfg.validate()?;
@@ -120,7 +121,7 @@ impl<'c> OfflineRun<'c> {
     fn tick(
         &mut self,
         k: usize,
-        runner: &dyn BatchRunner,
+        runner: &dyn ParallelMap,
         hook: &mut ForceHook<'_>,
     ) -> Result<bool, TuneError> {
         let Some(sample) = self.step_loop(k) else {
@@ -403,7 +404,7 @@ mod tests {
             let mut shadow = c.params.clone();
             shadow.drive = shadow_drive;
             c.shadow_params = Some(shadow);
-            let r = run(&c, &crate::tuning::shadow::SerialRunner).unwrap();
+            let r = run(&c, &crate::parallel::Serial).unwrap();
             let mut m: Vec<f64> = r
                 .windows
                 .iter()
@@ -587,7 +588,7 @@ mod tests {
         let mut hook = |w: u64, sw: &mut IntelligentSwitch, t: f64| {
             (w == 1).then(|| sw.force(t, Vetted::new(bad, 0.0), "test: forced bad proposal"))
         };
-        let r = run_with_hook(&c, &super::super::shadow::SerialRunner, &mut hook).unwrap();
+        let r = run_with_hook(&c, &crate::parallel::Serial, &mut hook).unwrap();
         let outcomes: Vec<SwitchOutcome> = r.ledger.iter().map(|e| e.outcome).collect();
         eprintln!(
             "forced bad proposal: {outcomes:?}; real ISE per window {:?}",
@@ -610,7 +611,7 @@ mod tests {
         c.duration_s = 4.0;
         c.budget_evals = 200;
         let a = run(&c, &ThreadedRunner::new(2)).unwrap();
-        let b = run(&c, &super::super::shadow::SerialRunner).unwrap();
+        let b = run(&c, &crate::parallel::Serial).unwrap();
         assert_eq!(a.ledger, b.ledger, "threads must not change the result");
         let w: Vec<f64> = a.windows.iter().map(|w| w.real_ise_m2s).collect();
         let v: Vec<f64> = b.windows.iter().map(|w| w.real_ise_m2s).collect();
@@ -633,12 +634,12 @@ mod tests {
         let mut c = cfg("sine");
         c.window_s = 0.0;
         assert!(matches!(
-            run(&c, &super::super::shadow::SerialRunner),
+            run(&c, &crate::parallel::Serial),
             Err(TuneError::Invalid(_))
         ));
         c.window_s = 1e6;
         assert!(matches!(
-            run(&c, &super::super::shadow::SerialRunner),
+            run(&c, &crate::parallel::Serial),
             Err(TuneError::Invalid(_))
         ));
     }

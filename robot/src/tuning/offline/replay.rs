@@ -7,13 +7,14 @@ use teleop_common::schema::JudgedWindow;
 use super::config::{TuneConfig, TuneError, ticks};
 use crate::control::{Gains, Pid, PidConfig, TICK_S};
 use crate::hydraulics::{HydraulicModel, HydraulicParams, ModelOptions};
+use crate::parallel::ParallelMap;
 use crate::plant::observer::StateObserver;
 use crate::plant::{EmulatedRig, Plant};
 use crate::tuning::core::{CoreSettings, TunerCore};
 use crate::tuning::filtration::FiltrationConfig;
 use crate::tuning::optim::OptimError;
 use crate::tuning::search::SearchSettings;
-use crate::tuning::shadow::{BatchRunner, Shadow};
+use crate::tuning::shadow::Shadow;
 use crate::tuning::switch::{IntelligentSwitch, LedgerEntry, SwitchConfig};
 use crate::tuning::window::WindowData;
 
@@ -39,7 +40,7 @@ pub fn replay(
     search: &SearchSettings,
     switch: SwitchConfig,
     pid: PidConfig,
-    runner: &dyn BatchRunner,
+    runner: &dyn ParallelMap,
 ) -> Result<Vec<Replayed>, OptimError> {
     let shadow = Shadow::new(
         HydraulicModel::with_options(nominal.clone(), ModelOptions::default()),
