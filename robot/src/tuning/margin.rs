@@ -443,6 +443,48 @@ impl RestLoops {
             })
     }
 
+    /// How far `gains` are from passing ([`RestLoops::passes`]): 0 exactly when they pass,
+    /// above 0 otherwise, the largest of the loops' violations:
+    /// - a loop at the last supply that is stable with a sensitivity peak Ms above the bound
+    ///   M: `1 − M / Ms`, the shortfall of the Nyquist curve's distance from −1 (`1 / Ms`)
+    ///   below `1 / M`, relative to `1 / M`; in (0, 1), rising to 1 as the loop nears the
+    ///   stability boundary (Ms → ∞);
+    /// - an unstable loop (at either supply): its spectral radius ρ, at least 1, so the
+    ///   violation goes on rising continuously through the stability boundary.
+    ///
+    /// Between infeasible gains, the smaller violation is the nearer to the margin: an
+    /// optimiser that ranks by it walks into the region the margin admits. `+∞` when no
+    /// position could be linearised (nothing passes).
+    pub fn violation(&self, gains: &Gains) -> f64 {
+        if self.bounded.is_empty() {
+            return f64::INFINITY;
+        }
+        let bounded = self.bounded.iter().map(|p| {
+            let radius = p.spectral_radius(gains, &self.pid);
+            if radius >= 1.0 + RADIUS_TOLERANCE {
+                return radius;
+            }
+            let ms = p.peak(gains, &self.pid, f64::INFINITY).0;
+            if ms <= self.max_sensitivity {
+                0.0
+            } else if ms.is_finite() {
+                1.0 - self.max_sensitivity / ms
+            } else {
+                // An infinite or undefined peak: the loop is on the stability boundary.
+                1.0
+            }
+        });
+        let stable_only = self.stable_only.iter().map(|p| {
+            let radius = p.spectral_radius(gains, &self.pid);
+            if radius >= 1.0 + RADIUS_TOLERANCE {
+                radius
+            } else {
+                0.0
+            }
+        });
+        bounded.chain(stable_only).fold(0.0, f64::max)
+    }
+
     /// Whether `gains` hold every loop at the last supply stable within the sensitivity bound
     /// and every loop at a higher supply stable. A window where no position could be
     /// linearised passes nothing.
@@ -678,6 +720,82 @@ mod tests {
             k_falling < k_low && k_falling > k_full,
             "{k_full} < {k_falling} < {k_low}"
         );
+    }
+
+    #[test]
+    fn the_violation_is_zero_exactly_when_the_gains_pass() {
+        let m = model();
+        let full = m.params().supply.ps_pa;
+        let n = 2000;
+        // One supply, and a supply that fell (its higher supply judged for stability alone).
+        let steady = window_at_rest(&m, 0.3, n);
+        let mut falling = window_at_rest(&m, 0.5, n);
+        falling.ps_pa = (0..n)
+            .map(|k| if k < n / 2 { full } else { 0.5 * full })
+            .collect();
+        let mut both = [0usize; 2];
+        for w in [&steady, &falling] {
+            let loops = RestLoops::for_window(&m, w, 2.0).expect("on");
+            for k1 in [0.0, 10.0, 30.0, 45.0, 50.0, 70.0, 99.0, 150.0, 300.0] {
+                for k2 in [0.0, 2.0, 50.0] {
+                    for k3 in [0.0, 0.1, 1.0, 5.0] {
+                        let gains = g(k1, k2, k3);
+                        let v = loops.violation(&gains);
+                        assert!(v >= 0.0, "{gains:?}: {v}");
+                        assert_eq!(v == 0.0, loops.passes(&gains), "{gains:?}: {v}");
+                        both[usize::from(v == 0.0)] += 1;
+                    }
+                }
+            }
+        }
+        assert!(both[0] > 0 && both[1] > 0, "both verdicts met: {both:?}");
+        // A window where nothing could be linearised passes nothing, by the largest violation.
+        let mut empty = RestLoops::for_window(&m, &steady, 2.0).expect("on");
+        empty.bounded.clear();
+        assert_eq!(empty.violation(&Gains::PAPER_A), f64::INFINITY);
+    }
+
+    #[test]
+    fn the_violation_rises_continuously_through_the_stability_boundary() {
+        let m = model();
+        let w = window_at_rest(&m, 0.3, 2000);
+        let loops = RestLoops::for_window(&m, &w, 2.0).expect("on");
+        let p = |k1: f64| g(k1, 0.0, 0.0);
+        // The proportional gains at the bound and at the stability boundary, by bisection.
+        let boundary = |pass: &dyn Fn(f64) -> bool| {
+            let (mut lo, mut hi) = (1.0, 1000.0);
+            for _ in 0..50 {
+                let mid = 0.5 * (lo + hi);
+                if pass(mid) { lo = mid } else { hi = mid }
+            }
+            lo
+        };
+        let k_bound = boundary(&|k1| loops.passes(&p(k1)));
+        let k_stable = boundary(&|k1| loops.violation(&p(k1)) < 1.0);
+        assert!(k_stable > k_bound + 10.0, "{k_bound} < {k_stable}");
+        // Below the bound nothing; between, in (0, 1), rising; past the boundary, the spectral
+        // radius, still rising; close to 1 on both sides of the boundary.
+        let mut last = 0.0;
+        for frac in [0.5, 0.99] {
+            assert_eq!(loops.violation(&p(frac * k_bound)), 0.0);
+        }
+        for k1 in [1.01 * k_bound, 0.5 * (k_bound + k_stable), 0.999 * k_stable] {
+            let v = loops.violation(&p(k1));
+            assert!(v > last && v < 1.0, "K1 {k1}: {v} after {last}");
+            last = v;
+        }
+        assert!(last > 0.9, "just inside the boundary: {last}");
+        let just_past = loops.violation(&p(1.001 * k_stable));
+        assert!(
+            (1.0..1.01).contains(&just_past),
+            "just past the boundary: {just_past}"
+        );
+        last = just_past;
+        for k1 in [1.5 * k_stable, 3.0 * k_stable] {
+            let v = loops.violation(&p(k1));
+            assert!(v > last, "K1 {k1}: {v} after {last}");
+            last = v;
+        }
     }
 
     #[test]
