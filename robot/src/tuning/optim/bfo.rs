@@ -5,10 +5,11 @@ use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate};
 
 use super::cache::{Evaluator, Halt};
+use super::driver::Search;
 use super::error::{check_at_least, check_fraction, check_probability};
 use super::forage::{chemotactic_step, disperse, init_colony, reproduce};
 use super::space::{Space, random_unit_vector};
-use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, run_search};
+use super::{Algo, OptimError};
 
 /// Parameters of [`Bfo`]. Fractions are of each dimension's range (`hi - lo`).
 ///
@@ -83,6 +84,14 @@ impl Bfo {
     pub fn params(&self) -> &BfoParams {
         &self.params
     }
+}
+
+impl Search for Bfo {
+    const ALGO: Algo = Algo::Bfo;
+
+    fn check(&self) -> Result<(), Invalid> {
+        self.params.validate()
+    }
 
     fn search(
         &self,
@@ -109,30 +118,5 @@ impl Bfo {
             }
         }
         Ok(())
-    }
-}
-
-impl Optimizer for Bfo {
-    fn algo(&self) -> Algo {
-        Algo::Bfo
-    }
-
-    fn run_from(
-        &mut self,
-        cost: &mut dyn Cost,
-        bounds: &Bounds,
-        budget_evals: usize,
-        seed: u64,
-        starts: &[Vec<f64>],
-    ) -> Result<OptimResult, OptimError> {
-        self.params.validate()?;
-        run_search(
-            cost,
-            bounds,
-            budget_evals,
-            seed,
-            starts,
-            |space, rng, ev| self.search(space, rng, ev),
-        )
     }
 }

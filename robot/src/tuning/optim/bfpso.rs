@@ -6,10 +6,12 @@ use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate};
 
 use super::cache::{Evaluator, Halt};
+use super::driver::Search;
 use super::error::{check_at_least, check_fraction, check_probability, check_range};
 use super::forage::{Bacterium, chemotactic_step, disperse, init_colony, reproduce};
-use super::space::{Space, argmin, lerp, unit_or_random};
-use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, run_search};
+use super::score::{Score, best_index};
+use super::space::{Space, lerp, unit_or_random};
+use super::{Algo, OptimError};
 
 /// Parameters of [`BfPso`]. Fractions are of each dimension's range (`hi - lo`).
 ///
@@ -121,6 +123,14 @@ impl BfPso {
     pub fn params(&self) -> &BfPsoParams {
         &self.params
     }
+}
+
+impl Search for BfPso {
+    const ALGO: Algo = Algo::BfPso;
+
+    fn check(&self) -> Result<(), Invalid> {
+        self.params.validate()
+    }
 
     fn search(
         &self,
@@ -144,7 +154,7 @@ impl BfPso {
                         colony.iter().map(|b| unit_or_random(&b.v, rng)).collect();
                     chemotactic_step(&mut colony, &dirs, step, p.ns, p.p_mut, space, rng, ev)?;
                     for b in &mut colony {
-                        if b.cost < b.pbest_cost {
+                        if b.cost.better_than(&b.pbest_cost) {
                             b.pbest_cost = b.cost;
                             b.pbest_z.clone_from(&b.z);
                         }
@@ -167,15 +177,15 @@ impl BfPso {
     }
 }
 
-/// The swarm's best personal best.
+/// The swarm's best personal best (by Deb's rules, [`Score`]).
 struct GlobalBest {
     z: Vec<f64>,
-    cost: f64,
+    cost: Score,
 }
 
 impl GlobalBest {
     fn of(colony: &[Bacterium]) -> Self {
-        let i = argmin(colony.iter().map(|b| b.pbest_cost)).unwrap_or(0);
+        let i = best_index(colony.iter().map(|b| b.pbest_cost)).unwrap_or(0);
         match colony.get(i) {
             Some(b) => Self {
                 z: b.pbest_z.clone(),
@@ -184,14 +194,14 @@ impl GlobalBest {
             // Only for an empty colony, which validation rules out.
             None => Self {
                 z: Vec::new(),
-                cost: f64::INFINITY,
+                cost: Score::of_cost(f64::INFINITY),
             },
         }
     }
 
     fn update(&mut self, colony: &[Bacterium]) {
         let cand = Self::of(colony);
-        if cand.cost < self.cost || self.z.is_empty() {
+        if cand.cost.better_than(&self.cost) || self.z.is_empty() {
             *self = cand;
         }
     }
@@ -211,30 +221,5 @@ fn update_velocity(
         let r2 = rng.random::<f64>();
         *vd = (w * *vd + p.c1 * r1 * (pd - zd) + p.c2 * r2 * (gd - zd))
             .clamp(-p.v_max_frac, p.v_max_frac);
-    }
-}
-
-impl Optimizer for BfPso {
-    fn algo(&self) -> Algo {
-        Algo::BfPso
-    }
-
-    fn run_from(
-        &mut self,
-        cost: &mut dyn Cost,
-        bounds: &Bounds,
-        budget_evals: usize,
-        seed: u64,
-        starts: &[Vec<f64>],
-    ) -> Result<OptimResult, OptimError> {
-        self.params.validate()?;
-        run_search(
-            cost,
-            bounds,
-            budget_evals,
-            seed,
-            starts,
-            |space, rng, ev| self.search(space, rng, ev),
-        )
     }
 }

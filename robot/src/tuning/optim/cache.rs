@@ -2,8 +2,10 @@
 
 use std::collections::HashMap;
 
+use super::outcome::{OptimResult, StopReason};
+use super::problem::{Bounds, Cost};
+use super::score::Score;
 use super::space::clamp_real;
-use super::{Bounds, Cost, OptimResult, StopReason};
 
 /// Why the run has to stop before its natural end.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,19 +21,22 @@ pub(super) enum Halt {
 /// What is known about the cost at one position.
 #[derive(Debug, Clone, Copy)]
 enum Memo {
-    /// The exact cost (possibly `INFINITY`: rejected).
-    Exact(f64),
-    /// A cut-short evaluation: the true cost is at least this value.
+    /// The exact score (possibly a cost of `INFINITY`: rejected; or a violation, which is
+    /// always exact).
+    Exact(Score),
+    /// A cut-short evaluation of violation 0: the true cost is at least this value (so the
+    /// true score ranks at or behind `Score::of_cost(value)`, whether or not the candidate
+    /// would have been rejected later).
     LowerBound(f64),
 }
 
 impl Memo {
-    /// The value to answer a request with cut-off `cutoff`, if the memo suffices.
-    fn answer(self, cutoff: f64) -> Option<f64> {
+    /// The score to answer a request with cut-off `cutoff`, if the memo suffices.
+    fn answer(self, cutoff: f64) -> Option<Score> {
         match self {
-            Self::Exact(c) => Some(c),
+            Self::Exact(s) => Some(s),
             // A lower bound above the cut-off is itself a valid cut-short answer.
-            Self::LowerBound(lb) if lb > cutoff => Some(lb),
+            Self::LowerBound(lb) if lb > cutoff => Some(Score::of_cost(lb)),
             Self::LowerBound(_) => None,
         }
     }
@@ -42,13 +47,23 @@ fn key_of(x: &[f64]) -> Vec<u64> {
     x.iter().map(|&c| (c + 0.0).to_bits()).collect()
 }
 
-/// Non-finite or NaN costs are "rejected" and stored as `+INFINITY`; NaN cut-offs mean "exact".
+/// NaN costs are "rejected" and stored as `+INFINITY`; NaN cut-offs mean "exact".
 fn sanitize(v: f64) -> f64 {
     if v.is_nan() { f64::INFINITY } else { v }
 }
 
-/// Wraps a [`Cost`]: clamps, de-duplicates, memoises, enforces the budget, keeps the best and
-/// the convergence history.
+/// A score as the cost gave it, made sane: a NaN cost is +∞, a violation above 0 makes the
+/// cost +∞, and a violation that is NaN or negative is read as [`Score::infeasible`] reads it.
+fn sanitize_score(s: Score) -> Score {
+    if s.violation == 0.0 {
+        Score::of_cost(s.cost)
+    } else {
+        Score::infeasible(s.violation)
+    }
+}
+
+/// Wraps a [`Cost`]: clamps, de-duplicates, memoises, enforces the budget, keeps the best (by
+/// Deb's rules, [`Score`]) and the convergence history of the best accepted cost.
 pub(super) struct Evaluator<'a> {
     cost: &'a mut dyn Cost,
     lo: Vec<f64>,
@@ -57,7 +72,7 @@ pub(super) struct Evaluator<'a> {
     evaluations: usize,
     cache_hits: usize,
     memo: HashMap<Vec<u64>, Memo>,
-    best: Option<(Vec<f64>, f64)>,
+    best: Option<(Vec<f64>, Score)>,
     history: Vec<(usize, f64)>,
 }
 
@@ -87,7 +102,7 @@ impl<'a> Evaluator<'a> {
     }
 
     /// Evaluate `xs` exactly (no cut-off).
-    pub(super) fn eval_exact(&mut self, xs: &[Vec<f64>]) -> Result<Vec<f64>, Halt> {
+    pub(super) fn eval_exact(&mut self, xs: &[Vec<f64>]) -> Result<Vec<Score>, Halt> {
         let cutoffs = vec![f64::INFINITY; xs.len()];
         self.eval(xs, &cutoffs)
     }
@@ -95,7 +110,8 @@ impl<'a> Evaluator<'a> {
     /// Evaluate the (real-coordinate) positions `xs` with cut-offs `cutoffs` (same length;
     /// missing entries mean `INFINITY`).
     ///
-    /// Returns one cost per position: exact, or any value `> cutoffs[i]` when cut short. Positions
+    /// Returns one score per position: exact, or of violation 0 and any cost `> cutoffs[i]` when
+    /// cut short (a score of violation above 0 is always exact). Positions
     /// are clamped to the bounds first; positions already known are answered from the memo, and a
     /// position occurring several times in the batch is sent to the cost once (with the largest
     /// of its cut-offs). Returns `Err(Halt::Budget)` if the budget cannot cover every new
@@ -104,14 +120,14 @@ impl<'a> Evaluator<'a> {
     /// is cancelled, and also when it was cancelled during this batch (its values may then be
     /// cut short and are not kept). Returns `Err(Halt::Deadline)` without evaluating anything
     /// once the cost is out of time (the batches before it stand).
-    pub(super) fn eval(&mut self, xs: &[Vec<f64>], cutoffs: &[f64]) -> Result<Vec<f64>, Halt> {
+    pub(super) fn eval(&mut self, xs: &[Vec<f64>], cutoffs: &[f64]) -> Result<Vec<Score>, Halt> {
         if self.cost.cancelled() {
             return Err(Halt::Cancelled);
         }
         if self.cost.out_of_time(self.evaluations) {
             return Err(Halt::Deadline);
         }
-        let mut answers: Vec<Option<f64>> = vec![None; xs.len()];
+        let mut answers: Vec<Option<Score>> = vec![None; xs.len()];
         let mut pending_points: Vec<Vec<f64>> = Vec::new();
         let mut pending_keys: Vec<Vec<u64>> = Vec::new();
         let mut pending_cutoffs: Vec<f64> = Vec::new();
@@ -146,9 +162,9 @@ impl<'a> Evaluator<'a> {
         let allowed = pending_points
             .len()
             .min(self.budget.saturating_sub(self.evaluations));
-        let mut values = vec![f64::NAN; allowed];
+        let mut values = vec![Score::of_cost(f64::NAN); allowed];
         if allowed > 0 {
-            self.cost.evaluate_batch(
+            self.cost.evaluate_scored(
                 &pending_points[..allowed],
                 &pending_cutoffs[..allowed],
                 &mut values,
@@ -159,16 +175,16 @@ impl<'a> Evaluator<'a> {
             }
         }
         for p in 0..allowed {
-            let v = sanitize(values[p]);
+            let v = sanitize_score(values[p]);
             values[p] = v;
             let cutoff = pending_cutoffs[p];
-            let memo = if cutoff.is_finite() && v > cutoff {
+            let memo = if v.violation == 0.0 && cutoff.is_finite() && v.cost > cutoff {
                 match self.memo.get(&pending_keys[p]) {
-                    Some(Memo::LowerBound(old)) => Memo::LowerBound(old.max(v)),
-                    _ => Memo::LowerBound(v),
+                    Some(Memo::LowerBound(old)) => Memo::LowerBound(old.max(v.cost)),
+                    _ => Memo::LowerBound(v.cost),
                 }
             } else {
-                if self.best.as_ref().is_none_or(|(_, b)| v < *b) {
+                if self.best.as_ref().is_none_or(|(_, b)| v.better_than(b)) {
                     self.best = Some((pending_points[p].clone(), v));
                 }
                 Memo::Exact(v)
@@ -184,18 +200,21 @@ impl<'a> Evaluator<'a> {
         let served = waiting.iter().filter(|&&(_, p)| p < allowed).count();
         self.cache_hits += served.saturating_sub(allowed);
         if allowed > 0 {
-            let best_cost = self.best.as_ref().map_or(f64::INFINITY, |(_, c)| *c);
+            let best_cost = self
+                .best
+                .as_ref()
+                .map_or(f64::INFINITY, |(_, s)| s.accepted_cost());
             self.history.push((self.evaluations, best_cost));
         }
         answers
             .into_iter()
-            .collect::<Option<Vec<f64>>>()
+            .collect::<Option<Vec<Score>>>()
             .ok_or(Halt::Budget)
     }
 
     /// The result of the run so far.
     pub(super) fn finish(self, stop_reason: StopReason) -> OptimResult {
-        let (best_x, best_cost) = match self.best {
+        let (best_x, best) = match self.best {
             Some(b) => b,
             // Unreachable with a budget >= 1 (the first batch is never empty); keep a sane value.
             None => (
@@ -204,12 +223,13 @@ impl<'a> Evaluator<'a> {
                     .zip(&self.hi)
                     .map(|(lo, hi)| 0.5 * (lo + hi))
                     .collect(),
-                f64::INFINITY,
+                Score::of_cost(f64::INFINITY),
             ),
         };
         OptimResult {
             best_x,
-            best_cost,
+            best_cost: best.accepted_cost(),
+            best_violation: best.violation,
             evaluations: self.evaluations,
             cache_hits: self.cache_hits,
             history: self.history,

@@ -5,6 +5,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::cache::{Evaluator, Halt};
+use super::score::Score;
 use super::space::{Space, moved, mutate};
 
 /// One bacterium. Coordinates are normalised (unit cube, see `space`).
@@ -14,14 +15,15 @@ pub(super) struct Bacterium {
     pub(super) z: Vec<f64>,
     /// PSO velocity (BF-PSO only; empty for plain BFO).
     pub(super) v: Vec<f64>,
-    /// Exact cost at `z`.
-    pub(super) cost: f64,
-    /// J_health: sum of `cost` at the end of each chemotactic step of this generation.
-    pub(super) health: f64,
+    /// Exact score at `z`.
+    pub(super) cost: Score,
+    /// J_health: sum of `cost` at the end of each chemotactic step of this generation
+    /// (violations and costs summed apart, compared by Deb's rules).
+    pub(super) health: Score,
     /// Personal best position (BF-PSO).
     pub(super) pbest_z: Vec<f64>,
-    /// Cost at `pbest_z`.
-    pub(super) pbest_cost: f64,
+    /// Score at `pbest_z`.
+    pub(super) pbest_cost: Score,
 }
 
 /// `s` bacteria drawn uniformly in the box, evaluated in one batch. With `v_max`, velocities are
@@ -49,7 +51,7 @@ pub(super) fn init_colony(
             z,
             v,
             cost,
-            health: 0.0,
+            health: Score::ZERO,
             pbest_cost: cost,
         })
         .collect())
@@ -63,7 +65,9 @@ pub(super) fn init_colony(
 /// `step` along the same direction, up to `ns` times, while the cost improves; each swim step is
 /// one batch of the bacteria still swimming, with the bacterium's current cost as cut-off. A swim
 /// step that does not improve is discarded (the bacterium stays at its last, better position), so
-/// a cut-short value is never held as a bacterium's cost. Finally J_health += cost.
+/// a cut-short value is never held as a bacterium's cost. Finally J_health += cost. "Improves"
+/// and "better" are Deb's rules ([`Score`]): a smaller violation improves an infeasible
+/// bacterium, so the colony walks into the feasible region.
 #[allow(clippy::too_many_arguments)] // the step really depends on all of these
 pub(super) fn chemotactic_step(
     colony: &mut [Bacterium],
@@ -92,7 +96,7 @@ pub(super) fn chemotactic_step(
         .zip(targets)
         .zip(costs.into_iter().zip(&mut swimming))
     {
-        *swim = c < b.cost;
+        *swim = c.better_than(&b.cost);
         b.z = t;
         b.cost = c;
     }
@@ -106,11 +110,11 @@ pub(super) fn chemotactic_step(
             .iter()
             .map(|&i| moved(&colony[i].z, &dirs[i], step))
             .collect();
-        let cutoffs: Vec<f64> = idx.iter().map(|&i| colony[i].cost).collect();
+        let cutoffs: Vec<f64> = idx.iter().map(|&i| colony[i].cost.cutoff()).collect();
         let costs = ev.eval(&space.to_real_all(&cands), &cutoffs)?;
         for ((&i, cand), c) in idx.iter().zip(cands).zip(costs) {
             let b = &mut colony[i];
-            if c < b.cost {
+            if c.better_than(&b.cost) {
                 b.z = cand;
                 b.cost = c;
             } else {
@@ -125,16 +129,16 @@ pub(super) fn chemotactic_step(
     Ok(())
 }
 
-/// Reproduction: sort by J_health ascending (stable, so ties keep colony order); the healthier
+/// Reproduction: sort by J_health by Deb's rules (stable, so ties keep colony order); the healthier
 /// half splits (each copy keeps position, velocity and personal best), the other half dies.
 /// J_health restarts at zero. `colony.len()` is even (validated), so the size is unchanged.
 pub(super) fn reproduce(colony: &mut Vec<Bacterium>) {
-    colony.sort_by(|a, b| a.health.total_cmp(&b.health));
+    colony.sort_by(|a, b| a.health.rank_cmp(&b.health));
     let half = colony.len() / 2;
     colony.truncate(half);
     colony.extend_from_within(..);
     for b in colony.iter_mut() {
-        b.health = 0.0;
+        b.health = Score::ZERO;
     }
 }
 

@@ -5,18 +5,37 @@
 //! seed gives bitwise the same run (`rand_chacha::ChaCha8Rng::seed_from_u64`).
 //!
 //! # Shared machinery
+//! - **One run** (`driver`): every algorithm is a search from its initial population to its
+//!   natural end; the checks, the space with the warm starts, the seeded generator, the
+//!   evaluator, the stop reason and the result are one [`Optimizer::run_from`] for all three.
 //! - **Normalised space.** Algorithms move in the unit cube; coordinate `z` maps to
 //!   `lo + z (hi - lo)`. Step sizes and velocity limits are fractions of each range, and unit
 //!   directions are unit in normalised units (so a dimension with a small range, such as K3, is
 //!   not frozen by one with a large range, such as K1). Positions are always clamped to the box.
+//! - **Constraints: Deb's feasibility rules** (Deb 2000). A cost gives each candidate a
+//!   [`Score`]: its cost and its constraint violation ([`Cost::evaluate_scored`]). Every
+//!   comparison an algorithm makes — "improved" in a tumble or swim, a personal or global best,
+//!   J_health at reproduction — ranks scores by Deb's rules: a feasible candidate beats an
+//!   infeasible one, the smaller violation wins between infeasible ones, and the lower cost
+//!   between feasible ones. So a population that starts where every candidate is infeasible
+//!   follows the violation into the feasible region instead of facing a flat `+∞`. J_health
+//!   sums the violations and the costs apart. A cost without graded constraints gives
+//!   violation 0 everywhere, and the runs are the unconstrained ones, bit for bit.
+//! - **Rejections.** A non-finite cost (NaN included) is a rejected candidate, stored as `+∞`:
+//!   it ranks behind every finite cost and, with violation 0, ahead of every violation.
 //! - **Evaluator** (memo cache + budget), used by all three: positions are clamped, then keyed
-//!   bitwise (`-0.0` = `+0.0`). A known exact cost is answered from the cache and costs no budget
-//!   (counted in [`OptimResult::cache_hits`]); a position is never sent twice in one batch. A
-//!   cut-short value (one above a finite cut-off) is cached only as a *lower bound*: it answers a
-//!   later request only if it is above that request's cut-off. The budget is a hard cap: when a
-//!   batch needs more new evaluations than remain, the first ones in batch order are evaluated and
-//!   the run stops, returning the best exact cost seen ([`StopReason::BudgetExhausted`]).
-//! - **Rejections.** A non-finite cost (NaN included) is a rejected candidate, stored as `+∞`.
+//!   bitwise (`-0.0` = `+0.0`). A known exact score is answered from the cache and costs no
+//!   budget (counted in [`OptimResult::cache_hits`]); a position is never sent twice in one
+//!   batch. A cut-short value (violation 0, a cost above a finite cut-off) is cached only as a
+//!   *lower bound*: it answers a later request only if it is above that request's cut-off. A
+//!   violation is judged before the cost and is always exact. A cut-off comes from the score to
+//!   beat: its cost when it is feasible, none (`+∞`) when it is not, since any feasible
+//!   candidate beats it and its exact cost is then needed. The budget is a hard cap: when a
+//!   batch needs more new evaluations than remain, the first ones in batch order are evaluated
+//!   and the run stops ([`StopReason::BudgetExhausted`]). The run's best is the best exact score
+//!   by Deb's rules: [`OptimResult::best_cost`] and the history report only accepted costs
+//!   (finite, violation 0), `+∞` while there is none; with none, [`OptimResult::best_x`] is the
+//!   least violating candidate.
 //!
 //! # BF-PSO (Korani et al. 2008; paper 2.1–2.3)
 //! S bacteria with position, PSO velocity and personal best, drawn uniformly in the box, with
@@ -64,9 +83,13 @@
 mod bfo;
 mod bfpso;
 mod cache;
+mod driver;
 mod error;
 mod forage;
+mod outcome;
+mod problem;
 mod pso;
+mod score;
 mod space;
 #[cfg(test)]
 mod tests;
@@ -74,168 +97,19 @@ mod tests;
 use std::fmt;
 use std::str::FromStr;
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate};
-
-use self::cache::{Evaluator, Halt};
-use self::space::Space;
 
 pub use self::bfo::{Bfo, BfoParams};
 pub use self::bfpso::{BfPso, BfPsoParams};
 pub use self::error::OptimError;
+pub use self::outcome::{OptimResult, StopReason};
+pub use self::problem::{Bounds, Cost, FnCost};
 pub use self::pso::{Pso, PsoParams};
+pub use self::score::Score;
 
-/// A cost to minimise over a box.
-///
-/// Evaluation happens in batches so that the caller may evaluate the candidates of one batch in
-/// parallel (the real implementation runs a hydraulic simulator on two cores).
-pub trait Cost {
-    /// Number of coordinates of a candidate.
-    fn dim(&self) -> usize;
-
-    /// Evaluate every candidate in `xs` (each of length `dim()`, inside the bounds), writing the
-    /// costs into `out` (same length as `xs`).
-    ///
-    /// `bounds[i]` is a cut-off: if the evaluator can tell that candidate i's cost will exceed
-    /// `bounds[i]`, it may stop early and return a value `v` with `bounds[i] < v <= true cost`
-    /// (for an ISE, the integral so far); `f64::INFINITY` means the exact value is needed. A value
-    /// above a finite cut-off is treated as cut short (a lower bound), never as exact. A
-    /// non-finite cost means "rejected" (diverged / filtered).
-    fn evaluate_batch(&mut self, xs: &[Vec<f64>], bounds: &[f64], out: &mut [f64]);
-
-    /// Whether the search must end now (its caller is shutting down). Checked before and
-    /// after every batch: a cancelled run ends with [`StopReason::Cancelled`] and the best
-    /// exact cost seen before it. Never cancelled by default.
-    fn cancelled(&self) -> bool {
-        false
-    }
-
-    /// Whether the search must end now and keep what it found (its caller's deadline has
-    /// passed), after `evaluations` real evaluations. Checked before every batch, so a batch
-    /// under way is finished and counts: the run ends with [`StopReason::Deadline`] and the
-    /// best exact cost seen. Never by default.
-    fn out_of_time(&self, _evaluations: usize) -> bool {
-        false
-    }
-}
-
-/// A [`Cost`] from a closure evaluated one candidate at a time (cut-offs ignored).
-pub struct FnCost<F> {
-    dim: usize,
-    f: F,
-}
-
-impl<F> fmt::Debug for FnCost<F> {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("FnCost")
-            .field("dim", &self.dim)
-            .finish_non_exhaustive()
-    }
-}
-
-impl<F: FnMut(&[f64]) -> f64> FnCost<F> {
-    /// Cost of dimension `dim` given by `f`.
-    pub fn new(dim: usize, f: F) -> Self {
-        Self { dim, f }
-    }
-}
-
-impl<F: FnMut(&[f64]) -> f64> Cost for FnCost<F> {
-    fn dim(&self) -> usize {
-        self.dim
-    }
-
-    fn evaluate_batch(&mut self, xs: &[Vec<f64>], _bounds: &[f64], out: &mut [f64]) {
-        for (x, o) in xs.iter().zip(out.iter_mut()) {
-            *o = (self.f)(x);
-        }
-    }
-}
-
-/// The search box: `lo[i] <= x[i] <= hi[i]`, in the units of the cost's coordinates.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Bounds {
-    /// Lower limits, one per dimension.
-    pub lo: Vec<f64>,
-    /// Upper limits, one per dimension.
-    pub hi: Vec<f64>,
-}
-
-impl Bounds {
-    /// Validated bounds.
-    pub fn new(lo: Vec<f64>, hi: Vec<f64>) -> Result<Self, OptimError> {
-        let b = Self { lo, hi };
-        b.validate()?;
-        Ok(b)
-    }
-
-    /// The cube `[lo, hi]^dim`, validated.
-    pub fn cube(dim: usize, lo: f64, hi: f64) -> Result<Self, OptimError> {
-        Self::new(vec![lo; dim], vec![hi; dim])
-    }
-
-    /// Number of dimensions (length of `lo`).
-    pub fn dim(&self) -> usize {
-        self.lo.len()
-    }
-
-    /// `Ok` if non-empty, `lo` and `hi` of equal length, and every `lo[i] < hi[i]` finite.
-    pub fn validate(&self) -> Result<(), OptimError> {
-        if self.lo.len() != self.hi.len() {
-            return Err(OptimError::BoundsLengthMismatch {
-                lo_len: self.lo.len(),
-                hi_len: self.hi.len(),
-            });
-        }
-        if self.lo.is_empty() {
-            return Err(OptimError::EmptyBounds);
-        }
-        for (index, (&lo, &hi)) in self.lo.iter().zip(&self.hi).enumerate() {
-            // `hi - lo` must be finite too, or the normalised map breaks.
-            if !(lo.is_finite() && hi.is_finite() && lo < hi && (hi - lo).is_finite()) {
-                return Err(OptimError::InvalidBound { index, lo, hi });
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Why a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StopReason {
-    /// The algorithm's natural end (all loops, or `max_iterations` for PSO).
-    Completed,
-    /// The evaluation budget was spent.
-    BudgetExhausted,
-    /// The cost was cancelled ([`Cost::cancelled`]).
-    Cancelled,
-    /// The caller's deadline passed ([`Cost::out_of_time`]).
-    Deadline,
-}
-
-/// The outcome of a run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct OptimResult {
-    /// Best position evaluated exactly (inside the bounds).
-    pub best_x: Vec<f64>,
-    /// Its cost; `f64::INFINITY` if every evaluation was rejected.
-    pub best_cost: f64,
-    /// Real evaluations made (calls' candidates sent to the cost), `<= budget`.
-    pub evaluations: usize,
-    /// Requests answered without a real evaluation (cache, or a duplicate within a batch).
-    pub cache_hits: usize,
-    /// (evaluations so far, best cost so far) after each batch that made at least one real
-    /// evaluation: for convergence plots.
-    pub history: Vec<(usize, f64)>,
-    /// Why the run ended.
-    pub stop_reason: StopReason,
-}
-
-/// A box-constrained minimiser.
+/// A box-constrained minimiser (BF-PSO, PSO and BFO: each implements it through the shared
+/// run of the `driver` module).
 pub trait Optimizer: Send {
     /// Which algorithm this is.
     fn algo(&self) -> Algo;
@@ -365,44 +239,3 @@ impl AlgoParams {
     }
 }
 
-/// The body every optimiser's `run` shares: the checks, the seeded generator, the
-/// evaluator, and why the search ended.
-fn run_search(
-    cost: &mut dyn Cost,
-    bounds: &Bounds,
-    budget_evals: usize,
-    seed: u64,
-    starts: &[Vec<f64>],
-    search: impl FnOnce(&Space, &mut ChaCha8Rng, &mut Evaluator<'_>) -> Result<(), Halt>,
-) -> Result<OptimResult, OptimError> {
-    check_run_inputs(&*cost, bounds, budget_evals)?;
-    let space = Space::new(bounds).with_starts(starts);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut ev = Evaluator::new(cost, bounds, budget_evals);
-    let stop = match search(&space, &mut rng, &mut ev) {
-        Ok(()) => StopReason::Completed,
-        Err(Halt::Budget) => StopReason::BudgetExhausted,
-        Err(Halt::Cancelled) => StopReason::Cancelled,
-        Err(Halt::Deadline) => StopReason::Deadline,
-    };
-    Ok(ev.finish(stop))
-}
-
-/// Checks shared by every `run`: valid bounds of the cost's dimension, non-zero budget.
-fn check_run_inputs(
-    cost: &dyn Cost,
-    bounds: &Bounds,
-    budget_evals: usize,
-) -> Result<(), OptimError> {
-    bounds.validate()?;
-    if cost.dim() != bounds.dim() {
-        return Err(OptimError::DimensionMismatch {
-            cost_dim: cost.dim(),
-            bounds_dim: bounds.dim(),
-        });
-    }
-    if budget_evals == 0 {
-        return Err(OptimError::ZeroBudget);
-    }
-    Ok(())
-}

@@ -6,9 +6,11 @@ use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate};
 
 use super::cache::{Evaluator, Halt};
+use super::driver::Search;
 use super::error::{check_at_least, check_fraction, check_probability, check_range};
-use super::space::{Space, argmin, clamp_real, lerp, mutate};
-use super::{Algo, Bounds, Cost, OptimError, OptimResult, Optimizer, run_search};
+use super::score::{Score, best_index};
+use super::space::{Space, clamp_real, lerp, mutate};
+use super::{Algo, OptimError};
 
 /// Parameters of [`Pso`]. Fractions are of each dimension's range (`hi - lo`).
 ///
@@ -74,7 +76,8 @@ struct Particle {
     z: Vec<f64>,
     v: Vec<f64>,
     pbest_z: Vec<f64>,
-    pbest_cost: f64,
+    /// By Deb's rules ([`Score`]).
+    pbest_cost: Score,
 }
 
 impl Pso {
@@ -87,6 +90,14 @@ impl Pso {
     /// The parameters.
     pub fn params(&self) -> &PsoParams {
         &self.params
+    }
+}
+
+impl Search for Pso {
+    const ALGO: Algo = Algo::Pso;
+
+    fn check(&self) -> Result<(), Invalid> {
+        self.params.validate()
     }
 
     fn search(
@@ -104,7 +115,7 @@ impl Pso {
                     pbest_z: z.clone(),
                     z,
                     v,
-                    pbest_cost: f64::INFINITY,
+                    pbest_cost: Score::of_cost(f64::INFINITY),
                 }
             })
             .collect();
@@ -112,7 +123,7 @@ impl Pso {
         for (q, c) in swarm.iter_mut().zip(costs) {
             q.pbest_cost = c;
         }
-        let mut g = argmin(swarm.iter().map(|q| q.pbest_cost)).unwrap_or(0);
+        let mut g = best_index(swarm.iter().map(|q| q.pbest_cost)).unwrap_or(0);
         let mut gbest_z = swarm.get(g).map_or_else(Vec::new, |q| q.pbest_z.clone());
 
         for iter in 0..p.max_iterations {
@@ -142,41 +153,16 @@ impl Pso {
             }
             let costs = ev.eval_exact(&space.to_real_all(swarm.iter().map(|q| &q.z)))?;
             for (q, c) in swarm.iter_mut().zip(costs) {
-                if c < q.pbest_cost {
+                if c.better_than(&q.pbest_cost) {
                     q.pbest_cost = c;
                     q.pbest_z.clone_from(&q.z);
                 }
             }
-            g = argmin(swarm.iter().map(|q| q.pbest_cost)).unwrap_or(g);
+            g = best_index(swarm.iter().map(|q| q.pbest_cost)).unwrap_or(g);
             if let Some(q) = swarm.get(g) {
                 gbest_z.clone_from(&q.pbest_z);
             }
         }
         Ok(())
-    }
-}
-
-impl Optimizer for Pso {
-    fn algo(&self) -> Algo {
-        Algo::Pso
-    }
-
-    fn run_from(
-        &mut self,
-        cost: &mut dyn Cost,
-        bounds: &Bounds,
-        budget_evals: usize,
-        seed: u64,
-        starts: &[Vec<f64>],
-    ) -> Result<OptimResult, OptimError> {
-        self.params.validate()?;
-        run_search(
-            cost,
-            bounds,
-            budget_evals,
-            seed,
-            starts,
-            |space, rng, ev| self.search(space, rng, ev),
-        )
     }
 }

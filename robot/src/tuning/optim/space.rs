@@ -8,7 +8,7 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::Bounds;
+use super::problem::Bounds;
 
 /// Norm below which a velocity counts as zero (normalised units).
 const ZERO_VELOCITY_NORM: f64 = 1e-12;
@@ -154,7 +154,6 @@ pub(super) fn unit_or_random(v: &[f64], rng: &mut ChaCha8Rng) -> Vec<f64> {
 }
 
 /// Paper step 5: each coordinate is, with probability `p_mut`, re-drawn uniformly in `[0, 1)`.
-///
 pub(super) fn mutate(z: &mut [f64], p_mut: f64, rng: &mut ChaCha8Rng) {
     for zi in z {
         if rng.random::<f64>() < p_mut {
@@ -167,16 +166,4 @@ pub(super) fn mutate(z: &mut [f64], p_mut: f64, rng: &mut ChaCha8Rng) {
 pub(super) fn lerp(start: f64, end: f64, progress: f64) -> f64 {
     let t = progress.clamp(0.0, 1.0);
     start + (end - start) * t
-}
-
-/// Index of the smallest value (first one on ties; `None` for an empty slice).
-pub(super) fn argmin(values: impl IntoIterator<Item = f64>) -> Option<usize> {
-    let mut best: Option<(usize, f64)> = None;
-    for (i, v) in values.into_iter().enumerate() {
-        match best {
-            Some((_, b)) if v.total_cmp(&b).is_ge() => {}
-            _ => best = Some((i, v)),
-        }
-    }
-    best.map(|(i, _)| i)
 }

@@ -7,6 +7,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::cache::{Evaluator, Halt};
 use super::forage::{Bacterium, disperse};
+use super::score::Score;
 use super::space::Space;
 use super::*;
 use teleop_common::config::{Invalid, Validate};
@@ -285,6 +286,11 @@ fn key(x: &[f64]) -> Vec<u64> {
     x.iter().map(|v| v.to_bits()).collect()
 }
 
+/// The costs of an evaluator's scores.
+fn costs(scores: Vec<Score>) -> Vec<f64> {
+    scores.into_iter().map(|s| s.cost).collect()
+}
+
 #[test]
 fn budget_is_never_exceeded() {
     for algo in Algo::ALL {
@@ -381,11 +387,11 @@ fn evaluator_memoises_and_dedups() {
             vec![0.5, 0.0, -0.25],
         ];
         let c = ev.eval_exact(&batch).expect("budget");
-        assert_eq!(c, vec![0.3125; 4]);
+        assert_eq!(costs(c), vec![0.3125; 4]);
         let c = ev
             .eval_exact(&[vec![7.0, 0.0, -0.25], p.clone()])
             .expect("budget");
-        assert_eq!(c, vec![1.0625, 0.3125]);
+        assert_eq!(costs(c), vec![1.0625, 0.3125]);
         let r = ev.finish(StopReason::Completed);
         assert_eq!(r.evaluations, 2);
         assert_eq!(r.cache_hits, 4);
@@ -403,11 +409,11 @@ fn evaluator_caches_cut_values_as_lower_bounds() {
     let x = vec![vec![2.0, 1.0, 0.0]]; // true cost 5
     {
         let mut ev = Evaluator::new(&mut rec, &b, 100);
-        assert_eq!(ev.eval(&x, &[1.0]), Ok(vec![2.0])); // cut: lower bound 2
-        assert_eq!(ev.eval(&x, &[1.5]), Ok(vec![2.0])); // answered by the bound, no call
-        assert_eq!(ev.eval(&x, &[3.0]), Ok(vec![4.0])); // bound 2 <= 3: re-evaluated, cut
-        assert_eq!(ev.eval(&x, &[f64::INFINITY]), Ok(vec![5.0])); // exact needed
-        assert_eq!(ev.eval(&x, &[1.0]), Ok(vec![5.0])); // exact now known
+        assert_eq!(ev.eval(&x, &[1.0]).map(costs), Ok(vec![2.0])); // cut: lower bound 2
+        assert_eq!(ev.eval(&x, &[1.5]).map(costs), Ok(vec![2.0])); // answered by the bound, no call
+        assert_eq!(ev.eval(&x, &[3.0]).map(costs), Ok(vec![4.0])); // bound 2 <= 3: re-evaluated, cut
+        assert_eq!(ev.eval(&x, &[f64::INFINITY]).map(costs), Ok(vec![5.0])); // exact needed
+        assert_eq!(ev.eval(&x, &[1.0]).map(costs), Ok(vec![5.0])); // exact now known
         let r = ev.finish(StopReason::Completed);
         assert_eq!((r.evaluations, r.cache_hits), (3, 2));
         assert_eq!(r.best_cost, 5.0); // cut values never count as best
@@ -417,7 +423,10 @@ fn evaluator_caches_cut_values_as_lower_bounds() {
     {
         let mut ev = Evaluator::new(&mut rec, &b, 100);
         let two = vec![x[0].clone(), x[0].clone()];
-        assert_eq!(ev.eval(&two, &[1.0, f64::INFINITY]), Ok(vec![5.0, 5.0]));
+        assert_eq!(
+            ev.eval(&two, &[1.0, f64::INFINITY]).map(costs),
+            Ok(vec![5.0, 5.0])
+        );
     }
     assert_eq!(rec.batches.len(), 1);
     assert_eq!(rec.batches[0][0].1, f64::INFINITY);
@@ -518,10 +527,10 @@ fn disperse_redraws_uniformly_inside_the_box() {
     let at_corner = Bacterium {
         z: vec![0.0; 3],
         v: vec![0.0; 3],
-        cost: 0.0,
-        health: 0.0,
+        cost: Score::of_cost(0.0),
+        health: Score::ZERO,
         pbest_z: vec![0.0; 3],
-        pbest_cost: 0.0,
+        pbest_cost: Score::of_cost(0.0),
     };
     let mut colony = vec![at_corner; 400];
     disperse(&mut colony, 1.0, Some(0.2), &space, &mut rng, &mut ev).expect("budget");
@@ -554,7 +563,7 @@ fn param_error_name(r: Result<(), Invalid>) -> String {
 }
 
 #[test]
-fn params_validation() {
+fn bfpso_params_validation() {
     let d = BfPsoParams::default;
     assert_eq!(d().validate(), Ok(()));
     let cases: Vec<(BfPsoParams, &str)> = vec![
@@ -622,7 +631,10 @@ fn params_validation() {
         assert!(AlgoParams::BfPso(p).build().is_err());
     }
     assert_eq!(BfPsoParams { ns: 0, ..d() }.validate(), Ok(()));
+}
 
+#[test]
+fn pso_params_validation() {
     let p = PsoParams::default;
     assert_eq!(p().validate(), Ok(()));
     assert_eq!(
@@ -659,7 +671,10 @@ fn params_validation() {
         ),
         "v_max_frac"
     );
+}
 
+#[test]
+fn bfo_params_validation() {
     let f = BfoParams::default;
     assert_eq!(f().validate(), Ok(()));
     assert_eq!(param_error_name(BfoParams { s: 3, ..f() }.validate()), "s");
@@ -901,4 +916,188 @@ fn a_warm_start_is_in_the_first_batch_and_the_search_goes_on_from_it() {
             .expect("run");
         assert!(cold.best_cost > 0.0, "{algo:?}");
     }
+}
+
+// ---------------------------------------------------------------- constraints (Deb's rules)
+
+/// A small feasible ball far from the box's centre, in the box [-5.12, 5.12]^3: the ball of
+/// radius 0.4 (4 % of the range) about (3.5, -3.5, 3.5), 0.025 % of the box (a uniform sample
+/// of 1500 holds a point of it with probability 0.31). Inside, the sphere about
+/// (3.3, -3.3, 3.3), at most (0.35 + 0.4)² ≈ 0.56; outside, infeasible by the distance to the
+/// ball.
+const BALL_CENTRE: [f64; 3] = [3.5, -3.5, 3.5];
+const BALL_RADIUS: f64 = 0.4;
+const BALL_OPTIMUM: [f64; 3] = [3.3, -3.3, 3.3];
+
+fn ball_score(x: &[f64]) -> Score {
+    let dist = x
+        .iter()
+        .zip(BALL_CENTRE)
+        .map(|(a, c)| (a - c).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    if dist > BALL_RADIUS {
+        Score::infeasible(dist - BALL_RADIUS)
+    } else {
+        Score::of_cost(
+            x.iter()
+                .zip(BALL_OPTIMUM)
+                .map(|(a, o)| (a - o).powi(2))
+                .sum(),
+        )
+    }
+}
+
+/// The ball problem with its violation graded.
+struct Graded;
+
+/// The same problem as the optimisers saw it before: every infeasible candidate a flat `+∞`
+/// (only `evaluate_batch`, so the default `evaluate_scored` gives violation 0).
+struct Flat;
+
+impl Cost for Graded {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn evaluate_batch(&mut self, xs: &[Vec<f64>], _bounds: &[f64], out: &mut [f64]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = ball_score(x).cost;
+        }
+    }
+
+    fn evaluate_scored(&mut self, xs: &[Vec<f64>], _bounds: &[f64], out: &mut [Score]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = ball_score(x);
+        }
+    }
+}
+
+impl Cost for Flat {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn evaluate_batch(&mut self, xs: &[Vec<f64>], bounds: &[f64], out: &mut [f64]) {
+        Graded.evaluate_batch(xs, bounds, out);
+    }
+}
+
+#[test]
+fn the_graded_violation_leads_every_algorithm_into_a_small_feasible_region() {
+    for algo in Algo::ALL {
+        let mut found = [0usize; 2];
+        for seed in SEEDS {
+            let mut opt = algo.build_default().expect("valid");
+            let graded = opt
+                .run(&mut Graded, &sphere_box(), 1500, seed)
+                .expect("run");
+            let flat = opt.run(&mut Flat, &sphere_box(), 1500, seed).expect("run");
+            for ((n, r), grades) in found.iter_mut().zip([&graded, &flat]).zip([true, false]) {
+                if r.best_cost.is_finite() {
+                    *n += 1;
+                    // What a run returns as its best is feasible, and its cost is the truth.
+                    assert_eq!(ball_score(&r.best_x), Score::of_cost(r.best_cost), "{algo}");
+                    assert_eq!(r.best_violation, 0.0);
+                } else {
+                    // Nothing accepted: a graded run returns its least violating candidate;
+                    // the flat cost grades nothing (violation 0, cost +inf).
+                    assert_eq!(r.best_violation > 0.0, grades, "{algo}: {r:?}");
+                }
+            }
+            // Near the optimum, not merely feasible.
+            assert!(
+                graded.best_cost < 0.1,
+                "{algo} seed {seed}: graded best {}",
+                graded.best_cost
+            );
+        }
+        assert_eq!(found[0], SEEDS.count(), "{algo}: graded {found:?}");
+        assert!(
+            found[1] <= 1,
+            "{algo}: flat +inf found it in {} seeds",
+            found[1]
+        );
+    }
+}
+
+/// Scores a position by its first coordinate: feasible (cost x0²) for x0 <= 0, infeasible by
+/// x0 beyond; records every position sent with its cut-off.
+struct HalfLine {
+    sent: Vec<(Vec<f64>, f64)>,
+}
+
+impl Cost for HalfLine {
+    fn dim(&self) -> usize {
+        1
+    }
+
+    fn evaluate_batch(&mut self, _xs: &[Vec<f64>], _bounds: &[f64], _out: &mut [f64]) {
+        unreachable!("the evaluator asks for scores");
+    }
+
+    fn evaluate_scored(&mut self, xs: &[Vec<f64>], bounds: &[f64], out: &mut [Score]) {
+        for ((x, &b), o) in xs.iter().zip(bounds).zip(out.iter_mut()) {
+            self.sent.push((x.clone(), b));
+            *o = if x[0] > 0.0 {
+                // A cost below the cut-off that the evaluator must ignore: infeasible is +inf.
+                Score {
+                    cost: 0.0,
+                    violation: x[0],
+                }
+            } else if b.is_finite() && x[0] * x[0] > b {
+                Score::of_cost(b + 1e-3) // cut short
+            } else {
+                Score::of_cost(x[0] * x[0])
+            };
+        }
+    }
+}
+
+#[test]
+fn the_cache_keeps_violations_exact_and_the_best_feasible() {
+    let b = Bounds::cube(1, -10.0, 10.0).expect("valid");
+    let mut cost = HalfLine { sent: Vec::new() };
+    {
+        let mut ev = Evaluator::new(&mut cost, &b, 100);
+        // Infeasible only: the best is the least violating, its cost +inf, nothing accepted.
+        let s = ev
+            .eval(&[vec![3.0], vec![2.0]], &[1.0, 1.0])
+            .expect("budget");
+        assert_eq!(s, vec![Score::infeasible(3.0), Score::infeasible(2.0)]);
+        // A violation under a finite cut-off is exact: answered from the cache under any cut-off.
+        let s = ev
+            .eval(&[vec![2.0], vec![3.0]], &[f64::INFINITY, 0.5])
+            .expect("budget");
+        assert_eq!(s, vec![Score::infeasible(2.0), Score::infeasible(3.0)]);
+        // A cut-short feasible value is a lower bound, as without constraints.
+        let s = ev.eval(&[vec![-2.0]], &[1.0]).expect("budget");
+        assert_eq!(s, vec![Score::of_cost(1.001)]);
+        assert_eq!(
+            ev.eval(&[vec![-2.0]], &[0.5]),
+            Ok(vec![Score::of_cost(1.001)])
+        );
+        let s = ev.eval(&[vec![-2.0]], &[f64::INFINITY]).expect("budget");
+        assert_eq!(s, vec![Score::of_cost(4.0)]);
+        let r = ev.finish(StopReason::Completed);
+        assert_eq!((r.evaluations, r.cache_hits), (4, 3));
+        // The history is of accepted costs: +inf until x = -2 was evaluated exactly.
+        assert_eq!(
+            r.history,
+            vec![(2, f64::INFINITY), (3, f64::INFINITY), (4, 4.0)]
+        );
+        assert_eq!(
+            (r.best_x, r.best_cost, r.best_violation),
+            (vec![-2.0], 4.0, 0.0)
+        );
+    }
+    assert_eq!(cost.sent.len(), 4);
+    let mut cost = HalfLine { sent: Vec::new() };
+    let mut ev = Evaluator::new(&mut cost, &b, 100);
+    ev.eval_exact(&[vec![3.0], vec![0.5]]).expect("budget");
+    let r = ev.finish(StopReason::Completed);
+    assert_eq!(
+        (r.best_x, r.best_cost, r.best_violation),
+        (vec![0.5], f64::INFINITY, 0.5)
+    );
 }
