@@ -120,6 +120,15 @@ pub struct Evaluation {
 }
 
 impl Evaluation {
+    /// A candidate whose loop at rest lacks the margin: rejected before it is run.
+    pub fn low_margin() -> Self {
+        Self {
+            ise_m2s: f64::INFINITY,
+            cut_short: false,
+            rejection: Some(Rejection::LowMargin),
+        }
+    }
+
     /// The value given to the optimiser: the ISE, or +∞ for a rejected candidate.
     pub fn cost(&self) -> f64 {
         if self.rejection.is_some() {
