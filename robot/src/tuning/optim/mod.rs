@@ -220,13 +220,9 @@ impl AlgoParams {
         }
     }
 
-    /// Check the parameters (the key named is the parameter's).
+    /// [`Validate::validate`], callable without the trait in scope.
     pub fn validate(&self) -> Result<(), Invalid> {
-        match self {
-            Self::BfPso(p) => Validate::validate(p),
-            Self::Pso(p) => Validate::validate(p),
-            Self::Bfo(p) => Validate::validate(p),
-        }
+        Validate::validate(self)
     }
 
     /// The optimiser for these parameters (validated).
@@ -239,3 +235,14 @@ impl AlgoParams {
     }
 }
 
+impl Validate for AlgoParams {
+    /// The chosen algorithm's parameters, checked by their own [`Validate`] (the key named
+    /// is the parameter's).
+    fn validate(&self) -> Result<(), Invalid> {
+        match self {
+            Self::BfPso(p) => p.validate(),
+            Self::Pso(p) => p.validate(),
+            Self::Bfo(p) => p.validate(),
+        }
+    }
+}
