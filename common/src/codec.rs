@@ -13,7 +13,7 @@
 //! [`DecodeError::Truncated`]), magic, version (before the body is parsed, so a
 //! peer speaking another version is reported as [`DecodeError::Version`], not
 //! as garbage), body ([`DecodeError::Malformed`], [`DecodeError::TrailingBytes`]),
-//! then [`Message::validate`]. Encoding validates too, so both directions only
+//! then [`Message::validate`] ([`DecodeError::Invalid`]). Encoding validates too, so both directions only
 //! ever carry finite, in-range values. Nothing here panics on any input.
 //!
 //! For counting and logging failures on a 1 kHz stream without flooding the
@@ -21,7 +21,7 @@
 
 use thiserror::Error;
 
-use crate::msg::{Message, WIRE_VERSION};
+use crate::msg::{InvalidValue, Message, WIRE_VERSION};
 
 /// Frame magic, the first two bytes of every frame.
 pub const MAGIC: [u8; 2] = *b"TO";
@@ -42,7 +42,7 @@ fn config() -> Config {
     bincode::config::standard().with_limit::<MAX_PAYLOAD_BYTES>()
 }
 
-/// Why a frame was refused by [`decode`] (or a message by `validate`).
+/// Why a frame was refused by [`decode`].
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum DecodeError {
     /// The frame is longer than [`MAX_PAYLOAD_BYTES`].
@@ -79,18 +79,9 @@ pub enum DecodeError {
     /// The body parsed but bytes were left over.
     #[error("{0} trailing bytes after the body")]
     TrailingBytes(usize),
-    /// A float field is NaN or infinite.
-    #[error("non-finite value in {field}")]
-    NonFinite {
-        /// `message.field`.
-        field: &'static str,
-    },
-    /// A field is outside its sane range.
-    #[error("value out of range in {field}")]
-    OutOfRange {
-        /// `message.field`.
-        field: &'static str,
-    },
+    /// The body parsed but a value fails [`Message::validate`] (its text is the value's).
+    #[error(transparent)]
+    Invalid(#[from] InvalidValue),
 }
 
 /// The variant of a [`DecodeError`], without data: for counters and rate limits.
@@ -108,9 +99,9 @@ pub enum DecodeErrorKind {
     Malformed,
     /// [`DecodeError::TrailingBytes`].
     TrailingBytes,
-    /// [`DecodeError::NonFinite`].
+    /// [`DecodeError::Invalid`] of [`InvalidValue::NonFinite`].
     NonFinite,
-    /// [`DecodeError::OutOfRange`].
+    /// [`DecodeError::Invalid`] of [`InvalidValue::OutOfRange`].
     OutOfRange,
 }
 
@@ -159,8 +150,8 @@ impl DecodeError {
             DecodeError::Version { .. } => DecodeErrorKind::Version,
             DecodeError::Malformed(_) => DecodeErrorKind::Malformed,
             DecodeError::TrailingBytes(_) => DecodeErrorKind::TrailingBytes,
-            DecodeError::NonFinite { .. } => DecodeErrorKind::NonFinite,
-            DecodeError::OutOfRange { .. } => DecodeErrorKind::OutOfRange,
+            DecodeError::Invalid(InvalidValue::NonFinite { .. }) => DecodeErrorKind::NonFinite,
+            DecodeError::Invalid(InvalidValue::OutOfRange { .. }) => DecodeErrorKind::OutOfRange,
         }
     }
 }
@@ -170,7 +161,7 @@ impl DecodeError {
 pub enum EncodeError {
     /// The message fails [`Message::validate`].
     #[error("refusing to encode an invalid message: {0}")]
-    Invalid(#[source] DecodeError),
+    Invalid(#[source] InvalidValue),
     /// The encoded frame would exceed [`MAX_PAYLOAD_BYTES`].
     #[error("encoded frame of {len} bytes exceeds the limit of {max} bytes")]
     TooLarge {
@@ -741,14 +732,14 @@ mod tests {
                 text: "x".repeat(MAX_NOTE_BYTES + 1),
             },
         };
-        let err = DecodeError::OutOfRange {
+        let err = InvalidValue::OutOfRange {
             field: "event.note.text",
         };
+        assert_eq!(encode(&long.clone().into()), Err(EncodeError::Invalid(err)));
         assert_eq!(
-            encode(&long.clone().into()),
-            Err(EncodeError::Invalid(err.clone()))
+            decode(&raw_frame(WIRE_VERSION, &long.into())),
+            Err(DecodeError::Invalid(err))
         );
-        assert_eq!(decode(&raw_frame(WIRE_VERSION, &long.into())), Err(err));
     }
 
     #[test]
@@ -792,9 +783,12 @@ mod tests {
         ]
     }
 
-    fn check_refused(msg: Message, expected: DecodeError) {
-        assert_eq!(encode(&msg), Err(EncodeError::Invalid(expected.clone())));
-        assert_eq!(decode(&raw_frame(WIRE_VERSION, &msg)), Err(expected));
+    fn check_refused(msg: Message, expected: InvalidValue) {
+        assert_eq!(encode(&msg), Err(EncodeError::Invalid(expected)));
+        assert_eq!(
+            decode(&raw_frame(WIRE_VERSION, &msg)),
+            Err(DecodeError::Invalid(expected))
+        );
     }
 
     #[test]
@@ -803,12 +797,12 @@ mod tests {
             for (field, set) in command_fields() {
                 let mut c = command();
                 set(&mut c, bad);
-                check_refused(c.into(), DecodeError::NonFinite { field });
+                check_refused(c.into(), InvalidValue::NonFinite { field });
             }
             for (field, set) in state_fields() {
                 let mut s = state();
                 set(&mut s, bad);
-                check_refused(s.into(), DecodeError::NonFinite { field });
+                check_refused(s.into(), InvalidValue::NonFinite { field });
             }
         }
     }
@@ -819,7 +813,7 @@ mod tests {
             for bad in [10.5, -11.0, 1e300] {
                 let mut c = command();
                 set(&mut c, bad);
-                check_refused(c.into(), DecodeError::OutOfRange { field });
+                check_refused(c.into(), InvalidValue::OutOfRange { field });
             }
         }
         let cases: [(&'static str, StateSetter, f64); 11] = [
@@ -838,13 +832,13 @@ mod tests {
         for (field, set, bad) in cases {
             let mut s = state();
             set(&mut s, bad);
-            check_refused(s.into(), DecodeError::OutOfRange { field });
+            check_refused(s.into(), InvalidValue::OutOfRange { field });
         }
         let mut l = link();
         l.loss_frac = 1.5;
         check_refused(
             l.into(),
-            DecodeError::OutOfRange {
+            InvalidValue::OutOfRange {
                 field: "link.loss_frac",
             },
         );
@@ -852,7 +846,7 @@ mod tests {
         l.rtt_p99_us = -1.0;
         check_refused(
             l.into(),
-            DecodeError::OutOfRange {
+            InvalidValue::OutOfRange {
                 field: "link.rtt_p99_us",
             },
         );
