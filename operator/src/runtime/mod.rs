@@ -10,9 +10,10 @@ mod io;
 mod rt;
 mod trace;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use teleop_common::clock::{Clock, MonotonicClock};
@@ -20,14 +21,16 @@ use teleop_common::codec::DecodeStats;
 use teleop_common::keys::Keys;
 use teleop_common::link::monitor::LinkMonitor;
 use teleop_common::link::ratelog::RateLimitedLog;
-use teleop_common::link::session::{LinkError, LinkSession, SessionConfig};
+use teleop_common::link::session::{
+    AliveToken, LinkError, LinkSession, SessionConfig, Subscription,
+};
 use teleop_common::link::slot::latest_slot;
 use teleop_common::msg::{Message, ModelReport, RobotState, TunerState, TuningReport};
 use teleop_common::shutdown::{Joined, StopCause, StopRequests, join_until};
-use teleop_common::telemetry::spawn_recorder;
+use teleop_common::telemetry::{RecordSink, RecordStats, spawn_recorder};
 
 pub use self::trace::TRACE_HEADER;
-use crate::device::HapticDevice;
+use crate::device::{DeviceLimits, HapticDevice};
 use crate::station::OperatorConfig;
 use crate::tick::{OpSample, OperatorTickConfig};
 use crate::ui::{TerminalUi, UiAction, UiView};
@@ -115,15 +118,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let keys = Keys::new(&cfg.rig)?;
     let clock = MonotonicClock::new();
     let trace = trace::Trace::create(r.trace_csv.clone())?;
-    let recorder = match &r.record {
-        Some(p) => {
-            let (sink, handle) =
-                spawn_recorder(p, "operator", move || clock.elapsed().as_nanos() as u64)?;
-            tracing::info!(path = %p.display(), "recording");
-            Some((sink, handle))
-        }
-        None => None,
-    };
+    let recorder = start_recording(r.record.as_deref(), clock)?;
     let session = LinkSession::open(&r.session)?;
     tracing::info!(zid = %session.id(), rig = %cfg.rig, session_id = r.session_id, device = r.device.name(), "operator station: zenoh session open");
 
@@ -136,51 +131,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         session_id: r.session_id,
         rtt_total: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3).ok(),
     }));
-    let sub_intake = Arc::clone(&intake);
-    let state_sub = session.subscribe(&keys.robot_state, move |decoded| {
-        let now_s = clock.now_s();
-        let now_ns = clock.elapsed().as_nanos() as u64;
-        if let Ok(mut g) = sub_intake.lock() {
-            g.on_payload(decoded, now_s, now_ns);
-        }
-    })?;
-    let tuning: Arc<Mutex<Option<TuningReport>>> = Arc::new(Mutex::new(None));
-    let sub_tuning = Arc::clone(&tuning);
-    let tuning_sub = session.subscribe(&keys.robot_tuning, move |decoded| {
-        if let Ok(Message::Tuning(t)) = decoded
-            && let Ok(mut g) = sub_tuning.lock()
-        {
-            *g = Some(t);
-        }
-    })?;
-    // The newest model report and when its update came (operator clock): the robot repeats
-    // the newest every second, and a repeat keeps the first arrival's time.
-    let model: Arc<Mutex<Option<(f64, ModelReport)>>> = Arc::new(Mutex::new(None));
-    let sub_model = Arc::clone(&model);
-    let model_sub = session.subscribe(&keys.robot_model, move |decoded| {
-        if let Ok(Message::Model(m)) = decoded
-            && let Ok(mut g) = sub_model.lock()
-        {
-            let at_s = match g.as_ref() {
-                Some((at_s, old)) if old.update == m.update && old.t_s == m.t_s => *at_s,
-                _ => clock.now_s(),
-            };
-            *g = Some((at_s, m));
-        }
-    })?;
-    // The newest live tuner state.
-    let tuner: Arc<Mutex<Option<TunerState>>> = Arc::new(Mutex::new(None));
-    let sub_tuner = Arc::clone(&tuner);
-    let tuner_sub = session.subscribe(&keys.robot_tuner, move |decoded| {
-        if let Ok(Message::Tuner(t)) = decoded
-            && let Ok(mut g) = sub_tuner.lock()
-        {
-            *g = Some(t);
-        }
-    })?;
-    let robot_alive = Arc::new(AtomicBool::new(false));
-    let alive_sub = session.watch_alive(&keys.alive_robot, Arc::clone(&robot_alive))?;
-    let token = session.declare_alive(&keys.alive_operator)?;
+    let (news, declared) = subscribe_robot(&session, &keys, clock, &intake)?;
     let cmd_pub = session.control_publisher(&keys.operator_cmd)?;
     let link_pub = session.report_publisher(&keys.operator_link)?;
 
@@ -193,13 +144,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         stops: AtomicU64::new(0),
     });
     let limits = r.device.limits();
-    let view = Arc::new(Mutex::new(UiView {
-        device_name: r.device.name().to_string(),
-        stroke_m: cfg.mapping.stroke_max_m + cfg.mapping.stroke_min_m,
-        force_limit_n: cfg.force.limit_n.min(limits.max_force_n),
-        force_continuous_n: cfg.force.continuous_n,
-        ..UiView::default()
-    }));
+    let view = Arc::new(Mutex::new(initial_view(cfg, r.device.as_ref(), &limits)));
 
     let io = io::spawn(io::IoParts {
         clock,
@@ -209,11 +154,11 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
         link_pub,
         done: Arc::clone(&done),
         link_ok: Arc::clone(&link_ok),
-        robot_alive,
+        robot_alive: news.robot_alive,
         view: Arc::clone(&view),
-        tuning,
-        model,
-        tuner,
+        tuning: news.tuning,
+        model: news.model,
+        tuner: news.tuner,
         status_period_s: cfg.status_period_s,
         headless: !r.ui,
         rec: recorder.as_ref().map(|(s, _)| s.clone()),
@@ -225,16 +170,7 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
 
     let loop_done = Arc::new(AtomicBool::new(false));
     let lp = rt::spawn(rt::LoopParts {
-        tick: OperatorTickConfig {
-            period_s: cfg.period_ms * 1e-3,
-            mapping: cfg.mapping,
-            force: crate::force::ForceConfig {
-                limit_n: cfg.force.limit_n.min(limits.max_force_n),
-                ..cfg.force
-            },
-            passivity: cfg.passivity,
-            session_id: r.session_id,
-        },
+        tick: tick_config(cfg, &limits, r.session_id),
         device: r.device,
         rt_priority: cfg.rt_priority,
         duration_s: r.duration_s,
@@ -265,7 +201,150 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
     let deadline = Instant::now() + Duration::from_secs_f64(cfg.exit_ms * 1e-3 * TEARDOWN_SHARE);
     done.store(true, Ordering::Release);
     io.thread().unpark();
-    let io_ok = match join_until(io, deadline) {
+    let io_ok = join_publisher(io, deadline);
+    close_session(&session, declared, deadline);
+    if let Some((sink, handle)) = recorder {
+        teleop_common::telemetry::finish_recorder(sink, handle, deadline);
+    }
+    lp_result.map_err(|_| OperatorError::Thread("loop", "panicked".into()))?;
+    if !io_ok {
+        return Err(OperatorError::Thread("publisher", "did not finish".into()));
+    }
+    ui_result
+}
+
+/// The recorder's sink and thread.
+type RecorderThread = (
+    RecordSink,
+    JoinHandle<Result<RecordStats, teleop_common::telemetry::RecordError>>,
+);
+
+/// Starts the recorder thread writing `path`, if one is given.
+fn start_recording(
+    path: Option<&Path>,
+    clock: MonotonicClock,
+) -> Result<Option<RecorderThread>, OperatorError> {
+    let Some(p) = path else {
+        return Ok(None);
+    };
+    let recorder = spawn_recorder(p, "operator", move || clock.elapsed().as_nanos() as u64)?;
+    tracing::info!(path = %p.display(), "recording");
+    Ok(Some(recorder))
+}
+
+/// The newest of each robot stream besides its state, as the subscriptions leave them for the
+/// publisher, and whether the robot's liveliness token is present.
+struct RobotNews {
+    tuning: Arc<Mutex<Option<TuningReport>>>,
+    /// The newest model report and when its update came (operator clock, s).
+    model: Arc<Mutex<Option<(f64, ModelReport)>>>,
+    tuner: Arc<Mutex<Option<TunerState>>>,
+    robot_alive: Arc<AtomicBool>,
+}
+
+/// What the station declared on the session; dropping it undeclares each, in this order.
+struct Declared {
+    _state: Subscription,
+    _tuning: Subscription,
+    _model: Subscription,
+    _tuner: Subscription,
+    _alive: Subscription,
+    _token: AliveToken,
+}
+
+/// Subscribes to the robot's streams (its state into `intake`), watches its liveliness and
+/// declares the operator's.
+fn subscribe_robot(
+    session: &LinkSession,
+    keys: &Keys,
+    clock: MonotonicClock,
+    intake: &Arc<Mutex<io::StateIntake>>,
+) -> Result<(RobotNews, Declared), OperatorError> {
+    let sub_intake = Arc::clone(intake);
+    let state = session.subscribe(&keys.robot_state, move |decoded| {
+        let now_s = clock.now_s();
+        let now_ns = clock.elapsed().as_nanos() as u64;
+        if let Ok(mut g) = sub_intake.lock() {
+            g.on_payload(decoded, now_s, now_ns);
+        }
+    })?;
+    let news = RobotNews {
+        tuning: Arc::new(Mutex::new(None)),
+        model: Arc::new(Mutex::new(None)),
+        tuner: Arc::new(Mutex::new(None)),
+        robot_alive: Arc::new(AtomicBool::new(false)),
+    };
+    let sub_tuning = Arc::clone(&news.tuning);
+    let tuning = session.subscribe(&keys.robot_tuning, move |decoded| {
+        if let Ok(Message::Tuning(t)) = decoded
+            && let Ok(mut g) = sub_tuning.lock()
+        {
+            *g = Some(t);
+        }
+    })?;
+    // The robot repeats the newest model report every second, and a repeat keeps the first
+    // arrival's time.
+    let sub_model = Arc::clone(&news.model);
+    let model = session.subscribe(&keys.robot_model, move |decoded| {
+        if let Ok(Message::Model(m)) = decoded
+            && let Ok(mut g) = sub_model.lock()
+        {
+            let at_s = match g.as_ref() {
+                Some((at_s, old)) if old.update == m.update && old.t_s == m.t_s => *at_s,
+                _ => clock.now_s(),
+            };
+            *g = Some((at_s, m));
+        }
+    })?;
+    let sub_tuner = Arc::clone(&news.tuner);
+    let tuner = session.subscribe(&keys.robot_tuner, move |decoded| {
+        if let Ok(Message::Tuner(t)) = decoded
+            && let Ok(mut g) = sub_tuner.lock()
+        {
+            *g = Some(t);
+        }
+    })?;
+    let alive = session.watch_alive(&keys.alive_robot, Arc::clone(&news.robot_alive))?;
+    let token = session.declare_alive(&keys.alive_operator)?;
+    let declared = Declared {
+        _state: state,
+        _tuning: tuning,
+        _model: model,
+        _tuner: tuner,
+        _alive: alive,
+        _token: token,
+    };
+    Ok((news, declared))
+}
+
+/// The UI's view before the first snapshot: the device, the stroke and the force limits.
+fn initial_view(cfg: &OperatorConfig, device: &dyn HapticDevice, limits: &DeviceLimits) -> UiView {
+    UiView {
+        device_name: device.name().to_string(),
+        stroke_m: cfg.mapping.stroke_max_m + cfg.mapping.stroke_min_m,
+        force_limit_n: cfg.force.limit_n.min(limits.max_force_n),
+        force_continuous_n: cfg.force.continuous_n,
+        ..UiView::default()
+    }
+}
+
+/// The loop's tick settings: the station's, the force limit no higher than the device's.
+fn tick_config(cfg: &OperatorConfig, limits: &DeviceLimits, session_id: u64) -> OperatorTickConfig {
+    OperatorTickConfig {
+        period_s: cfg.period_ms * 1e-3,
+        mapping: cfg.mapping,
+        force: crate::force::ForceConfig {
+            limit_n: cfg.force.limit_n.min(limits.max_force_n),
+            ..cfg.force
+        },
+        passivity: cfg.passivity,
+        session_id,
+    }
+}
+
+/// Waits for the publisher until `deadline`; whether it finished.
+fn join_publisher(io: JoinHandle<()>, deadline: Instant) -> bool {
+    match join_until(io, deadline) {
         Joined::Done(()) => true,
         Joined::Panicked => {
             tracing::error!("the publisher thread panicked");
@@ -275,29 +354,22 @@ pub fn run(r: OperatorRun) -> Result<(), OperatorError> {
             tracing::warn!("the publisher did not end in time: left to the exit");
             false
         }
-    };
+    }
+}
+
+/// Closes the session by `deadline`, then undeclares what the station declared; if the
+/// session did not close in time they are left to the exit.
+fn close_session(session: &LinkSession, declared: Declared, deadline: Instant) {
     let left = deadline.saturating_duration_since(Instant::now());
     match session.close_within(left) {
-        Ok(true) => drop((
-            state_sub, tuning_sub, model_sub, tuner_sub, alive_sub, token,
-        )),
+        Ok(true) => drop(declared),
         Ok(false) => {
             tracing::warn!("the zenoh session did not close in time: left to the exit");
             // Undeclaring them would wait on the session that did not close.
-            std::mem::forget((
-                state_sub, tuning_sub, model_sub, tuner_sub, alive_sub, token,
-            ));
+            std::mem::forget(declared);
         }
         Err(e) => tracing::warn!("closing the zenoh session: {e}"),
     }
-    if let Some((sink, handle)) = recorder {
-        teleop_common::telemetry::finish_recorder(sink, handle, deadline);
-    }
-    lp_result.map_err(|_| OperatorError::Thread("loop", "panicked".into()))?;
-    if !io_ok {
-        return Err(OperatorError::Thread("publisher", "did not finish".into()));
-    }
-    ui_result
 }
 
 /// The terminal UI on the calling thread, until the loop ends or the operator quits.
