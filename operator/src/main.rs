@@ -155,38 +155,8 @@ fn init_logs(file: Option<std::fs::File>) {
 }
 
 fn run(a: RunArgs) -> Result<()> {
-    if a.headless {
-        init_logs(None);
-    } else {
-        if !std::io::stdout().is_terminal() {
-            bail!("the terminal UI needs a terminal on stdout; use --headless");
-        }
-        let f = std::fs::File::create(&a.log_file)
-            .with_context(|| format!("creating the log file {}", a.log_file.display()))?;
-        init_logs(Some(f));
-    }
-    let mut cfg: OperatorConfig = match &a.config {
-        Some(p) => config::load_toml(p)?,
-        None => OperatorConfig::default(),
-    };
-    if let Some(r) = a.rig_name {
-        cfg.rig = r;
-    }
-    if let Some(d) = a.device {
-        cfg.device.kind = match d {
-            DeviceArg::Simulated => DeviceKind::Simulated,
-            DeviceArg::Openhaptics => DeviceKind::Openhaptics,
-        };
-    }
-    if let Some(l) = a.hd_library {
-        cfg.device.openhaptics.library = Some(l);
-    }
-    if a.no_passivity {
-        cfg.passivity.enabled = false;
-    }
-    // The simulated hand moves along the mapped axis.
-    cfg.device.simulated.axis = cfg.mapping.axis;
-    config::check(&cfg, "station settings")?;
+    init_station_logs(&a)?;
+    let cfg = station_config(&a)?;
     if !a.start_s.is_finite() || a.start_s < 0.0 {
         bail!("--start-s must be >= 0, got {}", a.start_s);
     }
@@ -200,47 +170,7 @@ fn run(a: RunArgs) -> Result<()> {
         Some(id) => id,
         None => rand::random::<u64>().max(1),
     };
-    let device: Box<dyn HapticDevice> = match cfg.device.kind {
-        DeviceKind::Simulated => {
-            let mut intent = match Intent::builtin(&a.intent, a.start_s) {
-                Some(i) => i,
-                None => {
-                    let p = PathBuf::from(&a.intent);
-                    if !p.is_file() {
-                        bail!(
-                            "no intent named {:?} (built-in: {:?}) and no such file",
-                            a.intent,
-                            Intent::BUILTIN
-                        );
-                    }
-                    let text = std::fs::read_to_string(&p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    Intent::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
-                }
-            };
-            if let Some(d) = &a.deadman {
-                intent.deadman = match d.as_str() {
-                    "held" => Deadman::HeldThroughout,
-                    "never" => Deadman::Never,
-                    t => match t.parse::<f64>() {
-                        Ok(v) if v.is_finite() && v >= 0.0 => Deadman::PressAt(v),
-                        _ => bail!(
-                            "--deadman must be a time in seconds, `held` or `never`, got {t:?}"
-                        ),
-                    },
-                };
-            }
-            Box::new(SimPhantom::new(cfg.device.simulated.clone(), intent)?)
-        }
-        DeviceKind::Openhaptics => {
-            if a.deadman.is_some() {
-                bail!(
-                    "--deadman is for the simulated device; the real stylus button is the deadman"
-                );
-            }
-            Box::new(HdDevice::open(&cfg.device.openhaptics)?)
-        }
-    };
+    let device = open_device(&cfg, &a)?;
     tracing::info!(device = device.name(), "haptic device ready");
     let requests = StopRequests::new();
     requests
@@ -264,4 +194,102 @@ fn run(a: RunArgs) -> Result<()> {
         record: a.record,
     })?;
     Ok(())
+}
+
+/// Logs to stderr when headless; with the UI, to the log file (after checking that stdout is
+/// a terminal the UI can own).
+fn init_station_logs(a: &RunArgs) -> Result<()> {
+    if a.headless {
+        init_logs(None);
+        return Ok(());
+    }
+    if !std::io::stdout().is_terminal() {
+        bail!("the terminal UI needs a terminal on stdout; use --headless");
+    }
+    let f = std::fs::File::create(&a.log_file)
+        .with_context(|| format!("creating the log file {}", a.log_file.display()))?;
+    init_logs(Some(f));
+    Ok(())
+}
+
+/// The station file (or the defaults) with the command line's overrides, checked.
+fn station_config(a: &RunArgs) -> Result<OperatorConfig> {
+    let mut cfg: OperatorConfig = match &a.config {
+        Some(p) => config::load_toml(p)?,
+        None => OperatorConfig::default(),
+    };
+    if let Some(r) = &a.rig_name {
+        cfg.rig.clone_from(r);
+    }
+    if let Some(d) = a.device {
+        cfg.device.kind = match d {
+            DeviceArg::Simulated => DeviceKind::Simulated,
+            DeviceArg::Openhaptics => DeviceKind::Openhaptics,
+        };
+    }
+    if let Some(l) = &a.hd_library {
+        cfg.device.openhaptics.library = Some(l.clone());
+    }
+    if a.no_passivity {
+        cfg.passivity.enabled = false;
+    }
+    // The simulated hand moves along the mapped axis.
+    cfg.device.simulated.axis = cfg.mapping.axis;
+    config::check(&cfg, "station settings")?;
+    Ok(cfg)
+}
+
+/// The station's haptic device: the simulated PHANTOM with its intent, or libHD.
+fn open_device(cfg: &OperatorConfig, a: &RunArgs) -> Result<Box<dyn HapticDevice>> {
+    Ok(match cfg.device.kind {
+        DeviceKind::Simulated => {
+            let mut intent = simulated_intent(a)?;
+            if let Some(d) = &a.deadman {
+                intent.deadman = deadman_arg(d)?;
+            }
+            Box::new(SimPhantom::new(cfg.device.simulated.clone(), intent)?)
+        }
+        DeviceKind::Openhaptics => {
+            if a.deadman.is_some() {
+                bail!(
+                    "--deadman is for the simulated device; the real stylus button is the deadman"
+                );
+            }
+            Box::new(HdDevice::open(&cfg.device.openhaptics)?)
+        }
+    })
+}
+
+/// The simulated hand's intent: a built-in by name, or an intent file.
+fn simulated_intent(a: &RunArgs) -> Result<Intent> {
+    if let Some(i) = Intent::builtin(&a.intent, a.start_s) {
+        return Ok(i);
+    }
+    let p = PathBuf::from(&a.intent);
+    if !p.is_file() {
+        bail!(
+            "no intent named {:?} (built-in: {:?}) and no such file",
+            a.intent,
+            Intent::BUILTIN
+        );
+    }
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    Intent::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+}
+
+/// `--deadman`: a press time in seconds (checked as an intent file's `deadman_at_s`), `held`
+/// or `never`.
+fn deadman_arg(arg: &str) -> Result<Deadman> {
+    let deadman = match arg {
+        "held" => Deadman::HeldThroughout,
+        "never" => Deadman::Never,
+        t => match t.parse::<f64>() {
+            Ok(v) => Deadman::PressAt(v),
+            Err(_) => {
+                bail!("--deadman must be a time in seconds, `held` or `never`, got {t:?}")
+            }
+        },
+    };
+    config::check(&deadman, "--deadman")?;
+    Ok(deadman)
 }

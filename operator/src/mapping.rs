@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, above, finite, positive};
 
-use crate::device::{BUTTON_1, BUTTON_2, DeviceReading};
+use crate::device::{BUTTON_1, BUTTON_2, DeviceReading, check_axis};
 
 /// Mapping settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -52,12 +52,7 @@ impl Default for MappingConfig {
 impl Validate for MappingConfig {
     /// Checks the settings; the error names the key.
     fn validate(&self) -> Result<(), Invalid> {
-        if self.axis > 2 {
-            return Err(Invalid::new(
-                "axis",
-                format!("must be 0, 1 or 2, got {}", self.axis),
-            ));
-        }
+        check_axis("axis", self.axis)?;
         if !self.scale.is_finite() || self.scale == 0.0 {
             return Err(Invalid::new(
                 "scale",

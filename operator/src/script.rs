@@ -89,8 +89,7 @@ impl Validate for Script {
                     return Err(Invalid::new("steps", "must not be empty"));
                 }
                 for (i, st) in steps.iter().enumerate() {
-                    finite(&format!("steps[{i}].from_s"), st.from_s)?;
-                    st.motion.validate_in(&format!("steps[{i}].motion"))?;
+                    st.validate_in(&format!("steps[{i}]"))?;
                 }
                 match steps.windows(2).position(|w| w[1].from_s < w[0].from_s) {
                     Some(i) => Err(Invalid::new(
@@ -105,6 +104,15 @@ impl Validate for Script {
                 }
             }
         }
+    }
+}
+
+impl Validate for Step {
+    /// Checks that `from_s` is finite and the motion valid; the error names the key
+    /// (`from_s`, `motion.freq_hz`).
+    fn validate(&self) -> Result<(), Invalid> {
+        finite("from_s", self.from_s)?;
+        self.motion.validate_in("motion")
     }
 }
 
@@ -191,6 +199,17 @@ pub enum Deadman {
     HeldThroughout,
     /// Never pressed.
     Never,
+}
+
+impl Validate for Deadman {
+    /// Checks that a press time is finite and not negative (station time starts at 0); the
+    /// key is the press time's in an intent file, `deadman_at_s`.
+    fn validate(&self) -> Result<(), Invalid> {
+        match self {
+            Deadman::PressAt(t) => non_negative("deadman_at_s", *t),
+            Deadman::HeldThroughout | Deadman::Never => Ok(()),
+        }
+    }
 }
 
 impl Deadman {

@@ -14,6 +14,18 @@ pub const BUTTON_1: u32 = 1 << 0;
 /// Button bit of the stylus's second button, as `HD_DEVICE_BUTTON_2`.
 pub const BUTTON_2: u32 = 1 << 1;
 
+/// Checks that `axis` names a device axis: 0 = X, 1 = Y, 2 = Z (the mapping's axis and the
+/// simulated hand's, which is set to it).
+pub fn check_axis(key: &str, axis: usize) -> Result<(), Invalid> {
+    if axis > 2 {
+        return Err(Invalid::new(
+            key,
+            format!("must be 0 (X), 1 (Y) or 2 (Z), got {axis}"),
+        ));
+    }
+    Ok(())
+}
+
 /// What a device can do, in device units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DeviceLimits {

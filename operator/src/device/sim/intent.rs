@@ -2,7 +2,7 @@
 //! buttons are held, and the patient operator who presses the deadman again.
 
 use serde::{Deserialize, Serialize};
-use teleop_common::config::{Invalid, Validate, finite, positive};
+use teleop_common::config::{Invalid, Validate, positive};
 
 use crate::device::{BUTTON_1, BUTTON_2};
 use crate::script::{Deadman, Script};
@@ -114,13 +114,11 @@ impl From<Intent> for IntentFile {
 
 impl Validate for Intent {
     /// Checks that every time and position is finite, waypoint times increase, sine frequency
-    /// ≥ 0, clutch intervals have `from_s ≤ to_s` and `rearm_retry_s` is > 0; the error names
-    /// the key.
+    /// ≥ 0, the deadman's press time ≥ 0, clutch intervals have `from_s ≤ to_s` and
+    /// `rearm_retry_s` is > 0; the error names the key.
     fn validate(&self) -> Result<(), Invalid> {
         self.motion.validate_in("motion")?;
-        if let Deadman::PressAt(t) = self.deadman {
-            finite("deadman_at_s", t)?;
-        }
+        self.deadman.validate()?;
         if let Some(r) = self.rearm_retry_s {
             positive("rearm_retry_s", r)?;
         }

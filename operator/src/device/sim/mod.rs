@@ -23,7 +23,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use teleop_common::config::{Invalid, Validate, non_negative, positive};
 
-use super::{BUTTON_1, DeviceError, DeviceLimits, DeviceReading, HapticDevice, clamp_force};
+use super::{
+    BUTTON_1, DeviceError, DeviceLimits, DeviceReading, HapticDevice, check_axis, clamp_force,
+};
 use crate::script::Deadman;
 
 mod intent;
@@ -137,12 +139,7 @@ impl Default for SimConfig {
 impl Validate for SimConfig {
     /// Checks every value; the error names the bad key (`axis`, `hand.mass_kg`, ...).
     fn validate(&self) -> Result<(), Invalid> {
-        if self.axis > 2 {
-            return Err(Invalid::new(
-                "axis",
-                format!("must be 0 (X), 1 (Y) or 2 (Z), got {}", self.axis),
-            ));
-        }
+        check_axis("axis", self.axis)?;
         non_negative("backdrive_friction_n", self.backdrive_friction_n)?;
         positive("friction_smoothing_mps", self.friction_smoothing_mps)?;
         positive("resolution_mm", self.resolution_mm)?;
