@@ -276,8 +276,19 @@ fn assert_close(a: [f64; 3], b: [f64; 3]) {
 fn libhd_backend_through_the_fake_library() {
     let station = Instant::now();
     let now = || station.elapsed().as_secs_f64();
+    missing_library_is_a_library_error();
+    library_without_the_symbols_is_a_symbol_error();
+    let fake = Fake::load(build_fake());
+    fake_error_stack_and_frame_checks(&fake);
+    failed_init_is_a_driver_error(&fake);
+    open_read_force_and_drop(&fake, &now);
+    servo_error_is_reported_by_every_read(&fake, &now);
+    stalled_servo_loop_is_stopped(&fake);
+    (fake.reset)();
+}
 
-    // --- A library that does not exist: Library error naming the path.
+/// A library that does not exist: Library error naming the path.
+fn missing_library_is_a_library_error() {
     let missing = Path::new(env!("CARGO_TARGET_TMPDIR")).join("no-such-dir/libHD.so");
     let cfg = HdConfig {
         library: Some(missing.clone()),
@@ -290,8 +301,10 @@ fn libhd_backend_through_the_fake_library() {
         }
         other => panic!("expected a Library error, got {other:?}"),
     }
+}
 
-    // --- A library without the HD symbols (the C library): Symbol error, no crash.
+/// A library without the HD symbols (the C library): Symbol error, no crash.
+fn library_without_the_symbols_is_a_symbol_error() {
     let cfg = HdConfig {
         library: Some(PathBuf::from("libc.so.6")),
         ..HdConfig::default()
@@ -304,10 +317,10 @@ fn libhd_backend_through_the_fake_library() {
         Err(DeviceError::Library { .. }) => {} // no libc.so.6 under that name here
         other => panic!("expected a Symbol error, got {other:?}"),
     }
+}
 
-    let fake = Fake::load(build_fake());
-
-    // --- The fake's error stack and frame checks, which the driver relies on.
+/// The fake's error stack and frame checks, which the driver relies on.
+fn fake_error_stack_and_frame_checks(fake: &Fake) {
     (fake.reset)();
     (fake.end_frame)(1);
     assert_eq!(
@@ -320,8 +333,10 @@ fn libhd_backend_through_the_fake_library() {
         0,
         "the stack is empty again (HD_SUCCESS)"
     );
+}
 
-    // --- hdInitDevice fails: Driver error with the code's name; nothing left behind.
+/// hdInitDevice fails: Driver error with the code's name; nothing left behind.
+fn failed_init_is_a_driver_error(fake: &Fake) {
     (fake.reset)();
     (fake.fail_init)(HD_COMM_ERROR, -5);
     match HdDevice::open(&fake.config()) {
@@ -337,8 +352,11 @@ fn libhd_backend_through_the_fake_library() {
         other => panic!("expected a Driver error, got {other:?}"),
     }
     fake.assert_released("after a failed init");
+}
 
-    // --- The happy path.
+/// The happy path: open, read, command forces; drop stops the scheduler, unschedules,
+/// disables, and the frames stop.
+fn open_read_force_and_drop(fake: &Fake, now: &dyn Fn() -> f64) {
     (fake.reset)();
     (fake.set_position)(12.5, -3.25, 40.0);
     (fake.set_buttons)(BUTTON_1 | BUTTON_2);
@@ -389,8 +407,10 @@ fn libhd_backend_through_the_fake_library() {
     // An observation window, not synchronisation: 30 periods of the 1 kHz loop.
     std::thread::sleep(Duration::from_millis(30));
     assert_eq!((fake.frames)(), frames, "frames advanced after drop");
+}
 
-    // --- A servo-time error: the next read reports it (and keeps reporting it).
+/// A servo-time error: the next read reports it (and keeps reporting it).
+fn servo_error_is_reported_by_every_read(fake: &Fake, now: &dyn Fn() -> f64) {
     (fake.reset)();
     let cfg = HdConfig {
         device_name: Some("Left PHANToM".to_string()),
@@ -424,9 +444,11 @@ fn libhd_backend_through_the_fake_library() {
     ));
     drop(dev);
     fake.assert_released("after drop of a faulted device");
+}
 
-    // --- A stalled servo loop (scheduler stopped behind the driver's back): Stopped once the
-    // tick counter stood still for more than stale_after_ms of station time.
+/// A stalled servo loop (scheduler stopped behind the driver's back): Stopped once the tick
+/// counter stood still for more than stale_after_ms of station time.
+fn stalled_servo_loop_is_stopped(fake: &Fake) {
     (fake.reset)();
     let cfg = HdConfig {
         stale_after_ms: 50.0,
@@ -443,6 +465,4 @@ fn libhd_backend_through_the_fake_library() {
     }
     drop(dev);
     fake.assert_released("after drop of a stalled device");
-
-    (fake.reset)();
 }
