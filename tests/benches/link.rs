@@ -18,37 +18,16 @@
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)] // a bench fails loudly
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use teleop_tests::harness::{operator_summary, robot_summary};
+use teleop_common::schema::operator::OperatorSummary;
+use teleop_common::schema::robot::{LatenessFigures, RobotSummary};
+use teleop_tests::harness::{free_port, operator_summary, robot_summary};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod support;
 
-fn bin(name: &str) -> PathBuf {
-    let target =
-        std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root().join("target"), PathBuf::from);
-    target.join("release").join(name)
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-struct Reaper(Child);
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use support::{Reaper, bin, build_release_bins, root, seconds_arg};
 
 /// The last line of `out` that `parse` takes for the station's summary.
 fn summary_line<T>(
@@ -71,42 +50,26 @@ fn summary_line<T>(
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let seconds: f64 = args
-        .iter()
-        .position(|a| a == "--seconds")
-        .and_then(|i| args.get(i + 1))
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(60.0);
-    let no_tuner = args.iter().any(|a| a == "--no-tuner");
-    let mut build = Command::new(env!("CARGO"));
-    // Cargo's per-crate variables would make build scripts (ring's) rerun: see the harness.
-    for (k, _) in std::env::vars_os() {
-        if let Some(k) = k.to_str()
-            && teleop_tests::harness::is_per_crate_cargo_var(k)
-        {
-            build.env_remove(k);
-        }
-    }
-    let status = build
-        .args([
-            "build",
-            "--release",
-            "-p",
-            "teleop-robot",
-            "-p",
-            "teleop-operator",
-            "-p",
-            "teleop-tests",
-            "--bins",
-        ])
-        .current_dir(root())
-        .status()
-        .expect("cargo build");
-    assert!(status.success(), "build failed");
+    let seconds = seconds_arg(60.0);
+    let no_tuner = std::env::args().any(|a| a == "--no-tuner");
+    build_release_bins(&["teleop-robot", "teleop-operator", "teleop-tests"]);
     let payload = teleop_common_sizes();
+    let raw = raw_ping_pong(payload, seconds);
+    let (op_sum, robot_sum) = teleop_path(seconds, no_tuner);
+    print_teleop_path(seconds, &op_sum, &raw);
+    print_robot_loop(&robot_sum);
+}
 
-    // 1. Raw Zenoh ping-pong, same QoS (RealTime, Drop, express), Command-sized payload.
+/// The raw ping-pong's RTT percentiles [us] (NaN where its line lacks one).
+struct RawFigures {
+    p50_us: f64,
+    p99_us: f64,
+    p999_us: f64,
+}
+
+/// The first figure: raw Zenoh ping-pong, same QoS (RealTime, Drop, express), Command-sized
+/// payload; prints its line.
+fn raw_ping_pong(payload: usize, seconds: f64) -> RawFigures {
     let port = free_port();
     let _pong = Reaper(
         Command::new(bin("teleop-zpong"))
@@ -143,10 +106,18 @@ fn main() {
             .and_then(|v| v.parse().ok())
             .unwrap_or(f64::NAN)
     };
-    let (raw50, raw99, raw999) = (field("p50_us"), field("p99_us"), field("p999_us"));
+    let raw = RawFigures {
+        p50_us: field("p50_us"),
+        p99_us: field("p99_us"),
+        p999_us: field("p999_us"),
+    };
     println!("raw zenoh ping-pong ({payload} B, 1 kHz, {count} samples): {line}");
+    raw
+}
 
-    // 2. The full teleop path: operator -> robot loop -> operator, tuner running.
+/// The second: the full teleop path, operator -> robot loop -> operator, tuner running
+/// (unless `no_tuner`); the stations' summaries.
+fn teleop_path(seconds: f64, no_tuner: bool) -> (OperatorSummary, RobotSummary) {
     let port = free_port();
     let mut robot = Reaper(
         Command::new(bin("teleop-robot"))
@@ -204,6 +175,11 @@ fn main() {
         .expect("operator summary");
     let robot_sum = summary_line(robot.0.stdout.take().unwrap(), deadline, robot_summary)
         .expect("robot summary");
+    (op_sum, robot_sum)
+}
+
+/// The teleop path's RTT and its ratios to the raw ping-pong's.
+fn print_teleop_path(seconds: f64, op_sum: &OperatorSummary, raw: &RawFigures) {
     let f = |v: Option<f64>| v.unwrap_or(f64::NAN);
     let (t50, t99, t999) = (
         f(op_sum.rtt_p50_us),
@@ -219,10 +195,15 @@ fn main() {
     );
     println!(
         "ratio teleop/raw: p50 {:.2}, p99 {:.2}, p99.9 {:.2}",
-        t50 / raw50,
-        t99 / raw99,
-        t999 / raw999
+        t50 / raw.p50_us,
+        t99 / raw.p99_us,
+        t999 / raw.p999_us
     );
+}
+
+/// The robot loop's wake-up lateness, and the same run split by whether a search was running
+/// at each wake-up.
+fn print_robot_loop(robot_sum: &RobotSummary) {
     let lp = &robot_sum.loop_;
     // None: no tuner, or it did not end within the robot's exit bound.
     let searches = robot_sum.searches.map_or_else(
@@ -233,9 +214,8 @@ fn main() {
         "robot loop over {} ticks ({searches}): lateness p50 {} us, p99 {} us, max {} us, overruns {}, SCHED_FIFO {}",
         lp.ticks, lp.late_p50_us, lp.late_p99_us, lp.late_max_us, lp.overruns, lp.realtime
     );
-    // The same run split by whether a search was running at each wake-up.
     if let Some(b) = &lp.by_search {
-        let line = |name: &str, l: &teleop_common::schema::robot::LatenessFigures| {
+        let line = |name: &str, l: &LatenessFigures| {
             println!(
                 "  {name}: {} ticks, lateness p50 {} us, p99 {} us, max {} us, overruns {}",
                 l.ticks, l.late_p50_us, l.late_p99_us, l.late_max_us, l.overruns
