@@ -246,8 +246,80 @@ fn hysteresis(rows: &[Row], bins: usize) -> (usize, usize, Vec<(f64, f64, f64)>)
 /// reasons that are not the tracking's. Such a run is reported and repeated, at most
 /// `HEALTHY_ATTEMPTS` times in all; if none stays healthy the test fails.
 fn paper_test(name: &str, intent: &str, duration_s: f64) -> (f64, f64, f64) {
+    let rows = healthy_run_rows(name, intent, duration_s);
+    let armed: Vec<&Row> = rows.iter().filter(|r| r.armed).collect();
+    assert!(
+        armed.len() as f64 > (duration_s - 3.0) * 1000.0 * 0.9,
+        "armed for {} ticks",
+        armed.len()
+    );
+    let tr = Tracking::of(&armed);
+    // Hysteresis of the contact force against position.
+    let (above, both, table) = hysteresis(&rows, 10);
+    let hf = HandForce::of(&armed);
+    let peak_robot = armed.iter().map(|r| r.robot_force_n).fold(0.0f64, f64::max);
+    let peak_hand = armed
+        .iter()
+        .map(|r| r.force_hand_n.abs())
+        .fold(0.0f64, f64::max);
+    let pen = armed
+        .iter()
+        .map(|r| r.robot_pos_m - BALL_SURFACE_M)
+        .fold(0.0f64, f64::max);
+    let pc_ticks = armed.iter().filter(|r| r.pc_damping > 0.0).count();
+    eprintln!(
+        "FIGURES {name}: armed ticks {}; slider vs PHANTOM RMS {:.3} mm max {:.3} mm \
+         (vs sent setpoint RMS {:.3} mm); peak penetration {:.2} mm, peak robot force {peak_robot:.1} N, \
+         peak hand force {peak_hand:.3} N; hand − sensed/35 over {} contact ticks: p50 {:.4} N \
+         p99 {:.4} N max {:.4} N (sensor resolution ÷ 35 = {:.4} N); all {} contact ticks: {} within \
+         resolution, p99 {:.4} N; passivity active {pc_ticks} ticks; \
+         hysteresis squeeze > release in {above}/{both} bins: {}",
+        armed.len(),
+        tr.rms_m * 1e3,
+        tr.max_m * 1e3,
+        tr.setpoint_rms_m * 1e3,
+        pen * 1e3,
+        hf.contact_ticks,
+        hf.p50_n,
+        hf.p99_n,
+        hf.max_n,
+        0.5 / 35.0,
+        hf.all_contact.len(),
+        hf.all_within,
+        percentile(hf.all_contact.clone(), 0.99),
+        table
+            .iter()
+            .map(|(d, s, r)| format!("{:.1}mm {s:.1}/{r:.1}N", d * 1e3))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    assert!(pen > 0.01, "never pressed 10 mm into the ball: {pen}");
+    assert!(
+        peak_hand > 1.0 && peak_hand <= 7.0 + 1e-9,
+        "peak hand force {peak_hand}"
+    );
+    assert!(
+        both >= 5 && above * 10 >= both * 8,
+        "hysteresis: {above}/{both}"
+    );
+    assert!(
+        hf.contact_ticks > 200,
+        "only {} contact ticks",
+        hf.contact_ticks
+    );
+    assert!(
+        hf.p50_n <= 0.5 / 35.0,
+        "hand force vs sensed/35: p50 {} N",
+        hf.p50_n
+    );
+    (tr.rms_m, tr.max_m, hf.p99_n)
+}
+
+/// The rows of a run of `intent` in which the robot stayed armed throughout (see
+/// [`paper_test`]), after at most `HEALTHY_ATTEMPTS` runs.
+fn healthy_run_rows(name: &str, intent: &str, duration_s: f64) -> Vec<Row> {
     let mut attempt = 0;
-    let rows = loop {
+    loop {
         attempt += 1;
         let run = haptic_run(&HapticRun {
             name,
@@ -270,96 +342,72 @@ fn paper_test(name: &str, intent: &str, duration_s: f64) -> (f64, f64, f64) {
                 );
             }
         }
-    };
-    let armed: Vec<&Row> = rows.iter().filter(|r| r.armed).collect();
-    assert!(
-        armed.len() as f64 > (duration_s - 3.0) * 1000.0 * 0.9,
-        "armed for {} ticks",
-        armed.len()
-    );
-    // The slider follows the PHANTOM: robot position against the device position mapped
-    // onto the stroke (offset 0.5 m, scale 1), at the same tick.
-    let errs: Vec<f64> = armed
-        .iter()
-        .map(|r| r.robot_pos_m - (0.5 + r.device_m))
-        .collect();
-    let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
-    let max = errs.iter().fold(0.0f64, |a, e| a.max(e.abs()));
-    let sp_errs: Vec<f64> = armed.iter().map(|r| r.robot_pos_m - r.setpoint_m).collect();
-    let sp_rms = (sp_errs.iter().map(|e| e * e).sum::<f64>() / sp_errs.len() as f64).sqrt();
-    // Hysteresis of the contact force against position.
-    let (above, both, table) = hysteresis(&rows, 10);
-    // Force in the hand against the sensed force ÷ 35 (ticks in contact while rendering,
-    // not clamped, no passivity damping). Beyond the 7 N limit the target is the limit.
-    let contact: Vec<&Row> = armed
-        .iter()
-        .copied()
-        .filter(|r| r.robot_force_n > 5.0 && r.rendering && r.pc_damping == 0.0)
-        .collect();
-    let ferr: Vec<f64> = contact
-        .iter()
-        .map(|r| (r.force_hand_n - r.force_target_n).abs())
-        .collect();
-    let f_p50 = percentile(ferr.clone(), 0.5);
-    let f_p99 = percentile(ferr.clone(), 0.99);
-    let f_max = ferr.iter().fold(0.0f64, |a, e| a.max(*e));
-    // The same over every contact tick, passivity damping included: what the damping adds.
-    let all_contact: Vec<f64> = armed
-        .iter()
-        .filter(|r| r.robot_force_n > 5.0)
-        .map(|r| (r.force_hand_n - r.force_target_n.clamp(-7.0, 7.0)).abs())
-        .collect();
-    let within = all_contact.iter().filter(|e| **e <= 0.5 / 35.0).count();
-    let peak_robot = armed.iter().map(|r| r.robot_force_n).fold(0.0f64, f64::max);
-    let peak_hand = armed
-        .iter()
-        .map(|r| r.force_hand_n.abs())
-        .fold(0.0f64, f64::max);
-    let pen = armed
-        .iter()
-        .map(|r| r.robot_pos_m - BALL_SURFACE_M)
-        .fold(0.0f64, f64::max);
-    let pc_ticks = armed.iter().filter(|r| r.pc_damping > 0.0).count();
-    eprintln!(
-        "FIGURES {name}: armed ticks {}; slider vs PHANTOM RMS {:.3} mm max {:.3} mm \
-         (vs sent setpoint RMS {:.3} mm); peak penetration {:.2} mm, peak robot force {peak_robot:.1} N, \
-         peak hand force {peak_hand:.3} N; hand − sensed/35 over {} contact ticks: p50 {:.4} N \
-         p99 {:.4} N max {:.4} N (sensor resolution ÷ 35 = {:.4} N); all {} contact ticks: {within} within \
-         resolution, p99 {:.4} N; passivity active {pc_ticks} ticks; \
-         hysteresis squeeze > release in {above}/{both} bins: {}",
-        armed.len(),
-        rms * 1e3,
-        max * 1e3,
-        sp_rms * 1e3,
-        pen * 1e3,
-        contact.len(),
-        f_p50,
-        f_p99,
-        f_max,
-        0.5 / 35.0,
-        all_contact.len(),
-        percentile(all_contact.clone(), 0.99),
-        table
+    }
+}
+
+/// The slider follows the PHANTOM: robot position against the device position mapped onto
+/// the stroke (offset 0.5 m, scale 1), at the same tick; and against the setpoint sent.
+struct Tracking {
+    rms_m: f64,
+    max_m: f64,
+    setpoint_rms_m: f64,
+}
+
+impl Tracking {
+    fn of(armed: &[&Row]) -> Self {
+        let errs: Vec<f64> = armed
             .iter()
-            .map(|(d, s, r)| format!("{:.1}mm {s:.1}/{r:.1}N", d * 1e3))
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    assert!(pen > 0.01, "never pressed 10 mm into the ball: {pen}");
-    assert!(
-        peak_hand > 1.0 && peak_hand <= 7.0 + 1e-9,
-        "peak hand force {peak_hand}"
-    );
-    assert!(
-        both >= 5 && above * 10 >= both * 8,
-        "hysteresis: {above}/{both}"
-    );
-    assert!(contact.len() > 200, "only {} contact ticks", contact.len());
-    assert!(
-        f_p50 <= 0.5 / 35.0,
-        "hand force vs sensed/35: p50 {f_p50} N"
-    );
-    (rms, max, f_p99)
+            .map(|r| r.robot_pos_m - (0.5 + r.device_m))
+            .collect();
+        let rms_m = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        let max_m = errs.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+        let sp_errs: Vec<f64> = armed.iter().map(|r| r.robot_pos_m - r.setpoint_m).collect();
+        let setpoint_rms_m =
+            (sp_errs.iter().map(|e| e * e).sum::<f64>() / sp_errs.len() as f64).sqrt();
+        Self {
+            rms_m,
+            max_m,
+            setpoint_rms_m,
+        }
+    }
+}
+
+/// Force in the hand against the sensed force ÷ 35.
+struct HandForce {
+    /// Ticks in contact while rendering, not clamped, no passivity damping.
+    contact_ticks: usize,
+    /// |hand − target| over those ticks [N].
+    p50_n: f64,
+    p99_n: f64,
+    max_n: f64,
+    /// |hand − target| over every contact tick, passivity damping included: what the damping
+    /// adds (beyond the 7 N limit the target is the limit) [N].
+    all_contact: Vec<f64>,
+    /// Of those, within the sensor's resolution ÷ 35.
+    all_within: usize,
+}
+
+impl HandForce {
+    fn of(armed: &[&Row]) -> Self {
+        let ferr: Vec<f64> = armed
+            .iter()
+            .filter(|r| r.robot_force_n > 5.0 && r.rendering && r.pc_damping == 0.0)
+            .map(|r| (r.force_hand_n - r.force_target_n).abs())
+            .collect();
+        let all_contact: Vec<f64> = armed
+            .iter()
+            .filter(|r| r.robot_force_n > 5.0)
+            .map(|r| (r.force_hand_n - r.force_target_n.clamp(-7.0, 7.0)).abs())
+            .collect();
+        Self {
+            contact_ticks: ferr.len(),
+            p50_n: percentile(ferr.clone(), 0.5),
+            p99_n: percentile(ferr.clone(), 0.99),
+            max_n: ferr.iter().fold(0.0f64, |a, e| a.max(*e)),
+            all_within: all_contact.iter().filter(|e| **e <= 0.5 / 35.0).count(),
+            all_contact,
+        }
+    }
 }
 
 #[test]

@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use std::path::Path;
 use std::time::Duration;
 
 use teleop_tests::harness::{Station, bins, scratch_file};
@@ -32,6 +33,24 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
     assert!(status.success(), "{}", p.context());
 
     let md = std::fs::read_to_string(dir.join("paper.md")).unwrap();
+    check_sections(&md);
+    check_figures(&md, &dir);
+    let table = side_by_side_table(&md);
+    check_table_sentences(&md, &table);
+    check_table3(&md);
+
+    // stdout names the files written, every one of them present.
+    let files: Vec<String> = p
+        .all_lines()
+        .iter()
+        .filter_map(|v| v.get("raw").and_then(|r| r.as_str()).map(str::to_owned))
+        .collect();
+    assert_eq!(files.len(), 11, "{files:?}");
+    assert!(files.iter().all(|f| Path::new(f).is_file()));
+}
+
+/// Every section of the paper the run reproduces.
+fn check_sections(md: &str) {
     for section in [
         "## Side by side",
         "## Simulator validity (paper Fig. 9)",
@@ -44,8 +63,10 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
     ] {
         assert!(md.contains(section), "no `{section}` in:\n{md}");
     }
+}
 
-    // Every figure linked exists and is a PNG of real content.
+/// Every figure linked exists and is a PNG of real content.
+fn check_figures(md: &str, dir: &Path) {
     let images: Vec<&str> = md
         .split("](")
         .skip(1)
@@ -58,8 +79,10 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}");
         assert!(bytes.len() > 10_000, "{name}: {} bytes", bytes.len());
     }
+}
 
-    // The side-by-side table: every result, the paper's value and ours, and a reason.
+/// The side-by-side table's rows: every result, the paper's value and ours, and a reason.
+fn side_by_side_table(md: &str) -> Vec<&str> {
     let table: Vec<&str> = md
         .split("## Side by side")
         .nth(1)
@@ -75,8 +98,11 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
         assert_eq!(cells.len(), 4, "{row}");
         assert!(cells.iter().all(|c| !c.trim().is_empty()), "{row}");
     }
+    table
+}
 
-    // The sentences that assemble figures say what the figures say.
+/// The sentences that assemble figures say what the figures say.
+fn check_table_sentences(md: &str, table: &[&str]) {
     let row_of = |result: &str| {
         table
             .iter()
@@ -101,8 +127,12 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
     } else {
         assert!(search[3].contains(" on speed ("), "{search:?}");
     }
-    // Table 3 as applied: gains A's first window is the same in the tuned run and in the
-    // run with gains A throughout (they differ only from the first switch on).
+}
+
+/// Table 3 as applied, and its rows A–G on our rig.
+fn check_table3(md: &str) {
+    // Gains A's first window is the same in the tuned run and in the run with gains A
+    // throughout (they differ only from the first switch on).
     let first = md
         .lines()
         .find(|l| l.starts_with("| 0 (gains A) | "))
@@ -111,7 +141,7 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
     assert_eq!(cells[4].trim(), cells[5].trim(), "{first}");
     assert_eq!(cells[6].trim(), "1.00", "{first}");
 
-    // Table 3's rows A–G on our rig, each with a finite ISE.
+    // Each row A–G with a finite ISE.
     for label in ["A", "B", "C", "D", "E", "F", "G"] {
         let row = md
             .lines()
@@ -120,13 +150,4 @@ fn the_paper_command_writes_every_figure_and_the_side_by_side_table() {
         let ours: f64 = row.split(" | ").nth(6).unwrap().trim().parse().unwrap();
         assert!(ours.is_finite() && ours > 0.0, "{row}");
     }
-
-    // stdout names the files written, every one of them present.
-    let files: Vec<String> = p
-        .all_lines()
-        .iter()
-        .filter_map(|v| v.get("raw").and_then(|r| r.as_str()).map(str::to_owned))
-        .collect();
-    assert_eq!(files.len(), 11, "{files:?}");
-    assert!(files.iter().all(|f| std::path::Path::new(f).is_file()));
 }

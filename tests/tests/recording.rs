@@ -4,9 +4,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use teleop_common::msg::LinkReport;
+use teleop_common::schema::operator::OperatorSummary;
 use teleop_common::telemetry::{Recording, read_recording, topics};
 use teleop_robot::identify::{DataRules, data, recording};
 use teleop_tests::harness::{
@@ -25,6 +27,23 @@ fn count(rec: &Recording, topic: &str) -> usize {
 fn both_stations_record_a_run() {
     let _g = exclusive();
     let name = "recording_clean";
+    let run = record_a_run(name);
+    check_recorded_counts(name, &run);
+    check_link_reports(name, &run);
+    check_identification_data(name, &run);
+}
+
+/// A clean run's two recordings and the operator's summary.
+struct RecordedRun {
+    r_path: PathBuf,
+    o_path: PathBuf,
+    r: Recording,
+    o: Recording,
+    op_sum: OperatorSummary,
+}
+
+/// Both stations record a 5 s run (no tuner) and end cleanly.
+fn record_a_run(name: &str) -> RecordedRun {
     let port = free_port();
     let (r_path, o_path) = (
         scratch_file("robot.mcap").unwrap(),
@@ -55,7 +74,19 @@ fn both_stations_record_a_run() {
     robot.terminate().unwrap();
     let r = read_recording(&r_path).unwrap();
     let o = read_recording(&o_path).unwrap();
-    let sent = op_sum.commands_sent as usize;
+    RecordedRun {
+        r_path,
+        o_path,
+        r,
+        o,
+        op_sum,
+    }
+}
+
+/// Both files finished, each topic's count (printed), nothing lost, times increasing.
+fn check_recorded_counts(name: &str, run: &RecordedRun) {
+    let (r, o) = (&run.r, &run.o);
+    let sent = run.op_sum.commands_sent as usize;
     // The robot's events topic carries the same events as its stdout.
     let armed_recorded = r
         .messages
@@ -64,19 +95,19 @@ fn both_stations_record_a_run() {
     eprintln!(
         "FIGURES {name}: robot file {} B: {} messages ({} states, {} link, {} events), truncated {}; \
          operator file {} B: {} messages ({} commands of {sent} sent, {} trace, {} states, {} link, {} events), truncated {}",
-        std::fs::metadata(&r_path).unwrap().len(),
+        std::fs::metadata(&run.r_path).unwrap().len(),
         r.messages.len(),
-        count(&r, topics::ROBOT_STATE),
-        count(&r, topics::ROBOT_LINK),
-        count(&r, topics::ROBOT_EVENTS),
+        count(r, topics::ROBOT_STATE),
+        count(r, topics::ROBOT_LINK),
+        count(r, topics::ROBOT_EVENTS),
         r.info.truncated,
-        std::fs::metadata(&o_path).unwrap().len(),
+        std::fs::metadata(&run.o_path).unwrap().len(),
         o.messages.len(),
-        count(&o, topics::OPERATOR_CMD),
-        count(&o, topics::OPERATOR_TRACE),
-        count(&o, topics::ROBOT_STATE),
-        count(&o, topics::OPERATOR_LINK),
-        count(&o, topics::OPERATOR_EVENTS),
+        count(o, topics::OPERATOR_CMD),
+        count(o, topics::OPERATOR_TRACE),
+        count(o, topics::ROBOT_STATE),
+        count(o, topics::OPERATOR_LINK),
+        count(o, topics::OPERATOR_EVENTS),
         o.info.truncated,
     );
     assert!(
@@ -89,25 +120,33 @@ fn both_stations_record_a_run() {
     // Nothing lost on a clean run: every command (sent, or skipped after a stall of the
     // publisher) and every tick's trace is recorded; the last command, the deadman released
     // after the last tick, is not a tick.
-    let superseded = op_sum.commands_superseded as usize;
-    assert_eq!(count(&o, topics::OPERATOR_CMD), sent + superseded);
-    assert_eq!(count(&o, topics::OPERATOR_TRACE), sent + superseded - 1);
+    let superseded = run.op_sum.commands_superseded as usize;
+    assert_eq!(count(o, topics::OPERATOR_CMD), sent + superseded);
+    assert_eq!(count(o, topics::OPERATOR_TRACE), sent + superseded - 1);
     // The robot records a state per tick while the operator runs (5 s) and after it; it
     // sends the newest at each wake-up, one per tick unless it woke late (a loaded machine),
     // and the operator receives what was sent.
     assert!(
-        count(&r, topics::ROBOT_STATE) > 4500,
+        count(r, topics::ROBOT_STATE) > 4500,
         "{}",
-        count(&r, topics::ROBOT_STATE)
+        count(r, topics::ROBOT_STATE)
     );
     assert!(
-        count(&o, topics::ROBOT_STATE) > 2500,
+        count(o, topics::ROBOT_STATE) > 2500,
         "{}",
-        count(&o, topics::ROBOT_STATE)
+        count(o, topics::ROBOT_STATE)
     );
-    assert!(count(&r, topics::ROBOT_LINK) >= 40 && count(&o, topics::OPERATOR_LINK) >= 40);
-    // Both stations' link reports carry their loop's lateness (the operator's were zeros).
-    for (rec, topic) in [(&r, topics::ROBOT_LINK), (&o, topics::OPERATOR_LINK)] {
+    assert!(count(r, topics::ROBOT_LINK) >= 40 && count(o, topics::OPERATOR_LINK) >= 40);
+    // Log times increase.
+    assert!(r.messages.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
+}
+
+/// Both stations' link reports carry their loop's lateness (the operator's were zeros).
+fn check_link_reports(name: &str, run: &RecordedRun) {
+    for (rec, topic) in [
+        (&run.r, topics::ROBOT_LINK),
+        (&run.o, topics::OPERATOR_LINK),
+    ] {
         let last = rec
             .messages
             .iter()
@@ -120,16 +159,16 @@ fn both_stations_record_a_run() {
         eprintln!("FIGURES {name}: {topic}: loop lateness p99 {p99} us, max {max} us");
         assert!(p99 >= 1.0 && max >= 1.0, "{topic}: {}", last.value);
     }
-    // Log times increase.
-    assert!(r.messages.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
+}
 
-    // The robot's recording is identification data, read directly and through `export`.
+/// The robot's recording is identification data, read directly and through `export`.
+fn check_identification_data(name: &str, run: &RecordedRun) {
     // Runs of 0.1 s or more: a loaded machine's publisher skips ticks now and then.
     let rules = DataRules {
         min_duration_s: 0.1,
         ..DataRules::default()
     };
-    let direct = recording::read_recording(&r_path, &rules, 3e5).unwrap();
+    let direct = recording::read_recording(&run.r_path, &rules, 3e5).unwrap();
     let in_runs: usize = direct.runs.iter().map(|d| d.len()).sum();
     eprintln!(
         "FIGURES {name}: as identification data: {} states, {} gaps, {} runs ({in_runs} samples), {} short runs left out",
@@ -138,33 +177,11 @@ fn both_stations_record_a_run() {
         direct.runs.len(),
         direct.short_runs
     );
-    assert_eq!(direct.states, count(&r, topics::ROBOT_STATE));
+    assert_eq!(direct.states, count(&run.r, topics::ROBOT_STATE));
     assert!(in_runs <= direct.states && direct.gaps + 1 >= direct.runs.len());
-    let out = r_path.with_extension("export");
-    let mut export = std::process::Command::new(&bins().unwrap().robot)
-        .args(["export", &r_arg, "--out"])
-        .arg(&out)
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let status = match export.wait_timeout(Duration::from_secs(60)).unwrap() {
-        Some(s) => s,
-        None => {
-            let _ = export.kill();
-            panic!("export did not finish in 60 s");
-        }
-    };
-    assert!(status.success());
     // `export` keeps the runs of at least 1 s (the default rules), each as one file: the same
     // samples as the direct read's run over the same ticks.
-    let exported: Vec<_> = std::fs::read_dir(&out)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with("identification_"))
-        })
-        .collect();
+    let exported = export(&run.r_path);
     let long_runs = direct.runs.iter().filter(|d| d.duration_s() >= 1.0).count();
     assert_eq!(exported.len(), long_runs, "{exported:?}");
     for p in &exported {
@@ -178,6 +195,36 @@ fn both_stations_record_a_run() {
         assert_eq!(back.us_v, run.us_v);
         assert_eq!(back.ps_pa, run.ps_pa);
     }
+}
+
+/// `teleop-robot export` of the recording at `r_path` (within 60 s); the identification files
+/// it wrote.
+fn export(r_path: &Path) -> Vec<PathBuf> {
+    let out = r_path.with_extension("export");
+    let mut export = std::process::Command::new(&bins().unwrap().robot)
+        .arg("export")
+        .arg(r_path)
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let status = match export.wait_timeout(Duration::from_secs(60)).unwrap() {
+        Some(s) => s,
+        None => {
+            let _ = export.kill();
+            panic!("export did not finish in 60 s");
+        }
+    };
+    assert!(status.success());
+    std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("identification_"))
+        })
+        .collect()
 }
 
 #[test]
