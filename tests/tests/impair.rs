@@ -191,6 +191,17 @@ async fn wait_stats(what: &str, handle: &ProxyHandle, cond: impl Fn(&ProxyStats)
     .await;
 }
 
+/// The counters once the proxy has let go of everything it received
+/// ([`ProxyHandle::quiesce`]): a counter is bumped after its write or send returns, so the
+/// receiving side can see the last data before the counter does. Call it once the traffic
+/// has reached the proxy and no more is coming; bounded by [`STEP_TIMEOUT`].
+async fn quiesced(what: &str, handle: &ProxyHandle) -> ProxyStats {
+    handle
+        .quiesce(STEP_TIMEOUT)
+        .await
+        .unwrap_or_else(|e| panic!("{what}: {e}"))
+}
+
 fn assert_rtt(label: &str, median_ms: f64, expected_ms: f64) {
     println!("{label}: median RTT {median_ms:.2} ms (expected {expected_ms} ms)");
     let upper_ms = expected_ms + RTT_MARGIN_MS.max(RTT_MARGIN_FRAC * expected_ms);
@@ -209,25 +220,13 @@ async fn check_tcp_delay(delay_ms: f64) {
     let mut s = connect(proxy.local_addr()).await;
     let rtt = tcp_median_rtt_ms(&mut s).await;
     assert_rtt(&format!("tcp delay {delay_ms} ms"), rtt, 2.0 * delay_ms);
-    // A direction's task counts a chunk after its write returns, and the echo can reach the
-    // client before that: wait (bounded) until both directions have counted what the client
-    // saw, then check the exact totals.
+    // The client has every echo, so the proxy has read every byte both ways; its counters are
+    // final once it has written them all.
+    let st = quiesced("byte counters", &proxy).await;
     let want = 16 * RTT_SAMPLES as u64;
-    wait_stats("byte counters", &proxy, |st| {
-        st.client_to_upstream.bytes_forwarded >= want
-            && st.upstream_to_client.bytes_forwarded >= want
-    })
-    .await;
-    let st = proxy.stats();
     assert_eq!(st.connections_accepted, 1);
-    assert_eq!(
-        st.client_to_upstream.bytes_forwarded,
-        16 * RTT_SAMPLES as u64
-    );
-    assert_eq!(
-        st.upstream_to_client.bytes_forwarded,
-        16 * RTT_SAMPLES as u64
-    );
+    assert_eq!(st.client_to_upstream.bytes_forwarded, want);
+    assert_eq!(st.upstream_to_client.bytes_forwarded, want);
     within("shutdown", proxy.shutdown()).await;
 }
 
@@ -365,7 +364,7 @@ async fn tcp_concurrent_connections_are_independent() {
     for t in tasks {
         within("connection task", t).await.unwrap();
     }
-    assert_eq!(proxy.stats().connections_accepted, 4);
+    assert_eq!(quiesced("counters", &proxy).await.connections_accepted, 4);
     within("shutdown", proxy.shutdown()).await;
 }
 
@@ -478,12 +477,10 @@ async fn udp_drops_for_seed(count: u64, loss_frac: f64, seed: u64) -> u64 {
         })
         .await;
     }
-    wait_stats("all datagrams forwarded or dropped", &proxy, |s| {
-        let d = s.client_to_upstream;
-        d.datagrams_forwarded + d.datagrams_dropped == count
-    })
-    .await;
-    let stats = proxy.stats().client_to_upstream;
+    let stats = quiesced("all datagrams forwarded or dropped", &proxy)
+        .await
+        .client_to_upstream;
+    assert_eq!(stats.datagrams_received, count);
     within("sink received all forwarded", async {
         while sunk.load(Ordering::Relaxed) < stats.datagrams_forwarded {
             tokio::time::sleep(Duration::from_millis(1)).await;
@@ -525,7 +522,9 @@ async fn check_udp_delay(delay_ms: f64) {
     client.connect(proxy.local_addr()).await.unwrap();
     let rtt = udp_median_rtt_ms(&client).await;
     assert_rtt(&format!("udp delay {delay_ms} ms"), rtt, 2.0 * delay_ms);
-    let st = proxy.stats();
+    // The client has every echo, so the proxy has received every datagram both ways; the last
+    // echo's counter may still be behind it.
+    let st = quiesced("datagram counters", &proxy).await;
     assert_eq!(
         st.client_to_upstream.datagrams_forwarded,
         RTT_SAMPLES as u64
@@ -569,11 +568,13 @@ async fn udp_blackout_drops_then_recovers() {
     within("udp send in blackout", client.send(b"lost"))
         .await
         .unwrap();
-    wait_stats("datagram dropped", &proxy, |s| {
+    // Received is counted before the datagram is dropped: wait for the one, then the other.
+    wait_stats("datagram received", &proxy, |s| {
         s.client_to_upstream.datagrams_received == 2
     })
     .await;
-    assert_eq!(proxy.stats().client_to_upstream.datagrams_dropped, 1);
+    let st = quiesced("datagram dropped", &proxy).await;
+    assert_eq!(st.client_to_upstream.datagrams_dropped, 1);
 
     // Probe until an echo comes back; that must be after the blackout.
     let recovered_at = within("udp recovery", async {
@@ -591,6 +592,49 @@ async fn udp_blackout_drops_then_recovers() {
     );
     assert!(recovered_at >= blackout_start + Duration::from_millis(200));
     within("shutdown", proxy.shutdown()).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn quiesce_waits_for_held_data_and_says_what_is_held() {
+    let _timing = loading().await;
+    let echo = spawn_udp_echo().await;
+    let proxy = start_proxy(echo, delay(300.0), vec![], Protocol::Udp).await;
+    let client = UdpSocket::bind(loopback0()).await.unwrap();
+    client.connect(proxy.local_addr()).await.unwrap();
+    let mut buf = [0u8; 16];
+    let sent = Instant::now();
+    within("udp send", client.send(b"held")).await.unwrap();
+    wait_stats("datagram received", &proxy, |s| {
+        s.client_to_upstream.datagrams_received == 1
+    })
+    .await;
+    // Held for 300 ms each way: quiesce returns once the datagram has left, and once its
+    // echo, received in turn, has left too.
+    let st = quiesced("datagram forwarded", &proxy).await;
+    assert!(sent.elapsed() >= Duration::from_millis(300));
+    assert_eq!(st.client_to_upstream.datagrams_forwarded, 1);
+    wait_stats("echo received", &proxy, |s| {
+        s.upstream_to_client.datagrams_received == 1
+    })
+    .await;
+    let st = quiesced("echo forwarded", &proxy).await;
+    assert!(sent.elapsed() >= Duration::from_millis(600));
+    assert_eq!(st.upstream_to_client.datagrams_forwarded, 1);
+    within("udp recv", client.recv(&mut buf)).await.unwrap();
+
+    // A datagram due in 5 s is still held after a 20 ms wait; shutdown discards it.
+    proxy.set_impairment(delay(5000.0));
+    within("udp send", client.send(b"late")).await.unwrap();
+    wait_stats("datagram received", &proxy, |s| {
+        s.client_to_upstream.datagrams_received == 2
+    })
+    .await;
+    match proxy.quiesce(Duration::from_millis(20)).await {
+        Err(ImpairError::Busy { held_n, .. }) => assert_eq!(held_n, 1),
+        other => panic!("expected Busy, got {other:?}"),
+    }
+    let st = within("shutdown", proxy.shutdown()).await;
+    assert_eq!(st.client_to_upstream.datagrams_forwarded, 1);
 }
 
 #[tokio::test]

@@ -91,8 +91,8 @@ fn delayed_run(rt: &Runtime, delay_ms: f64) -> OperatorSummary {
     .unwrap();
     op.wait_exit(Duration::from_secs(25)).unwrap();
     let sum = op.wait_typed(STEP, operator_summary).unwrap();
-    let stats = px.stats();
-    rt.block_on(px.shutdown());
+    // The counters once the proxy's threads have ended: final.
+    let stats = rt.block_on(px.shutdown());
     let safety: Vec<String> = robot
         .all_lines()
         .iter()
@@ -238,10 +238,10 @@ fn five_percent_loss_never_moves_the_robot_unexpectedly() {
         .unwrap();
     op.wait_exit(Duration::from_secs(25)).unwrap();
     let op_sum = op.wait_typed(STEP, operator_summary).unwrap();
-    let stats = px.stats();
     robot.terminate().unwrap();
     robot.wait_typed(STEP, robot_summary).unwrap();
-    rt.block_on(px.shutdown());
+    // The counters once the proxy's threads have ended: final.
+    let stats = rt.block_on(px.shutdown());
 
     let lines = robot.all_lines();
     // Only what happened while the operator ran: up to the last robot status while Armed

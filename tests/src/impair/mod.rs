@@ -44,15 +44,14 @@
 //! [`Impairment::seed`] (salted per connection and direction), so runs are
 //! reproducible for a given traffic pattern.
 //!
-//! One file, about 600 lines: the configuration and its checks, the handle, the counters and
-//! the state the TCP side (`tcp.rs`) and the UDP side (`udp.rs`) share; precise release timing
-//! is in `release.rs`.
+//! This file holds the configuration and its checks, the handle and the state the TCP side
+//! (`tcp.rs`) and the UDP side (`udp.rs`) share; the counters and the gauge of held data are
+//! in `stats.rs`, precise release timing in `release.rs`.
 
 use std::fmt;
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::str::FromStr;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -101,6 +100,14 @@ pub enum ImpairError {
     /// Any other I/O error.
     #[error("i/o error: {0}")]
     Io(#[from] io::Error),
+    /// [`ProxyHandle::quiesce`]: the proxy still held data when the wait ended.
+    #[error("the proxy still held {held_n} chunks or datagrams after {timeout_s} s")]
+    Busy {
+        /// Chunks and datagrams held when the wait ended.
+        held_n: u64,
+        /// How long it waited \[s\].
+        timeout_s: f64,
+    },
 }
 
 /// Link impairment applied to each direction independently.
@@ -207,34 +214,6 @@ pub struct ProxyConfig {
     pub protocol: Protocol,
 }
 
-/// Traffic counters for one direction.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct DirectionStats {
-    /// Bytes read from the source side.
-    pub bytes_received: u64,
-    /// Bytes written to the destination side.
-    pub bytes_forwarded: u64,
-    /// UDP datagrams received from the source side (0 on TCP).
-    pub datagrams_received: u64,
-    /// UDP datagrams sent to the destination side (0 on TCP).
-    pub datagrams_forwarded: u64,
-    /// UDP datagrams dropped by loss or blackout (0 on TCP).
-    pub datagrams_dropped: u64,
-}
-
-/// Snapshot of proxy counters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct ProxyStats {
-    /// Client (listen side) to upstream.
-    pub client_to_upstream: DirectionStats,
-    /// Upstream to client.
-    pub upstream_to_client: DirectionStats,
-    /// TCP connections accepted (0 on UDP).
-    pub connections_accepted: u64,
-    /// UDP datagrams ignored because they came from a second client address.
-    pub foreign_datagrams_ignored: u64,
-}
-
 /// Handle to a running proxy. Dropping it stops the proxy (without waiting);
 /// use [`ProxyHandle::shutdown`] to stop it and wait for its tasks and threads to end.
 pub struct ProxyHandle {
@@ -295,14 +274,34 @@ impl ProxyHandle {
         self.shared.add_blackout(start, end);
     }
 
-    /// Snapshot of the traffic counters.
+    /// Snapshot of the traffic counters. Each is bumped after its read, write, send or drop,
+    /// so the other side can see data before the counters do: with no more traffic coming,
+    /// [`ProxyHandle::quiesce`] gives the counters once the proxy has let go of all of it.
     pub fn stats(&self) -> ProxyStats {
         self.shared.counters.snapshot()
     }
 
-    /// Stops accepting, closes all proxied connections/sockets and waits for
-    /// the proxy task and its release/reader threads to finish.
-    pub async fn shutdown(mut self) {
+    /// Waits until the proxy holds nothing it has received (every TCP chunk written or
+    /// discarded, every UDP datagram sent or dropped) and returns the counters then, which
+    /// count all of it; [`ImpairError::Busy`] if something is still held after `timeout`.
+    /// Data still in a socket's receive buffer has not been received: call it once the
+    /// traffic has reached the proxy (e.g. the peer has every echo, or
+    /// [`DirectionStats::datagrams_received`] says so) and no more is coming.
+    pub async fn quiesce(&self, timeout: Duration) -> Result<ProxyStats, ImpairError> {
+        let held = &self.shared.counters.held;
+        match tokio::time::timeout(timeout, held.until_idle()).await {
+            Ok(()) => Ok(self.stats()),
+            Err(_) => Err(ImpairError::Busy {
+                held_n: held.count(),
+                timeout_s: timeout.as_secs_f64(),
+            }),
+        }
+    }
+
+    /// Stops accepting, closes all proxied connections/sockets, waits for the proxy task and
+    /// its release/reader threads to finish and returns the counters then (final: nothing
+    /// is left to count them). Data still queued is discarded, not counted as forwarded.
+    pub async fn shutdown(mut self) -> ProxyStats {
         // Ignoring the error is fine: it only means the task already ended.
         let _ = self.shutdown_tx.send(true);
         if let Some(task) = self.task.take()
@@ -311,6 +310,7 @@ impl ProxyHandle {
             warn!(error = %e, "proxy task ended abnormally");
         }
         info!(addr = %self.local_addr, "proxy shut down");
+        self.stats()
     }
 }
 
@@ -472,58 +472,6 @@ impl Shared {
     }
 }
 
-/// Atomic counters for one direction.
-#[derive(Debug, Default)]
-struct DirCounters {
-    bytes_received: AtomicU64,
-    bytes_forwarded: AtomicU64,
-    datagrams_received: AtomicU64,
-    datagrams_forwarded: AtomicU64,
-    datagrams_dropped: AtomicU64,
-}
-
-impl DirCounters {
-    fn snapshot(&self) -> DirectionStats {
-        DirectionStats {
-            bytes_received: self.bytes_received.load(Ordering::Relaxed),
-            bytes_forwarded: self.bytes_forwarded.load(Ordering::Relaxed),
-            datagrams_received: self.datagrams_received.load(Ordering::Relaxed),
-            datagrams_forwarded: self.datagrams_forwarded.load(Ordering::Relaxed),
-            datagrams_dropped: self.datagrams_dropped.load(Ordering::Relaxed),
-        }
-    }
-}
-
-fn add(counter: &AtomicU64, n: usize) {
-    counter.fetch_add(u64::try_from(n).unwrap_or(u64::MAX), Ordering::Relaxed);
-}
-
-#[derive(Debug, Default)]
-struct Counters {
-    c2u: DirCounters,
-    u2c: DirCounters,
-    connections_accepted: AtomicU64,
-    foreign_datagrams_ignored: AtomicU64,
-}
-
-impl Counters {
-    fn snapshot(&self) -> ProxyStats {
-        ProxyStats {
-            client_to_upstream: self.c2u.snapshot(),
-            upstream_to_client: self.u2c.snapshot(),
-            connections_accepted: self.connections_accepted.load(Ordering::Relaxed),
-            foreign_datagrams_ignored: self.foreign_datagrams_ignored.load(Ordering::Relaxed),
-        }
-    }
-
-    fn dir(&self, dir: Direction) -> &DirCounters {
-        match dir {
-            Direction::ClientToUpstream => &self.c2u,
-            Direction::UpstreamToClient => &self.u2c,
-        }
-    }
-}
-
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Direction {
     ClientToUpstream,
@@ -605,9 +553,12 @@ fn salt(conn_id: u64, dir: Direction) -> u64 {
 }
 
 mod release;
+mod stats;
 mod tcp;
 mod udp;
 
 use release::{StopSignal, join_threads, spawn_thread, spin_until};
+use stats::{Counters, DirCounters, HeldToken, add};
+pub use stats::{DirectionStats, ProxyStats};
 use tcp::run_tcp;
 use udp::start_udp;

@@ -226,6 +226,8 @@ impl Drop for TcpConns {
 struct Chunk {
     release: Instant,
     data: Vec<u8>,
+    /// Given back when the chunk is written or discarded (dropped with its queue).
+    _held: HeldToken,
 }
 
 /// Reads one direction and queues timestamped chunks for its writer. Ends on
@@ -253,10 +255,12 @@ fn tcp_reader(link: &ConnLink, shared: &Shared, dir: Direction, tx: &SyncSender<
         let arrival = Instant::now();
         let imp = shared.impairment();
         let release = sched.release_time(&imp, shared, arrival, true);
+        let held = shared.counters.held.take();
         add(&shared.counters.dir(dir).bytes_received, n);
         let chunk = Chunk {
             release,
             data: buf[..n].to_vec(),
+            _held: held,
         };
         // Blocks when the queue is full (back-pressure); fails once the
         // writer has ended.
@@ -282,6 +286,7 @@ fn tcp_writer(link: &ConnLink, shared: &Shared, dir: Direction, rx: &Receiver<Ch
             return;
         }
         add(&shared.counters.dir(dir).bytes_forwarded, chunk.data.len());
+        // `chunk` drops here, after its write is counted.
     }
     if !link.stop.is_stopped()
         && let Err(e) = dst.shutdown(Shutdown::Write)

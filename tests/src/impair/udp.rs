@@ -1,7 +1,7 @@
 //! The UDP side of the proxy: one session, datagrams received on the async runtime, each
 //! direction a release thread over a delay queue (jitter can reorder, loss drops).
 
-use std::cmp::Reverse;
+use std::cmp::{self, Reverse};
 use std::collections::BinaryHeap;
 use std::io::{self};
 use std::net::SocketAddr;
@@ -18,9 +18,38 @@ use tracing::{debug, info};
 
 use super::*;
 
-/// A datagram waiting in a delay queue: (release time, sequence, destination
-/// or `None` for the connected upstream socket, payload).
-type Pending = Reverse<(Instant, u64, Option<SocketAddr>, Vec<u8>)>;
+/// A datagram waiting in a delay queue, ordered by release time, then arrival.
+#[derive(Debug)]
+struct Pending {
+    release: Instant,
+    /// Arrival order (unique).
+    seq: u64,
+    /// Where it goes; `None`: the connected upstream socket.
+    dst: Option<SocketAddr>,
+    data: Vec<u8>,
+    /// Given back when the datagram is sent or dropped.
+    _held: HeldToken,
+}
+
+impl PartialEq for Pending {
+    fn eq(&self, other: &Self) -> bool {
+        (self.release, self.seq) == (other.release, other.seq)
+    }
+}
+
+impl Eq for Pending {}
+
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, other: &Self) -> Option<cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Pending {
+    fn cmp(&self, other: &Self) -> cmp::Ordering {
+        (self.release, self.seq).cmp(&(other.release, other.seq))
+    }
+}
 
 /// Binds the UDP sockets and starts the two release threads; returns the
 /// listen address and the proxy task.
@@ -46,8 +75,8 @@ pub(super) fn start_udp(
     let client_sock = UdpSocket::from_std(client_std)?;
     let upstream_sock = UdpSocket::from_std(upstream_std)?;
 
-    let (c2u_tx, c2u_rx) = std::sync::mpsc::channel::<Pending>();
-    let (u2c_tx, u2c_rx) = std::sync::mpsc::channel::<Pending>();
+    let (c2u_tx, c2u_rx) = std::sync::mpsc::channel::<Reverse<Pending>>();
+    let (u2c_tx, u2c_rx) = std::sync::mpsc::channel::<Reverse<Pending>>();
     let s = Arc::clone(shared);
     let c2u_thread = spawn_thread("impair-udp-c2u".to_owned(), move || {
         udp_releaser(&c2u_rx, &c2u_out, &s, Direction::ClientToUpstream);
@@ -76,8 +105,8 @@ pub(super) fn start_udp(
 struct UdpSockets {
     client: UdpSocket,
     upstream: UdpSocket,
-    to_upstream: Sender<Pending>,
-    to_client: Sender<Pending>,
+    to_upstream: Sender<Reverse<Pending>>,
+    to_client: Sender<Reverse<Pending>>,
 }
 
 async fn run_udp(
@@ -121,26 +150,31 @@ async fn run_udp(
                         }
                         Some(_) => {}
                     }
+                    let held = counters.held.take();
                     let dc = counters.dir(Direction::ClientToUpstream);
                     dc.datagrams_received.fetch_add(1, Ordering::Relaxed);
                     add(&dc.bytes_received, n);
                     let out = UdpQueue { tx: &to_upstream, dst: None };
-                    schedule_datagram(&shared, &mut sched_c2u, &out, &mut seq, dc, &buf_c[..n]);
+                    let sched = &mut sched_c2u;
+                    schedule_datagram(&shared, sched, &out, &mut seq, dc, (&buf_c[..n], held));
                 }
                 Err(e) => debug!(error = %e, "udp recv from client failed"),
             },
             r = upstream_sock.recv(&mut buf_u) => match r {
                 Ok(n) => {
+                    let held = counters.held.take();
                     let dc = counters.dir(Direction::UpstreamToClient);
                     dc.datagrams_received.fetch_add(1, Ordering::Relaxed);
                     add(&dc.bytes_received, n);
                     let Some(dst) = client else {
                         dc.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
                         debug!("dropping upstream datagram: no client yet");
+                        drop(held);
                         continue;
                     };
                     let out = UdpQueue { tx: &to_client, dst: Some(dst) };
-                    schedule_datagram(&shared, &mut sched_u2c, &out, &mut seq, dc, &buf_u[..n]);
+                    let sched = &mut sched_u2c;
+                    schedule_datagram(&shared, sched, &out, &mut seq, dc, (&buf_u[..n], held));
                 }
                 // E.g. ECONNREFUSED reported via ICMP when upstream is not up yet.
                 Err(e) => debug!(error = %e, "udp recv from upstream failed"),
@@ -155,33 +189,40 @@ async fn run_udp(
 /// Where a direction's scheduled datagrams go.
 #[derive(Debug)]
 struct UdpQueue<'a> {
-    tx: &'a Sender<Pending>,
+    tx: &'a Sender<Reverse<Pending>>,
     dst: Option<SocketAddr>,
 }
 
-/// Applies blackout/loss to a received datagram and queues it if it survives.
+/// Applies blackout/loss to a received datagram (with its token of the held gauge) and
+/// queues it if it survives.
 fn schedule_datagram(
     shared: &Shared,
     sched: &mut Scheduler,
     out: &UdpQueue<'_>,
     seq: &mut u64,
     counters: &DirCounters,
-    data: &[u8],
+    (data, held): (&[u8], HeldToken),
 ) {
     let arrival = Instant::now();
     let imp = shared.impairment();
     if shared.blackout_end(arrival).is_some() || sched.lose(&imp) {
         counters.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
+        drop(held);
         return;
     }
     let release = sched.release_time(&imp, shared, arrival, false);
     *seq += 1;
-    if out
-        .tx
-        .send(Reverse((release, *seq, out.dst, data.to_vec())))
-        .is_err()
-    {
+    let pending = Pending {
+        release,
+        seq: *seq,
+        dst: out.dst,
+        data: data.to_vec(),
+        _held: held,
+    };
+    if let Err(unsent) = out.tx.send(Reverse(pending)) {
         counters.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
+        // Given back after the drop is counted.
+        drop(unsent);
     }
 }
 
@@ -190,13 +231,13 @@ fn schedule_datagram(
 /// release time, dropping those due during a blackout. Ends when the queue's
 /// sender is dropped.
 fn udp_releaser(
-    rx: &Receiver<Pending>,
+    rx: &Receiver<Reverse<Pending>>,
     sock: &std::net::UdpSocket,
     shared: &Shared,
     dir: Direction,
 ) {
     let counters = shared.counters.dir(dir);
-    let mut queue: BinaryHeap<Pending> = BinaryHeap::new();
+    let mut queue: BinaryHeap<Reverse<Pending>> = BinaryHeap::new();
     loop {
         loop {
             match rx.try_recv() {
@@ -205,7 +246,7 @@ fn udp_releaser(
                 Err(TryRecvError::Disconnected) => return,
             }
         }
-        let Some(next) = queue.peek().map(|Reverse((t, ..))| *t) else {
+        let Some(next) = queue.peek().map(|Reverse(p)| p.release) else {
             match rx.recv() {
                 Ok(p) => queue.push(p),
                 Err(_) => return,
@@ -224,12 +265,13 @@ fn udp_releaser(
         spin_until(next);
         let now = Instant::now();
         let blacked_out = shared.blackout_end(now).is_some();
-        while let Some(Reverse((_, _, dst, data))) = pop_due(&mut queue, now) {
+        // Each datagram's token is given back as `p` drops, after its fate is counted.
+        while let Some(Reverse(p)) = pop_due(&mut queue, now) {
             if blacked_out {
                 counters.datagrams_dropped.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
-            match send_datagram(sock, &data, dst) {
+            match send_datagram(sock, &p.data, p.dst) {
                 Ok(n) => {
                     counters.datagrams_forwarded.fetch_add(1, Ordering::Relaxed);
                     add(&counters.bytes_forwarded, n);
@@ -273,9 +315,9 @@ fn send_datagram(
 }
 
 /// Pops the earliest datagram if it is due at `now`.
-fn pop_due(queue: &mut BinaryHeap<Pending>, now: Instant) -> Option<Pending> {
+fn pop_due(queue: &mut BinaryHeap<Reverse<Pending>>, now: Instant) -> Option<Reverse<Pending>> {
     match queue.peek() {
-        Some(Reverse((t, ..))) if *t <= now => queue.pop(),
+        Some(Reverse(p)) if p.release <= now => queue.pop(),
         _ => None,
     }
 }
