@@ -7,20 +7,19 @@
 //! Nothing here sleeps to synchronise: every wait is on an event (a stdout line or a
 //! process exit) and bounded by a timeout.
 //!
-//! One file, over 600 lines: [`Station`] is one type whose methods (waits, signals, exit,
-//! context for a failure) share its reader thread and line buffer; the build, the bounds and
-//! the ports above it are what every station needs. The typed look-ups are in `events.rs`.
+//! This file holds [`Station`], one type whose methods (waits, signals, exit, context for a
+//! failure) share its reader thread and line buffer. What every station needs is beside it:
+//! the build (`build.rs`), the waits' bounds (`bounds.rs`), the machine's ports, scratch
+//! files and lock (`host.rs`), and the typed look-ups of the lines (`events.rs`).
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::fs::File;
-use std::io::{BufRead, BufReader, Read};
-use std::net::{TcpListener, UdpSocket};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock, PoisonError};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{Signal, kill};
@@ -29,251 +28,21 @@ use serde_json::Value;
 pub use teleop_common::msg::{LinkState, SafetyReason, SafetyState};
 pub use teleop_common::schema::{OperatorEvent, RobotEvent, ShutdownFigures, StopFigures};
 
+mod bounds;
+mod build;
 mod events;
+mod host;
 
+pub use bounds::{ARM_TIMEOUT, ExitBounds, TERM_GRACE, exit_bounds};
+pub use build::{BUILD_TIMEOUT, Bins, bins, is_per_crate_cargo_var};
 pub use events::*;
+pub use host::{exclusive, free_port, free_udp_port, scratch_file};
+use host::{file_tail, wait_deadline};
 
-/// Upper bound for the one build of both binaries.
-pub const BUILD_TIMEOUT: Duration = Duration::from_secs(15 * 60);
-/// On top of a station's own exit bound, how long [`Station::terminate`] waits before it
-/// kills: the stations bound their exit themselves (`[shutdown]` of robot.toml, `exit_ms` of
-/// operator.toml); this only covers the signal's delivery and the process's own end on a
-/// loaded machine, and a station that needs it is late (the shutdown tests assert the bound).
-pub const TERM_GRACE: Duration = Duration::from_secs(3);
 /// How many stdout lines an error message quotes.
 const TAIL_LINES: usize = 20;
 /// How many bytes of a child's stderr an error message quotes.
 const STDERR_TAIL_BYTES: usize = 2000;
-/// Poll period while waiting for a process to exit (bounded by a deadline).
-const EXIT_POLL: Duration = Duration::from_millis(5);
-
-/// Paths of the built binaries and the workspace root.
-#[derive(Debug, Clone)]
-pub struct Bins {
-    /// Workspace root (the binaries' relative paths, e.g. `deploy/zenoh/...`, start here).
-    pub root: PathBuf,
-    /// `teleop-robot`.
-    pub robot: PathBuf,
-    /// `teleop-operator`.
-    pub operator: PathBuf,
-}
-
-static BINS: OnceLock<Result<Bins, String>> = OnceLock::new();
-
-/// Builds both binaries (release) once per test process and returns their paths.
-///
-/// Always the same package selection (`-p teleop-robot -p teleop-operator --bins`), so a
-/// CI pre-build or an earlier test binary's build is reused.
-pub fn bins() -> Result<&'static Bins, String> {
-    BINS.get_or_init(build).as_ref().map_err(Clone::clone)
-}
-
-fn build() -> Result<Bins, String> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .ok_or("CARGO_MANIFEST_DIR has no parent")?
-        .to_path_buf();
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(|d| root.join(d))
-        .unwrap_or_else(|| root.join("target"));
-    let log = scratch_file("cargo-build.stderr")?;
-    let t0 = Instant::now();
-    let mut cmd = Command::new(env!("CARGO"));
-    // Cargo sets per-crate variables (CARGO_PKG_NAME, CARGO_MANIFEST_DIR, ...) for this test
-    // process; build scripts that watch them (ring: rerun-if-env-changed) would otherwise
-    // rebuild in the nested build and again in the next plain `cargo build`.
-    for (key, _) in std::env::vars_os() {
-        let Some(k) = key.to_str() else { continue };
-        if is_per_crate_cargo_var(k) {
-            cmd.env_remove(k);
-        }
-    }
-    let mut child = cmd
-        .current_dir(&root)
-        .args([
-            "build",
-            "--release",
-            "-p",
-            "teleop-robot",
-            "-p",
-            "teleop-operator",
-            "--bins",
-        ])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?)
-        .spawn()
-        .map_err(|e| format!("starting cargo build: {e}"))?;
-    let status = match wait_deadline(&mut child, t0 + BUILD_TIMEOUT) {
-        Some(s) => s,
-        None => {
-            let _ = child.kill();
-            let _ = child.wait();
-            return Err(format!(
-                "cargo build timed out after {BUILD_TIMEOUT:?}; stderr:\n{}",
-                file_tail(&log, 8000)
-            ));
-        }
-    };
-    if !status.success() {
-        return Err(format!(
-            "cargo build failed ({status}); stderr:\n{}",
-            file_tail(&log, 8000)
-        ));
-    }
-    let bins = Bins {
-        robot: target.join("release").join("teleop-robot"),
-        operator: target.join("release").join("teleop-operator"),
-        root,
-    };
-    for p in [&bins.robot, &bins.operator] {
-        if !p.is_file() {
-            return Err(format!("built, but {} does not exist", p.display()));
-        }
-    }
-    eprintln!(
-        "harness: binaries ready in {:.1} s",
-        t0.elapsed().as_secs_f64()
-    );
-    Ok(bins)
-}
-
-/// The stations' own bounds on their end after a stop request, read from the shipped
-/// `deploy/config/robot.toml` (`[shutdown] max_stop_ms`, `exit_ms`) and
-/// `deploy/config/operator.toml` (`exit_ms`): what the harness waits for.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ExitBounds {
-    /// Robot: most time from a request to the valve centred.
-    pub robot_stop: Duration,
-    /// Robot: most time from the valve centred to the exit.
-    pub robot_exit: Duration,
-    /// Operator: most time from a request to the exit.
-    pub operator_exit: Duration,
-}
-
-impl ExitBounds {
-    /// The robot's bound from a request to its exit.
-    pub fn robot_total(&self) -> Duration {
-        self.robot_stop + self.robot_exit
-    }
-}
-
-/// The shipped bounds (read once; the defaults the stations run with in these tests).
-pub fn exit_bounds() -> Result<ExitBounds, String> {
-    static BOUNDS: OnceLock<Result<ExitBounds, String>> = OnceLock::new();
-    BOUNDS
-        .get_or_init(|| {
-            let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .parent()
-                .ok_or("CARGO_MANIFEST_DIR has no parent")?;
-            let ms = |file: &str, pointer: &[&str]| -> Result<Duration, String> {
-                let path = root.join("deploy/config").join(file);
-                let text = std::fs::read_to_string(&path)
-                    .map_err(|e| format!("reading {}: {e}", path.display()))?;
-                let doc: toml::Value =
-                    toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-                let v = pointer
-                    .iter()
-                    .try_fold(&doc, |v, k| v.get(k))
-                    .and_then(toml::Value::as_float)
-                    .ok_or_else(|| format!("{}: no {}", path.display(), pointer.join(".")))?;
-                Ok(Duration::from_secs_f64(v * 1e-3))
-            };
-            Ok(ExitBounds {
-                robot_stop: ms("robot.toml", &["shutdown", "max_stop_ms"])?,
-                robot_exit: ms("robot.toml", &["shutdown", "exit_ms"])?,
-                operator_exit: ms("operator.toml", &["exit_ms"])?,
-            })
-        })
-        .clone()
-}
-
-/// Variables cargo sets for the crate it runs (not user configuration).
-pub fn is_per_crate_cargo_var(k: &str) -> bool {
-    const PREFIXES: [&str; 5] = [
-        "CARGO_PKG_",
-        "CARGO_MANIFEST_",
-        "CARGO_BIN_",
-        "CARGO_CFG_",
-        "CARGO_CRATE_",
-    ];
-    const EXACT: [&str; 5] = [
-        "CARGO_PRIMARY_PACKAGE",
-        "CARGO_TARGET_TMPDIR",
-        "CARGO_RUSTC_CURRENT_DIR",
-        "OUT_DIR",
-        "CARGO_SBOM_PATH",
-    ];
-    PREFIXES.iter().any(|p| k.starts_with(p)) || EXACT.contains(&k)
-}
-
-/// Serialises the tests of one process that run stations: the 1 kHz loops are timing
-/// sensitive and a small machine cannot host several pairs at once. Poison-tolerant
-/// (a failed test does not fail the others).
-pub fn exclusive() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
-/// A free TCP port on 127.0.0.1 (bound, read, released).
-pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap_or(0)
-}
-
-/// A free UDP port on 127.0.0.1 (bound, read, released).
-pub fn free_udp_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .map(|a| a.port())
-        .unwrap_or(0)
-}
-
-/// A new file path in this process's scratch directory.
-pub fn scratch_file(name: &str) -> Result<PathBuf, String> {
-    static N: AtomicU64 = AtomicU64::new(0);
-    let dir = std::env::temp_dir().join(format!("teleop-tests-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
-    let n = N.fetch_add(1, Ordering::Relaxed);
-    Ok(dir.join(format!("{n:03}-{name}")))
-}
-
-/// The last `max` bytes of a file, lossily decoded.
-fn file_tail(path: &Path, max: usize) -> String {
-    let mut buf = Vec::new();
-    if File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut buf))
-        .is_err()
-    {
-        return format!("(cannot read {})", path.display());
-    }
-    let start = buf.len().saturating_sub(max);
-    String::from_utf8_lossy(&buf[start..]).into_owned()
-}
-
-/// Polls `child` until it exits or `deadline` passes.
-fn wait_deadline(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
-    loop {
-        match child.try_wait() {
-            Ok(Some(s)) => return Some(s),
-            Ok(None) => {}
-            Err(_) => return None,
-        }
-        let now = Instant::now();
-        if now >= deadline {
-            return None;
-        }
-        std::thread::sleep(EXIT_POLL.min(deadline - now));
-    }
-}
-
-/// How long a station may take from its start to its link being up, and from the operator's
-/// start to the robot arming: the link Healthy for 500 ms, the deadman press (a patient
-/// operator's re-press 1.8 s later if the robot did not arm), the Zenoh session set-up;
-/// generous. The secured link's tests allow more for the TLS handshake.
-pub const ARM_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Starts a robot listening on `tcp/127.0.0.1:{port}` with `robot_args` and, once its link
 /// monitor runs, an operator connected to it with `operator_args`; returns both once the
