@@ -111,12 +111,11 @@ impl std::str::FromStr for Gains {
                 index: i + 1,
                 text: (*f).to_owned(),
             })?;
-            if !v.is_finite() || v < 0.0 {
-                return Err(GainsParseError::OutOfRange {
-                    index: i + 1,
-                    value: v,
-                });
-            }
+            // The bound `Gains::validate` checks, field by field.
+            non_negative(&format!("k{}", i + 1), v).map_err(|_| GainsParseError::OutOfRange {
+                index: i + 1,
+                value: v,
+            })?;
             out[i] = v;
         }
         Ok(Gains::from_array(out))
