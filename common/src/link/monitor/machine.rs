@@ -31,7 +31,8 @@ pub struct LinkMonitor {
 
 impl LinkMonitor {
     /// A monitor in state Lost with no samples. Invalid config fields are replaced by
-    /// their defaults (call [`MonitorConfig::validate`] first to reject them instead).
+    /// their defaults (call [`MonitorConfig`]'s [`validate`](crate::config::Validate::validate)
+    /// first to reject them instead).
     pub fn new(cfg: MonitorConfig) -> Self {
         let cfg = cfg.sanitized();
         Self {
