@@ -59,7 +59,9 @@ fn publish_figures(f: &LoopFigures, pacer: &Pacer) {
     f.late_p99_us.store(l.quantile_us(0.99), Ordering::Release);
 }
 
-fn run(p: &mut LoopParts) {
+/// SCHED_FIFO at the configured priority for this thread, if one is set; whether it was
+/// granted goes into the figures.
+fn request_realtime(p: &LoopParts) {
     if p.rt_priority > 0 {
         let granted = teleop_common::sched::make_realtime(p.rt_priority);
         p.figures.realtime.store(granted, Ordering::Release);
@@ -70,6 +72,28 @@ fn run(p: &mut LoopParts) {
             );
         }
     }
+}
+
+/// The loop's end: a last command with the deadman released and a stop request, so the
+/// robot stops because the operator let go (OperatorStop), not because the stream went stale
+/// or the station vanished; then the hand left free, the figures published and the loop
+/// marked done.
+fn leave(p: &mut LoopParts, last_sample: Option<OpSample>, pacer: &Pacer) {
+    if let Some(last) = last_sample {
+        let now_ns = p.clock.elapsed().as_nanos() as u64;
+        let _ =
+            p.tx.push(OperatorTick::farewell(&last, pacer.next_tick(), now_ns));
+        p.wake.unpark();
+    }
+    if let Err(e) = p.device.command_force([0.0; 3]) {
+        tracing::warn!("haptic device: zeroing the force at exit: {e}");
+    }
+    publish_figures(&p.figures, pacer);
+    p.done.store(true, Ordering::Release);
+}
+
+fn run(p: &mut LoopParts) {
+    request_realtime(p);
     let dt = p.tick.period_s;
     let mut tick = OperatorTick::new(p.tick);
     let mut pacer = Pacer::new(Duration::from_secs_f64(dt), AfterStall::Skip);
@@ -150,19 +174,5 @@ fn run(p: &mut LoopParts) {
             publish_figures(&p.figures, &pacer);
         }
     }
-    // Leaving: a last command with the deadman released and a stop request, so the robot
-    // stops because the operator let go (OperatorStop), not because the stream went stale
-    // or the station vanished.
-    if let Some(last) = last_sample {
-        let now_ns = p.clock.elapsed().as_nanos() as u64;
-        let _ =
-            p.tx.push(OperatorTick::farewell(&last, pacer.next_tick(), now_ns));
-        p.wake.unpark();
-    }
-    // Leave the hand free.
-    if let Err(e) = p.device.command_force([0.0; 3]) {
-        tracing::warn!("haptic device: zeroing the force at exit: {e}");
-    }
-    publish_figures(&p.figures, &pacer);
-    p.done.store(true, Ordering::Release);
+    leave(p, last_sample, &pacer);
 }
