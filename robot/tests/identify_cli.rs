@@ -99,6 +99,7 @@ fn at_the_defaults_the_chains_converge_and_the_plant_file_is_written() {
 }
 
 #[test]
+#[allow(clippy::too_many_lines)] // a test: the run, then each of its outputs checked in turn
 fn an_unconverged_run_says_which_parameters_and_writes_no_plant_file() {
     let dir = scratch("unconverged");
     experiments(&dir);

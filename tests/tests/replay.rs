@@ -28,6 +28,7 @@ const BUDGET: usize = 80;
 const RUN_S: u64 = 14;
 
 #[test]
+#[allow(clippy::too_many_lines)] // a test: the run, the recording read back, each window compared
 fn a_recordings_windows_replayed_offline_give_the_live_tuners_candidates_and_decisions() {
     let _g = exclusive();
     let name = "replay";

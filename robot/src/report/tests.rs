@@ -127,6 +127,8 @@ fn robot_recording(dir: &std::path::Path) -> PathBuf {
     robot_recording_with(dir, RecorderOptions::default())
 }
 
+// A test fixture: the recording written message by message, in the order a station writes it.
+#[allow(clippy::too_many_lines)]
 fn robot_recording_with(dir: &std::path::Path, options: RecorderOptions) -> PathBuf {
     let path = dir.join("robot.mcap");
     let mut r = Recorder::create_with(&path, "robot", 0, options).unwrap();
