@@ -137,6 +137,27 @@ fn servo_loop() -> ServoLoop {
     ServoLoop::new(&tick_config(), ShutdownConfig::default(), 0.5)
 }
 
+/// The run's result once the stop's figures are in: `stopping` is (reason, detection time
+/// \[ms\], position where the stop began \[m\]).
+fn finished(
+    stopping: (SafetyReason, f64, f64),
+    figures: StopFigures,
+    shutdown: Option<ShutdownFigures>,
+    v_settle_max_mps: f64,
+    rig: EmulatedRig,
+) -> Run {
+    let (reason, detect_ms, x0_m) = stopping;
+    Run {
+        reason,
+        detect_ms,
+        dist_m: (figures.hold_m - x0_m).abs() + figures.past_hold_m,
+        figures,
+        shutdown,
+        v_settle_max_mps,
+        rig,
+    }
+}
+
 fn run(scenario: &str, gains: Gains, end: End) -> Run {
     let mut rig = rig(scenario);
     let mut servo = servo_loop();
@@ -160,19 +181,10 @@ fn run(scenario: &str, gains: Gains, end: End) -> Run {
             // command, keeps its valve centred.
             let truth = rig.truth().unwrap().state;
             if let Some(figures) = obs.update(t, truth.x_m(), truth.v_mps(), hold) {
-                let (reason, detect_ms, x0_m) = stopping.unwrap();
                 // Judged up to the end of control: the loop must not centre the valve
                 // before the piston stands still.
-                let figures: StopFigures = at_safe.unwrap_or(figures);
-                return Run {
-                    reason,
-                    detect_ms,
-                    dist_m: (figures.hold_m - x0_m).abs() + figures.past_hold_m,
-                    figures,
-                    shutdown: ended,
-                    v_settle_max_mps,
-                    rig,
-                };
+                let figures = at_safe.unwrap_or(figures);
+                return finished(stopping.unwrap(), figures, ended, v_settle_max_mps, rig);
             }
             rig.step(10.0, DT).unwrap();
             continue;
@@ -213,17 +225,8 @@ fn run(scenario: &str, gains: Gains, end: End) -> Run {
                 .fold(0.0, f64::max);
         }
         if let Some(figures) = f {
-            let (reason, detect_ms, x0_m) = stopping.unwrap();
-            let figures: StopFigures = at_safe.unwrap_or(figures);
-            return Run {
-                reason,
-                detect_ms,
-                dist_m: (figures.hold_m - x0_m).abs() + figures.past_hold_m,
-                figures,
-                shutdown: ended,
-                v_settle_max_mps,
-                rig,
-            };
+            let figures = at_safe.unwrap_or(figures);
+            return finished(stopping.unwrap(), figures, ended, v_settle_max_mps, rig);
         }
     }
     panic!("no stop observed");
